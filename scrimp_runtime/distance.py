@@ -1,0 +1,277 @@
+"""Distance fields: BFS distance from every free cell to a goal, over free cells (other agents ignored).
+
+``DistanceCache`` computes the field of each goal once, batched over all the goals asked for at the same
+time (one frontier expansion per BFS layer for all of them together), and keeps it for the next
+request. The fields are what the "closer" observation channels, the blocking reward and the expert
+heuristics read.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from .errors import InstanceError
+from .grid import GridMap
+
+UNREACHABLE = np.int32(np.iinfo(np.int32).max)
+"""Distance value of obstacle cells and of cells from which the goal cannot be reached."""
+
+# Moves in action order (up, down, left, right); the stay action is not a move.
+_MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
+
+
+class FreeCellGraph:
+    """The free cells of a map as a compact graph: cell ``k`` has up to 4 neighbours ``neighbours[k]``.
+
+    Missing neighbours point at the sentinel index ``K`` (= number of free cells), so a gather never
+    needs a mask.
+    """
+
+    def __init__(self, grid: GridMap) -> None:
+        self.grid = grid
+        free = ~grid.obstacles
+        self.cells = np.argwhere(free).astype(np.int64)  # (K, 2) row-major
+        self.num_cells = len(self.cells)
+        self.index = np.full(grid.shape, self.num_cells, dtype=np.int64)  # (H, W): compact id or K
+        self.index[free] = np.arange(self.num_cells)
+        targets = self.cells[:, None, :] + _MOVES[None, :, :]  # (K, 4, 2)
+        ok = grid.is_free(targets)
+        rows = np.where(ok, targets[..., 0], 0)
+        cols = np.where(ok, targets[..., 1], 0)
+        self.neighbours = np.where(ok, self.index[rows, cols], self.num_cells)  # (K, 4)
+        self._adjacency: list[list[int]] | None = None
+
+    def adjacency(self) -> list[list[int]]:
+        """Neighbour lists as plain Python lists, for the scalar searches (A*)."""
+        if self._adjacency is None:
+            k = self.num_cells
+            self._adjacency = [[int(n) for n in row if n != k] for row in self.neighbours]
+        return self._adjacency
+
+
+def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32) -> np.ndarray:
+    """BFS distance fields over the free cells of a bordered grid, one per source cell.
+
+    ``blocked`` is an ``(H, W)`` bool grid whose outermost ring is blocked (a padded map), ``sources``
+    ``(G,)`` flat indices of free cells. Returns ``(G, H, W)`` int32 with ``UNREACHABLE`` on blocked and
+    cut-off cells. Frontier-based and vectorized over all sources of a chunk: each BFS layer expands the
+    frontiers of ``chunk`` searches in one step, neighbours are fixed flat offsets (the blocked ring
+    keeps them in range), and duplicates within a layer are removed without sorting by letting every
+    candidate write its position and keeping the ones that read their own back. Chunks keep the working
+    set in cache (measured: 32 is about 2.5x faster than all 1024 goals of a 256x256 map at once).
+    """
+    height, width = blocked.shape
+    cells = height * width
+    offsets = np.array([-width, width, -1, 1], dtype=np.int64)
+    flat_blocked = blocked.ravel()
+    out = np.empty((len(sources), height, width), dtype=np.int32)
+    for first in range(0, len(sources), chunk):
+        batch = np.asarray(sources[first : first + chunk], dtype=np.int64)
+        count = len(batch)
+        seen = np.tile(flat_blocked, count)
+        dist = np.full(count * cells, UNREACHABLE, dtype=np.int32)
+        owner = np.empty(count * cells, dtype=np.int64)
+        frontier = np.arange(count, dtype=np.int64) * cells + batch
+        dist[frontier] = 0
+        seen[frontier] = True
+        layer = 0
+        while len(frontier):
+            layer += 1
+            candidates = np.add.outer(frontier, offsets).ravel()
+            candidates = candidates[~seen[candidates]]
+            if not len(candidates):
+                break
+            position = np.arange(len(candidates))
+            owner[candidates] = position
+            candidates = candidates[owner[candidates] == position]
+            seen[candidates] = True
+            dist[candidates] = layer
+            frontier = candidates
+        out[first : first + count] = dist.reshape(count, height, width)
+    return out
+
+
+class DistanceCache:
+    """Per-goal BFS distance fields of one map, computed once per goal and kept.
+
+    ``slots(goals)`` returns, for an ``(N, 2)`` array of goal cells, the index of each goal's field,
+    computing all missing fields in one batched BFS. ``fields[slot, r, c]`` is the number of moves from
+    ``(r, c)`` to the goal, ``UNREACHABLE`` on obstacles and cut-off cells. The fields are stored with a
+    border of ``padding`` ``UNREACHABLE`` cells on every side (``padded``), so that windows around any
+    cell of the map can be gathered without bounds checks; ``fields`` is the unpadded view.
+
+    The store grows as needed; when it would exceed ``max_fields``, fields not asked for in the current
+    request are dropped first (``max_fields`` bounds memory in lifelong runs with ever new goals).
+    """
+
+    def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6) -> None:
+        if max_fields < 1:
+            raise ValueError(f"max_fields must be >= 1, got {max_fields}")
+        self.max_fields = max_fields
+        self.padding = padding
+        self._bind(grid)
+        self.padded = np.empty((0, grid.height + 2 * padding, grid.width + 2 * padding), dtype=np.int32)
+        self._heuristics: dict[int, list[int]] = {}
+        self.computed = 0  # number of BFS runs so far (for tests and benchmarks)
+
+    def _bind(self, grid: GridMap) -> None:
+        self.grid = grid
+        self._graph: FreeCellGraph | None = None
+        self._slot_map = np.full(grid.height * grid.width, -1, dtype=np.int64)  # flat goal cell -> slot
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    @property
+    def graph(self) -> FreeCellGraph:
+        """The map's free cells as a graph (built on first use: only the A* searches need it)."""
+        if self._graph is None:
+            self._graph = FreeCellGraph(self.grid)
+        return self._graph
+
+    @property
+    def fields(self) -> np.ndarray:
+        """``(G, H, W)`` view of the stored fields, without the padding."""
+        p = self.padding
+        return self.padded[:, p : p + self.grid.height, p : p + self.grid.width]
+
+    def slots(self, goals: np.ndarray) -> np.ndarray:
+        goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        flat = goals[:, 0] * self.grid.width + goals[:, 1]
+        inside = self.grid.in_bounds(goals)
+        slots = self._slot_map[np.where(inside, flat, 0)]
+        if not inside.all() or np.any(slots < 0):
+            free = self.grid.is_free(goals)
+            if not free.all():
+                bad = goals[np.argmin(free)]
+                raise InstanceError(f"goal cell {tuple(int(v) for v in bad)} is an obstacle or outside the map")
+            self._add(np.unique(flat[slots < 0]), keep=flat)
+            slots = self._slot_map[flat]
+        return slots
+
+    def field(self, goal: tuple[int, int] | np.ndarray) -> np.ndarray:
+        """The ``(H, W)`` distance field of one goal cell (read-only view)."""
+        view = self.fields[self.slots(np.asarray(goal).reshape(1, 2))[0]]
+        view.setflags(write=False)
+        return view
+
+    def distances(self, goals: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """Distance from ``cells[i]`` to ``goals[i]`` for each i: ``(N,)`` int32."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        slots = self.slots(goals)  # may grow the store: before reading self.padded
+        p = self.padding
+        return self.padded[slots, cells[:, 0] + p, cells[:, 1] + p]
+
+    def heuristic(self, slot: int) -> list[int]:
+        """The field of ``slot`` over the compact free-cell ids, as a Python list (for A*)."""
+        values = self._heuristics.get(slot)
+        if values is None:
+            cells = self.graph.cells
+            p = self.padding
+            values = self._heuristics[slot] = self.padded[slot, cells[:, 0] + p, cells[:, 1] + p].tolist()
+        return values
+
+    def ensure_padding(self, padding: int) -> None:
+        """Re-store the fields with at least ``padding`` cells of border."""
+        if padding <= self.padding:
+            return
+        old, p = self.fields[: self._size], padding
+        self.padding = padding
+        self.padded = np.full((len(old), self.grid.height + 2 * p, self.grid.width + 2 * p), UNREACHABLE, dtype=np.int32)
+        self.fields[:] = old
+
+    def clear(self) -> None:
+        self._slot_map.fill(-1)
+        self._size = 0
+        self._heuristics.clear()
+
+    def rebase(self, grid: GridMap, changed: np.ndarray) -> None:
+        """Move to ``grid``, which differs from the current map only inside the bool mask ``changed``.
+
+        Only valid when the changed region is walled off from the rest (tiled worlds): the fields of
+        goals outside it stay exact, those of goals inside it are dropped.
+        """
+        if grid.shape != self.grid.shape:
+            raise ValueError(f"rebase needs a map of the same shape {self.grid.shape}, got {grid.shape}")
+        keep = np.flatnonzero((self._slot_map >= 0) & ~np.asarray(changed, dtype=bool).ravel())
+        self._compact(keep)
+        slot_map, size = self._slot_map, self._size
+        self._bind(grid)
+        self._slot_map, self._size = slot_map, size
+
+    def _add(self, missing: np.ndarray, keep: np.ndarray) -> None:
+        if self._size + len(missing) > self.max_fields:
+            self._compact(keep)
+        width, p = self.grid.width, self.padding
+        start = self._size
+        needed = start + len(missing)
+        if needed > len(self.padded):
+            grown = np.full((max(needed, 2 * len(self.padded)), *self.padded.shape[1:]), UNREACHABLE, dtype=np.int32)
+            grown[:start] = self.padded[:start]
+            self.padded = grown
+        padded_width = self.padded.shape[2]
+        sources = (missing // width + p) * padded_width + missing % width + p
+        self.padded[start:needed] = bfs_fields(self.grid.padded(p), sources)
+        self._slot_map[missing] = np.arange(start, needed)
+        self._size = needed
+        self.computed += len(missing)
+
+    def _compact(self, keep: np.ndarray) -> None:
+        """Drop every field whose goal is not in ``keep`` (flat cells), packing the rest to the front."""
+        keep = np.unique(keep)
+        kept_flat = keep[self._slot_map[keep] >= 0]
+        kept_slots = self._slot_map[kept_flat]
+        self.padded[: len(kept_slots)] = self.padded[kept_slots]
+        self._slot_map.fill(-1)
+        self._slot_map[kept_flat] = np.arange(len(kept_flat))
+        self._size = len(kept_flat)
+        self._heuristics.clear()
+
+
+def path_length_avoiding(
+    graph: FreeCellGraph, heuristic: list[int], start: tuple[int, int], blocked: tuple[int, int], bound: int
+) -> int | None:
+    """Shortest path length from ``start`` to the goal of ``field`` with the cell ``blocked`` removed.
+
+    A* whose heuristic is the goal's own distance field over the compact free-cell ids
+    (``DistanceCache.heuristic``): the exact distance without the blocked cell, admissible and
+    consistent for the blocked problem, and exact wherever the block does not matter, so the search
+    walks straight down an unaffected shortest path). Returns ``None`` when the goal cannot be reached
+    within ``bound`` moves.
+    """
+    index = graph.index
+    start_id = int(index[start])
+    blocked_id = int(index[blocked])
+    if start_id == graph.num_cells or start_id == blocked_id:
+        return None
+    adjacency = graph.adjacency()
+    h_start = heuristic[start_id]
+    if h_start == UNREACHABLE or h_start > bound:
+        return None
+    # ties on f go to the deepest node first (-g in the key): with a near-exact heuristic the search
+    # then dives down an equally short detour instead of sweeping the whole band of equal f
+    best = {start_id: 0}
+    heap = [(h_start, 0, start_id)]
+    while heap:
+        f, negative_g, cell = heapq.heappop(heap)
+        g = -negative_g
+        if f > bound:
+            return None
+        if g > best.get(cell, g):
+            continue
+        if f == g:  # heuristic 0: this is the goal
+            return g
+        for nxt in adjacency[cell]:
+            if nxt == blocked_id:
+                continue
+            ng = g + 1
+            if ng < best.get(nxt, 1 << 30):
+                hn = heuristic[nxt]
+                if hn == UNREACHABLE:
+                    continue
+                best[nxt] = ng
+                heapq.heappush(heap, (ng + hn, -ng, nxt))
+    return None

@@ -1,0 +1,94 @@
+"""The episodic buffer of SCRIMP's intrinsic reward, for all agents at once.
+
+Per agent, up to ``capacity`` (80) remembered positions. Each step, for an agent off its goal: a
+threshold ``tau`` is drawn from {1, 2, 3}; the position is *novel* when every remembered position is at
+Euclidean distance ``>= tau``, and the intrinsic reward is ``phi * (beta - delta)`` with ``delta = 0``
+when novel and 1 when familiar (so 0.2 or 0). The position is remembered when it is at least ``rho``
+(3) from all remembered ones; when the buffer is full it overwrites a random slot. Agents on their goal
+get no intrinsic reward and store nothing.
+
+The buffer starts each episode holding the start cell (as the authors' code does; the paper says empty):
+that keeps the minimum-distance input of the observation finite from the first step.
+
+The random threshold and slot are inputs (``thresholds``, ``slot_uniforms``), drawn by the caller from
+keyed randomness so that separate processes reproduce the same rewards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScrimpError
+
+
+@dataclass(frozen=True)
+class EpisodicBufferConfig:
+    capacity: int = 80
+    rho: float = 3.0  # a position is stored when at least this far from all stored ones
+    phi: float = 0.2  # scale of the intrinsic reward
+    beta: float = 1.0
+    thresholds: tuple[int, ...] = (1, 2, 3)  # tau is drawn uniformly from these
+
+    def __post_init__(self) -> None:
+        if self.capacity < 1:
+            raise ScrimpError(f"EpisodicBufferConfig.capacity must be >= 1, got {self.capacity}")
+        if self.rho <= 0:
+            raise ScrimpError(f"EpisodicBufferConfig.rho must be > 0, got {self.rho}")
+        if not self.thresholds or min(self.thresholds) <= 0:
+            raise ScrimpError(f"EpisodicBufferConfig.thresholds must be positive, got {self.thresholds}")
+
+
+class EpisodicBuffer:
+    """Remembered positions of ``N`` agents: ``positions (N, capacity, 2)``, ``sizes (N,)``."""
+
+    def __init__(self, num_agents: int, config: EpisodicBufferConfig | None = None) -> None:
+        self.config = config or EpisodicBufferConfig()
+        self.positions = np.zeros((num_agents, self.config.capacity, 2), dtype=np.float64)
+        self.sizes = np.zeros(num_agents, dtype=np.int64)
+        self._slot_index = np.arange(self.config.capacity)[None, :]
+
+    def __len__(self) -> int:
+        return len(self.sizes)
+
+    def reset(self, starts: np.ndarray, agents: np.ndarray | None = None) -> None:
+        """Start an episode for ``agents`` (default: all) with their start cells as the only memory."""
+        index = np.arange(len(self.sizes)) if agents is None else np.asarray(agents, dtype=np.int64)
+        self.positions[index] = 0.0
+        self.positions[index, 0] = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        self.sizes[index] = 1
+
+    def min_distance(self, cells: np.ndarray) -> np.ndarray:
+        """Euclidean distance from each agent's cell to its nearest remembered position: ``(N,)``."""
+        delta = self.positions - np.asarray(cells, dtype=np.float64)[:, None, :]
+        squared = np.einsum("nmk,nmk->nm", delta, delta)
+        squared[self._slot_index >= self.sizes[:, None]] = np.inf
+        return np.sqrt(squared.min(axis=1))
+
+    def step(
+        self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, slot_uniforms: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Score and store this step's cells; returns ``(intrinsic_reward (N,), min_distance (N,))``.
+
+        ``thresholds (N,)`` are the drawn ``tau``; ``slot_uniforms (N,)`` in [0, 1) pick the slot to
+        overwrite when a buffer is full. ``min_distance`` is measured before the cell is stored.
+        """
+        config = self.config
+        cells = np.asarray(cells, dtype=np.float64)
+        nearest = self.min_distance(cells)
+        active = ~np.asarray(on_goal, dtype=bool)
+        novel = nearest >= thresholds
+        reward = np.where(active, config.phi * (config.beta - np.where(novel, 0.0, 1.0)), 0.0)
+        store = active & (nearest >= config.rho)
+        full = self.sizes >= config.capacity
+        slot = np.where(full, np.minimum((slot_uniforms * config.capacity).astype(np.int64), config.capacity - 1), self.sizes)
+        agents = np.flatnonzero(store)
+        self.positions[agents, slot[agents]] = cells[agents]
+        self.sizes[agents] = np.minimum(self.sizes[agents] + 1, config.capacity)
+        return reward, nearest
+
+    def draw_thresholds(self, uniforms: np.ndarray) -> np.ndarray:
+        """Map uniforms in [0, 1) to thresholds drawn uniformly from ``config.thresholds``."""
+        choices = np.asarray(self.config.thresholds, dtype=np.float64)
+        return choices[np.minimum((np.asarray(uniforms) * len(choices)).astype(np.int64), len(choices) - 1)]

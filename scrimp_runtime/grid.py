@@ -1,0 +1,287 @@
+"""Obstacle grids: the map every other part of SCRIMP works on.
+
+A cell is ``(row, col)`` with the row growing downward; ``GridMap.obstacles`` is a 2-D numpy bool array,
+``True`` = blocked. Maps load from and write to the MovingAI benchmark format (``.map``) and plain
+text grids (``.`` free, ``@``/``#``/``T`` blocked); a few built-in maps are available by name.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MapFormatError, ScrimpError
+
+# MovingAI terrain letters. Ground vehicles may use '.', 'G' and 'S' (swamp); the rest is blocked.
+MOVINGAI_FREE = frozenset(".GS")
+MOVINGAI_BLOCKED = frozenset("@OTW")
+# Plain text grids: what a person types.
+TEXT_FREE = frozenset(".")
+TEXT_BLOCKED = frozenset("@#T")
+
+
+@dataclass(frozen=True, eq=False)
+class GridMap:
+    """An obstacle grid. ``obstacles[row, col]`` is True where the cell is blocked.
+
+    The array is copied, made read-only and shared by every user of the map, so a map can be hashed
+    into caches and handed between threads without anyone changing it underneath.
+    """
+
+    obstacles: np.ndarray
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        grid = np.array(self.obstacles, dtype=bool, copy=True)
+        if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
+            raise ScrimpError(f"GridMap.obstacles must be a non-empty 2-D array, got shape {grid.shape}")
+        grid.setflags(write=False)
+        object.__setattr__(self, "obstacles", grid)
+        padded = np.ones((grid.shape[0] + 2, grid.shape[1] + 2), dtype=bool)
+        padded[1:-1, 1:-1] = grid
+        padded.setflags(write=False)
+        object.__setattr__(self, "_padded", padded)
+        object.__setattr__(self, "_padded_by", {1: padded})
+
+    # ---------------------------------------------------------------- basic queries
+    @property
+    def height(self) -> int:
+        return int(self.obstacles.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.obstacles.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
+
+    @property
+    def num_free(self) -> int:
+        return int((~self.obstacles).sum())
+
+    def free_cells(self) -> np.ndarray:
+        """All free cells as an ``(K, 2)`` int array of ``(row, col)``, in row-major order."""
+        return np.argwhere(~self.obstacles).astype(np.int64)
+
+    def in_bounds(self, cells: np.ndarray) -> np.ndarray:
+        """Vectorized: which ``(..., 2)`` cells lie inside the map."""
+        cells = np.asarray(cells)
+        return (cells[..., 0] >= 0) & (cells[..., 0] < self.height) & (cells[..., 1] >= 0) & (cells[..., 1] < self.width)
+
+    def is_free(self, cells: np.ndarray) -> np.ndarray:
+        """Vectorized: which ``(..., 2)`` cells are inside the map and not an obstacle."""
+        cells = np.asarray(cells, dtype=np.int64)
+        inside = self.in_bounds(cells)
+        rows = np.where(inside, cells[..., 0], 0)
+        cols = np.where(inside, cells[..., 1], 0)
+        return inside & ~self.obstacles[rows, cols]
+
+    def blocked_near(self, cells: np.ndarray) -> np.ndarray:
+        """Fast ``~is_free`` for cells at most one step outside the map (moves from map cells)."""
+        return self._padded[cells[..., 0] + 1, cells[..., 1] + 1]
+
+    def padded(self, pad: int) -> np.ndarray:
+        """The obstacle grid with ``pad`` blocked cells on every side (computed once per ``pad``)."""
+        grid = self._padded_by.get(pad)
+        if grid is None:
+            grid = np.ones((self.height + 2 * pad, self.width + 2 * pad), dtype=bool)
+            grid[pad : pad + self.height, pad : pad + self.width] = self.obstacles
+            grid.setflags(write=False)
+            self._padded_by[pad] = grid
+        return grid
+
+    def components(self) -> np.ndarray:
+        """Label the 4-connected free regions: ``(H, W)`` int array, -1 on obstacles, 0.. on free cells."""
+        return connected_components(self.obstacles)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, GridMap) and np.array_equal(self.obstacles, other.obstacles)
+
+    def __hash__(self) -> int:
+        return hash((self.shape, self.obstacles.tobytes()))
+
+    def __repr__(self) -> str:
+        name = f" {self.name!r}" if self.name else ""
+        return f"GridMap{name}({self.height}x{self.width}, {self.num_free} free)"
+
+    # ---------------------------------------------------------------- text grids
+    @classmethod
+    def from_text(cls, text: str, name: str = "") -> GridMap:
+        """Parse a plain text grid: one line per row, ``.`` free, ``@``, ``#`` or ``T`` blocked.
+
+        Blank lines at the start and end and trailing white space are ignored; rows must all have the
+        same length. Errors name the line and column.
+        """
+        lines = [line.rstrip() for line in text.splitlines()]
+        leading = 0  # blank lines dropped from the top, so errors still name the line as typed
+        while lines and not lines[0]:
+            lines.pop(0)
+            leading += 1
+        while lines and not lines[-1]:
+            lines.pop()
+        if not lines:
+            raise MapFormatError(f"{name or 'text grid'}: no rows")
+        rows = [_parse_row(line, TEXT_FREE, TEXT_BLOCKED, name or "text grid", leading + i + 1, len(lines[0])) for i, line in enumerate(lines)]
+        return cls(np.array(rows, dtype=bool), name=name)
+
+    def to_text(self) -> str:
+        """The map as a plain text grid (``.`` free, ``@`` blocked), one line per row."""
+        return "\n".join("".join("@" if cell else "." for cell in row) for row in self.obstacles) + "\n"
+
+    # ---------------------------------------------------------------- MovingAI
+    @classmethod
+    def from_movingai(cls, path: str | os.PathLike) -> GridMap:
+        """Read a MovingAI ``.map`` file (``type``, ``height``, ``width``, ``map`` header, then the rows)."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as error:
+            raise MapFormatError(f"{path}: cannot read map file: {error.strerror or error}") from error
+        return cls.parse_movingai(text, source=str(path), name=path.stem)
+
+    @classmethod
+    def parse_movingai(cls, text: str, source: str = "<movingai map>", name: str = "") -> GridMap:
+        lines = text.splitlines()
+        header: dict[str, str] = {}
+        header_line: dict[str, int] = {}
+        line_no = 0
+        for line_no, raw in enumerate(lines, start=1):
+            line = raw.strip()
+            if not line:
+                continue
+            if line == "map":
+                break
+            parts = line.split()
+            if len(parts) != 2 or parts[0] not in ("type", "height", "width"):
+                raise MapFormatError(f"{source}:{line_no}: expected a header line 'type|height|width VALUE' or 'map', got {raw!r}")
+            if parts[0] in header:
+                raise MapFormatError(f"{source}:{line_no}: header field {parts[0]!r} given twice")
+            header[parts[0]] = parts[1]
+            header_line[parts[0]] = line_no
+        else:
+            raise MapFormatError(f"{source}: no 'map' line: not a MovingAI map file")
+        for field in ("type", "height", "width"):
+            if field not in header:
+                raise MapFormatError(f"{source}:{line_no}: header lacks the {field!r} line")
+        height = _parse_positive_int(header["height"], f"{source}:{header_line['height']}", "height")
+        width = _parse_positive_int(header["width"], f"{source}:{header_line['width']}", "width")
+        body = [raw.rstrip("\r\n") for raw in lines[line_no:]]
+        while body and not body[-1].strip():
+            body.pop()
+        if len(body) != height:
+            # the first surplus row, or the line where the first missing row should be
+            bad_line = line_no + min(len(body), height) + 1
+            raise MapFormatError(f"{source}:{bad_line}: header says height {height} but {len(body)} map rows follow")
+        rows = [
+            _parse_row(row.rstrip(), MOVINGAI_FREE, MOVINGAI_BLOCKED, source, line_no + i + 1, width)
+            for i, row in enumerate(body)
+        ]
+        return cls(np.array(rows, dtype=bool), name=name)
+
+    def to_movingai(self, path: str | os.PathLike | None = None) -> str:
+        """The map in MovingAI ``.map`` format; written to ``path`` too when one is given."""
+        text = f"type octile\nheight {self.height}\nwidth {self.width}\nmap\n" + self.to_text()
+        if path is not None:
+            _write_atomically(Path(path), text)
+        return text
+
+    # ---------------------------------------------------------------- built-in maps
+    @classmethod
+    def builtin(cls, name: str) -> GridMap:
+        """A map shipped with the package, by name (see ``builtin_map_names()``)."""
+        names = builtin_map_names()
+        if name not in names:
+            raise ScrimpError(f"unknown built-in map {name!r}; known: {', '.join(names)}")
+        text = resources.files(__package__).joinpath("maps", f"{name}.map").read_text()
+        return cls.parse_movingai(text, source=f"built-in map {name!r}", name=name)
+
+
+def builtin_map_names() -> list[str]:
+    """Names of the maps shipped in ``scrimp_runtime/maps``."""
+    folder = resources.files(__package__).joinpath("maps")
+    return sorted(entry.name[: -len(".map")] for entry in folder.iterdir() if entry.name.endswith(".map"))
+
+
+def load_map(spec: str | os.PathLike | GridMap) -> GridMap:
+    """A map from a built-in name, a ``.map`` file path, or a ``GridMap`` (returned as it is)."""
+    if isinstance(spec, GridMap):
+        return spec
+    path = Path(spec)
+    if path.suffix == ".map" or path.exists():
+        return GridMap.from_movingai(path)
+    return GridMap.builtin(str(spec))
+
+
+def connected_components(obstacles: np.ndarray) -> np.ndarray:
+    """4-connected labelling of the free cells of a bool obstacle grid (-1 on obstacles).
+
+    Label propagation by minimum over neighbours, vectorized, with pointer jumping so that long
+    corridors converge in O(log) sweeps rather than one sweep per cell of corridor.
+    """
+    height, width = obstacles.shape
+    free = ~obstacles
+    index = np.arange(height * width, dtype=np.int64).reshape(height, width)
+    labels = np.where(free, index, np.int64(height * width)).ravel()
+    big = np.int64(height * width)
+    flat_free = free.ravel()
+    while True:
+        grid = labels.reshape(height, width)
+        best = grid.copy()
+        # minimum over the 4 neighbours, only between free cells
+        np.minimum(best[1:, :], np.where(free[:-1, :], grid[:-1, :], big), out=best[1:, :])
+        np.minimum(best[:-1, :], np.where(free[1:, :], grid[1:, :], big), out=best[:-1, :])
+        np.minimum(best[:, 1:], np.where(free[:, :-1], grid[:, :-1], big), out=best[:, 1:])
+        np.minimum(best[:, :-1], np.where(free[:, 1:], grid[:, 1:], big), out=best[:, :-1])
+        new = np.where(flat_free, best.ravel(), big)
+        # pointer jumping: a cell takes the label of the cell its label points to
+        new = np.where(flat_free, np.minimum(new, new[np.minimum(new, big - 1)]), big)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+    # renumber to 0..K-1 in order of first appearance
+    out = np.full(height * width, -1, dtype=np.int64)
+    _, dense = np.unique(labels[flat_free], return_inverse=True)
+    out[flat_free] = dense
+    return out.reshape(height, width)
+
+
+def _parse_row(row: str, free: frozenset[str], blocked: frozenset[str], source: str, line_no: int, width: int) -> list[bool]:
+    if len(row) != width:
+        raise MapFormatError(f"{source}:{line_no}: row has {len(row)} cells, expected {width}")
+    cells = []
+    for col, char in enumerate(row, start=1):
+        if char in free:
+            cells.append(False)
+        elif char in blocked:
+            cells.append(True)
+        else:
+            allowed = "".join(sorted(free | blocked))
+            raise MapFormatError(f"{source}:{line_no}:{col}: unknown map character {char!r} (allowed: {allowed!r})")
+    return cells
+
+
+def _parse_positive_int(value: str, source: str, field: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise MapFormatError(f"{source}: header field {field!r} must be a positive integer, got {value!r}") from None
+    if number < 1:
+        raise MapFormatError(f"{source}: header field {field!r} must be a positive integer, got {number}")
+    return number
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file, so no half-written file is ever left."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

@@ -1,0 +1,111 @@
+"""Keyed randomness: random numbers that are a pure function of a key, not of a generator's history.
+
+Every random choice SCRIMP makes at run time (an agent's action draw, a conflict's winner, the episodic
+buffer's threshold and overwrite slot) is drawn from a key such as ``(seed, stream, agent id, step)``.
+Two processes that agree on the key draw the same number, whatever else either of them drew before;
+that is what lets one Zenoh agent per robot reproduce exactly what the in-process ``Planner`` decides.
+
+The hash is SplitMix64 (Steele, Lea and Flood 2014), chained over the key's words, vectorized in numpy
+``uint64`` arithmetic (which wraps modulo 2**64 by definition).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from enum import IntEnum
+
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+
+
+class Stream(IntEnum):
+    """Independent streams of keyed draws; the value is part of the key."""
+
+    ACTION = 1
+    ALTERNATIVE = 2
+    CONFLICT = 3
+    EPISODIC_BUFFER = 4
+    INSTANCE = 5
+
+
+_S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)
+
+
+def _splitmix(x: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser on a uint64 array (a new array; the input is not changed)."""
+    z = x + _GOLDEN
+    z ^= z >> _S30
+    z *= _MIX1
+    z ^= z >> _S27
+    z *= _MIX2
+    z ^= z >> _S31
+    return z
+
+
+def _as_words(value: int | np.ndarray) -> np.ndarray:
+    """A key word as uint64 (negative integers wrap, as two's complement)."""
+    if isinstance(value, (int, np.integer)):
+        return np.array([int(value) & 0xFFFFFFFFFFFFFFFF], dtype=np.uint64)
+    array = np.asarray(value)
+    if array.dtype.kind not in "iub":
+        raise TypeError(f"key words must be integers, got dtype {array.dtype}")
+    if array.dtype.kind != "u":
+        array = array.astype(np.int64)
+    return np.atleast_1d(array.astype(np.uint64))
+
+
+def keyed_hash(*key: int | np.ndarray) -> np.ndarray:
+    """64-bit hash of a key of integer words; array words broadcast against each other."""
+    words = [_as_words(word) for word in key]
+    shape = np.broadcast_shapes(*(w.shape for w in words))
+    state = np.zeros(shape, dtype=np.uint64)
+    for word in words:
+        state = _splitmix(state ^ word)
+    return state
+
+
+def keyed_uniform(*key: int | np.ndarray) -> np.ndarray:
+    """Uniform float64 in [0, 1) for each broadcast key (53 random bits)."""
+    return (keyed_hash(*key) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def keyed_uniforms(count: int, *key: int | np.ndarray) -> np.ndarray:
+    """``count`` independent uniforms per broadcast key: shape ``key_shape + (count,)``.
+
+    The i-th value is hashed from ``key + (i,)``'s chain state, so ``keyed_uniforms(1, *k)[..., 0]``
+    equals ``keyed_uniform(*k, 0)``.
+    """
+    state = keyed_hash(*key)
+    out = np.empty(state.shape + (count,), dtype=np.float64)
+    for i in range(count):
+        out[..., i] = (_splitmix(state ^ np.uint64(i)) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+    return out
+
+
+def keyed_integers(high: int | np.ndarray, *key: int | np.ndarray) -> np.ndarray:
+    """Uniform integers in ``[0, high)`` for each broadcast key."""
+    high = np.asarray(high)
+    if np.any(high < 1):
+        raise ValueError(f"high must be >= 1, got {high}")
+    return np.minimum((keyed_uniform(*key) * high).astype(np.int64), high - 1)
+
+
+def sequence_key(values: Sequence[int] | np.ndarray) -> int:
+    """One key word for a whole sequence of integers (for example a conflict's agents and cells)."""
+    values = np.asarray(values, dtype=np.int64).ravel()
+    state = np.uint64(len(values))
+    state = keyed_hash(state)[0]
+    for word in _as_words(values):
+        state = _splitmix(np.atleast_1d(state ^ word))[0]
+    return int(state)
+
+
+def sample_categorical(probabilities: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """Inverse-CDF draw per row of ``probabilities`` ``(N, A)`` with the given ``(N,)`` uniforms."""
+    cumulative = np.cumsum(probabilities, axis=-1)
+    total = cumulative[..., -1:]
+    choice = (cumulative <= uniforms[..., None] * total).sum(axis=-1)
+    return np.minimum(choice, probabilities.shape[-1] - 1)

@@ -1,0 +1,137 @@
+"""Episode metrics: the paper's EL, MR, CO, SR and POGEMA's ISR, CSR, sum of costs and makespan.
+
+- EL: episode length (steps until all agents stood on their goals at once, or the step limit);
+  averaged over solved episodes only, as the paper does.
+- MR: the most agents on their goals at the same time during the episode (a count).
+- CO: obstacle and map-edge collisions / (episode length x agents), in percent.
+- SR: the episode was solved (all agents on goal at once) within the step limit; an episode solved at
+  the last allowed step counts as solved.
+- ISR: fraction of agents on their goal at the end of the episode.
+- CSR: 1 if all agents are on their goal at the end (in this world, where agents stay after arriving,
+  it equals SR).
+- Sum of costs: per agent, the step after which it never left its goal again (the episode length for
+  agents not on goal at the end), summed. Makespan: the largest of those.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EpisodeMetrics:
+    episode_length: int
+    solved: bool
+    max_reached: int
+    collision_rate: float  # percent
+    num_agents: int
+    individual_success_rate: float
+    sum_of_costs: int
+    makespan: int
+
+    @property
+    def cooperative_success_rate(self) -> float:
+        return float(self.individual_success_rate == 1.0)
+
+    def as_dict(self) -> dict:
+        return asdict(self) | {"cooperative_success_rate": self.cooperative_success_rate}
+
+
+class EpisodeRecorder:
+    """Accumulates the metrics of episodes step by step, vectorized over agents and over worlds.
+
+    ``on_goal_at_start`` is ``(N,)`` for one world or ``(E, N)`` for ``E`` worlds of ``N`` agents each;
+    ``record`` takes arrays of the same shape, ``finish(e)`` returns world ``e``'s metrics so far and
+    ``restart(worlds, on_goal_rows)`` begins new episodes in some worlds while the others go on.
+    """
+
+    def __init__(self, on_goal_at_start: np.ndarray) -> None:
+        on_goal = np.asarray(on_goal_at_start, dtype=bool)
+        self.single = on_goal.ndim == 1
+        on_goal = np.atleast_2d(on_goal)
+        num_worlds, self.num_agents = on_goal.shape
+        self.steps = np.zeros(num_worlds, dtype=np.int64)
+        self.obstacle_collisions = np.zeros(num_worlds, dtype=np.int64)
+        self.max_reached = np.zeros(num_worlds, dtype=np.int64)
+        self.arrival = np.zeros(on_goal.shape, dtype=np.int64)  # step since which on goal, -1 if not
+        self.solved_at = np.zeros(num_worlds, dtype=np.int64)  # -1 while unsolved
+        self.restart(np.arange(num_worlds), on_goal)
+
+    def restart(self, worlds: np.ndarray, on_goal: np.ndarray) -> None:
+        """Begin new episodes in ``worlds`` whose agents start with ``on_goal (len(worlds), N)``."""
+        on_goal = np.atleast_2d(np.asarray(on_goal, dtype=bool))
+        self.steps[worlds] = 0
+        self.obstacle_collisions[worlds] = 0
+        self.max_reached[worlds] = on_goal.sum(axis=1)
+        self.arrival[worlds] = np.where(on_goal, 0, -1)
+        self.solved_at[worlds] = np.where(on_goal.all(axis=1), 0, -1)
+
+    def record(self, hit_obstacle: np.ndarray, on_goal: np.ndarray) -> None:
+        """Account one executed step in every world: who bumped into an obstacle or edge, who is on goal."""
+        hit = np.atleast_2d(np.asarray(hit_obstacle, dtype=bool))
+        on_goal = np.atleast_2d(np.asarray(on_goal, dtype=bool))
+        self.steps += 1
+        self.obstacle_collisions += hit.sum(axis=1)
+        np.maximum(self.max_reached, on_goal.sum(axis=1), out=self.max_reached)
+        self.arrival = np.where(on_goal, np.where(self.arrival >= 0, self.arrival, self.steps[:, None]), -1)
+        newly_solved = on_goal.all(axis=1) & (self.solved_at < 0)
+        self.solved_at[newly_solved] = self.steps[newly_solved]
+
+    def finish(self, world: int = 0) -> EpisodeMetrics:
+        steps = int(self.steps[world])
+        solved = bool(self.solved_at[world] >= 0)
+        arrival_row = self.arrival[world]
+        arrival = np.where(arrival_row >= 0, arrival_row, steps)
+        num = self.num_agents
+        return EpisodeMetrics(
+            episode_length=int(self.solved_at[world]) if solved else steps,
+            solved=solved,
+            max_reached=int(self.max_reached[world]),
+            collision_rate=100.0 * int(self.obstacle_collisions[world]) / max(1, steps * num),
+            num_agents=num,
+            individual_success_rate=float((arrival_row >= 0).mean()) if num else 1.0,
+            sum_of_costs=int(arrival.sum()),
+            makespan=int(arrival.max()) if num else 0,
+        )
+
+
+def summarize(episodes: Iterable[EpisodeMetrics]) -> dict[str, float | int | None]:
+    """Means and standard deviations over episodes, shaped like the paper's tables.
+
+    EL is averaged over solved episodes only (``None`` when none was solved).
+    """
+    episodes = list(episodes)
+    if not episodes:
+        raise ValueError("summarize needs at least one episode")
+    solved = [e for e in episodes if e.solved]
+    lengths = np.array([e.episode_length for e in solved], dtype=np.float64)
+
+    def stats(values: list[float]) -> tuple[float, float]:
+        array = np.asarray(values, dtype=np.float64)
+        return float(array.mean()), float(array.std())
+
+    mr, mr_std = stats([e.max_reached for e in episodes])
+    co, co_std = stats([e.collision_rate for e in episodes])
+    isr, isr_std = stats([e.individual_success_rate for e in episodes])
+    soc, soc_std = stats([e.sum_of_costs for e in episodes])
+    makespan, makespan_std = stats([e.makespan for e in episodes])
+    return {
+        "episodes": len(episodes),
+        "EL": float(lengths.mean()) if len(solved) else None,
+        "EL_std": float(lengths.std()) if len(solved) else None,
+        "MR": mr,
+        "MR_std": mr_std,
+        "CO": co,
+        "CO_std": co_std,
+        "SR": 100.0 * len(solved) / len(episodes),
+        "ISR": isr,
+        "ISR_std": isr_std,
+        "CSR": float(np.mean([e.cooperative_success_rate for e in episodes])),
+        "sum_of_costs": soc,
+        "sum_of_costs_std": soc_std,
+        "makespan": makespan,
+        "makespan_std": makespan_std,
+    }

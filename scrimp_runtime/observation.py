@@ -1,0 +1,137 @@
+"""Observations of all agents at once, in the layout of the SCRIMP paper (layout version 1).
+
+``obs (N, 8, F, F)`` float32, the agent at the centre of its FxF field of view, channels:
+
+====  =========================================================================================
+0-3   "closer" maps for up, down, left, right: 1 where taking that action from the cell brings the
+      agent one step closer to its goal (BFS distance over free cells, other agents ignored)
+4     obstacles (outside the map counts as obstacle)
+5     other agents (the agent itself is not marked: its cell is always the centre)
+6     own goal, when it lies inside the field of view
+7     goals of the other agents visible in the field of view, projected (clamped) onto the border of
+      the field of view when they lie outside it
+====  =========================================================================================
+
+``vec (N, 7)`` float32: ``dx/d, dy/d, distance feature, extrinsic reward at t-1, intrinsic reward at
+t-1, min distance from the previous position to the episodic buffer at t-1, last executed action``.
+``dx`` is the column offset to the goal (x is the column, as in MovingAI), ``dy`` the row offset (row
+grows downward), ``d = hypot(dx, dy)``; ``dx/d = dy/d = 0`` on the goal. The distance feature is
+``d / (d + DISTANCE_SCALE)``, not the raw ``d`` the authors' code feeds: it is monotonic, keeps its
+resolution near the goal where decisions are made, and stays in ``[0, 1)`` on any map, so a policy
+trained on 40x40 worlds sees familiar values on a 256x256 one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .distance import UNREACHABLE, DistanceCache
+from .errors import ScrimpError
+from .grid import GridMap
+
+OBSERVATION_LAYOUT_VERSION = 1
+NUM_CHANNELS = 8
+VECTOR_SIZE = 7
+DISTANCE_SCALE = 10.0
+CHANNEL_NAMES = ("closer_up", "closer_down", "closer_left", "closer_right", "obstacles", "agents", "goal", "other_goals")
+
+
+_OFFSETS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _window_offsets(radius: int, width: int) -> np.ndarray:
+    """Flat offsets of the (2r+1)x(2r+1) window around a cell of a map ``width`` wide, row-major."""
+    key = (radius, width)
+    offsets = _OFFSETS.get(key)
+    if offsets is None:
+        span = np.arange(-radius, radius + 1)
+        offsets = _OFFSETS[key] = (span[:, None] * width + span[None, :]).ravel()
+    return offsets
+
+
+def validate_fov(fov: object) -> int:
+    if not isinstance(fov, (int, np.integer)) or isinstance(fov, bool) or fov < 3 or fov % 2 == 0:
+        raise ScrimpError(f"fov must be an odd integer >= 3, got {fov!r}")
+    return int(fov)
+
+
+def distance_feature(distance: np.ndarray) -> np.ndarray:
+    """The bounded distance-to-goal feature of ``vec[:, 2]``."""
+    return distance / (distance + DISTANCE_SCALE)
+
+
+def build_observations(
+    grid: GridMap,
+    distances: DistanceCache,
+    positions: np.ndarray,
+    goals: np.ndarray,
+    fov: int = 3,
+    *,
+    reward_ex_prev: np.ndarray | None = None,
+    reward_in_prev: np.ndarray | None = None,
+    buffer_distance_prev: np.ndarray | None = None,
+    last_actions: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Build ``obs (N, 8, F, F)`` and ``vec (N, 7)`` for all agents in one vectorized pass.
+
+    ``positions`` and ``goals`` are ``(N, 2)`` int arrays of ``(row, col)``: distinct free cells for the
+    positions, free cells for the goals. The four per-agent histories default to zeros.
+    """
+    fov = validate_fov(fov)
+    if distances.grid is not grid and distances.grid != grid:
+        raise ScrimpError("the distance cache belongs to another map")
+    positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    num = len(positions)
+    radius = fov // 2
+    obs = np.zeros((num, NUM_CHANNELS, fov, fov), dtype=np.float32)
+
+    # Gather a window one cell wider than the FOV on each side (every FOV cell needs its 4 neighbours)
+    # from the padded distance fields: flat offsets, no bounds checks.
+    slots = distances.slots(goals)
+    distances.ensure_padding(radius + 1)
+    pad = distances.padding
+    height, width = distances.padded.shape[1:]
+    wide = _window_offsets(radius + 1, width)  # ((F+2)^2,)
+    centre_flat = (positions[:, 0] + pad) * width + positions[:, 1] + pad
+    dist = distances.padded.reshape(-1)[(slots * (height * width) + centre_flat)[:, None] + wide]
+    dist = dist.reshape(num, fov + 2, fov + 2)
+    centre = dist[:, 1:-1, 1:-1]
+    one_closer = np.where(centre == UNREACHABLE, -2, centre - 1)  # -2 never matches a distance
+    np.equal(dist[:, :-2, 1:-1], one_closer, out=obs[:, 0], casting="unsafe")  # up
+    np.equal(dist[:, 2:, 1:-1], one_closer, out=obs[:, 1], casting="unsafe")  # down
+    np.equal(dist[:, 1:-1, :-2], one_closer, out=obs[:, 2], casting="unsafe")  # left
+    np.equal(dist[:, 1:-1, 2:], one_closer, out=obs[:, 3], casting="unsafe")  # right
+
+    # Obstacles and agents from arrays padded the same way (padding = obstacle / no agent).
+    inner = _window_offsets(radius, width)  # (F^2,)
+    window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
+    obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)
+    occupant_map = np.full(height * width, -1, dtype=np.int64)
+    occupant_map[centre_flat] = np.arange(num)
+    occupant = occupant_map[window].reshape(num, fov, fov)
+    others = occupant >= 0
+    others[:, radius, radius] = False  # the agent itself
+    obs[:, 5] = others
+
+    offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
+    agents = np.flatnonzero(np.all(np.abs(offset_to_goal) <= radius, axis=1))
+    obs[agents, 6, offset_to_goal[agents, 0] + radius, offset_to_goal[agents, 1] + radius] = 1.0
+
+    viewer, win_r, win_c = np.nonzero(others)
+    seen = occupant[viewer, win_r, win_c]
+    projected = np.clip(goals[seen] - positions[viewer], -radius, radius) + radius
+    obs[viewer, 7, projected[:, 0], projected[:, 1]] = 1.0
+
+    vec = np.zeros((num, VECTOR_SIZE), dtype=np.float32)
+    d_col = offset_to_goal[:, 1].astype(np.float64)
+    d_row = offset_to_goal[:, 0].astype(np.float64)
+    euclid = np.hypot(d_col, d_row)
+    safe = np.where(euclid > 0, euclid, 1.0)
+    vec[:, 0] = d_col / safe
+    vec[:, 1] = d_row / safe
+    vec[:, 2] = distance_feature(euclid)
+    for column, history in ((3, reward_ex_prev), (4, reward_in_prev), (5, buffer_distance_prev), (6, last_actions)):
+        if history is not None:
+            vec[:, column] = history
+    return obs, vec

@@ -1,0 +1,92 @@
+"""The reward table of SCRIMP, including the blocking term.
+
+=============================  =======
+move (any of up/down/left/right)  -0.3
+stay on goal                       0.0
+stay off goal                     -0.3
+collision (obstacle, map edge, or
+ an agent-agent conflict that
+ stopped the agent)               -2.0
+blocking, per agent blocked       -1.0
+=============================  =======
+
+No positive reward for arriving. An agent on its goal *blocks* another agent when its presence lengthens
+that agent's shortest path to its goal by more than ``blocking_threshold`` (10) moves, or cuts it off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .distance import UNREACHABLE, DistanceCache, path_length_avoiding
+from .rules import STAY
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    move: float = -0.3
+    stay_on_goal: float = 0.0
+    stay_off_goal: float = -0.3
+    collision: float = -2.0
+    blocking: float = -1.0
+    blocking_threshold: int = 10
+
+
+def extrinsic_rewards(
+    config: RewardConfig,
+    actions: np.ndarray,
+    collided: np.ndarray,
+    on_goal_after: np.ndarray,
+    blocked_counts: np.ndarray,
+) -> np.ndarray:
+    """``(N,)`` float32 rewards of one step.
+
+    ``actions`` are the actions the agents chose, ``collided`` marks agents whose move failed (obstacle,
+    edge, or stopped by a conflict), ``on_goal_after`` where agents stand after the step, and
+    ``blocked_counts`` how many agents each blocks (see ``blocking_counts``).
+    """
+    stay = np.asarray(actions) == STAY
+    reward = np.where(stay, np.where(on_goal_after, config.stay_on_goal, config.stay_off_goal), config.move)
+    reward = np.where(collided, config.collision, reward)
+    reward = reward + config.blocking * np.asarray(blocked_counts)
+    return reward.astype(np.float32)
+
+
+def blocking_counts(
+    distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray, threshold: int = 10
+) -> np.ndarray:
+    """``(N,)`` int: for each agent on its goal, how many other agents it blocks (0 for the others).
+
+    Agent ``i`` on its goal blocks agent ``j`` (off its goal) when removing ``i``'s cell from the map
+    lengthens ``j``'s shortest path by more than ``threshold``, or cuts it off. Only pairs where ``i``'s
+    cell can lie on a shortest path of ``j`` (``|p_j - p_i|_1 + D_j(p_i) <= D_j(p_j)``, checked
+    vectorized) need a search; for those, an A* bounded at ``D_j(p_j) + threshold`` whose heuristic is
+    ``j``'s own distance field decides.
+    """
+    positions = np.asarray(positions, dtype=np.int64)
+    goals = np.asarray(goals, dtype=np.int64)
+    counts = np.zeros(len(positions), dtype=np.int64)
+    blockers = np.flatnonzero(on_goal)
+    walkers = np.flatnonzero(~np.asarray(on_goal, dtype=bool))
+    if not len(blockers) or not len(walkers):
+        return counts
+    slots = distances.slots(goals[walkers])  # (W,)
+    fields = distances.fields
+    own = fields[slots, positions[walkers, 0], positions[walkers, 1]]  # D_j(p_j), (W,)
+    at_blocker = fields[slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None]]  # (B, W)
+    manhattan = np.abs(positions[blockers, None, :] - positions[None, walkers, :]).sum(axis=2)
+    on_path = (at_blocker != UNREACHABLE) & (manhattan + at_blocker <= own[None, :])
+    graph = distances.graph
+    for b, w in zip(*np.nonzero(on_path)):
+        i, j = blockers[b], walkers[w]
+        if at_blocker[b, w] == 0:  # sitting on j's goal: cut off
+            counts[i] += 1
+            continue
+        bound = int(own[w]) + threshold
+        heuristic = distances.heuristic(int(slots[w]))
+        length = path_length_avoiding(graph, heuristic, tuple(positions[j]), tuple(positions[i]), bound)
+        if length is None:
+            counts[i] += 1
+    return counts

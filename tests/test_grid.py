@@ -1,0 +1,332 @@
+"""GridMap: text grids, MovingAI .map files, built-in maps, connected components, and bad inputs."""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scrimp_runtime.errors import MapFormatError, ScrimpError
+from scrimp_runtime.grid import GridMap, builtin_map_names, connected_components, load_map
+
+
+def bfs_components(obstacles: np.ndarray) -> np.ndarray:
+    """Reference labelling: plain BFS flood fill, labels numbered in row-major order of first cell."""
+    height, width = obstacles.shape
+    labels = np.full((height, width), -1, dtype=np.int64)
+    next_label = 0
+    for row in range(height):
+        for col in range(width):
+            if obstacles[row, col] or labels[row, col] >= 0:
+                continue
+            labels[row, col] = next_label
+            queue = deque([(row, col)])
+            while queue:
+                r, c = queue.popleft()
+                for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                    nr, nc = r + dr, c + dc
+                    if 0 <= nr < height and 0 <= nc < width and not obstacles[nr, nc] and labels[nr, nc] < 0:
+                        labels[nr, nc] = next_label
+                        queue.append((nr, nc))
+            next_label += 1
+    return labels
+
+
+def write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# -------------------------------------------------------------------- text grids
+def test_from_text_parses_cells_as_row_col_with_true_blocked():
+    grid = GridMap.from_text("\n..@.\n#..T\n....\n\n", name="t")
+    assert grid.shape == (3, 4)
+    assert grid.height == 3 and grid.width == 4
+    expected = np.array(
+        [
+            [False, False, True, False],
+            [True, False, False, True],
+            [False, False, False, False],
+        ]
+    )
+    assert grid.obstacles.dtype == bool
+    assert np.array_equal(grid.obstacles, expected)
+    assert grid.num_free == 9
+    assert grid.name == "t"
+    # (row, col): row 1, col 3 is the 'T'; row 0, col 2 the '@'
+    assert grid.obstacles[1, 3] and grid.obstacles[0, 2] and not grid.obstacles[2, 1]
+
+
+def test_to_text_writes_dots_and_ats_and_round_trips():
+    text = "..@.\n#..T\n....\n"
+    grid = GridMap.from_text(text)
+    assert grid.to_text() == "..@.\n@..@\n....\n"
+    again = GridMap.from_text(grid.to_text())
+    assert again == grid
+    assert np.array_equal(again.obstacles, grid.obstacles)
+
+
+def test_from_text_ignores_trailing_whitespace():
+    grid = GridMap.from_text("..@  \n...\t\n")
+    assert np.array_equal(grid.obstacles, [[False, False, True], [False, False, False]])
+
+
+def test_obstacles_are_read_only_copies():
+    source = np.array([[False, True], [False, False]])
+    grid = GridMap(source)
+    source[0, 0] = True
+    assert not grid.obstacles[0, 0]
+    assert not grid.obstacles.flags.writeable
+    with pytest.raises(ValueError):
+        grid.obstacles[0, 0] = True
+
+
+def test_from_text_unknown_character_names_line_and_column():
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_text("...\n.x.\n", name="typed")
+    assert "typed:2:2" in str(info.value)
+    assert "'x'" in str(info.value)
+
+
+def test_from_text_line_numbers_count_leading_blank_lines():
+    # the bad character is on line 3 of the text as typed (two blank lines come first)
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_text("\n\n.x.\n", name="typed")
+    assert "typed:3:2" in str(info.value)
+
+
+def test_from_text_ragged_rows_and_empty_text_raise():
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_text("...\n..\n", name="typed")
+    assert "typed:2: row has 2 cells, expected 3" in str(info.value)
+    with pytest.raises(MapFormatError, match="no rows"):
+        GridMap.from_text("\n  \n")
+
+
+def test_gridmap_rejects_non_2d_or_empty_arrays():
+    with pytest.raises(ScrimpError, match="non-empty 2-D"):
+        GridMap(np.zeros(4, dtype=bool))
+    with pytest.raises(ScrimpError, match="non-empty 2-D"):
+        GridMap(np.zeros((0, 3), dtype=bool))
+
+
+def test_is_free_and_in_bounds_are_vectorized_and_safe_off_map():
+    grid = GridMap.from_text(".@\n..\n")
+    cells = np.array([[0, 0], [0, 1], [1, 1], [-1, 0], [0, 2], [2, 0]])
+    assert grid.in_bounds(cells).tolist() == [True, True, True, False, False, False]
+    assert grid.is_free(cells).tolist() == [True, False, True, False, False, False]
+    assert grid.free_cells().tolist() == [[0, 0], [1, 0], [1, 1]]
+
+
+# -------------------------------------------------------------------- MovingAI
+def test_movingai_write_then_read_round_trip(tmp_path):
+    rng = np.random.default_rng(7)
+    obstacles = rng.random((7, 11)) < 0.3
+    grid = GridMap(obstacles, name="orig")
+    path = tmp_path / "sub" / "round.map"
+    text = grid.to_movingai(path)
+    assert path.read_text() == text
+    assert text.startswith("type octile\nheight 7\nwidth 11\nmap\n")
+    assert len(text.splitlines()) == 4 + 7
+    loaded = GridMap.from_movingai(path)
+    assert loaded == grid
+    assert np.array_equal(loaded.obstacles, obstacles)
+    assert loaded.name == "round"
+    # no temporary file is left beside the map
+    assert sorted(p.name for p in path.parent.iterdir()) == ["round.map"]
+
+
+def test_movingai_letters_free_and_blocked(tmp_path):
+    path = write(tmp_path, "letters.map", "type octile\nheight 2\nwidth 4\nmap\n.GS@\nOTW.\n")
+    grid = GridMap.from_movingai(path)
+    assert np.array_equal(
+        grid.obstacles,
+        [[False, False, False, True], [True, True, True, False]],
+    )
+
+
+def test_movingai_accepts_crlf_and_trailing_blank_lines(tmp_path):
+    path = tmp_path / "crlf.map"
+    path.write_bytes(b"type octile\r\nheight 2\r\nwidth 3\r\nmap\r\n..@\r\n@..\r\n\r\n\r\n")
+    grid = GridMap.from_movingai(path)
+    assert np.array_equal(grid.obstacles, [[False, False, True], [True, False, False]])
+
+
+def test_movingai_header_fields_in_any_order(tmp_path):
+    path = write(tmp_path, "order.map", "width 2\ntype octile\nheight 1\nmap\n.@\n")
+    assert np.array_equal(GridMap.from_movingai(path).obstacles, [[False, True]])
+
+
+# -------------------------------------------------------------------- built-in maps
+def test_builtin_map_names_include_warehouse():
+    names = builtin_map_names()
+    assert "warehouse" in names
+    assert names == sorted(names)
+    for name in names:
+        grid = GridMap.builtin(name)
+        assert grid.name == name
+        assert grid.num_free > 0
+
+
+def test_warehouse_has_shelf_rows_aisles_and_one_free_region():
+    grid = GridMap.builtin("warehouse")
+    obstacles = grid.obstacles
+    fully_free_rows = [r for r in range(grid.height) if not obstacles[r].any()]
+    shelf_rows = [r for r in range(grid.height) if obstacles[r].any()]
+    # horizontal aisles: the top and bottom rows and rows between the shelves are free
+    assert 0 in fully_free_rows and grid.height - 1 in fully_free_rows
+    assert len(fully_free_rows) >= 3
+    assert len(shelf_rows) >= 2
+    # every shelf row is crossed by free aisle columns, and is not just obstacle
+    for r in shelf_rows:
+        assert (~obstacles[r]).sum() >= 2
+    # shelves sit between aisles: each shelf row has a free row above or below within 2 rows
+    for r in shelf_rows:
+        assert any(0 <= q < grid.height and q in fully_free_rows for q in (r - 2, r - 1, r + 1, r + 2))
+    assert grid.num_free >= 16 * 2
+    labels = grid.components()
+    assert labels.shape == grid.shape
+    assert np.array_equal(labels == -1, obstacles)
+    assert set(np.unique(labels[~obstacles]).tolist()) == {0}
+
+
+def test_load_map_by_name_path_and_gridmap(tmp_path):
+    by_name = load_map("warehouse")
+    assert by_name == GridMap.builtin("warehouse")
+    assert by_name.name == "warehouse"
+    path = tmp_path / "copy.map"
+    by_name.to_movingai(path)
+    assert load_map(path) == by_name
+    assert load_map(str(path)) == by_name
+    assert load_map(str(path)).name == "copy"
+    assert load_map(by_name) is by_name
+
+
+def test_unknown_builtin_name_lists_known_names():
+    with pytest.raises(ScrimpError) as info:
+        load_map("no-such-map")
+    message = str(info.value)
+    assert "'no-such-map'" in message
+    for name in builtin_map_names():
+        assert name in message
+    with pytest.raises(ScrimpError, match="warehouse"):
+        GridMap.builtin("nope")
+
+
+# -------------------------------------------------------------------- connected components
+def test_connected_components_hand_made():
+    grid = GridMap.from_text(
+        """
+        .@.
+        .@.
+        @@.
+        ..@
+        """.replace(" ", "")
+    )
+    expected = np.array(
+        [
+            [0, -1, 1],
+            [0, -1, 1],
+            [-1, -1, 1],
+            [2, 2, -1],
+        ]
+    )
+    assert np.array_equal(grid.components(), expected)
+    assert np.array_equal(connected_components(grid.obstacles), expected)
+
+
+def test_connected_components_long_snake_corridor_is_one_region():
+    # a serpentine corridor: converging needs many propagation steps without pointer jumping
+    height, width = 21, 21
+    obstacles = np.zeros((height, width), dtype=bool)
+    for r in range(1, height, 2):
+        obstacles[r, :] = True
+        gap = width - 1 if (r // 2) % 2 == 0 else 0
+        obstacles[r, gap] = False
+    labels = connected_components(obstacles)
+    assert set(np.unique(labels[~obstacles]).tolist()) == {0}
+    assert np.array_equal(labels, bfs_components(obstacles))
+
+
+def test_connected_components_edge_cases():
+    assert np.array_equal(connected_components(np.ones((3, 4), dtype=bool)), np.full((3, 4), -1))
+    assert np.array_equal(connected_components(np.zeros((3, 4), dtype=bool)), np.zeros((3, 4)))
+    row = np.array([[False, True, False, False, True, False]])
+    assert connected_components(row).tolist() == [[0, -1, 1, 1, -1, 2]]
+    assert connected_components(row.T).ravel().tolist() == [0, -1, 1, 1, -1, 2]
+
+
+@pytest.mark.parametrize(
+    ("shape", "density", "seed"),
+    [((8, 8), 0.3, 0), ((15, 23), 0.4, 1), ((30, 30), 0.45, 2), ((1, 40), 0.2, 3), ((40, 1), 0.2, 4), ((25, 17), 0.6, 5)],
+)
+def test_connected_components_matches_bfs_flood_fill(shape, density, seed):
+    rng = np.random.default_rng(seed)
+    obstacles = rng.random(shape) < density
+    labels = connected_components(obstacles)
+    assert labels.dtype.kind == "i"
+    assert np.array_equal(labels, bfs_components(obstacles))
+
+
+# -------------------------------------------------------------------- bad MovingAI files
+HEADER = "type octile\nheight 3\nwidth 4\nmap\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "where", "what"),
+    [
+        ("type octile\nheigth 3\nwidth 4\nmap\n....\n....\n....\n", "bad.map:2", "expected a header line"),
+        ("type octile\nheight 3 4\nwidth 4\nmap\n....\n....\n....\n", "bad.map:2", "expected a header line"),
+        ("type octile\nheight 3\nheight 3\nwidth 4\nmap\n....\n....\n....\n", "bad.map:3", "given twice"),
+        ("height 3\nwidth 4\nmap\n....\n....\n....\n", "bad.map:3", "lacks the 'type' line"),
+        ("type octile\nwidth 4\nmap\n....\n....\n....\n", "bad.map:3", "lacks the 'height' line"),
+        ("type octile\nheight 3\nwidth four\nmap\n....\n....\n....\n", "bad.map:3", "'width' must be a positive integer, got 'four'"),
+        ("type octile\nheight 0\nwidth 4\nmap\n", "bad.map:2", "'height' must be a positive integer, got 0"),
+        (HEADER + "....\n....\n", "bad.map:7", "header says height 3 but 2 map rows follow"),
+        (HEADER + "....\n....\n....\n....\n", "bad.map:8", "header says height 3 but 4 map rows follow"),
+        (HEADER + "....\n...\n....\n", "bad.map:6", "row has 3 cells, expected 4"),
+        (HEADER + "....\n.....\n....\n", "bad.map:6", "row has 5 cells, expected 4"),
+        (HEADER + "....\n..#.\n....\n", "bad.map:6:3", "unknown map character '#'"),
+    ],
+)
+def test_bad_movingai_file_names_file_and_line(tmp_path, text, where, what):
+    path = write(tmp_path, "bad.map", text)
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(path)
+    message = str(info.value)
+    assert f"{where}:" in message, message
+    assert what in message, message
+    assert isinstance(info.value, ScrimpError)
+
+
+def test_missing_map_line_names_file(tmp_path):
+    path = write(tmp_path, "bad.map", "type octile\nheight 3\nwidth 4\n")
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(path)
+    assert str(path) in str(info.value)
+    assert "no 'map' line" in str(info.value)
+    empty = write(tmp_path, "empty.map", "")
+    with pytest.raises(MapFormatError, match="no 'map' line"):
+        GridMap.from_movingai(empty)
+
+
+def test_unreadable_map_path_names_file(tmp_path):
+    missing = tmp_path / "missing.map"
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(missing)
+    assert f"{missing}: cannot read map file" in str(info.value)
+    with pytest.raises(MapFormatError, match="cannot read map file"):
+        load_map(missing)
+    folder = tmp_path / "folder.map"
+    folder.mkdir()
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(folder)
+    assert f"{folder}: cannot read map file" in str(info.value)
+
+
+def test_map_format_error_is_a_scrimp_error_and_value_error():
+    assert issubclass(MapFormatError, ScrimpError)
+    assert issubclass(ScrimpError, ValueError)
