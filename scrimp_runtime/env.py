@@ -147,17 +147,21 @@ class VectorScrimpEnv:
             if height > self.tile[0] or width > self.tile[1]:
                 raise ScrimpError(f"world {e}: a {height}x{width} map does not fit the {self.tile[0]}x{self.tile[1]} tiles")
             r0, c0 = self.origins[e]
-            self.canvas[r0 : r0 + self.tile[0], c0 : c0 + self.tile[1]] = True
-            self.canvas[r0 : r0 + height, c0 : c0 + width] = instance.grid.obstacles
-            changed[r0 : r0 + self.tile[0], c0 : c0 + self.tile[1]] = True
+            tile = np.ones(self.tile, dtype=bool)
+            tile[:height, :width] = instance.grid.obstacles
+            region = (slice(r0, r0 + self.tile[0]), slice(c0, c0 + self.tile[1]))
+            if not np.array_equal(self.canvas[region], tile):  # the same map again keeps its fields
+                self.canvas[region] = tile
+                changed[region] = True
             agents = slice(e * n, (e + 1) * n)
             self.positions[agents] = instance.starts + self.origins[e]
             self.goals[agents] = instance.goals + self.origins[e]
             self.instances[e] = instance
-        self.grid = GridMap(self.canvas, name=f"canvas-{self.num_worlds}x{self.tile[0]}x{self.tile[1]}")
+        if self.grid is None or changed.any():
+            self.grid = GridMap(self.canvas, name=f"canvas-{self.num_worlds}x{self.tile[0]}x{self.tile[1]}")
         if self.distances is None:
             self.distances = DistanceCache(self.grid, padding=self.config.fov // 2 + 1)
-        else:
+        elif changed.any():
             self.distances.rebase(self.grid, changed)
         worlds_array = np.asarray(worlds, dtype=np.int64)
         agents = (worlds_array[:, None] * n + np.arange(n)).ravel()
@@ -186,7 +190,8 @@ class VectorScrimpEnv:
             instances = [self.config.draw_instance(s) for s in seeds]
         tile = self.config.tile_shape() if self.num_worlds > 1 else instances[0].grid.shape
         tile = (max(tile[0], *(i.grid.height for i in instances)), max(tile[1], *(i.grid.width for i in instances)))
-        self._layout(tile)
+        if self.grid is None or tile != self.tile:
+            self._layout(tile)  # otherwise the canvas stays, and so do the fields of unchanged maps
         self._install(list(range(self.num_worlds)), instances, seeds)
         everyone = np.arange(self.num_agents)
         return self._observe(everyone), self._info(everyone, np.zeros(self.num_agents, np.int64), np.zeros(self.num_agents, bool))

@@ -1,0 +1,91 @@
+"""The command line, the benchmark's output contract, and the package boundaries."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from scrimp_runtime import GridMap, load_instance
+from scrimp_runtime.cli import main, render
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_runtime_never_imports_torch():
+    code = "import sys, scrimp_runtime, scrimp_runtime.cli, scrimp_runtime.env; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "False"
+
+
+def test_top_level_packages_import():
+    for name in ("scrimp_runtime", "exporter", "fleet_sim", "training"):
+        module = __import__(name)
+        assert module.__doc__
+
+
+def test_builtin_maps_ship_as_package_data():
+    import importlib.resources as resources
+
+    names = sorted(p.name for p in resources.files("scrimp_runtime").joinpath("maps").iterdir())
+    assert "warehouse.map" in names
+
+
+def test_demo_json_reports_the_episode(capsys):
+    assert main(["demo", "--agents", "6", "--seed", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    metrics = result["metrics"]
+    assert result["agents"] == 6 and result["map"] == "21x42"
+    assert metrics["num_agents"] == 6
+    assert 0 < metrics["max_reached"] <= 6
+    assert metrics["episode_length"] == result["steps"] if metrics["solved"] else result["steps"] == 256
+    assert metrics["makespan"] <= result["steps"]
+
+
+def test_demo_human_output_shows_start_and_end(capsys):
+    assert main(["demo", "--agents", "3", "--seed", "1", "--map", "empty-10"]) == 0
+    out = capsys.readouterr().out
+    assert "start:" in out and "EL " in out and "SR " in out
+    assert out.count("\n") > 20  # two 10-row pictures
+
+
+def test_instance_command_writes_loadable_files(tmp_path, capsys):
+    prefix = tmp_path / "case"
+    assert main(["instance", "--seed", "4", "--agents", "5", "--size", "12", "--density", "0.2", "--out", str(prefix), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    instance = load_instance(info["scen"], 5)
+    assert instance.num_agents == 5 and instance.grid.shape == (12, 12)
+
+
+def test_bad_input_exits_2_with_message(capsys):
+    assert main(["demo", "--map", "no-such-map"]) == 2
+    assert "unknown built-in map 'no-such-map'" in capsys.readouterr().err
+    assert main(["demo", "--map", "empty-10", "--agents", "101"]) == 2
+    assert "cannot place 101 agents" in capsys.readouterr().err
+
+
+def test_help_is_there():
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--help"])
+    assert exit_info.value.code == 0
+
+
+def test_render_marks_agents_goals_and_obstacles():
+    grid = GridMap.from_text("..@\n...")
+    picture = render(grid, np.array([[0, 0], [1, 2]]), np.array([[0, 0], [1, 0]]))
+    assert picture == "A.@\n+.b"
+
+
+def test_bench_world_prints_its_json_contract():
+    command = [sys.executable, str(ROOT / "benchmarks" / "bench_world.py"), "--json", "--seconds", "0.2", "--repeats", "1", "--skip-large"]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, cwd=ROOT, timeout=120)
+    result = json.loads(out.stdout)
+    small, medium = result["cases"]
+    assert small["agents"] == 16 and medium["agents"] == 128
+    assert small["env_world_steps_per_second_1_world"] > 0
+    assert small["env_world_steps_per_second_16_worlds"] > small["env_world_steps_per_second_1_world"]
+    assert medium["execution_steps_per_second"] > 0
