@@ -12,7 +12,7 @@ import heapq
 
 import numpy as np
 
-from .errors import InstanceError
+from .errors import InstanceError, ScrimpError
 from .grid import GridMap
 
 UNREACHABLE = np.int32(np.iinfo(np.int32).max)
@@ -108,7 +108,9 @@ class DistanceCache:
 
     def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6) -> None:
         if max_fields < 1:
-            raise ValueError(f"max_fields must be >= 1, got {max_fields}")
+            raise ScrimpError(f"max_fields must be >= 1, got {max_fields}")
+        if padding < 1:
+            raise ScrimpError(f"padding must be >= 1 (the BFS needs a blocked border), got {padding}")
         self.max_fields = max_fields
         self.padding = padding
         self._bind(grid)
@@ -154,7 +156,8 @@ class DistanceCache:
 
     def field(self, goal: tuple[int, int] | np.ndarray) -> np.ndarray:
         """The ``(H, W)`` distance field of one goal cell (read-only view)."""
-        view = self.fields[self.slots(np.asarray(goal).reshape(1, 2))[0]]
+        slot = self.slots(np.asarray(goal).reshape(1, 2))[0]  # may grow the store: before reading it
+        view = self.fields[slot]
         view.setflags(write=False)
         return view
 
@@ -195,7 +198,7 @@ class DistanceCache:
         goals outside it stay exact, those of goals inside it are dropped.
         """
         if grid.shape != self.grid.shape:
-            raise ValueError(f"rebase needs a map of the same shape {self.grid.shape}, got {grid.shape}")
+            raise ScrimpError(f"rebase needs a map of the same shape {self.grid.shape}, got {grid.shape}")
         keep = np.flatnonzero((self._slot_map >= 0) & ~np.asarray(changed, dtype=bool).ravel())
         self._compact(keep)
         slot_map, size = self._slot_map, self._size

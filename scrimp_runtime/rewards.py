@@ -77,7 +77,8 @@ def blocking_counts(
     own = fields[slots, positions[walkers, 0], positions[walkers, 1]]  # D_j(p_j), (W,)
     at_blocker = fields[slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None]]  # (B, W)
     manhattan = np.abs(positions[blockers, None, :] - positions[None, walkers, :]).sum(axis=2)
-    on_path = (at_blocker != UNREACHABLE) & (manhattan + at_blocker <= own[None, :])
+    # (a walker already cut off from its goal cannot be blocked any further)
+    on_path = (at_blocker != UNREACHABLE) & (own[None, :] != UNREACHABLE) & (manhattan + at_blocker <= own[None, :])
     graph = distances.graph
     for b, w in zip(*np.nonzero(on_path)):
         i, j = blockers[b], walkers[w]

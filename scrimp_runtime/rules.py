@@ -129,7 +129,8 @@ def resolve_by_stopping(
 
     Stopping one agent can create a new conflict (an agent that followed it now runs into it), so this
     repeats until no conflict is left; it ends because each round stops at least one more agent and a
-    joint move where every agent stays is conflict-free. Returns the executed actions, the ``(N,)``
+    joint move where every agent stays is conflict-free. Returns the executed actions (``STAY`` for
+    agents that were stopped or bumped into an obstacle or the edge: they did not move), the ``(N,)``
     bool of agents that were stopped (an agent-agent collision in the reward table), and the report of
     the executed, conflict-free joint move.
     """
@@ -141,6 +142,7 @@ def resolve_by_stopping(
         moving = (report.targets != positions).any(axis=1)
         conflicted = report.in_conflict & moving
         if not conflicted.any():
+            actions[report.hit_obstacle] = STAY
             return actions, stopped, report
         actions[conflicted] = STAY
         stopped |= conflicted

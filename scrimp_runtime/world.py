@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .distance import DistanceCache
-from .errors import ConflictError
+from .errors import ConflictError, ScrimpError
 from .grid import GridMap
 from .rules import JointMoveReport, check_joint_move, validate_actions
 from .scenario import Instance
@@ -42,7 +42,7 @@ class World:
         self.starts = instance.starts.copy()
         self.time = 0
         if distances is not None and distances.grid != grid:
-            raise ValueError("the distance cache belongs to another map")
+            raise ScrimpError("the distance cache belongs to another map")
         self.distances = distances if distances is not None else DistanceCache(grid)
 
     @classmethod

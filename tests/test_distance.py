@@ -1,0 +1,512 @@
+"""Distance fields (DistanceCache, bfs_fields, path_length_avoiding) against a plain-Python BFS, and the
+blocking counts of the reward built on them."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from scrimp_runtime.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, path_length_avoiding
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.grid import GridMap
+from scrimp_runtime.rewards import blocking_counts
+
+MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
+BIG = int(UNREACHABLE)
+
+
+def ref_field(obstacles: np.ndarray, goal, removed=None) -> np.ndarray:
+    """Plain deque BFS from ``goal``; UNREACHABLE on obstacles, cut-off cells and the ``removed`` cell."""
+    height, width = obstacles.shape
+    out = np.full((height, width), BIG, dtype=np.int64)
+    goal = (int(goal[0]), int(goal[1]))
+    out[goal] = 0
+    queue = deque([goal])
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in MOVES:
+            nr, nc = r + dr, c + dc
+            if (
+                0 <= nr < height
+                and 0 <= nc < width
+                and not obstacles[nr, nc]
+                and (nr, nc) != removed
+                and out[nr, nc] == BIG
+            ):
+                out[nr, nc] = out[r, c] + 1
+                queue.append((nr, nc))
+    return out
+
+
+def random_map(rng: np.random.Generator, height: int, width: int, density: float) -> np.ndarray:
+    return rng.random((height, width)) < density
+
+
+def free_cells(obstacles: np.ndarray) -> np.ndarray:
+    return np.argwhere(~obstacles)
+
+
+def field_of(cache: DistanceCache, goal) -> np.ndarray:
+    """One goal's field through ``slots`` (independent of ``DistanceCache.field``)."""
+    slot = cache.slots(np.asarray(goal).reshape(1, 2))[0]  # may grow the store: before reading fields
+    return cache.fields[slot]
+
+
+# ----------------------------------------------------------------------------- fields
+def test_unreachable_constant():
+    assert UNREACHABLE == np.iinfo(np.int32).max
+    assert UNREACHABLE.dtype == np.int32
+
+
+def test_field_on_a_hand_made_map_with_a_pocket():
+    grid = GridMap.from_text("..@.\n.@@.\n....\n@@@@\n..@.")
+    cache = DistanceCache(grid)
+    X = BIG
+    expected = np.array(
+        [
+            [0, 1, X, 7],
+            [1, X, X, 6],
+            [2, 3, 4, 5],
+            [X, X, X, X],
+            [X, X, X, X],  # the bottom row is cut off
+        ]
+    )
+    np.testing.assert_array_equal(field_of(cache, (0, 0)), expected)
+    assert field_of(cache, (0, 0)).dtype == np.int32
+    # field() of a cached goal: same values, read-only view
+    np.testing.assert_array_equal(cache.field((0, 0)), expected)
+    with pytest.raises(ValueError):
+        cache.field((0, 0))[2, 2] = 0
+    # the pocket's own field: everything outside the pocket is unreachable
+    pocket = field_of(cache, (4, 0))
+    np.testing.assert_array_equal(pocket[4], [0, 1, X, X])
+    assert np.all(pocket[:4] == X)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_fields_equal_reference_bfs_on_random_maps(seed):
+    rng = np.random.default_rng(seed)
+    height, width = int(rng.integers(2, 25)), int(rng.integers(2, 25))
+    obstacles = random_map(rng, height, width, float(rng.uniform(0.1, 0.5)))  # up to 0.5: many pockets
+    free = free_cells(obstacles)
+    if not len(free):
+        pytest.skip("no free cell")
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid)
+    goals = free[rng.integers(0, len(free), size=min(40, len(free)))]
+    slots = cache.slots(goals)
+    assert slots.shape == (len(goals),)
+    for goal, slot in zip(goals, slots):
+        expected = ref_field(obstacles, goal)
+        np.testing.assert_array_equal(cache.fields[slot], expected)
+        np.testing.assert_array_equal(cache.field(goal), expected)
+        assert np.all(cache.fields[slot][obstacles] == UNREACHABLE)
+    # padded border is UNREACHABLE
+    p = cache.padding
+    border = np.ones(cache.padded.shape[1:], dtype=bool)
+    border[p : p + height, p : p + width] = False
+    assert np.all(cache.padded[: len(cache)][:, border] == UNREACHABLE)
+
+
+def test_cut_off_cells_are_unreachable():
+    rng = np.random.default_rng(5)
+    obstacles = random_map(rng, 30, 30, 0.42)
+    grid = GridMap(obstacles)
+    labels = grid.components()
+    assert labels.max() >= 3, "test map should have several components"
+    cache = DistanceCache(grid)
+    free = free_cells(obstacles)
+    goals = free[rng.choice(len(free), size=20, replace=False)]
+    for goal in goals:
+        field = field_of(cache, goal)
+        same = labels == labels[tuple(goal)]
+        assert np.all(field[~same] == UNREACHABLE)
+        assert np.all(field[same] < UNREACHABLE)
+        np.testing.assert_array_equal(field, ref_field(obstacles, goal))
+
+
+def test_distances_per_pair():
+    grid = GridMap.from_text("....\n.@@.\n....")
+    cache = DistanceCache(grid)
+    goals = np.array([[0, 0], [2, 3], [0, 0]])
+    cells = np.array([[2, 3], [0, 0], [1, 0]])
+    np.testing.assert_array_equal(cache.distances(goals, cells), [5, 5, 1])
+
+
+# regression: field() used to read self.fields (a view of the old store) before slots() grew the store,
+# raising IndexError for every uncached goal that needed a larger store (always on a fresh cache)
+def test_field_of_an_uncached_goal_on_a_fresh_cache():
+    grid = GridMap.from_text("...\n.@.")
+    cache = DistanceCache(grid)
+    np.testing.assert_array_equal(cache.field((0, 0)), [[0, 1, 2], [1, BIG, 3]])
+    np.testing.assert_array_equal(cache.field((1, 2)), [[3, 2, 1], [4, BIG, 0]])  # store grows again
+    assert cache.computed == 2
+
+
+# ----------------------------------------------------------------------------- caching
+def test_goal_is_computed_once():
+    grid = GridMap.from_text(".....\n.@.@.\n.....")
+    cache = DistanceCache(grid)
+    first = cache.slots(np.array([[0, 0]]))
+    assert cache.computed == 1 and len(cache) == 1
+    again = cache.slots(np.array([[0, 0]]))
+    assert cache.computed == 1 and len(cache) == 1
+    assert again[0] == first[0]
+    cache.field((0, 0))
+    cache.distances(np.array([[0, 0]]), np.array([[2, 4]]))
+    assert cache.computed == 1
+
+
+def test_batched_request_with_duplicates_computes_only_missing_distinct_goals():
+    grid = GridMap.from_text("\n".join(["......"] * 5))
+    cache = DistanceCache(grid)
+    cache.slots(np.array([[0, 0]]))
+    assert cache.computed == 1
+    # 5 distinct goals, one of them cached, plus 2 duplicates (7 entries)
+    goals = np.array([[0, 0], [1, 1], [2, 2], [3, 3], [4, 4], [1, 1], [3, 3]])
+    slots = cache.slots(goals)
+    assert cache.computed == 1 + 4
+    assert len(cache) == 5
+    assert slots[1] == slots[5] and slots[3] == slots[6]
+    assert len(set(slots.tolist())) == 5
+    for goal, slot in zip(goals, slots):
+        np.testing.assert_array_equal(cache.fields[slot], ref_field(grid.obstacles, goal))
+
+
+def test_max_fields_bound_one_goal_at_a_time():
+    rng = np.random.default_rng(3)
+    obstacles = random_map(rng, 15, 15, 0.3)
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid, max_fields=3)
+    free = free_cells(obstacles)
+    goals = free[rng.choice(len(free), size=12, replace=False)]
+    for k, goal in enumerate(goals):
+        slot = cache.slots(goal.reshape(1, 2))[0]
+        assert len(cache) <= 3
+        np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
+        np.testing.assert_array_equal(cache.field(goal), ref_field(obstacles, goal))
+        np.testing.assert_array_equal(cache.distances(goal.reshape(1, 2), free[:5]), ref_field(obstacles, goal)[free[:5, 0], free[:5, 1]])
+    assert cache.computed == 12
+    # revisit everything in random order: values stay right, bound holds
+    for goal in goals[rng.permutation(len(goals))]:
+        np.testing.assert_array_equal(cache.field(goal), ref_field(obstacles, goal))
+        assert len(cache) <= 3
+
+
+def test_max_fields_a_request_larger_than_the_bound_is_still_served():
+    grid = GridMap.from_text("\n".join(["....."] * 4))
+    cache = DistanceCache(grid, max_fields=2)
+    goals = np.array([[0, 0], [1, 1], [2, 2], [3, 3]])
+    slots = cache.slots(goals)
+    for goal, slot in zip(goals, slots):
+        np.testing.assert_array_equal(cache.fields[slot], ref_field(grid.obstacles, goal))
+
+
+def test_max_fields_must_be_positive():
+    grid = GridMap.from_text("...")
+    with pytest.raises(ValueError):
+        DistanceCache(grid, max_fields=0)
+
+
+@pytest.mark.parametrize("goal", [(1, 1), (0, 2), (-1, 0), (0, -1), (3, 0), (0, 3), (100, 100)])
+def test_goal_on_obstacle_or_outside_raises(goal):
+    grid = GridMap.from_text("..@\n.@.\n...")
+    cache = DistanceCache(grid)
+    with pytest.raises(ScrimpError):
+        cache.slots(np.array([goal]))
+    with pytest.raises(ScrimpError):
+        cache.slots(np.array([[0, 0], goal]))  # also in a batch with a good goal
+    with pytest.raises(ScrimpError):
+        cache.field(goal)
+
+
+def test_ensure_padding_keeps_values():
+    rng = np.random.default_rng(11)
+    obstacles = random_map(rng, 9, 13, 0.3)
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid, padding=2)
+    free = free_cells(obstacles)
+    goals = free[:6]
+    slots = cache.slots(goals)
+    before = cache.fields.copy()
+    cache.ensure_padding(9)
+    assert cache.padding == 9
+    assert cache.padded.shape[1:] == (9 + 18, 13 + 18)
+    np.testing.assert_array_equal(cache.fields[: len(cache)], before[: len(cache)])
+    border = np.ones(cache.padded.shape[1:], dtype=bool)
+    border[9:-9, 9:-9] = False
+    assert np.all(cache.padded[: len(cache)][:, border] == UNREACHABLE)
+    # smaller request: no change
+    cache.ensure_padding(4)
+    assert cache.padding == 9
+    # cached goals are not recomputed, and new goals after re-padding are correct
+    computed = cache.computed
+    np.testing.assert_array_equal(cache.slots(goals), slots)
+    assert cache.computed == computed
+    new_goal = free[-1]
+    np.testing.assert_array_equal(field_of(cache, new_goal), ref_field(obstacles, new_goal))
+    for goal in goals:
+        np.testing.assert_array_equal(cache.field(goal), ref_field(obstacles, goal))
+
+
+def test_clear_forgets_fields():
+    grid = GridMap.from_text("...\n...")
+    cache = DistanceCache(grid)
+    cache.slots(np.array([[0, 0], [1, 2]]))
+    cache.clear()
+    assert len(cache) == 0
+    cache.slots(np.array([[0, 0]]))
+    assert cache.computed == 3
+    np.testing.assert_array_equal(cache.field((0, 0)), [[0, 1, 2], [1, 2, 3]])
+
+
+# ----------------------------------------------------------------------------- rebase
+# Two rooms walled off from each other by column 4; the right room (rows 0-4, cols 5-8) changes.
+LEFT_ROOM = "....@...."
+ROOM_BEFORE = [LEFT_ROOM, "....@....", "....@....", "....@....", "....@...."]
+ROOM_AFTER = [LEFT_ROOM, "....@.@@.", "....@..@.", "....@@...", "....@...."]
+
+
+def test_rebase_keeps_fields_outside_the_changed_region_and_recomputes_inside():
+    old = GridMap.from_text("\n".join(ROOM_BEFORE))
+    new = GridMap.from_text("\n".join(ROOM_AFTER))
+    changed = np.zeros(old.shape, dtype=bool)
+    changed[:, 5:] = True
+    assert np.all(old.obstacles[~changed] == new.obstacles[~changed])
+    cache = DistanceCache(old)
+    left_goals = np.array([[0, 0], [4, 3], [2, 1]])
+    right_goals = np.array([[0, 8], [4, 5]])
+    cache.slots(np.concatenate([left_goals, right_goals]))
+    assert cache.computed == 5
+    cache.rebase(new, changed)
+    assert cache.grid is new
+    assert len(cache) == 3  # the right room's fields are dropped
+    # left goals: kept (no BFS), and exact on the new map
+    slots = cache.slots(left_goals)
+    assert cache.computed == 5
+    for goal, slot in zip(left_goals, slots):
+        np.testing.assert_array_equal(cache.fields[slot], ref_field(new.obstacles, goal))
+    # right goals: recomputed on the new map
+    slots = cache.slots(right_goals)
+    assert cache.computed == 7
+    for goal, slot in zip(right_goals, slots):
+        expected = ref_field(new.obstacles, goal)
+        np.testing.assert_array_equal(cache.fields[slot], expected)
+        assert not np.array_equal(expected, ref_field(old.obstacles, goal))  # the change mattered
+    # the graph follows the new map (path searches use it)
+    assert cache.graph.grid is new
+    assert cache.graph.num_cells == new.num_free
+
+
+def test_rebase_needs_same_shape():
+    cache = DistanceCache(GridMap.from_text("...\n..."))
+    with pytest.raises(ValueError):
+        cache.rebase(GridMap.from_text("..\n.."), np.zeros((2, 2), dtype=bool))
+
+
+# ----------------------------------------------------------------------------- bfs_fields
+@pytest.mark.parametrize("chunk", [1, 3, 32])
+def test_bfs_fields_direct(chunk):
+    rng = np.random.default_rng(21)
+    inner = random_map(rng, 11, 8, 0.35)
+    blocked = np.ones((13, 10), dtype=bool)
+    blocked[1:-1, 1:-1] = inner
+    free = np.argwhere(~blocked)
+    sources = free[rng.choice(len(free), size=10, replace=False)]
+    flat = sources[:, 0] * blocked.shape[1] + sources[:, 1]
+    out = bfs_fields(blocked, flat, chunk=chunk)
+    assert out.shape == (10, 13, 10) and out.dtype == np.int32
+    for source, field in zip(sources, out):
+        np.testing.assert_array_equal(field, ref_field(blocked, source))
+        assert np.all(field[0] == UNREACHABLE) and np.all(field[:, -1] == UNREACHABLE)
+
+
+def test_bfs_fields_hand_made():
+    blocked = GridMap.from_text("@@@@@\n@...@\n@.@.@\n@@@@@").obstacles
+    out = bfs_fields(blocked, np.array([1 * 5 + 1, 2 * 5 + 3]))
+    X = BIG
+    np.testing.assert_array_equal(out[0], [[X] * 5, [X, 0, 1, 2, X], [X, 1, X, 3, X], [X] * 5])
+    np.testing.assert_array_equal(out[1], [[X] * 5, [X, 3, 2, 1, X], [X, 4, X, 0, X], [X] * 5])
+
+
+# ----------------------------------------------------------------------------- path_length_avoiding
+def search(grid: GridMap, start, goal, blocked, bound):
+    cache = DistanceCache(grid)
+    slot = int(cache.slots(np.array([goal]))[0])
+    return path_length_avoiding(cache.graph, cache.heuristic(slot), tuple(start), tuple(blocked), bound)
+
+
+def gap_map(m: int) -> GridMap:
+    """3 columns, m+1 rows: col 1 is a wall with gaps at row 0 and row m; cols 0 and 2 are free.
+
+    From (0, 0) to (0, 2) the direct path (through (0, 1)) is 2 moves; with (0, 1) blocked the path goes
+    down column 0, through (m, 1) and up column 2: 2m + 2 moves, a detour of 2m.
+    """
+    rows = [".@."] * (m + 1)
+    rows[0] = "..."
+    rows[m] = "..."
+    return GridMap.from_text("\n".join(rows))
+
+
+def test_path_length_avoiding_corridor_cut_off():
+    corridor = GridMap.from_text(".......")
+    assert search(corridor, (0, 0), (0, 6), (0, 3), bound=100) is None
+    # a block off the path changes nothing
+    assert search(corridor, (0, 2), (0, 6), (0, 0), bound=100) == 4
+    # a block on the goal itself cuts off too
+    assert search(corridor, (0, 0), (0, 6), (0, 6), bound=100) is None
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 5, 7])
+def test_path_length_avoiding_detour_of_exactly_k(m):
+    grid = gap_map(m)
+    length = 2
+    detour = 2 * m
+    # our BFS agrees on the lengths
+    assert ref_field(grid.obstacles, (0, 2))[0, 0] == length
+    assert ref_field(grid.obstacles, (0, 2), removed=(0, 1))[0, 0] == length + detour
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour) == length + detour
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=1000) == length + detour
+    # bound respected: one move short of the detour -> None
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour - 1) is None
+    # without the block (blocked cell off every path) the direct length
+    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length) == length
+    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length - 1) is None
+
+
+def test_path_length_avoiding_start_cases():
+    grid = GridMap.from_text("...\n...")
+    assert search(grid, (0, 0), (0, 0), (1, 1), bound=0) == 0  # start on goal
+    assert search(grid, (0, 0), (1, 2), (0, 0), bound=10) is None  # start blocked
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_path_length_avoiding_matches_bfs_on_random_maps(seed):
+    rng = np.random.default_rng(100 + seed)
+    obstacles = random_map(rng, 14, 14, 0.3)
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid)
+    free = free_cells(obstacles)
+    for _ in range(25):
+        goal, start, blocked = free[rng.choice(len(free), size=3, replace=False)]
+        slot = int(cache.slots(goal.reshape(1, 2))[0])
+        bound = int(rng.integers(0, 40))
+        got = path_length_avoiding(cache.graph, cache.heuristic(slot), tuple(start), tuple(blocked), bound)
+        true = ref_field(obstacles, goal, removed=tuple(blocked))[tuple(start)]
+        expected = None if true == BIG or true > bound else int(true)
+        assert got == expected
+
+
+def test_free_cell_graph():
+    grid = GridMap.from_text(".@\n..")
+    graph = FreeCellGraph(grid)
+    assert graph.num_cells == 3
+    np.testing.assert_array_equal(graph.cells, [[0, 0], [1, 0], [1, 1]])
+    # neighbours in action order up, down, left, right; K = 3 is the sentinel
+    np.testing.assert_array_equal(graph.neighbours, [[3, 1, 3, 3], [0, 3, 3, 2], [3, 3, 1, 3]])
+    assert graph.adjacency() == [[1], [0, 2], [1]]
+
+
+# ----------------------------------------------------------------------------- blocking counts
+def counts(grid: GridMap, positions, goals, threshold: int = 10) -> list[int]:
+    positions = np.array(positions, dtype=np.int64)
+    goals = np.array(goals, dtype=np.int64)
+    on_goal = np.all(positions == goals, axis=1)
+    return blocking_counts(DistanceCache(grid), positions, goals, on_goal, threshold).tolist()
+
+
+def test_on_goal_agent_in_a_corridor_cuts_off_another():
+    corridor = GridMap.from_text(".......")
+    # agent 0 sits on its goal (0, 3); agent 1 must pass through it to reach (0, 6)
+    assert counts(corridor, [(0, 3), (0, 0)], [(0, 3), (0, 6)]) == [1, 0]
+    # two walkers cut off: count 2
+    assert counts(corridor, [(0, 3), (0, 0), (0, 1)], [(0, 3), (0, 6), (0, 5)]) == [2, 0, 0]
+    # a walker whose path does not cross the blocker is not blocked
+    assert counts(corridor, [(0, 3), (0, 4)], [(0, 3), (0, 6)]) == [0, 0]
+
+
+def test_on_goal_agent_sitting_on_another_agents_goal_cuts_it_off():
+    corridor = GridMap.from_text(".......")
+    assert counts(corridor, [(0, 3), (0, 0)], [(0, 3), (0, 3)]) == [1, 0]
+
+
+def test_on_goal_agent_in_an_open_room_blocks_nobody():
+    room = GridMap.from_text("\n".join(["....."] * 5))
+    # blocker at the centre, on the straight line between a walker and its goal: detour 2
+    assert counts(room, [(2, 2), (2, 0), (0, 2)], [(2, 2), (2, 4), (4, 2)]) == [0, 0, 0]
+
+
+def test_agents_off_their_goal_block_nobody():
+    corridor = GridMap.from_text(".......")
+    # agent 0 stands in the corridor but is not on its goal
+    assert counts(corridor, [(0, 3), (0, 0)], [(0, 6), (0, 6)]) == [0, 0]
+    # blockers get counts, walkers always 0 even when they themselves stand in someone's way
+    assert counts(corridor, [(0, 3), (0, 1), (0, 0)], [(0, 3), (0, 6), (0, 6)]) == [2, 0, 0]
+
+
+@pytest.mark.parametrize("m, blocked", [(4, False), (5, False), (6, True), (8, True)])
+def test_blocking_threshold_on_detour_length(m, blocked):
+    # agent 0 on its goal in the gap (0, 1); agent 1 at (0, 0) heading to (0, 2): detour 2m
+    grid = gap_map(m)
+    direct = ref_field(grid.obstacles, (0, 2))[0, 0]
+    around = ref_field(grid.obstacles, (0, 2), removed=(0, 1))[0, 0]
+    assert around - direct == 2 * m
+    assert (around - direct > 10) == blocked
+    assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)]) == [int(blocked), 0]
+
+
+def test_blocking_threshold_boundary_is_exclusive():
+    # detour exactly 10 (m = 5): not blocked at threshold 10, blocked at threshold 9; detour 12 needs threshold < 12
+    grid = gap_map(5)
+    assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=10) == [0, 0]
+    assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=9) == [1, 0]
+    grid = gap_map(6)
+    assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=12) == [0, 0]
+    assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=11) == [1, 0]
+
+
+def test_blocking_counts_match_brute_force_on_random_maps():
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        obstacles = random_map(rng, 12, 12, 0.3)
+        grid = GridMap(obstacles)
+        labels = grid.components()
+        biggest = np.argmax(np.bincount(labels[labels >= 0]))
+        cells = np.argwhere(labels == biggest)
+        if len(cells) < 12:
+            continue
+        num = 8
+        picks = cells[rng.choice(len(cells), size=2 * num, replace=False)]
+        positions, goals = picks[:num].copy(), picks[num:].copy()
+        on_goal = rng.random(num) < 0.4
+        goals[on_goal] = positions[on_goal]
+        threshold = int(rng.integers(0, 12))
+        got = blocking_counts(DistanceCache(grid), positions, goals, on_goal, threshold)
+        expected = np.zeros(num, dtype=np.int64)
+        for i in np.flatnonzero(on_goal):
+            for j in np.flatnonzero(~on_goal):
+                before = ref_field(obstacles, goals[j])[tuple(positions[j])]
+                if tuple(goals[j]) == tuple(positions[i]):
+                    expected[i] += 1
+                    continue
+                after = ref_field(obstacles, goals[j], removed=tuple(positions[i]))[tuple(positions[j])]
+                if after == BIG or after - before > threshold:
+                    expected[i] += 1
+        np.testing.assert_array_equal(got, expected)
+
+
+# ----------------------------------------------------------------------------- speed sanity
+@pytest.mark.slow
+def test_1024_goals_on_a_256x256_map():
+    rng = np.random.default_rng(0)
+    obstacles = random_map(rng, 256, 256, 0.3)
+    grid = GridMap(obstacles)
+    free = free_cells(obstacles)
+    goals = free[rng.choice(len(free), size=1024, replace=False)]
+    cache = DistanceCache(grid)
+    slots = cache.slots(goals)
+    assert cache.computed == 1024 and len(cache) == 1024
+    for k in (0, 511, 1023):
+        np.testing.assert_array_equal(cache.fields[slots[k]], ref_field(obstacles, goals[k]))
