@@ -510,3 +510,18 @@ def test_1024_goals_on_a_256x256_map():
     assert cache.computed == 1024 and len(cache) == 1024
     for k in (0, 511, 1023):
         np.testing.assert_array_equal(cache.fields[slots[k]], ref_field(obstacles, goals[k]))
+
+
+def test_padding_below_one_is_refused():
+    with pytest.raises(ScrimpError, match="padding must be >= 1"):
+        DistanceCache(GridMap.from_text("...\n..."), padding=0)
+
+
+def test_a_walker_already_cut_off_is_not_counted_as_blocked():
+    # agent 1 at (0, 0) is walled off from its goal (0, 4); agent 0 sits on its goal (0, 3)
+    grid = GridMap.from_text("..@..")
+    cache = DistanceCache(grid)
+    positions = np.array([[0, 3], [0, 0]])
+    goals = np.array([[0, 3], [0, 4]])
+    counts = blocking_counts(cache, positions, goals, np.array([True, False]))
+    np.testing.assert_array_equal(counts, [0, 0])
