@@ -23,3 +23,19 @@ class InstanceError(ScrimpError):
 
 class ConflictError(ScrimpError):
     """A joint move with a vertex or swap conflict was asked to be executed."""
+
+
+def integer_array(value: object, what: str, error: type[ScrimpError] = ScrimpError):
+    """``value`` as an int64 numpy array; floats are accepted only when finite and integral.
+
+    The one place the package turns user-given numbers (actions, cells) into integers, so nothing is
+    silently truncated: ``1.5`` or ``nan`` raises ``error`` naming ``what``.
+    """
+    import numpy as np
+
+    array = np.asarray(value)
+    if array.dtype.kind in "iu":
+        return array.astype(np.int64, copy=False)
+    if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):
+        return array.astype(np.int64)
+    raise error(f"{what} must be integers, got {array.dtype} values")

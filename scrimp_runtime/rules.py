@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScrimpError
+from .errors import ScrimpError, integer_array
 from .grid import GridMap
 
 NUM_ACTIONS = 5
@@ -33,11 +33,7 @@ def validate_actions(actions: object, num_agents: int) -> np.ndarray:
     array = np.asarray(actions)
     if array.shape != (num_agents,):
         raise ScrimpError(f"actions must have shape ({num_agents},), got {array.shape}")
-    if array.dtype.kind not in "iu":
-        if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):
-            array = array.astype(np.int64)
-        else:
-            raise ScrimpError(f"actions must be integers in 0..{NUM_ACTIONS - 1}, got dtype {array.dtype}")
+    array = integer_array(array, f"actions (0..{NUM_ACTIONS - 1})")
     bad = (array < 0) | (array >= NUM_ACTIONS)
     if bad.any():
         agent = int(np.argmax(bad))

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .distance import DistanceCache
-from .errors import InstanceError, MapFormatError, ScrimpError
+from .errors import InstanceError, MapFormatError, ScrimpError, integer_array
 from .grid import GridMap, _write_atomically, connected_components
 from .keyed_random import Stream, keyed_uniform
 
@@ -301,12 +301,7 @@ def _as_cells(cells: object, name: str) -> np.ndarray:
     array = np.asarray(cells)
     if array.ndim != 2 or array.shape[1] != 2:
         raise InstanceError(f"{name} must be an (N, 2) array of (row, col), got shape {array.shape}")
-    if array.dtype.kind not in "iu":
-        if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):
-            array = array.astype(np.int64)
-        else:
-            raise InstanceError(f"{name} must hold integer cells, got dtype {array.dtype}")
-    return np.array(array, dtype=np.int64, copy=True)
+    return np.array(integer_array(array, f"{name} cells", InstanceError), dtype=np.int64, copy=True)
 
 
 def _cell(cell: np.ndarray) -> str:

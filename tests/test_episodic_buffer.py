@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -259,7 +261,7 @@ def test_config_validation(kwargs):
 
 def test_config_accepts_valid_values_and_is_frozen():
     config = EpisodicBufferConfig(capacity=1, rho=0.5, thresholds=(1,))
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         config.capacity = 5  # type: ignore[misc]
     buffer = EpisodicBuffer(1, config)
     buffer.reset(np.array([[0, 0]]))

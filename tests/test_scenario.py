@@ -371,7 +371,7 @@ def test_instance_valid_case_keeps_cells():
         ([[0, 0], [1, 0]], [[0, 1], [1, -1]], "agent 1: goal (1, -1) is outside the 2x5 map"),
         ([[0, 0]], [[0, 1], [1, 1]], "1 starts but 2 goals"),
         ([[0, 0, 0]], [[0, 1]], "starts must be an (N, 2) array"),
-        ([[0.5, 0]], [[0, 1]], "starts must hold integer cells"),
+        ([[0.5, 0]], [[0, 1]], "starts cells must be integers"),
     ],
 )
 def test_invalid_instance_names_agent(starts, goals, message):

@@ -56,7 +56,7 @@ class TestWorldRefusesBadInstances:
             ([(0, 0), (0, 1)], [(4, 1), (2, 2)], r"agent 0: goal \(4, 1\) is unreachable from start \(0, 0\)"),
             ([(0, 0), (0, 1)], [(0, 2)], r"2 starts but 1 goals"),
             ([(0, 0, 0)], [(0, 2, 0)], r"starts must be an \(N, 2\) array"),
-            ([(0.5, 0.0)], [(0.0, 2.0)], r"starts must hold integer cells"),
+            ([(0.5, 0.0)], [(0.0, 2.0)], r"starts cells must be integers"),
         ],
     )
     def test_bad_instance(self, starts, goals, message):
