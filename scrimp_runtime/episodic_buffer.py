@@ -59,12 +59,30 @@ class EpisodicBuffer:
         self.positions[index, 0] = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         self.sizes[index] = 1
 
-    def min_distance(self, cells: np.ndarray) -> np.ndarray:
-        """Euclidean distance from each agent's cell to its nearest remembered position: ``(N,)``."""
-        delta = self.positions - np.asarray(cells, dtype=np.float64)[:, None, :]
+    def min_distance(self, cells: np.ndarray, agents: np.ndarray | None = None) -> np.ndarray:
+        """Euclidean distance from each agent's cell to its nearest remembered position.
+
+        ``cells`` is ``(N, 2)``, or ``(len(agents), 2)`` for the agents listed in ``agents``.
+        """
+        stored = self.positions if agents is None else self.positions[agents]
+        sizes = self.sizes if agents is None else self.sizes[agents]
+        delta = stored - np.asarray(cells, dtype=np.float64)[:, None, :]
         squared = np.einsum("nmk,nmk->nm", delta, delta)
-        squared[self._slot_index >= self.sizes[:, None]] = np.inf
+        squared[self._slot_index >= sizes[:, None]] = np.inf
         return np.sqrt(squared.min(axis=1))
+
+    def score(
+        self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, agents: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(intrinsic_reward, min_distance)`` the cells would earn, without storing anything.
+
+        With ``agents``, the arrays are for those agents only (the hypotheses of tie-breaking).
+        """
+        config = self.config
+        nearest = self.min_distance(cells, agents)
+        novel = nearest >= np.asarray(thresholds)
+        reward = np.where(np.asarray(on_goal, dtype=bool), 0.0, np.where(novel, config.phi * config.beta, config.phi * (config.beta - 1.0)))
+        return reward, nearest
 
     def step(
         self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, slot_uniforms: np.ndarray
@@ -76,11 +94,8 @@ class EpisodicBuffer:
         """
         config = self.config
         cells = np.asarray(cells, dtype=np.float64)
-        nearest = self.min_distance(cells)
-        active = ~np.asarray(on_goal, dtype=bool)
-        novel = nearest >= thresholds
-        reward = np.where(active, config.phi * (config.beta - np.where(novel, 0.0, 1.0)), 0.0)
-        store = active & (nearest >= config.rho)
+        reward, nearest = self.score(cells, on_goal, thresholds)
+        store = ~np.asarray(on_goal, dtype=bool) & (nearest >= config.rho)
         full = self.sizes >= config.capacity
         slot = np.where(full, np.minimum((slot_uniforms * config.capacity).astype(np.int64), config.capacity - 1), self.sizes)
         agents = np.flatnonzero(store)

@@ -71,18 +71,23 @@ def build_observations(
     reward_in_prev: np.ndarray | None = None,
     buffer_distance_prev: np.ndarray | None = None,
     last_actions: np.ndarray | None = None,
+    viewers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Build ``obs (N, 8, F, F)`` and ``vec (N, 7)`` for all agents in one vectorized pass.
+    """Build ``obs (V, 8, F, F)`` and ``vec (V, 7)`` in one vectorized pass.
 
-    ``positions`` and ``goals`` are ``(N, 2)`` int arrays of ``(row, col)``: distinct free cells for the
-    positions, free cells for the goals. The four per-agent histories default to zeros.
+    ``positions`` and ``goals`` are ``(N, 2)`` int arrays of ``(row, col)`` of all agents: distinct free
+    cells for the positions, free cells for the goals. ``viewers`` (default: all ``N``) selects whose
+    observations to build; every agent still occupies its cell for the others. The four per-viewer
+    histories (length ``V``) default to zeros.
     """
     fov = validate_fov(fov)
     if distances.grid is not grid and distances.grid != grid:
         raise ScrimpError("the distance cache belongs to another map")
-    positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
-    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    num = len(positions)
+    all_positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    all_goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    me = np.arange(len(all_positions)) if viewers is None else np.asarray(viewers, dtype=np.int64)
+    positions, goals = all_positions[me], all_goals[me]
+    num = len(me)
     radius = fov // 2
     obs = np.zeros((num, NUM_CHANNELS, fov, fov), dtype=np.float32)
 
@@ -93,7 +98,8 @@ def build_observations(
     pad = distances.padding
     height, width = distances.padded.shape[1:]
     wide = _window_offsets(radius + 1, width)  # ((F+2)^2,)
-    centre_flat = (positions[:, 0] + pad) * width + positions[:, 1] + pad
+    all_flat = (all_positions[:, 0] + pad) * width + all_positions[:, 1] + pad
+    centre_flat = all_flat[me]
     dist = distances.padded.reshape(-1)[(slots * (height * width) + centre_flat)[:, None] + wide]
     dist = dist.reshape(num, fov + 2, fov + 2)
     centre = dist[:, 1:-1, 1:-1]
@@ -108,7 +114,7 @@ def build_observations(
     window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
     obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)
     occupant_map = np.full(height * width, -1, dtype=np.int64)
-    occupant_map[centre_flat] = np.arange(num)
+    occupant_map[all_flat] = np.arange(len(all_positions))
     occupant = occupant_map[window].reshape(num, fov, fov)
     others = occupant >= 0
     others[:, radius, radius] = False  # the agent itself
@@ -120,7 +126,7 @@ def build_observations(
 
     viewer, win_r, win_c = np.nonzero(others)
     seen = occupant[viewer, win_r, win_c]
-    projected = np.clip(goals[seen] - positions[viewer], -radius, radius) + radius
+    projected = np.clip(all_goals[seen] - positions[viewer], -radius, radius) + radius
     obs[viewer, 7, projected[:, 0], projected[:, 1]] = 1.0
 
     vec = np.zeros((num, VECTOR_SIZE), dtype=np.float32)

@@ -1,0 +1,291 @@
+"""Value-based tie-breaking (SCRIMP section IV-C), written once for training and execution.
+
+Given the actions the agents drew from their policies, ``resolve_conflicts`` returns a joint move with
+no vertex or swap conflict. Rounds repeat until none is left; each round settles the vertex conflicts
+cell by cell, or, when there are none, the swap conflicts:
+
+- an agent that stays (or bumps into an obstacle) keeps its cell: everyone who wanted it loses;
+- otherwise every agent ``k`` of the conflict set ``S`` draws an alternative from its policy with the
+  contested action masked (and "stay" too in a swap, where staying would still block the other);
+  for each candidate winner ``i`` the hypothetical next state (``i`` keeps its action, the others take
+  their alternatives) is valued by the network, ``diff_i = sum_k (V_k(t+1 | i) - V_k(t))``, and the
+  winner is drawn from ``softmax(diff_i + mu * d_i / sum_S d)`` (``d`` = distance to goal);
+- losers take their alternative (a loser with none left stays) and remember what they may not retry.
+
+``mode="random"`` draws the winner uniformly, ``mode="stop"`` keeps every moving agent of a conflict in
+place (the paper's ablations).
+
+Only the agents whose observation a hypothesis can change are valued: the agents of ``S`` and those
+whose next cell lies within the field of view of a cell an agent of ``S`` occupies now or may occupy
+next. Every other agent's value is the same under every hypothesis of ``S`` and cancels in the softmax.
+All hypotheses of a round go to the value callback in one batch. ``naive=True`` values the whole team
+separately per hypothesis instead (the test oracle and the benchmark's reference), checks that the
+skipped agents really did not change, and must decide exactly the same.
+
+Randomness is keyed (``keyed_random``): a loser's alternative by ``(seed, agent id, step, attempt)``,
+a conflict's winner by ``(seed, step, the conflict's agent ids and cells)``, so separate processes that
+see the same conflict decide it the same way.
+
+The hypothetical next observation is the one the world would produce after that joint move, with one
+simplification: the blocking term of the reward is left out of the extrinsic-reward input (it needs an
+A* per pair; the policy sees the blocking term one step later anyway).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .distance import DistanceCache
+from .episodic_buffer import EpisodicBuffer
+from .errors import ScrimpError
+from .grid import GridMap
+from .keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
+from .observation import build_observations
+from .rewards import RewardConfig, extrinsic_rewards
+from .rules import NUM_ACTIONS, STAY, check_joint_move, move_targets
+
+ValueFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""``value_fn(agents (B,), obs (B, 8, F, F), vec (B, 7)) -> (B,)`` team-value terms ``V_ex + w V_in``
+of those agents at t+1: the encoder on the hypothetical observation with each agent's updated
+recurrent state, and the heads with this step's fused messages."""
+
+TIE_BREAK_MODES = ("value", "random", "stop")
+
+# How a conflict went for an agent (``TieBreakResult.outcome``).
+NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED, STOPPED = range(5)
+OUTCOME_NAMES = ("none", "won", "lost: took an alternative", "lost: stayed", "stopped")
+
+
+@dataclass
+class DecisionState:
+    """The world as the deciding agents see it at step t (what a hypothetical observation needs)."""
+
+    grid: GridMap
+    distances: DistanceCache
+    positions: np.ndarray  # (N, 2)
+    goals: np.ndarray  # (N, 2)
+    fov: int = 3
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    buffer: EpisodicBuffer | None = None  # the episodic buffers of the N agents
+    buffer_thresholds: np.ndarray | None = None  # (N,) this step's tau draws
+    intrinsic_rewards: bool = True
+
+
+@dataclass
+class TieBreakResult:
+    actions: np.ndarray  # (N,) the conflict-free joint move
+    outcome: np.ndarray  # (N,) NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED or STOPPED
+    rounds: int
+    evaluations: int  # (hypothesis, agent) values asked of the callback
+    callback_calls: int
+
+
+def hypothetical_observations(state: DecisionState, actions: np.ndarray, viewers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The observations ``viewers`` would get at t+1 after the joint move ``actions`` (conflict-free)."""
+    targets, hit = move_targets(state.grid, state.positions, actions)
+    on_goal = np.all(targets[viewers] == state.goals[viewers], axis=1)
+    moved_actions = np.where(hit, STAY, actions)
+    reward_ex = extrinsic_rewards(state.rewards, actions[viewers], hit[viewers], on_goal, np.zeros(len(viewers)))
+    if state.buffer is not None:
+        thresholds = state.buffer_thresholds if state.buffer_thresholds is not None else np.ones(len(actions))
+        reward_in, nearest = state.buffer.score(targets[viewers], on_goal, thresholds[viewers], viewers)
+        if not state.intrinsic_rewards:
+            reward_in = np.zeros_like(reward_in)
+    else:
+        reward_in = nearest = np.zeros(len(viewers))
+    return build_observations(
+        state.grid,
+        state.distances,
+        targets,
+        state.goals,
+        state.fov,
+        reward_ex_prev=reward_ex,
+        reward_in_prev=reward_in,
+        buffer_distance_prev=nearest,
+        last_actions=moved_actions[viewers],
+        viewers=viewers,
+    )
+
+
+def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False) -> np.ndarray:
+    """Each agent's preferred action: keyed draw from its policy by ``(seed, agent id, step)``, or argmax."""
+    if greedy:
+        return np.argmax(policies, axis=1).astype(np.int64)
+    return sample_categorical(policies, keyed_uniform(seed, int(Stream.ACTION), agent_ids, step))
+
+
+def resolve_conflicts(
+    state: DecisionState,
+    actions: np.ndarray,
+    policies: np.ndarray,
+    base_values: np.ndarray,
+    value_fn: ValueFn | None,
+    *,
+    seed: int,
+    step: int,
+    agent_ids: np.ndarray | None = None,
+    mode: str = "value",
+    mu: float = 0.1,
+    naive: bool = False,
+) -> TieBreakResult:
+    """Turn the drawn ``actions (N,)`` into a conflict-free joint move (see the module docstring).
+
+    ``policies (N, 5)`` are the action probabilities, ``base_values (N,)`` the agents' values at t
+    (``V_ex + w V_in`` from this step's forward pass), ``agent_ids (N,)`` the ids that key the random
+    draws (default ``0..N-1``).
+    """
+    if mode not in TIE_BREAK_MODES:
+        raise ScrimpError(f"tie_break must be one of {', '.join(TIE_BREAK_MODES)}, got {mode!r}")
+    if mode == "value" and value_fn is None:
+        raise ScrimpError("value-based tie-breaking needs a value callback")
+    positions = np.asarray(state.positions, dtype=np.int64)
+    num = len(positions)
+    ids = np.arange(num, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
+    actions = np.array(actions, dtype=np.int64, copy=True)
+    policies = np.asarray(policies, dtype=np.float64)
+    base_values = np.asarray(base_values, dtype=np.float64)
+    forbidden = np.zeros((num, NUM_ACTIONS), dtype=bool)  # actions a loser may not retry
+    attempts = np.zeros(num, dtype=np.int64)
+    outcome = np.zeros(num, dtype=np.int64)
+    distance_to_goal = np.hypot(*(state.goals - positions).T.astype(np.float64))
+    radius = state.fov // 2
+    evaluations = calls = rounds = 0
+
+    for rounds in range(1, 5 * num + 3):  # every round retires at least one action of one agent
+        report = check_joint_move(state.grid, positions, actions)
+        if report.conflict_free:
+            return TieBreakResult(actions, outcome, rounds - 1, evaluations, calls)
+        conflicts = _conflicts_of_round(report, positions, state.grid.width)
+        decisions: list[tuple[np.ndarray, int | None, np.ndarray, bool]] = []  # (S, winner, alternatives, swap)
+        pending = []  # value-mode conflicts waiting for the batched callback
+        for members, key_cells, swap in conflicts:
+            staying = members[np.all(report.targets[members] == positions[members], axis=1)]
+            if len(staying):  # a stayer keeps its cell; the others lose without a draw
+                alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap)
+                decisions.append((members, int(staying[0]), alternatives, swap))
+                continue
+            if mode == "stop":
+                decisions.append((members, None, np.full(len(members), STAY), swap))
+                continue
+            alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap)
+            draw = float(keyed_uniform(seed, int(Stream.CONFLICT), step, sequence_key(np.concatenate([np.sort(ids[members]), key_cells])))[0])
+            if mode == "random":
+                winner = members[min(int(draw * len(members)), len(members) - 1)]
+                decisions.append((members, int(winner), alternatives, swap))
+                continue
+            pending.append((members, alternatives, swap, draw))
+
+        if pending:
+            requests = [_hypotheses(state, actions, report.targets, members, alternatives, radius) for members, alternatives, _, _ in pending]
+            values, used_calls, used = _evaluate(state, requests, value_fn, naive, base_values.shape[0])
+            calls += used_calls
+            evaluations += used
+            for (members, alternatives, swap, draw), request, hypothesis_values in zip(pending, requests, values):
+                affected = request[1]
+                diff = hypothesis_values.sum(axis=1) - base_values[affected].sum()  # (|S|,)
+                d = distance_to_goal[members]
+                total = d.sum()
+                priority = diff + (mu * d / total if total > 0 else 0.0)
+                probabilities = np.exp(priority - priority.max())
+                winner = members[int(sample_categorical(probabilities[None, :], np.array([draw]))[0])]
+                decisions.append((members, int(winner), alternatives, swap))
+
+        for members, winner, alternatives, swap in decisions:
+            for agent, alternative in zip(members, alternatives):
+                if agent == winner:
+                    outcome[agent] = WON if outcome[agent] in (NO_CONFLICT, WON) else outcome[agent]
+                    continue
+                if np.all(report.targets[agent] == positions[agent]):
+                    continue  # it already stays in its cell: nothing to give up
+                forbidden[agent, actions[agent]] = True
+                if swap:
+                    forbidden[agent, STAY] = True  # staying would not free the other's way
+                if mode == "stop":
+                    outcome[agent] = STOPPED
+                    actions[agent] = STAY
+                else:
+                    actions[agent] = alternative
+                    outcome[agent] = LOST_STAYED if alternative == STAY else LOST_ALTERNATIVE
+    raise AssertionError("tie-breaking did not converge; this is a bug")  # pragma: no cover
+
+
+def _conflicts_of_round(report, positions: np.ndarray, width: int) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+    """This round's conflicts as ``(members, key cells, is_swap)``: vertex ones by cell, else swaps."""
+    groups = report.vertex_groups
+    if groups:
+        cells = [report.targets[g[0]] for g in groups]
+        order = np.argsort([c[0] * width + c[1] for c in cells], kind="stable")
+        return [(groups[k], cells[k], False) for k in order]
+    return [(pair, np.concatenate([positions[pair[0]], positions[pair[1]]]), True) for pair in report.swap_pairs]
+
+
+def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap) -> np.ndarray:
+    """For each member, an action drawn from its policy without the contested one (and stay in a swap)."""
+    out = np.empty(len(members), dtype=np.int64)
+    for position, agent in enumerate(members):
+        excluded = forbidden[agent].copy()
+        excluded[actions[agent]] = True
+        if swap:
+            excluded[STAY] = True
+        weights = np.where(excluded, 0.0, policies[agent])
+        if weights.sum() <= 0:
+            weights = (~excluded).astype(np.float64)  # the policy gives the rest no mass: uniform
+        if weights.sum() <= 0:
+            out[position] = STAY  # no alternative left
+            continue
+        u = keyed_uniform(seed, int(Stream.ALTERNATIVE), ids[agent], step, attempts[agent])
+        attempts[agent] += 1
+        out[position] = sample_categorical(weights[None, :], u)[0]
+    return out
+
+
+def _hypotheses(state, actions, targets, members, alternatives, radius):
+    """The joint moves of the hypotheses of one conflict, and the agents whose values decide it."""
+    joint = np.repeat(actions[None, :], len(members), axis=0)  # (|S|, N)
+    for h, winner in enumerate(members):
+        for agent, alternative in zip(members, alternatives):
+            if agent != winner:
+                joint[h, agent] = alternative
+    hypothetical_targets = np.stack([move_targets(state.grid, state.positions, joint[h])[0][members] for h in range(len(members))])
+    cells = np.concatenate([state.positions[members], targets[members], hypothetical_targets.reshape(-1, 2)])
+    # agents (by their next cell, the same in every hypothesis unless they are in S) that can see a cell
+    near = np.any(np.abs(targets[:, None, :] - cells[None, :, :]).max(axis=2) <= radius, axis=1)
+    near[members] = True
+    return joint, np.flatnonzero(near)
+
+
+def _evaluate(state, requests, value_fn, naive, num_agents):
+    """Values ``(|S|, |A|)`` per request: one batched call, or (naive) a whole-team call per hypothesis."""
+    if not naive:
+        agents_list, obs_list, vec_list = [], [], []
+        for joint, affected in requests:
+            for h in range(len(joint)):
+                obs, vec = hypothetical_observations(state, joint[h], affected)
+                agents_list.append(affected)
+                obs_list.append(obs)
+                vec_list.append(vec)
+        flat = np.asarray(value_fn(np.concatenate(agents_list), np.concatenate(obs_list), np.concatenate(vec_list)), dtype=np.float64)
+        out, offset = [], 0
+        for joint, affected in requests:
+            size = len(joint) * len(affected)
+            out.append(flat[offset : offset + size].reshape(len(joint), len(affected)))
+            offset += size
+        return out, 1, len(flat)
+    everyone = np.arange(num_agents)
+    out, calls, used = [], 0, 0
+    for joint, affected in requests:
+        team = []
+        for h in range(len(joint)):
+            obs, vec = hypothetical_observations(state, joint[h], everyone)
+            team.append(np.asarray(value_fn(everyone, obs, vec), dtype=np.float64))
+            calls += 1
+            used += num_agents
+        team = np.stack(team)  # (|S|, N)
+        others = np.setdiff1d(everyone, affected)
+        if not np.all(team[:, others] == team[:1, others]):
+            raise AssertionError("an agent outside the affected set changed its value between hypotheses")
+        out.append(team[:, affected])
+    return out, calls, used

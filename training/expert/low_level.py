@@ -1,0 +1,193 @@
+"""The low level of CBS / ECBS: a space-time focal search for one agent under constraints.
+
+States are ``(cell, t)`` with key ``t * K + cell``; every action (a move or a wait) costs one step, so
+``g = t``. An agent stays on its goal after it arrives, so the search only finishes on the goal at a
+time after the last vertex constraint on the goal. The heuristic is the goal's BFS distance field,
+raised to that earliest finishing time: ``f = max(t + h(cell), goal_block + 1)`` (admissible and
+consistent, so ``f`` never decreases along a path and a state's ``f`` depends only on the state).
+
+Focal search (Pearl and Kim 1982, as in ECBS, Barer et al. 2014): among the open states with
+``f <= w * f_min`` it expands the one with the fewest conflicts with the other agents' current paths
+(the conflict avoidance table), then the smallest ``f``, then the deepest. With ``w = 1`` that is A*
+breaking ties on ``f`` by fewest conflicts: an optimal path with as few conflicts as optimal paths allow.
+It returns the path and a lower bound on the optimal cost (the smallest open ``f`` when it stopped).
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass, field
+
+from .problem import Problem
+
+UNREACHABLE_H = 1 << 30  # heuristics at or above this mean "goal unreachable from here"
+
+
+@dataclass
+class AgentConstraints:
+    """The constraints of one agent in one CBS node, keyed for O(1) membership tests.
+
+    ``vertex``: keys ``t * K + cell`` (the agent must not be in ``cell`` at time ``t``); ``edge``: keys
+    ``(t * K + a) * K + b`` (it must not move ``a -> b`` between ``t`` and ``t + 1``); ``goal_block``:
+    the latest ``t`` of a vertex constraint on its goal (-1 if none); ``vertex_list``: ``(t, cell)`` pairs.
+    """
+
+    vertex: set[int] = field(default_factory=set)
+    edge: set[int] = field(default_factory=set)
+    goal_block: int = -1
+    vertex_list: list[tuple[int, int]] = field(default_factory=list)
+
+
+class ConflictTable:
+    """Where the other agents are: the conflict avoidance table of one low-level search.
+
+    ``vertex[t * K + cell]`` counts agents in ``cell`` at ``t`` before they park on their goal;
+    ``parked[cell]`` is the time from which an agent sits on ``cell`` (its goal) for good; ``edge`` holds the
+    keys ``(t * K + a) * K + b`` of the moves ``a -> b`` the others make between ``t`` and ``t + 1``.
+    """
+
+    def __init__(self, paths: list[list[int]], skip: int, num_cells: int) -> None:
+        k = num_cells
+        vertex: dict[int, int] = {}
+        edge: set[int] = set()
+        parked: dict[int, int] = {}
+        for agent, path in enumerate(paths):
+            if agent == skip or path is None:
+                continue
+            last = len(path) - 1
+            for t in range(last):
+                cell = path[t]
+                key = t * k + cell
+                vertex[key] = vertex.get(key, 0) + 1
+                nxt = path[t + 1]
+                if nxt != cell:
+                    edge.add((t * k + cell) * k + nxt)
+            parked[path[last]] = last
+        self.vertex = vertex
+        self.edge = edge
+        self.parked = parked
+
+
+def space_time_search(
+    problem: Problem,
+    agent: int,
+    constraints: AgentConstraints,
+    table: ConflictTable | None,
+    horizon: int,
+    w: float = 1.0,
+    lower_bound_hint: int = 0,
+) -> tuple[list[int], int, int] | None:
+    """A path of compact cell ids ``path[0..C]`` from the agent's start to its goal, or ``None``.
+
+    Returns ``(path, lower_bound, conflicts)``; ``None`` when no path of at most ``horizon`` steps
+    satisfies the constraints. Raises ``SearchTimeout`` past the problem's deadline.
+    """
+    k = problem.num_cells
+    start = int(problem.starts[agent])
+    goal = int(problem.goals[agent])
+    h = problem.heuristics[agent]
+    adjacency = problem.adjacency
+    vertex_cons = constraints.vertex
+    edge_cons = constraints.edge
+    finish_after = constraints.goal_block  # the goal may be taken for good only at t > finish_after
+    earliest = finish_after + 1
+    if table is not None:
+        cat_vertex, cat_edge, cat_parked = table.vertex, table.edge, table.parked
+    else:
+        cat_vertex, cat_edge, cat_parked = {}, set(), {}
+
+    if start in vertex_cons:  # key 0 * K + start
+        return None
+    h0 = h[start]
+    if h0 >= UNREACHABLE_H:
+        return None
+    f0 = max(h0, earliest)
+    if f0 > horizon:
+        return None
+
+    conflicts = {start: 0}  # key -> conflicts of the best known path to it
+    parent = {start: -1}
+    closed: set[int] = set()
+    open_count: dict[int, int] = {f0: 1}  # f -> number of open states
+    focal: list[tuple[int, int, int, int]] = [(0, f0, 0, start)]  # (conflicts, f, -t, key)
+    pending: list[tuple[int, int]] = []  # (f, key) of open states above the focal bound
+    f_min = f0
+    bound = int(w * f_min + 1e-9)
+    live = 1
+    expansions = 0
+    max_f = horizon
+    while live:
+        # keep f_min (smallest open f) and the focal bound up to date
+        if open_count.get(f_min, 0) == 0:
+            while f_min <= max_f and open_count.get(f_min, 0) == 0:
+                f_min += 1
+            new_bound = int(w * f_min + 1e-9)
+            if new_bound > bound:
+                bound = new_bound
+                while pending and pending[0][0] <= bound:
+                    pf, key = heapq.heappop(pending)
+                    if key not in closed:
+                        heapq.heappush(focal, (conflicts[key], pf, -(key // k), key))
+        if not focal:  # cannot happen while states are open (the f_min state is in focal)
+            break
+        c, f, negative_t, key = heapq.heappop(focal)
+        if key in closed or c != conflicts[key]:
+            continue
+        closed.add(key)
+        open_count[f] -= 1
+        live -= 1
+        t = -negative_t
+        cell = key - t * k
+        if cell == goal and t >= earliest:
+            path = [cell]
+            node = parent[key]
+            while node >= 0:
+                path.append(node % k)
+                node = parent[node]
+            path.reverse()
+            return path, max(min(f_min, f), lower_bound_hint), c
+        expansions += 1
+        if expansions & 1023 == 0:
+            problem.check_time()
+        nt = t + 1
+        if nt > horizon:
+            continue
+        base = nt * k
+        edge_base = (t * k + cell) * k
+        for nxt in (cell, *adjacency[cell]):
+            hn = h[nxt]
+            if hn >= UNREACHABLE_H:
+                continue
+            fn = nt + hn
+            if fn < earliest:
+                fn = earliest
+            if fn > max_f:
+                continue
+            nkey = base + nxt
+            if nkey in vertex_cons or nkey in closed:
+                continue
+            if nxt != cell:
+                if edge_base + nxt in edge_cons:
+                    continue
+            cn = c + cat_vertex.get(nkey, 0)
+            parked_at = cat_parked.get(nxt)
+            if parked_at is not None and nt >= parked_at:
+                cn += 1
+            if nxt != cell and (t * k + nxt) * k + cell in cat_edge:
+                cn += 1
+            old = conflicts.get(nkey)
+            if old is None:
+                conflicts[nkey] = cn
+                parent[nkey] = key
+                open_count[fn] = open_count.get(fn, 0) + 1
+                live += 1
+            elif cn < old:
+                conflicts[nkey] = cn
+                parent[nkey] = key
+            else:
+                continue
+            if fn <= bound:
+                heapq.heappush(focal, (cn, fn, -nt, nkey))
+            else:
+                heapq.heappush(pending, (fn, nkey))
+    return None
