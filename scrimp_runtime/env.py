@@ -32,6 +32,7 @@ from .metrics import EpisodeMetrics, EpisodeRecorder
 from .observation import build_observations, validate_fov
 from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from .rules import resolve_by_stopping, valid_action_mask, validate_actions
+from .tie_breaking import DecisionState
 from .scenario import PAPER_NUM_AGENTS, PAPER_WORLD_SIDES, Instance, random_instance, random_instance_on
 
 
@@ -216,10 +217,8 @@ class VectorScrimpEnv:
             else np.zeros(self.num_agents, dtype=np.int64)
         )
         self.reward_ex = extrinsic_rewards(config.rewards, actions, collided, on_goal, blocked)
-        draws = keyed_uniforms(
-            2, self.episode_seed[self.world_of], int(Stream.EPISODIC_BUFFER), self.local_id, self.time[self.world_of]
-        )
-        reward_in, nearest = self.buffer.step(self.positions, on_goal, self.buffer.draw_thresholds(draws[:, 0]), draws[:, 1])
+        thresholds, slots = self._buffer_draws()
+        reward_in, nearest = self.buffer.step(self.positions, on_goal, thresholds, slots)
         self.reward_in = reward_in.astype(np.float32) if config.intrinsic_rewards else np.zeros_like(self.reward_in)
         self.buffer_distance = nearest.astype(np.float32)
         self.last_actions = executed
@@ -252,6 +251,35 @@ class VectorScrimpEnv:
             else:
                 self.ended[done] = True
         return observation, rewards, terminations, truncations, info
+
+    # ------------------------------------------------------------------ for deciding agents
+    def _buffer_draws(self) -> tuple[np.ndarray, np.ndarray]:
+        """This step's episodic-buffer draws (tau, overwrite slot), keyed by (episode seed, agent, time)."""
+        draws = keyed_uniforms(2, self.episode_seed[self.world_of], int(Stream.EPISODIC_BUFFER), self.local_id, self.time[self.world_of])
+        return self.buffer.draw_thresholds(draws[:, 0]), draws[:, 1]
+
+    def decision_state(self) -> DecisionState:
+        """The state tie-breaking values its hypotheses in (the next step's tau draws included).
+
+        Called between steps: ``time`` is then the step about to be taken, minus one; the draws are
+        those ``step`` will make after incrementing it.
+        """
+        self.time += 1
+        try:
+            thresholds, _ = self._buffer_draws()
+        finally:
+            self.time -= 1
+        return DecisionState(
+            grid=self.grid,
+            distances=self.distances,
+            positions=self.positions,
+            goals=self.goals,
+            fov=self.config.fov,
+            rewards=self.config.rewards,
+            buffer=self.buffer,
+            buffer_thresholds=thresholds,
+            intrinsic_rewards=self.config.intrinsic_rewards,
+        )
 
     # ------------------------------------------------------------------ helpers
     def _observe(self, agents: np.ndarray) -> dict[str, np.ndarray]:

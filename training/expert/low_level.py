@@ -39,33 +39,56 @@ class AgentConstraints:
 
 
 class ConflictTable:
-    """Where the other agents are: the conflict avoidance table of one low-level search.
+    """Where the other agents are: the conflict avoidance table of the low-level searches.
 
     ``vertex[t * K + cell]`` counts agents in ``cell`` at ``t`` before they park on their goal;
-    ``parked[cell]`` is the time from which an agent sits on ``cell`` (its goal) for good; ``edge`` holds the
-    keys ``(t * K + a) * K + b`` of the moves ``a -> b`` the others make between ``t`` and ``t + 1``.
+    ``parked[cell]`` is the time from which an agent sits on ``cell`` (its goal) for good; ``edge`` counts
+    the moves ``a -> b`` made between ``t`` and ``t + 1`` by key ``(t * K + a) * K + b``. Built once per
+    CBS expansion from all paths; each child removes its own agent's path, searches, and puts it back.
     """
 
-    def __init__(self, paths: list[list[int]], skip: int, num_cells: int) -> None:
-        k = num_cells
-        vertex: dict[int, int] = {}
-        edge: set[int] = set()
-        parked: dict[int, int] = {}
-        for agent, path in enumerate(paths):
-            if agent == skip or path is None:
-                continue
-            last = len(path) - 1
-            for t in range(last):
-                cell = path[t]
-                key = t * k + cell
-                vertex[key] = vertex.get(key, 0) + 1
-                nxt = path[t + 1]
-                if nxt != cell:
-                    edge.add((t * k + cell) * k + nxt)
-            parked[path[last]] = last
-        self.vertex = vertex
-        self.edge = edge
-        self.parked = parked
+    def __init__(self, paths: list[list[int]], num_cells: int) -> None:
+        self.num_cells = num_cells
+        self.vertex: dict[int, int] = {}
+        self.edge: dict[int, int] = {}
+        self.parked: dict[int, int] = {}
+        for path in paths:
+            self.add(path)
+
+    def add(self, path: list[int]) -> None:
+        k, vertex, edge = self.num_cells, self.vertex, self.edge
+        last = len(path) - 1
+        for t in range(last):
+            cell = path[t]
+            key = t * k + cell
+            vertex[key] = vertex.get(key, 0) + 1
+            nxt = path[t + 1]
+            if nxt != cell:
+                key = (t * k + cell) * k + nxt
+                edge[key] = edge.get(key, 0) + 1
+        self.parked[path[last]] = last
+
+    def remove(self, path: list[int]) -> None:
+        k, vertex, edge = self.num_cells, self.vertex, self.edge
+        last = len(path) - 1
+        for t in range(last):
+            cell = path[t]
+            key = t * k + cell
+            count = vertex[key] - 1
+            if count:
+                vertex[key] = count
+            else:
+                del vertex[key]
+            nxt = path[t + 1]
+            if nxt != cell:
+                key = (t * k + cell) * k + nxt
+                count = edge[key] - 1
+                if count:
+                    edge[key] = count
+                else:
+                    del edge[key]
+        if self.parked.get(path[last]) == last:
+            del self.parked[path[last]]
 
 
 def space_time_search(
@@ -94,7 +117,7 @@ def space_time_search(
     if table is not None:
         cat_vertex, cat_edge, cat_parked = table.vertex, table.edge, table.parked
     else:
-        cat_vertex, cat_edge, cat_parked = {}, set(), {}
+        cat_vertex, cat_edge, cat_parked = {}, {}, {}
 
     if start in vertex_cons:  # key 0 * K + start
         return None

@@ -1,0 +1,746 @@
+"""scrimp-train: PPO + imitation learning of SCRIMPNet, one readable loop.
+
+    scrimp-train --preset compact --run-dir runs/compact --set total_steps=200000
+    scrimp-train --config my.toml --resume
+    scrimp-train plot runs/compact
+
+Each iteration starts every world afresh from a seed keyed by ``(seed, iteration)``, so an iteration
+is a pure function of the weights, the optimizer state and the iteration number: a run resumed from a
+checkpoint takes exactly the step the uninterrupted run would have taken. An iteration is either
+
+- a PPO iteration: ``rollout_steps`` steps of ``num_worlds`` worlds, actions drawn from the policy and
+  made conflict-free by value-based tie-breaking (``scrimp_runtime.tie_breaking``), GAE on the
+  extrinsic and intrinsic streams, then ``epochs`` passes of clipped PPO over sequences of
+  ``sequence_length`` steps (the message emitted at t reaches the loss at t+1 through the comm block),
+  plus DAgger: a few visited states relabelled by the centralized expert planning from them; or
+- an imitation iteration (probability ``imitation_ratio``): the expert solves fresh instances and the
+  network is trained by behaviour cloning on the states of those demonstrations.
+
+Everything the trainer knows about the world comes from ``scrimp_runtime``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from scrimp_runtime.env import EnvConfig, VectorScrimpEnv
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.keyed_random import keyed_hash, keyed_uniform
+from scrimp_runtime.rules import NUM_ACTIONS, STAY
+from scrimp_runtime.scenario import random_instance
+from scrimp_runtime.tie_breaking import draw_actions, resolve_conflicts
+
+from .expert import ExpertConfig, plan
+from .network import PRESETS, NetworkConfig, SCRIMPNet, network_config
+
+
+# ============================================================================================ config
+@dataclass
+class TrainConfig:
+    # run
+    run_dir: str = field(default="runs/scrimp", metadata={"help": "where checkpoints and logs go (outside the repository)"})
+    seed: int = field(default=0, metadata={"help": "seed of every draw: instances, actions, minibatches"})
+    preset: str = field(default="compact", metadata={"help": f"network preset: {', '.join(PRESETS)}"})
+    total_steps: int = field(default=30_000_000, metadata={"help": "world steps to train for (the paper: 3e7)"})
+    threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
+    # environment
+    num_worlds: int = field(default=16, metadata={"help": "worlds stepped together"})
+    num_agents: int = field(default=8, metadata={"help": "agents per world (the paper: 8)"})
+    world_size: int = field(default=0, metadata={"help": "world side; 0 = the paper's distribution {10, 25, 40}"})
+    density: float = field(default=-1.0, metadata={"help": "obstacle density; < 0 = the paper's triangular distribution"})
+    fov: int = field(default=3, metadata={"help": "field of view (odd, >= 3)"})
+    max_episode_steps: int = field(default=256, metadata={"help": "episode limit"})
+    rollout_steps: int = field(default=128, metadata={"help": "steps per world per PPO iteration"})
+    tie_break: str = field(default="value", metadata={"help": "value, random or stop (the paper's ablations)"})
+    comm_radius: float = field(default=0.0, metadata={"help": "local communication radius in cells; 0 = global"})
+    # PPO (the authors' coefficients)
+    learning_rate: float = field(default=1e-5, metadata={"help": "Adam learning rate (the authors: 1e-5)"})
+    gamma: float = field(default=0.95, metadata={"help": "discount"})
+    gae_lambda: float = field(default=0.95, metadata={"help": "GAE lambda"})
+    clip: float = field(default=0.2, metadata={"help": "PPO ratio and value clip"})
+    grad_clip: float = field(default=10.0, metadata={"help": "gradient norm clip"})
+    epochs: int = field(default=10, metadata={"help": "PPO epochs per iteration"})
+    minibatch_size: int = field(default=1024, metadata={"help": "agent-steps per minibatch"})
+    sequence_length: int = field(default=8, metadata={"help": "steps per training sequence (BPTT through LSTM and messages)"})
+    entropy_coef: float = field(default=0.01, metadata={"help": "entropy bonus"})
+    value_coef: float = field(default=0.08, metadata={"help": "each of the two value losses"})
+    valid_coef: float = field(default=0.5, metadata={"help": "valid-action BCE"})
+    blocking_coef: float = field(default=0.5, metadata={"help": "blocking BCE"})
+    intrinsic_start: int = field(default=1_000_000, metadata={"help": "world steps before intrinsic rewards start"})
+    intrinsic_weight: float = field(default=0.2, metadata={"help": "weight of the intrinsic value and advantage"})
+    # imitation
+    imitation_ratio: float = field(default=0.1, metadata={"help": "probability that an iteration is behaviour cloning"})
+    imitation_coef: float = field(default=1.0, metadata={"help": "weight of the cross-entropy on expert actions"})
+    dagger_states: int = field(default=4, metadata={"help": "visited states relabelled by the expert per PPO iteration"})
+    expert_time_limit: float = field(default=2.0, metadata={"help": "seconds per expert plan before its fallback"})
+    # evaluation, logging, checkpoints
+    eval_every: int = field(default=10, metadata={"help": "iterations between evaluations (0 = never)"})
+    eval_episodes: int = field(default=10, metadata={"help": "instances per evaluation case (8 agents / 10x10 at 0, 15, 30%)"})
+    checkpoint_every: int = field(default=5, metadata={"help": "iterations between checkpoints"})
+
+    def __post_init__(self) -> None:
+        positive = ("total_steps", "threads", "num_worlds", "num_agents", "rollout_steps", "epochs", "minibatch_size", "sequence_length")
+        for name in positive:
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ScrimpError(f"TrainConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
+        if self.preset not in PRESETS:
+            raise ScrimpError(f"TrainConfig.preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        if self.tie_break not in ("value", "random", "stop"):
+            raise ScrimpError(f"TrainConfig.tie_break must be value, random or stop, got {self.tie_break!r}")
+        for name in ("imitation_ratio",):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ScrimpError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        for name in ("gamma", "gae_lambda"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ScrimpError(f"TrainConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
+        for name in ("learning_rate", "clip", "grad_clip", "expert_time_limit"):
+            if not getattr(self, name) > 0:
+                raise ScrimpError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.rollout_steps % self.sequence_length:
+            raise ScrimpError("TrainConfig.rollout_steps must be a multiple of sequence_length")
+        EnvConfig(num_agents=self.num_agents, fov=self.fov, max_steps=self.max_episode_steps)  # validates those
+
+    def env_config(self, intrinsic: bool) -> EnvConfig:
+        return EnvConfig(
+            num_agents=self.num_agents,
+            size=self.world_size or None,
+            density=None if self.density < 0 else self.density,
+            fov=self.fov,
+            max_steps=self.max_episode_steps,
+            intrinsic_rewards=intrinsic,
+        )
+
+    def network(self) -> NetworkConfig:
+        return network_config(self.preset, fov=self.fov)
+
+
+# Training settings of the compact preset: the network is small, so it can take a larger step size and
+# more imitation than the authors' GPU run (measured on this 2-core machine; see the model card).
+COMPACT_DEFAULTS = {"learning_rate": 3e-4, "epochs": 4, "imitation_ratio": 0.5, "num_worlds": 16, "rollout_steps": 64}
+
+
+def make_config(preset: str | None = None, toml_path: str | None = None, overrides: list[str] | None = None, **kwargs) -> TrainConfig:
+    """Defaults, then the preset's training defaults, then a TOML file, then ``key=value`` overrides."""
+    values: dict = {}
+    if toml_path:
+        try:
+            values.update(tomllib.loads(Path(toml_path).read_text()))
+        except (OSError, tomllib.TOMLDecodeError) as error:
+            raise ScrimpError(f"{toml_path}: cannot read the config: {error}") from error
+    values.update(kwargs)
+    chosen = preset or values.get("preset") or TrainConfig.preset
+    merged = (COMPACT_DEFAULTS if chosen == "compact" else {}) | values | {"preset": chosen}
+    known = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    for item in overrides or []:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ScrimpError(f"override {item!r} must look like key=value")
+        if key not in known:
+            raise ScrimpError(f"unknown config key {key!r}; known: {', '.join(known)}")
+        merged[key] = _parse_value(raw, type(getattr(TrainConfig(), key)))
+    unknown = set(merged) - set(known)
+    if unknown:
+        raise ScrimpError(f"unknown config keys {sorted(unknown)}; known: {', '.join(known)}")
+    for key, value in merged.items():
+        expected = type(getattr(TrainConfig(), key))
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            merged[key] = float(value)
+        elif not isinstance(merged[key], expected):
+            raise ScrimpError(f"config key {key!r} must be {expected.__name__}, got {value!r}")
+    return TrainConfig(**merged)
+
+
+def _parse_value(raw: str, kind: type):
+    try:
+        if kind is bool:
+            return raw.lower() in ("1", "true", "yes")
+        if kind is int:
+            return int(float(raw)) if "e" in raw.lower() else int(raw)
+        return kind(raw)
+    except ValueError:
+        raise ScrimpError(f"cannot read {raw!r} as {kind.__name__}") from None
+
+
+# ============================================================================================ the policy
+class Agents:
+    """The network plus the recurrent state (LSTM ``h, c`` and last messages) of every agent in the batch."""
+
+    def __init__(self, net: SCRIMPNet, config: TrainConfig, num_worlds: int) -> None:
+        self.net, self.config, self.num_worlds = net, config, num_worlds
+        total = num_worlds * config.num_agents
+        self.h, self.c, self.messages = net.initial_state(total)
+        self.agent_index = torch.arange(config.num_agents).repeat(num_worlds)
+
+    def reset(self, agents: np.ndarray) -> None:
+        """Zero the recurrent state of agents whose episode starts anew."""
+        if len(agents):
+            index = torch.as_tensor(agents)
+            self.h[index] = 0
+            self.c[index] = 0
+            self.messages[index] = 0
+
+    def comm_mask(self, positions: np.ndarray) -> torch.Tensor | None:
+        radius = self.config.comm_radius
+        if radius <= 0:
+            return None
+        n = self.config.num_agents
+        cells = torch.as_tensor(positions, dtype=torch.float32).reshape(-1, n, 2)
+        return (torch.cdist(cells, cells) <= radius).reshape(-1, n)
+
+    @torch.no_grad()
+    def act(self, env: VectorScrimpEnv, observation: dict, seed: int, step: int, intrinsic: bool, tie_break: bool = True):
+        """One decision step of every world: draw, tie-break, and advance the recurrent state."""
+        cfg = self.config
+        obs = torch.as_tensor(observation["obs"])
+        vec = torch.as_tensor(observation["vec"])
+        inputs = (self.h, self.c, self.messages)
+        mask = self.comm_mask(env.positions)
+        logits, value_ex, value_in, _, message, h_next, c_next, _, fused = self.net.step(
+            obs, vec, *inputs, self.agent_index, cfg.num_agents, mask
+        )
+        weight = cfg.intrinsic_weight if intrinsic else 0.0
+        policies = torch.softmax(logits, dim=-1).numpy().astype(np.float64)
+        values = (value_ex + weight * value_in).numpy().astype(np.float64)
+        ids = np.arange(len(policies))
+        proposed = draw_actions(policies, seed, ids, step)
+        if cfg.tie_break == "stop" or not tie_break:
+            actions = proposed  # the environment's stop rule applies (and its collision reward)
+        else:
+
+            def value_fn(agents: np.ndarray, hyp_obs: np.ndarray, hyp_vec: np.ndarray) -> np.ndarray:
+                index = torch.as_tensor(agents)
+                feat, h2, _ = self.net.encoder(torch.as_tensor(hyp_obs), torch.as_tensor(hyp_vec), h_next[index], c_next[index])
+                _, v_ex, v_in, _, _ = self.net.heads(feat, h2, fused[index])
+                return (v_ex + weight * v_in).numpy()
+
+            result = resolve_conflicts(
+                env.decision_state(), proposed, policies, values, value_fn, seed=seed, step=step, agent_ids=ids, mode=cfg.tie_break
+            )
+            actions = result.actions
+        log_prob = np.log(np.maximum(policies[ids, actions], 1e-12))
+        self.h, self.c, self.messages = h_next, c_next, message
+        return actions, log_prob, value_ex.numpy(), value_in.numpy(), inputs
+
+
+# ============================================================================================ returns
+def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_values: np.ndarray, gamma: float, lam: float):
+    """Generalised advantage estimation over ``(T, A)`` arrays; ``dones[t]`` ends the episode after step t.
+
+    Returns ``(advantages, returns)``. An episode that ended (solved or cut at the step limit) is not
+    bootstrapped; the rollout's last step is, with ``last_values``.
+    """
+    steps = len(rewards)
+    advantages = np.zeros_like(rewards, dtype=np.float64)
+    running = np.zeros(rewards.shape[1], dtype=np.float64)
+    for t in reversed(range(steps)):
+        next_values = last_values if t == steps - 1 else values[t + 1]
+        alive = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_values * alive - values[t]
+        running = delta + gamma * lam * alive * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+# ============================================================================================ rollouts
+@dataclass
+class Rollout:
+    obs: np.ndarray  # (T, A, 8, F, F)
+    vec: np.ndarray  # (T, A, 7)
+    h: np.ndarray  # (T, A, H) recurrent inputs at each step
+    c: np.ndarray
+    messages: np.ndarray  # (T, A, M)
+    starts: np.ndarray  # (T, A) the step begins an episode (recurrent state and messages zero)
+    actions: np.ndarray  # (T, A)
+    log_prob: np.ndarray
+    value_ex: np.ndarray
+    value_in: np.ndarray
+    reward_ex: np.ndarray
+    reward_in: np.ndarray
+    dones: np.ndarray
+    valid: np.ndarray  # (T, A, 5)
+    blocking: np.ndarray  # (T, A)
+    positions: np.ndarray  # (T, A, 2) world-local cells, for DAgger
+    goals: np.ndarray
+    instances: list  # [T][E] the instance each world was in at step t
+    episodes: list
+
+
+def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int, intrinsic: bool, steps: int, actions_fn=None) -> Rollout:
+    """Run ``steps`` steps of every world. ``actions_fn(t)`` replaces the policy's actions (imitation)."""
+    observation, info = env.reset(seed=seed)
+    agents.reset(np.arange(env.num_agents))
+    total = env.num_agents
+    buffers: dict[str, list] = {key: [] for key in Rollout.__dataclass_fields__ if key not in ("instances", "episodes")}
+    instances, episodes = [], []
+    starts = np.ones(total, dtype=bool)
+    for t in range(steps):
+        actions, log_prob, value_ex, value_in, (h, c, messages) = agents.act(env, observation, seed, t, intrinsic, actions_fn is None)
+        if actions_fn is not None:
+            actions = actions_fn(t, info)
+        instances.append(list(env.instances))
+        buffers["positions"].append(info["positions"])
+        buffers["goals"].append(info["goals"])
+        buffers["valid"].append(info["valid_actions"])
+        for key, value in (("obs", observation["obs"]), ("vec", observation["vec"]), ("h", h.numpy()), ("c", c.numpy())):
+            buffers[key].append(value)
+        buffers["messages"].append(messages.numpy())
+        buffers["starts"].append(starts.copy())
+        observation, reward, terminated, truncated, info = env.step(actions)
+        done = terminated | truncated
+        episodes.extend(m for _, m in info["episodes"])
+        for key, value in (
+            ("actions", actions),
+            ("log_prob", log_prob),
+            ("value_ex", value_ex),
+            ("value_in", value_in),
+            ("reward_ex", reward),
+            ("reward_in", info["reward_in"]),
+            ("dones", done.astype(np.float64)),
+            ("blocking", info["blocking"].astype(np.float32)),
+        ):
+            buffers[key].append(value)
+        agents.reset(np.flatnonzero(done))
+        starts = done
+    arrays = {key: np.stack(value) for key, value in buffers.items()}
+    return Rollout(**arrays, instances=instances, episodes=episodes)
+
+
+# ============================================================================================ learning
+def replay(net: SCRIMPNet, rollout: Rollout, config: TrainConfig, t0: int, worlds: np.ndarray):
+    """Re-run the network over one ``sequence_length`` chunk of the given worlds, messages in-graph.
+
+    Yields, for each step of the chunk, the agents' rows and the network's outputs at that step.
+    """
+    n, length = config.num_agents, config.sequence_length
+    rows = (worlds[:, None] * n + np.arange(n)).ravel()
+    h = torch.as_tensor(rollout.h[t0, rows])
+    c = torch.as_tensor(rollout.c[t0, rows])
+    messages = torch.as_tensor(rollout.messages[t0, rows])  # from the rollout: no gradient into t0 - 1
+    index = torch.arange(n).repeat(len(worlds))
+    for t in range(t0, t0 + length):
+        if t > t0:
+            fresh = torch.as_tensor(rollout.starts[t, rows])[:, None]
+            h, c, messages = h.masked_fill(fresh, 0.0), c.masked_fill(fresh, 0.0), messages.masked_fill(fresh, 0.0)
+        mask = None
+        if config.comm_radius > 0:
+            cells = torch.as_tensor(rollout.positions[t, rows], dtype=torch.float32).reshape(-1, n, 2)
+            mask = (torch.cdist(cells, cells) <= config.comm_radius).reshape(-1, n)
+        logits, value_ex, value_in, blocking, messages, h, c, _, _ = net.step(
+            torch.as_tensor(rollout.obs[t, rows]), torch.as_tensor(rollout.vec[t, rows]), h, c, messages, index, n, mask
+        )
+        yield t, rows, logits, value_ex, value_in, blocking
+
+
+def ppo_losses(config: TrainConfig, outputs, rollout: Rollout, adv, ret_ex, ret_in):
+    t, rows, logits, value_ex, value_in, blocking = outputs
+    actions = torch.as_tensor(rollout.actions[t, rows])
+    log_probs = torch.log_softmax(logits, dim=-1)
+    new_log_prob = log_probs.gather(1, actions[:, None]).squeeze(1)
+    ratio = torch.exp(new_log_prob - torch.as_tensor(rollout.log_prob[t, rows], dtype=torch.float32))
+    advantage = torch.as_tensor(adv[t, rows], dtype=torch.float32)
+    policy = -torch.min(ratio * advantage, torch.clamp(ratio, 1 - config.clip, 1 + config.clip) * advantage).mean()
+
+    def clipped_value_loss(value, old, target):
+        old = torch.as_tensor(old, dtype=torch.float32)
+        target = torch.as_tensor(target, dtype=torch.float32)
+        clipped = old + torch.clamp(value - old, -config.clip, config.clip)
+        return torch.max((value - target) ** 2, (clipped - target) ** 2).mean()
+
+    value_ex_loss = clipped_value_loss(value_ex, rollout.value_ex[t, rows], ret_ex[t, rows])
+    value_in_loss = clipped_value_loss(value_in, rollout.value_in[t, rows], ret_in[t, rows])
+    entropy = -(log_probs.exp() * log_probs).sum(dim=1).mean()
+    valid = F.binary_cross_entropy_with_logits(logits, torch.as_tensor(rollout.valid[t, rows], dtype=torch.float32))
+    blocking_loss = F.binary_cross_entropy(blocking.clamp(1e-6, 1 - 1e-6), torch.as_tensor(rollout.blocking[t, rows]))
+    total = (
+        policy
+        + config.value_coef * (value_ex_loss + value_in_loss)
+        - config.entropy_coef * entropy
+        + config.valid_coef * valid
+        + config.blocking_coef * blocking_loss
+    )
+    return total, {"policy": policy, "value_ex": value_ex_loss, "value_in": value_in_loss, "entropy": entropy, "valid": valid, "blocking": blocking_loss}
+
+
+def sequence_batches(config: TrainConfig, num_worlds: int, steps: int, rng: np.random.Generator):
+    """Minibatches of (chunk start, worlds) covering every chunk of every world once, shuffled."""
+    starts = np.arange(0, steps, config.sequence_length)
+    pairs = np.array([(t0, e) for t0 in starts for e in range(num_worlds)])
+    rng.shuffle(pairs)
+    per_batch = max(1, config.minibatch_size // (config.num_agents * config.sequence_length))
+    for first in range(0, len(pairs), per_batch):
+        batch = pairs[first : first + per_batch]
+        for t0 in np.unique(batch[:, 0]):
+            yield int(t0), batch[batch[:, 0] == t0, 1]
+
+
+def optimize(net, optimizer, config, loss) -> float:
+    optimizer.zero_grad()
+    loss.backward()
+    norm = torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
+    optimizer.step()
+    return float(norm)
+
+
+def ppo_update(net, optimizer, config: TrainConfig, rollout: Rollout, last_ex, last_in, intrinsic: bool, rng) -> dict:
+    adv_ex, ret_ex = gae(rollout.reward_ex, rollout.value_ex, rollout.dones, last_ex, config.gamma, config.gae_lambda)
+    adv_in, ret_in = gae(rollout.reward_in, rollout.value_in, rollout.dones, last_in, config.gamma, config.gae_lambda)
+    adv = adv_ex + (config.intrinsic_weight * adv_in if intrinsic else 0.0)
+    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    steps, total = rollout.actions.shape
+    num_worlds = total // config.num_agents
+    sums: dict[str, float] = {}
+    count = 0
+    for _ in range(config.epochs):
+        for t0, worlds in sequence_batches(config, num_worlds, steps, rng):
+            losses = []
+            for outputs in replay(net, rollout, config, t0, worlds):
+                loss, parts = ppo_losses(config, outputs, rollout, adv, ret_ex, ret_in)
+                losses.append(loss)
+                for key, value in parts.items():
+                    sums[key] = sums.get(key, 0.0) + float(value)
+                count += 1
+            sums["grad_norm"] = sums.get("grad_norm", 0.0) + optimize(net, optimizer, config, torch.stack(losses).mean()) * len(losses)
+    return {key: value / max(1, count) for key, value in sums.items()}
+
+
+def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarray, t0: int, worlds: np.ndarray):
+    """Cross-entropy of the network's policy on expert ``labels (T, A)`` (-1 = no label) over one chunk."""
+    losses = []
+    for t, rows, logits, *_ in replay(net, rollout, config, t0, worlds):
+        target = torch.as_tensor(labels[t, rows])
+        keep = target >= 0
+        if keep.any():
+            losses.append(F.cross_entropy(logits[keep], target[keep], reduction="sum") / max(1, int(keep.sum())))
+    return torch.stack(losses).mean() if losses else None
+
+
+def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int) -> np.ndarray:
+    """The expert's joint actions from a state, ``(T, N)``."""
+    result = plan(instance.grid, starts, goals, ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed))
+    return result.actions
+
+
+def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng) -> dict:
+    """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits)."""
+    num_worlds, n = env.num_worlds, config.num_agents
+    env.reset(seed=seed)
+    plans = [expert_actions_for(instance, instance.starts, instance.goals, config, seed) for instance in env.instances]
+    length = max(1, max(len(p) for p in plans))
+    steps = int(math.ceil(length / config.sequence_length) * config.sequence_length)
+    demo = np.full((steps, num_worlds * n), -1, dtype=np.int64)
+    for e, actions in enumerate(plans):
+        demo[: len(actions), e * n : (e + 1) * n] = actions
+
+    def actions_fn(t: int, info) -> np.ndarray:
+        return np.where(demo[t] >= 0, demo[t], STAY)
+
+    rollout = collect(env, agents, config, seed, intrinsic, steps, actions_fn)
+    # a world's demonstration ends where its plan ends (later steps belong to an autoreset episode)
+    labels = demo.copy()
+    total, count = 0.0, 0
+    for _ in range(config.epochs):
+        for t0, worlds in sequence_batches(config, num_worlds, steps, rng):
+            loss = imitation_loss(net, config, rollout, labels, t0, worlds)
+            if loss is None:
+                continue
+            optimize(net, optimizer, config, config.imitation_coef * loss)
+            total += float(loss)
+            count += 1
+    return {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n)}
+
+
+def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng) -> dict:
+    """Relabel a few visited states with the expert planning from them, and clone those labels."""
+    steps, total = rollout.actions.shape
+    n = config.num_agents
+    num_worlds = total // n
+    labels = np.full((steps, total), -1, dtype=np.int64)
+    chunks = np.arange(0, steps, config.sequence_length)
+    picked = []
+    for k in range(config.dagger_states):
+        t = int(rng.integers(0, steps))
+        e = int(rng.integers(0, num_worlds))
+        rows = slice(e * n, (e + 1) * n)
+        plan_actions = expert_actions_for(rollout.instances[t][e], rollout.positions[t, rows], rollout.goals[t, rows], config, seed + k)
+        if len(plan_actions):
+            labels[t, rows] = plan_actions[0]
+            picked.append((int(chunks[chunks <= t].max()), e))
+    if not picked:
+        return {}
+    losses = [imitation_loss(net, config, rollout, labels, t0, np.array([e])) for t0, e in picked]
+    losses = [loss for loss in losses if loss is not None]
+    loss = torch.stack(losses).mean()
+    optimize(net, optimizer, config, config.imitation_coef * loss)
+    return {"dagger": float(loss)}
+
+
+# ============================================================================================ evaluation
+EVAL_DENSITIES = (0.0, 0.15, 0.3)
+
+
+@torch.no_grad()
+def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 12345) -> dict:
+    """Success rate and episode length on 8 agents / 10x10 at 0, 15, 30% (fixed seeded instances)."""
+    instances = [random_instance(seed + 1000 * k + i, 8, 10, density) for k, density in enumerate(EVAL_DENSITIES) for i in range(episodes)]
+    eval_config = dataclasses.replace(config, num_agents=8, tie_break="value" if config.tie_break == "stop" else config.tie_break)
+    env = VectorScrimpEnv(len(instances), eval_config.env_config(intrinsic=False))
+    agents = Agents(net, eval_config, len(instances))
+    observation, _ = env.reset(seed=seed, instances=instances)
+    first: dict[int, object] = {}
+    for t in range(config.max_episode_steps):
+        actions, *_ = agents.act(env, observation, seed, t, False)
+        observation, _, terminated, truncated, info = env.step(actions)
+        for world, metrics in info["episodes"]:
+            first.setdefault(world, metrics)
+        agents.reset(np.flatnonzero(terminated | truncated))
+        if len(first) == len(instances):
+            break
+    result = {}
+    for k, density in enumerate(EVAL_DENSITIES):
+        case = [first[w] for w in range(k * episodes, (k + 1) * episodes) if w in first]
+        solved = [m for m in case if m.solved]
+        result[f"eval_sr_{int(density * 100)}"] = 100.0 * len(solved) / episodes
+        result[f"eval_el_{int(density * 100)}"] = float(np.mean([m.episode_length for m in solved])) if solved else None
+    result["eval_sr"] = float(np.mean([result[f"eval_sr_{int(d * 100)}"] for d in EVAL_DENSITIES]))
+    return result
+
+
+# ============================================================================================ checkpoints
+def save_checkpoint(path: Path, net, optimizer, config: TrainConfig, state: dict) -> None:
+    """Write atomically: a temporary file in the same folder, then an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": 1,
+        "train_config": dataclasses.asdict(config),
+        "network_config": net.config.as_dict(),
+        "model": net.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "state": state,
+    }
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: Path, net, optimizer) -> dict:
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # torch raises many kinds on a damaged file
+        raise ScrimpError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+    if not isinstance(payload, dict) or payload.get("format") != 1:
+        raise ScrimpError(f"{path}: not a SCRIMP training checkpoint (format {payload.get('format') if isinstance(payload, dict) else None})")
+    if payload["network_config"] != net.config.as_dict():
+        raise ScrimpError(f"{path}: checkpoint of another network config {payload['network_config']} (this run: {net.config.as_dict()})")
+    net.load_state_dict(payload["model"])
+    if optimizer is not None:
+        optimizer.load_state_dict(payload["optimizer"])
+    return payload["state"]
+
+
+# ============================================================================================ the loop
+def iteration_seed(seed: int, iteration: int) -> int:
+    return int(keyed_hash(seed, 0x7A1, iteration)[0] >> np.uint64(2))
+
+
+def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_iterations: int | None = None) -> dict:
+    torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    run_dir = Path(config.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    net = SCRIMPNet(config.network())
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    checkpoint = run_dir / "checkpoint.pt"
+    state = {"iteration": 0, "world_steps": 0, "wall_seconds": 0.0}
+    if resume and checkpoint.exists():
+        state = load_checkpoint(checkpoint, net, optimizer)
+    elif resume:
+        raise ScrimpError(f"--resume: no checkpoint at {checkpoint}")
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
+    log_path = run_dir / "log.jsonl"
+    writer = _tensorboard(run_dir)
+    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
+    agents = Agents(net, config, config.num_worlds)
+    bar = _progress(config.total_steps, state["world_steps"], progress)
+    last = {}
+    iterations_done = 0
+    while state["world_steps"] < config.total_steps and (max_iterations is None or iterations_done < max_iterations):
+        started = time.perf_counter()
+        iteration = state["iteration"]
+        seed = iteration_seed(config.seed, iteration)
+        rng = np.random.default_rng(seed)
+        intrinsic = state["world_steps"] >= config.intrinsic_start
+        env.config = config.env_config(intrinsic)
+        record = {"iteration": iteration}
+        if float(keyed_uniform(config.seed, 0xB0C, iteration)[0]) < config.imitation_ratio:
+            record["kind"] = "imitation"
+            record |= imitation_iteration(env, agents, net, optimizer, config, seed, intrinsic, rng)
+            world_steps = record["demonstration_steps"]
+        else:
+            record["kind"] = "ppo"
+            rollout = collect(env, agents, config, seed, intrinsic, config.rollout_steps)
+            with torch.no_grad():
+                observation = env._observe(np.arange(env.num_agents))
+                outputs = net.step(
+                    torch.as_tensor(observation["obs"]), torch.as_tensor(observation["vec"]), agents.h, agents.c, agents.messages,
+                    agents.agent_index, config.num_agents, agents.comm_mask(env.positions),
+                )
+            record |= ppo_update(net, optimizer, config, rollout, outputs[1].numpy(), outputs[2].numpy(), intrinsic, rng)
+            if config.dagger_states:
+                record |= dagger_update(net, optimizer, config, rollout, seed, rng)
+            finished = rollout.episodes
+            record["episodes"] = len(finished)
+            record["rollout_success"] = float(np.mean([m.solved for m in finished])) if finished else None
+            record["reward_ex"] = float(rollout.reward_ex.mean())
+            world_steps = config.rollout_steps * config.num_worlds
+        state["iteration"] = iteration + 1
+        state["world_steps"] += world_steps
+        seconds = time.perf_counter() - started
+        state["wall_seconds"] += seconds
+        record |= {"world_steps": state["world_steps"], "seconds": seconds, "world_steps_per_second": world_steps / seconds, "wall_seconds": state["wall_seconds"]}
+        if config.eval_every and state["iteration"] % config.eval_every == 0:
+            record |= evaluate(net, config, config.eval_episodes)
+        with log_path.open("a") as log:
+            log.write(json.dumps(record) + "\n")
+        if writer is not None:
+            for key, value in record.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    writer.add_scalar(key, value, state["world_steps"])
+        if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
+            save_checkpoint(checkpoint, net, optimizer, config, state)
+        bar.update(world_steps)
+        bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "rollout_success")})
+        last = record
+        iterations_done += 1
+    save_checkpoint(checkpoint, net, optimizer, config, state)
+    bar.close()
+    return {"state": state, "last": last, "net": net}
+
+
+def _tensorboard(run_dir: Path):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except Exception:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(run_dir / "tensorboard"))
+
+
+def _progress(total: int, done: int, enabled: bool):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        tqdm = None
+    if tqdm is None or not enabled:
+
+        class Silent:
+            def update(self, *_): ...
+            def set_postfix(self, *_): ...
+            def close(self): ...
+
+        return Silent()
+    return tqdm(total=total, initial=done, unit="step", dynamic_ncols=True)
+
+
+# ============================================================================================ plot
+def plot(run_dir: str | Path, out: str | Path | None = None) -> Path:
+    """Draw the training curves of a run (losses, success, speed) to a PNG; returns its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    log = run_dir / "log.jsonl"
+    if not log.exists():
+        raise ScrimpError(f"{run_dir}: no log.jsonl (is it a scrimp-train run folder?)")
+    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    panels = [
+        ("imitation loss (behaviour cloning)", ["imitation", "dagger"]),
+        ("PPO losses", ["policy", "value_ex", "valid", "blocking"]),
+        ("evaluation success, 8 agents / 10x10 (%)", ["eval_sr_0", "eval_sr_15", "eval_sr_30"]),
+        ("rollout", ["rollout_success", "reward_ex", "entropy"]),
+        ("speed (world steps / s)", ["world_steps_per_second"]),
+    ]
+    figure, axes = plt.subplots(len(panels), 1, figsize=(9, 3 * len(panels)), sharex=True)
+    for axis, (title, keys) in zip(axes, panels):
+        for key in keys:
+            points = [(r["world_steps"], r[key]) for r in records if r.get(key) is not None]
+            if points:
+                xs, ys = zip(*points)
+                axis.plot(xs, ys, marker="." if len(points) < 50 else None, label=key)
+        axis.set_title(title)
+        axis.grid(alpha=0.3)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("world steps")
+    figure.tight_layout()
+    out = Path(out) if out else run_dir / "curves.png"
+    figure.savefig(out, dpi=110)
+    plt.close(figure)
+    return out
+
+
+# ============================================================================================ CLI
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", help="TOML file with TrainConfig keys")
+    parser.add_argument("--preset", choices=sorted(PRESETS), help="network preset (default compact)")
+    parser.add_argument("--run-dir", help="run folder (checkpoints, log.jsonl, curves.png)")
+    parser.add_argument("--seed", type=int, help="seed of the whole run")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
+    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    parser.add_argument("--iterations", type=int, help="stop after this many iterations (total_steps still bounds)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print the final state as JSON")
+    parser.add_argument("--list-keys", action="store_true", help="print every config key with its default and help")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["plot"]:
+        plot_parser = argparse.ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
+        plot_parser.add_argument("run_dir")
+        plot_parser.add_argument("--out", help="PNG path (default RUN_DIR/curves.png)")
+        args = plot_parser.parse_args(argv[1:])
+        try:
+            print(plot(args.run_dir, args.out))
+        except ScrimpError as error:
+            print(f"scrimp-train: error: {error}", file=sys.stderr)
+            return 2
+        return 0
+    args = build_parser().parse_args(argv)
+    if args.list_keys:
+        for item in dataclasses.fields(TrainConfig):
+            print(f"{item.name} = {item.default!r}  # {item.metadata.get('help', '')}")
+        return 0
+    try:
+        extra = {k: v for k, v in (("run_dir", args.run_dir), ("seed", args.seed)) if v is not None}
+        config = make_config(args.preset, args.config, args.set, **extra)
+        result = train(config, resume=args.resume, progress=not args.no_progress, max_iterations=args.iterations)
+    except ScrimpError as error:
+        print(f"scrimp-train: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"state": result["state"], "last": result["last"]}, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
