@@ -6,7 +6,8 @@ cell by cell, or, when there are none, the swap conflicts:
 
 - an agent that stays (or bumps into an obstacle) keeps its cell: everyone who wanted it loses;
 - otherwise every agent ``k`` of the conflict set ``S`` draws an alternative from its policy with the
-  contested action masked (and "stay" too in a swap, where staying would still block the other);
+  contested action masked (and "stay" too in a swap, where staying would still block the other; moves
+  into an obstacle or off the map are never alternatives, since they stay in place too);
   for each candidate winner ``i`` the hypothetical next state (``i`` keeps its action, the others take
   their alternatives) is valued by the network, ``diff_i = sum_k (V_k(t+1 | i) - V_k(t))``, and the
   winner is drawn from ``softmax(diff_i + mu * d_i / sum_S d)`` (``d`` = distance to goal);
@@ -45,7 +46,7 @@ from .grid import GridMap
 from .keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
 from .observation import build_observations
 from .rewards import RewardConfig, extrinsic_rewards
-from .rules import NUM_ACTIONS, STAY, check_joint_move, move_targets
+from .rules import ACTION_DELTAS, NUM_ACTIONS, STAY, check_joint_move, move_targets
 
 ValueFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``value_fn(agents (B,), obs (B, 8, F, F), vec (B, 7)) -> (B,)`` team-value terms ``V_ex + w V_in``
@@ -152,6 +153,7 @@ def resolve_conflicts(
     outcome = np.zeros(num, dtype=np.int64)
     distance_to_goal = np.hypot(*(state.goals - positions).T.astype(np.float64))
     radius = state.fov // 2
+    bumps = state.grid.blocked_near(positions[:, None, :] + ACTION_DELTAS[None, :, :])  # (N, 5)
     evaluations = calls = rounds = 0
 
     for rounds in range(1, 5 * num + 3):  # every round retires at least one action of one agent
@@ -164,13 +166,13 @@ def resolve_conflicts(
         for members, key_cells, swap in conflicts:
             staying = members[np.all(report.targets[members] == positions[members], axis=1)]
             if len(staying):  # a stayer keeps its cell; the others lose without a draw
-                alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap)
+                alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps)
                 decisions.append((members, int(staying[0]), alternatives, swap))
                 continue
             if mode == "stop":
                 decisions.append((members, None, np.full(len(members), STAY), swap))
                 continue
-            alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap)
+            alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps)
             draw = float(keyed_uniform(seed, int(Stream.CONFLICT), step, sequence_key(np.concatenate([np.sort(ids[members]), key_cells])))[0])
             if mode == "random":
                 winner = members[min(int(draw * len(members)), len(members) - 1)]
@@ -222,11 +224,15 @@ def _conflicts_of_round(report, positions: np.ndarray, width: int) -> list[tuple
     return [(pair, np.concatenate([positions[pair[0]], positions[pair[1]]]), True) for pair in report.swap_pairs]
 
 
-def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap) -> np.ndarray:
-    """For each member, an action drawn from its policy without the contested one (and stay in a swap)."""
+def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps) -> np.ndarray:
+    """For each member, an action drawn from its policy without the contested one (and stay in a swap).
+
+    Moves into an obstacle or off the map are never alternatives: they keep the agent in place like
+    staying does, at the cost of a collision.
+    """
     out = np.empty(len(members), dtype=np.int64)
     for position, agent in enumerate(members):
-        excluded = forbidden[agent].copy()
+        excluded = forbidden[agent] | bumps[agent]
         excluded[actions[agent]] = True
         if swap:
             excluded[STAY] = True

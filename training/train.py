@@ -319,29 +319,33 @@ def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int
 
 
 # ============================================================================================ learning
-def replay(net: SCRIMPNet, rollout: Rollout, config: TrainConfig, t0: int, worlds: np.ndarray):
-    """Re-run the network over one ``sequence_length`` chunk of the given worlds, messages in-graph.
+def replay(net: SCRIMPNet, rollout: Rollout, config: TrainConfig, t0: np.ndarray, worlds: np.ndarray):
+    """Re-run the network over ``sequence_length`` steps from ``t0[b]`` in world ``worlds[b]``, messages in-graph.
 
-    Yields, for each step of the chunk, the agents' rows and the network's outputs at that step.
+    Yields, for each step ``l`` of the sequences, ``(times, rows, outputs...)``: the rollout time and
+    agent row of each output row. The recurrent state and the messages of the first step come from the
+    rollout; after that they are the network's own, so the loss at t+1 reaches the message of t.
     """
     n, length = config.num_agents, config.sequence_length
-    rows = (worlds[:, None] * n + np.arange(n)).ravel()
-    h = torch.as_tensor(rollout.h[t0, rows])
-    c = torch.as_tensor(rollout.c[t0, rows])
-    messages = torch.as_tensor(rollout.messages[t0, rows])  # from the rollout: no gradient into t0 - 1
+    rows = (worlds[:, None] * n + np.arange(n)).ravel()  # (B*N,)
+    base = np.repeat(t0, n)  # (B*N,)
+    h = torch.as_tensor(rollout.h[base, rows])
+    c = torch.as_tensor(rollout.c[base, rows])
+    messages = torch.as_tensor(rollout.messages[base, rows])  # from the rollout: no gradient into t0 - 1
     index = torch.arange(n).repeat(len(worlds))
-    for t in range(t0, t0 + length):
-        if t > t0:
-            fresh = torch.as_tensor(rollout.starts[t, rows])[:, None]
+    for step in range(length):
+        times = base + step
+        if step:
+            fresh = torch.as_tensor(rollout.starts[times, rows])[:, None]
             h, c, messages = h.masked_fill(fresh, 0.0), c.masked_fill(fresh, 0.0), messages.masked_fill(fresh, 0.0)
         mask = None
         if config.comm_radius > 0:
-            cells = torch.as_tensor(rollout.positions[t, rows], dtype=torch.float32).reshape(-1, n, 2)
+            cells = torch.as_tensor(rollout.positions[times, rows], dtype=torch.float32).reshape(-1, n, 2)
             mask = (torch.cdist(cells, cells) <= config.comm_radius).reshape(-1, n)
         logits, value_ex, value_in, blocking, messages, h, c, _, _ = net.step(
-            torch.as_tensor(rollout.obs[t, rows]), torch.as_tensor(rollout.vec[t, rows]), h, c, messages, index, n, mask
+            torch.as_tensor(rollout.obs[times, rows]), torch.as_tensor(rollout.vec[times, rows]), h, c, messages, index, n, mask
         )
-        yield t, rows, logits, value_ex, value_in, blocking
+        yield times, rows, logits, value_ex, value_in, blocking
 
 
 def ppo_losses(config: TrainConfig, outputs, rollout: Rollout, adv, ret_ex, ret_in):
@@ -382,8 +386,7 @@ def sequence_batches(config: TrainConfig, num_worlds: int, steps: int, rng: np.r
     per_batch = max(1, config.minibatch_size // (config.num_agents * config.sequence_length))
     for first in range(0, len(pairs), per_batch):
         batch = pairs[first : first + per_batch]
-        for t0 in np.unique(batch[:, 0]):
-            yield int(t0), batch[batch[:, 0] == t0, 1]
+        yield batch[:, 0], batch[:, 1]
 
 
 def optimize(net, optimizer, config, loss) -> float:
@@ -410,7 +413,7 @@ def ppo_update(net, optimizer, config: TrainConfig, rollout: Rollout, last_ex, l
                 loss, parts = ppo_losses(config, outputs, rollout, adv, ret_ex, ret_in)
                 losses.append(loss)
                 for key, value in parts.items():
-                    sums[key] = sums.get(key, 0.0) + float(value)
+                    sums[key] = sums.get(key, 0.0) + float(value.detach())
                 count += 1
             sums["grad_norm"] = sums.get("grad_norm", 0.0) + optimize(net, optimizer, config, torch.stack(losses).mean()) * len(losses)
     return {key: value / max(1, count) for key, value in sums.items()}
@@ -480,9 +483,10 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
             picked.append((int(chunks[chunks <= t].max()), e))
     if not picked:
         return {}
-    losses = [imitation_loss(net, config, rollout, labels, t0, np.array([e])) for t0, e in picked]
-    losses = [loss for loss in losses if loss is not None]
-    loss = torch.stack(losses).mean()
+    starts, worlds = np.array(picked).T
+    loss = imitation_loss(net, config, rollout, labels, starts, worlds)
+    if loss is None:
+        return {}
     optimize(net, optimizer, config, config.imitation_coef * loss)
     return {"dagger": float(loss)}
 

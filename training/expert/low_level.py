@@ -2,8 +2,9 @@
 
 States are ``(cell, t)`` with key ``t * K + cell``; every action (a move or a wait) costs one step, so
 ``g = t``. An agent stays on its goal after it arrives, so the search only finishes on the goal at a
-time after the last vertex constraint on the goal. The heuristic is the goal's BFS distance field,
-raised to that earliest finishing time: ``f = max(t + h(cell), goal_block + 1)`` (admissible and
+time after the last vertex constraint on the goal (and after a ``finish_after`` constraint of target
+reasoning; a ``finish_by`` constraint bounds it from above). The heuristic is the goal's BFS distance
+field, raised to the earliest finishing time: ``f = max(t + h(cell), finish_after + 1)`` (admissible and
 consistent, so ``f`` never decreases along a path and a state's ``f`` depends only on the state).
 
 Focal search (Pearl and Kim 1982, as in ECBS, Barer et al. 2014): among the open states with
@@ -27,14 +28,21 @@ UNREACHABLE_H = 1 << 30  # heuristics at or above this mean "goal unreachable fr
 class AgentConstraints:
     """The constraints of one agent in one CBS node, keyed for O(1) membership tests.
 
-    ``vertex``: keys ``t * K + cell`` (the agent must not be in ``cell`` at time ``t``); ``edge``: keys
-    ``(t * K + a) * K + b`` (it must not move ``a -> b`` between ``t`` and ``t + 1``); ``goal_block``:
-    the latest ``t`` of a vertex constraint on its goal (-1 if none); ``vertex_list``: ``(t, cell)`` pairs.
+    - ``vertex``: keys ``t * K + cell``: the agent must not be in ``cell`` at time ``t``;
+    - ``edge``: keys ``(t * K + a) * K + b``: it must not move ``a -> b`` between ``t`` and ``t + 1``;
+    - ``block_from``: ``cell -> t``: it must not be in ``cell`` at any time ``>= t`` (target reasoning);
+    - ``finish_after``: its path must end (arrive on the goal for good) after this time, -1 if free;
+      vertex constraints on the goal raise it too, since the agent stays on its goal once it ends;
+    - ``finish_by``: its path must end no later than this time (``None``: no bound);
+    - ``vertex_list``: ``(t, cell)`` of the vertex constraints, ``block_from`` expanded up to the
+      agent's cost where used (for the MDDs).
     """
 
     vertex: set[int] = field(default_factory=set)
     edge: set[int] = field(default_factory=set)
-    goal_block: int = -1
+    block_from: dict[int, int] = field(default_factory=dict)
+    finish_after: int = -1
+    finish_by: int | None = None
     vertex_list: list[tuple[int, int]] = field(default_factory=list)
 
 
@@ -112,20 +120,21 @@ def space_time_search(
     adjacency = problem.adjacency
     vertex_cons = constraints.vertex
     edge_cons = constraints.edge
-    finish_after = constraints.goal_block  # the goal may be taken for good only at t > finish_after
-    earliest = finish_after + 1
+    block_from = constraints.block_from
+    earliest = constraints.finish_after + 1  # the path may end (on the goal, for good) from this time
+    max_f = horizon if constraints.finish_by is None else min(horizon, constraints.finish_by)
     if table is not None:
         cat_vertex, cat_edge, cat_parked = table.vertex, table.edge, table.parked
     else:
         cat_vertex, cat_edge, cat_parked = {}, {}, {}
 
-    if start in vertex_cons:  # key 0 * K + start
+    if start in vertex_cons or block_from.get(start, 1) == 0:  # key 0 * K + start
         return None
     h0 = h[start]
     if h0 >= UNREACHABLE_H:
         return None
     f0 = max(h0, earliest)
-    if f0 > horizon:
+    if f0 > max_f:
         return None
 
     conflicts = {start: 0}  # key -> conflicts of the best known path to it
@@ -138,7 +147,6 @@ def space_time_search(
     bound = int(w * f_min + 1e-9)
     live = 1
     expansions = 0
-    max_f = horizon
     while live:
         # keep f_min (smallest open f) and the focal bound up to date
         if open_count.get(f_min, 0) == 0:
@@ -173,7 +181,7 @@ def space_time_search(
         if expansions & 1023 == 0:
             problem.check_time()
         nt = t + 1
-        if nt > horizon:
+        if nt > max_f:
             continue
         base = nt * k
         edge_base = (t * k + cell) * k
@@ -189,6 +197,10 @@ def space_time_search(
             nkey = base + nxt
             if nkey in vertex_cons or nkey in closed:
                 continue
+            if block_from:
+                blocked_at = block_from.get(nxt)
+                if blocked_at is not None and nt >= blocked_at:
+                    continue
             if nxt != cell:
                 if edge_base + nxt in edge_cons:
                     continue

@@ -1,0 +1,100 @@
+"""``plan``: the centralized expert's one entry point.
+
+CBS (or ECBS when ``suboptimality > 1``) searches until it finds a conflict-free joint plan or its time
+limit passes; then, when ``fallback`` is on, PIBT plans instead. Whatever produced it, the plan is
+checked step by step against the world's rules before it is returned.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from scrimp_runtime.distance import DistanceCache
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.grid import GridMap
+from scrimp_runtime.scenario import Instance
+
+from .cbs import ConflictBasedSearch, SearchOutcome
+from .config import ExpertConfig, ExpertResult
+from .conflicts import padded_paths
+from .pibt import pibt
+from .problem import Problem, SearchTimeout
+from .validate import actions_from_paths, plan_costs, validate_plan
+
+_DEFAULT = ExpertConfig()
+
+
+def plan(
+    grid: GridMap,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    config: ExpertConfig = _DEFAULT,
+    distances: DistanceCache | None = None,
+) -> ExpertResult:
+    """Plan a joint solution taking every agent from ``starts`` to ``goals`` (both ``(N, 2)`` (row, col)).
+
+    ``starts`` may be any state of an episode (agents already on their goal included), which is what
+    DAgger relabelling needs. ``distances`` may be a ``DistanceCache`` of ``grid`` shared between calls
+    (the BFS fields of the goals are then computed once). Raises ``ScrimpError`` on a bad config or
+    instance, and ``ExpertPlanError`` (an ``AssertionError``) if a plan broke the rules (a bug).
+    """
+    began = time.perf_counter()
+    if not isinstance(config, ExpertConfig):
+        raise ScrimpError(f"config must be an ExpertConfig, got {type(config).__name__}")
+    if not isinstance(grid, GridMap):
+        raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
+    instance = Instance(grid, starts, goals)  # validates every agent (InstanceError is a ScrimpError)
+    if distances is None:
+        distances = DistanceCache(grid)
+    elif distances.grid != grid:
+        raise ScrimpError("the distance cache belongs to another map")
+    problem = Problem(grid, instance.starts, instance.goals, distances)
+
+    expanded = generated = None
+    reason = None
+    if config.solver == "cbs":
+        name = "cbs" if config.suboptimality == 1.0 else "ecbs"
+        problem.deadline = began + config.time_limit
+        search = ConflictBasedSearch(problem, config.max_steps, config.suboptimality)
+        try:
+            outcome = search.solve()
+        except SearchTimeout:
+            outcome = SearchOutcome(
+                None, search.expanded, search.generated,
+                f"{name} reached its time limit of {config.time_limit:g} s after {search.expanded} expansions",
+            )
+        expanded, generated = outcome.expanded, outcome.generated
+        if outcome.paths is not None:
+            ids = padded_paths(outcome.paths).T  # (T + 1, N)
+            return _result(problem, instance, ids, name, began, expanded, generated, None)
+        reason = outcome.reason
+        if not config.fallback:
+            ids = problem.starts[None, :]
+            return _result(problem, instance, ids, name, began, expanded, generated, reason)
+    problem.deadline = float("inf")
+    ids, _ = pibt(problem, config.max_steps, config.seed)
+    return _result(problem, instance, ids, "pibt", began, expanded, generated, reason)
+
+
+def _result(problem: Problem, instance: Instance, ids: np.ndarray, solver: str, began: float, expanded, generated, reason) -> ExpertResult:
+    paths = problem.cells_of(ids)  # (T + 1, N, 2)
+    if not np.array_equal(paths[0], instance.starts):
+        raise AssertionError(f"expert bug: the {solver} plan does not begin at the starts")
+    actions = actions_from_paths(paths)
+    validate_plan(instance.grid, paths, actions, solver)
+    sum_of_costs, makespan = plan_costs(paths, instance.goals)
+    solved = bool(np.array_equal(paths[-1], instance.goals))
+    return ExpertResult(
+        actions=actions,
+        paths=paths,
+        solved=solved,
+        solver=solver,
+        seconds=time.perf_counter() - began,
+        sum_of_costs=sum_of_costs,
+        makespan=makespan,
+        expanded=expanded,
+        generated=generated,
+        fallback_reason=reason,
+    )
