@@ -56,6 +56,7 @@ class TrainConfig:
     preset: str = field(default="compact", metadata={"help": f"network preset: {', '.join(PRESETS)}"})
     total_steps: int = field(default=30_000_000, metadata={"help": "world steps to train for (the paper: 3e7)"})
     threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
+    max_minutes: float = field(default=0.0, metadata={"help": "stop (with a checkpoint) after this much wall time; 0 = no limit"})
     # environment
     num_worlds: int = field(default=16, metadata={"help": "worlds stepped together"})
     num_agents: int = field(default=8, metadata={"help": "agents per world (the paper: 8)"})
@@ -460,7 +461,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
             if loss is None:
                 continue
             optimize(net, optimizer, config, config.imitation_coef * loss)
-            total += float(loss)
+            total += float(loss.detach())
             count += 1
     return {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n)}
 
@@ -488,7 +489,7 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
     if loss is None:
         return {}
     optimize(net, optimizer, config, config.imitation_coef * loss)
-    return {"dagger": float(loss)}
+    return {"dagger": float(loss.detach())}
 
 
 # ============================================================================================ evaluation
@@ -584,7 +585,13 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     bar = _progress(config.total_steps, state["world_steps"], progress)
     last = {}
     iterations_done = 0
+    if config.eval_every and state["iteration"] == 0 and not log_path.exists():
+        with log_path.open("a") as log:  # the untrained network, the baseline of every curve
+            log.write(json.dumps({"iteration": -1, "kind": "eval", "world_steps": 0} | evaluate(net, config, config.eval_episodes)) + "\n")
+    session_start = time.perf_counter()
     while state["world_steps"] < config.total_steps and (max_iterations is None or iterations_done < max_iterations):
+        if config.max_minutes and time.perf_counter() - session_start > 60 * config.max_minutes:
+            break
         started = time.perf_counter()
         iteration = state["iteration"]
         seed = iteration_seed(config.seed, iteration)

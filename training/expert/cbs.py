@@ -282,7 +282,7 @@ class ConflictBasedSearch:
             new_costs[agent] = len(path) - 1
             bounds = list(node.bounds)
             bounds[agent] = lower
-            if self.optimal and new_costs[agent] == costs[agent] and self._bypass_possible(node, paths):
+            if self.optimal and new_costs[agent] == costs[agent]:
                 # bypass: the same cost and fewer conflicts; the path also satisfies the parent's constraints
                 singletons = {x: s for x, s in node.singletons.items() if x != agent}
                 replacement = Node(node.parent, node.constraints, paths, new_costs, bounds, singletons)
@@ -294,9 +294,6 @@ class ConflictBasedSearch:
             self._evaluate(child)
             children.append(child)
         return children
-
-    def _bypass_possible(self, node: Node, paths: list[list[int]]) -> bool:
-        return True
 
     # ------------------------------------------------------------------ conflicts, cardinality, heuristic
     def _evaluate(self, node: Node) -> None:

@@ -130,6 +130,9 @@ def space_time_search(
 
     if start in vertex_cons or block_from.get(start, 1) == 0:  # key 0 * K + start
         return None
+    # from the time every block_from is in force, the exact distance without those cells
+    blocked_since = max(block_from.values()) if block_from else 1 << 62
+    h_blocked = problem.heuristic_without(agent, frozenset(block_from)) if block_from else h
     h0 = h[start]
     if h0 >= UNREACHABLE_H:
         return None
@@ -185,8 +188,9 @@ def space_time_search(
             continue
         base = nt * k
         edge_base = (t * k + cell) * k
+        hs = h if nt < blocked_since else h_blocked
         for nxt in (cell, *adjacency[cell]):
-            hn = h[nxt]
+            hn = hs[nxt]
             if hn >= UNREACHABLE_H:
                 continue
             fn = nt + hn

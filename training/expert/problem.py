@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from scrimp_runtime.distance import UNREACHABLE, DistanceCache
+from scrimp_runtime.distance import UNREACHABLE, DistanceCache, bfs_fields
 from scrimp_runtime.grid import GridMap
 
 
@@ -43,6 +43,7 @@ class Problem:
         fields[fields == int(UNREACHABLE)] = big
         self.h_arrays = np.concatenate([fields, np.full((self.num_agents, 1), big, dtype=np.int64)], axis=1)  # (N, K+1)
         self.deadline = deadline
+        self._blocked_heuristics: dict[tuple[int, frozenset[int]], list[int]] = {}
 
     def cells_of(self, ids: np.ndarray) -> np.ndarray:
         """``(..., 2)`` (row, col) cells of compact ids."""
@@ -51,3 +52,27 @@ class Problem:
     def check_time(self) -> None:
         if time.perf_counter() > self.deadline:
             raise SearchTimeout()
+
+    def heuristic_without(self, agent: int, removed: frozenset[int]) -> list[int]:
+        """The agent's distance field with the cells ``removed`` taken out of the map (cached).
+
+        Target reasoning forbids cells for good from some time on; after that time this is the exact
+        distance, so searches see at once when the goal has been cut off.
+        """
+        key = (agent, removed)
+        field = self._blocked_heuristics.get(key)
+        if field is None:
+            cells = self.graph.cells
+            blocked = self.grid.padded(1).copy()
+            gone = cells[list(removed)]
+            blocked[gone[:, 0] + 1, gone[:, 1] + 1] = True
+            goal = cells[int(self.goals[agent])]
+            width = blocked.shape[1]
+            if blocked[goal[0] + 1, goal[1] + 1]:
+                values = np.full(len(cells), 1 << 40, dtype=np.int64)
+            else:
+                dist = bfs_fields(blocked, np.array([(goal[0] + 1) * width + goal[1] + 1]))[0]
+                values = dist[cells[:, 0] + 1, cells[:, 1] + 1].astype(np.int64)
+                values[values == int(UNREACHABLE)] = 1 << 40
+            field = self._blocked_heuristics[key] = values.tolist()
+        return field

@@ -1,0 +1,172 @@
+"""The trainer: GAE, configuration, checkpoints, resume, imitation learning, curves."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from scrimp_runtime.errors import ScrimpError
+from training.network import SCRIMPNet
+from training.train import (
+    Agents,
+    collect,
+    expert_actions_for,
+    gae,
+    imitation_loss,
+    load_checkpoint,
+    main,
+    make_config,
+    optimize,
+    plot,
+    save_checkpoint,
+    sequence_batches,
+    train,
+)
+from scrimp_runtime.env import VectorScrimpEnv
+from scrimp_runtime.rules import STAY
+
+TINY = [
+    "num_worlds=2",
+    "num_agents=3",
+    "world_size=7",
+    "density=0.1",
+    "rollout_steps=8",
+    "sequence_length=4",
+    "epochs=1",
+    "minibatch_size=24",
+    "eval_every=0",
+    "checkpoint_every=1",
+    "threads=1",
+]
+
+
+def tiny(tmp_path, *extra, **kwargs):
+    return make_config("compact", None, TINY + list(extra), run_dir=str(tmp_path / "run"), **kwargs)
+
+
+def test_gae_against_a_hand_computed_case():
+    gamma, lam = 0.9, 0.8
+    rewards = np.array([[1.0], [0.0], [2.0]])
+    values = np.array([[0.5], [1.0], [0.2]])
+    dones = np.array([[0.0], [1.0], [0.0]])
+    last = np.array([3.0])
+    adv, ret = gae(rewards, values, dones, last, gamma, lam)
+    # step 2: delta = 2 + 0.9*3 - 0.2 = 4.5 (bootstrapped: the rollout ends, the episode does not)
+    # step 1: the episode ends after it: delta = 0 - 1 = -1, no look-ahead
+    # step 0: delta = 1 + 0.9*1.0 - 0.5 = 1.4; A = 1.4 + 0.9*0.8*(-1) = 0.68
+    np.testing.assert_allclose(adv[:, 0], [0.68, -1.0, 4.5])
+    np.testing.assert_allclose(ret, adv + values)
+
+
+def test_config_layers_and_validation(tmp_path):
+    config = make_config("compact", None, ["learning_rate=0.001", "total_steps=1e5"])
+    assert config.learning_rate == 0.001 and config.total_steps == 100_000
+    assert make_config("paper").learning_rate == 1e-5  # the authors' default
+    toml = tmp_path / "c.toml"
+    toml.write_text('num_worlds = 3\nseed = 9\n')
+    assert make_config(None, str(toml)).num_worlds == 3
+    with pytest.raises(ScrimpError, match="unknown config key 'learning_rat'"):
+        make_config("compact", None, ["learning_rat=1"])
+    with pytest.raises(ScrimpError, match="gamma"):
+        make_config("compact", None, ["gamma=1.5"])
+    with pytest.raises(ScrimpError, match="num_worlds"):
+        make_config("compact", None, ["num_worlds=0"])
+    with pytest.raises(ScrimpError, match="must be int"):
+        make_config(None, None, [], num_worlds="two")
+    toml.write_text("bogus = 1\n")
+    with pytest.raises(ScrimpError, match="unknown config keys"):
+        make_config(None, str(toml))
+    with pytest.raises(ScrimpError, match="multiple of sequence_length"):
+        make_config("compact", None, ["rollout_steps=10", "sequence_length=4"])
+
+
+def test_cli_reports_bad_config_with_exit_2(capsys, tmp_path):
+    assert main(["--run-dir", str(tmp_path), "--set", "nope=1"]) == 2
+    assert "unknown config key 'nope'" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path / "missing")]) == 2
+
+
+def test_sequences_cover_every_chunk_once():
+    config = make_config("compact", None, ["num_agents=2", "rollout_steps=16", "sequence_length=4", "minibatch_size=16"])
+    batches = list(sequence_batches(config, 3, 16, np.random.default_rng(0)))
+    pairs = sorted((int(t), int(w)) for starts, worlds in batches for t, w in zip(starts, worlds))
+    assert pairs == sorted((t, w) for t in (0, 4, 8, 12) for w in range(3))
+    assert all(len(starts) == 2 for starts, _ in batches)  # 16 agent-steps / (2 agents x 4 steps)
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path):
+    config = tiny(tmp_path)
+    net = SCRIMPNet(config.network())
+    optimizer = torch.optim.Adam(net.parameters())
+    path = tmp_path / "ck.pt"
+    save_checkpoint(path, net, optimizer, config, {"iteration": 3})
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no temporary left
+    other = SCRIMPNet(config.network())
+    assert load_checkpoint(path, other, None) == {"iteration": 3}
+    for a, b in zip(net.parameters(), other.parameters()):
+        assert torch.equal(a, b)
+    paper = SCRIMPNet(make_config("paper").network())
+    with pytest.raises(ScrimpError, match="another network config"):
+        load_checkpoint(path, paper, None)
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ScrimpError, match="not a readable checkpoint"):
+        load_checkpoint(broken, other, None)
+
+
+def test_resume_takes_the_same_next_step(tmp_path):
+    base = ["imitation_ratio=0", "dagger_states=0"]
+    uninterrupted = tiny(tmp_path / "a", *base)
+    full = train(uninterrupted, progress=False, max_iterations=3)["net"]
+    interrupted = tiny(tmp_path / "b", *base)
+    train(interrupted, progress=False, max_iterations=2)
+    resumed = train(interrupted, resume=True, progress=False, max_iterations=1)
+    assert resumed["state"]["iteration"] == 3
+    for a, b in zip(full.parameters(), resumed["net"].parameters()):
+        assert torch.equal(a, b)
+    log = [json.loads(line) for line in (tmp_path / "b" / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [0, 1, 2]
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path):
+    with pytest.raises(ScrimpError, match="no checkpoint"):
+        train(tiny(tmp_path), resume=True, progress=False, max_iterations=1)
+
+
+def test_imitation_lowers_the_loss_on_a_fixed_batch(tmp_path):
+    torch.manual_seed(0)
+    config = tiny(tmp_path, "num_agents=4", "rollout_steps=16")
+    net = SCRIMPNet(config.network())
+    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
+    env.reset(seed=1)
+    plans = [expert_actions_for(instance, instance.starts, instance.goals, config, 0) for instance in env.instances]
+    steps = 16
+    labels = np.full((steps, env.num_agents), -1)
+    for e, actions in enumerate(plans):
+        labels[: min(steps, len(actions)), e * 4 : (e + 1) * 4] = actions[:steps]
+    rollout = collect(env, Agents(net, config, config.num_worlds), config, 1, False, steps, lambda t, info: np.where(labels[t] >= 0, labels[t], STAY))
+    starts, worlds = np.array([0, 4, 8, 12] * 2), np.repeat([0, 1], 4)
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+    with torch.no_grad():
+        before = float(imitation_loss(net, config, rollout, labels, starts, worlds))
+    for _ in range(30):
+        optimize(net, optimizer, config, imitation_loss(net, config, rollout, labels, starts, worlds))
+    with torch.no_grad():
+        after = float(imitation_loss(net, config, rollout, labels, starts, worlds))
+    assert after < 0.5 * before
+
+
+def test_a_short_run_logs_and_plots(tmp_path):
+    config = tiny(tmp_path, "imitation_ratio=0.5", "dagger_states=1", "expert_time_limit=0.5", "eval_every=2", "eval_episodes=1")
+    result = train(config, progress=False, max_iterations=2)
+    run_dir = tmp_path / "run"
+    records = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert records[0]["kind"] == "eval" and "eval_sr_30" in records[0]
+    assert [r["kind"] for r in records[1:]] and all(r["kind"] in ("ppo", "imitation") for r in records[1:])
+    assert "eval_sr" in records[-1]
+    assert result["state"]["world_steps"] > 0 and (run_dir / "checkpoint.pt").exists()
+    png = plot(run_dir)
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
