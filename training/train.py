@@ -87,6 +87,7 @@ class TrainConfig:
     imitation_coef: float = field(default=1.0, metadata={"help": "weight of the cross-entropy on expert actions"})
     dagger_states: int = field(default=4, metadata={"help": "visited states relabelled by the expert per PPO iteration"})
     expert_time_limit: float = field(default=2.0, metadata={"help": "seconds per expert plan before its fallback"})
+    expert_suboptimality: float = field(default=1.5, metadata={"help": "ECBS bound w of the expert (1 = optimal CBS; the paper: ODrM* with inflation 2)"})
     # evaluation, logging, checkpoints
     eval_every: int = field(default=10, metadata={"help": "iterations between evaluations (0 = never)"})
     eval_episodes: int = field(default=10, metadata={"help": "instances per evaluation case (8 agents / 10x10 at 0, 15, 30%)"})
@@ -433,7 +434,8 @@ def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarra
 
 def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int) -> np.ndarray:
     """The expert's joint actions from a state, ``(T, N)``."""
-    result = plan(instance.grid, starts, goals, ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed))
+    expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality)
+    result = plan(instance.grid, starts, goals, expert)
     return result.actions
 
 

@@ -1,8 +1,9 @@
 """The centralized expert: joint plans for imitation learning and DAgger relabelling (numpy only).
 
 ``plan(grid, starts, goals, config)`` runs Conflict-Based Search (optimal; ECBS when
-``config.suboptimality > 1``) with a time limit and falls back to PIBT, and returns an
-``ExpertResult`` whose every step has been checked against ``scrimp_runtime.rules``.
+``config.suboptimality > 1``) with a time limit and falls back to PIBT (then, if
+``config.lacam_time_limit > 0``, to LaCAM), and returns an ``ExpertResult`` whose every step has been
+checked against ``scrimp_runtime.rules``.
 """
 
 from .config import ExpertConfig, ExpertResult

@@ -53,8 +53,17 @@ class Node:
     """A high-level node: ``constraints`` it adds (``(agent, kind, t, a, b)``), paths, costs, conflicts."""
 
     __slots__ = (
-        "parent", "constraints", "paths", "costs", "bounds", "cost", "lower_bound",
-        "conflicts", "ranks", "heuristic", "singletons",
+        "bounds",
+        "conflicts",
+        "constraints",
+        "cost",
+        "costs",
+        "heuristic",
+        "lower_bound",
+        "parent",
+        "paths",
+        "ranks",
+        "singletons",
     )
 
     def __init__(self, parent, constraints, paths, costs, bounds, singletons) -> None:
@@ -161,14 +170,24 @@ def minimum_vertex_cover(edges: set[tuple[int, int]]) -> int:
 class ConflictBasedSearch:
     """One CBS / ECBS search on a ``Problem``; ``solve()`` runs it until solved, stuck or out of time."""
 
-    def __init__(self, problem: Problem, horizon: int, suboptimality: float = 1.0) -> None:
+    def __init__(
+        self,
+        problem: Problem,
+        horizon: int,
+        suboptimality: float = 1.0,
+        target_reasoning: bool = True,
+        bypass: bool = True,
+        heuristic: bool = True,
+    ) -> None:
         self.problem = problem
         self.horizon = horizon
         self.w = suboptimality
         self.optimal = suboptimality == 1.0  # cardinality, the CG heuristic and bypass need optimal paths
+        self.target_reasoning = target_reasoning
+        self.bypass = bypass and self.optimal
+        self.use_heuristic = heuristic and self.optimal
         self.expanded = 0
         self.generated = 0
-        self._start_fields: np.ndarray | None = None
 
     # ------------------------------------------------------------------ the high level
     def solve(self) -> SearchOutcome:
@@ -236,6 +255,7 @@ class ConflictBasedSearch:
         bounds: list[int] = []
         empty = AgentConstraints()
         for agent in range(problem.num_agents):
+            problem.check_time()
             found = space_time_search(problem, agent, empty, table, self.horizon, self.w)
             if found is None:
                 return None
@@ -253,7 +273,7 @@ class ConflictBasedSearch:
         t, kind, i, j, a, b = self._choose_conflict(node)
         costs = node.costs
         goals = problem.goals
-        if kind == VERTEX and (t >= costs[i] or t >= costs[j]):
+        if kind == VERTEX and self.target_reasoning and (t >= costs[i] or t >= costs[j]):
             # target conflict: ``parked`` sits on its goal ``a`` from costs[parked] on; ``other`` enters it at t
             parked, other = (i, j) if t >= costs[i] else (j, i)
             assert a == int(goals[parked])
@@ -282,7 +302,7 @@ class ConflictBasedSearch:
             new_costs[agent] = len(path) - 1
             bounds = list(node.bounds)
             bounds[agent] = lower
-            if self.optimal and new_costs[agent] == costs[agent]:
+            if self.bypass and new_costs[agent] == costs[agent]:
                 # bypass: the same cost and fewer conflicts; the path also satisfies the parent's constraints
                 singletons = {x: s for x, s in node.singletons.items() if x != agent}
                 replacement = Node(node.parent, node.constraints, paths, new_costs, bounds, singletons)
@@ -315,7 +335,7 @@ class ConflictBasedSearch:
             if rank == CARDINAL:
                 cardinal_edges.add((i, j))
         node.ranks = ranks
-        node.heuristic = minimum_vertex_cover(cardinal_edges)
+        node.heuristic = minimum_vertex_cover(cardinal_edges) if self.use_heuristic else 0
 
     def _choose_conflict(self, node: Node) -> tuple[int, int, int, int, int, int]:
         """The earliest of the highest-ranked conflicts (CBS), the earliest conflict (ECBS)."""
@@ -336,21 +356,13 @@ class ConflictBasedSearch:
 
     def _singletons(self, node: Node, agent: int) -> np.ndarray:
         problem = self.problem
-        if self._start_fields is None:
-            cells = problem.cells_of(problem.starts)
-            slots = problem.distances.slots(cells)
-            p = problem.distances.padding
-            graph_cells = problem.graph.cells
-            fields = problem.distances.padded[slots[:, None], graph_cells[None, :, 0] + p, graph_cells[None, :, 1] + p].astype(np.int64)
-            fields[fields >= np.iinfo(np.int32).max] = 1 << 40
-            self._start_fields = np.concatenate([fields, np.full((len(fields), 1), 1 << 40, dtype=np.int64)], axis=1)
         goal = int(problem.goals[agent])
         cost = node.costs[agent]
         constraints = constraints_of(node, agent, problem.num_cells, goal, cost=cost)
         return mdd_singletons(
             problem.neighbours,
-            self._start_fields[agent],
-            problem.h_arrays[agent],
+            problem.start_field(agent),
+            problem.goal_field(agent),
             int(problem.starts[agent]),
             goal,
             cost,

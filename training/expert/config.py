@@ -28,7 +28,10 @@ class ExpertConfig:
     - ``suboptimality``: ``w``; 1.0 is optimal CBS, ``1 < w <= 2`` runs ECBS (focal search at both
       levels), whose sum of costs is at most ``w`` times the optimum.
     - ``fallback``: run PIBT when the primary solver gives up (time limit, horizon).
-    - ``seed``: the keyed tie-breaking of PIBT.
+    - ``seed``: the keyed tie-breaking of PIBT (and LaCAM's order of trying moves).
+    - ``lacam_time_limit``: seconds for LaCAM (Okumura 2023), a complete search that uses PIBT as its
+      successor generator, run only when the fallback PIBT does not bring every agent to its goal
+      within ``max_steps``; 0 (the default) turns it off. Its plans are not short, but they arrive.
     """
 
     time_limit: float = 5.0
@@ -37,6 +40,7 @@ class ExpertConfig:
     suboptimality: float = 1.0
     fallback: bool = True
     seed: int = 0
+    lacam_time_limit: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.time_limit, bool) or not isinstance(self.time_limit, (int, float, np.integer, np.floating)):
@@ -57,6 +61,10 @@ class ExpertConfig:
             raise ScrimpError(f"ExpertConfig.fallback must be True or False, got {self.fallback!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ScrimpError(f"ExpertConfig.seed must be an integer, got {self.seed!r}")
+        lacam = self.lacam_time_limit
+        if isinstance(lacam, bool) or not isinstance(lacam, (int, float, np.integer, np.floating)) or not (math.isfinite(lacam) and lacam >= 0):
+            raise ScrimpError(f"ExpertConfig.lacam_time_limit must be a finite number of seconds >= 0 (0 = off), got {lacam!r}")
+        object.__setattr__(self, "lacam_time_limit", float(lacam))
         object.__setattr__(self, "time_limit", float(self.time_limit))
         object.__setattr__(self, "max_steps", int(self.max_steps))
         object.__setattr__(self, "suboptimality", float(w))
@@ -72,13 +80,15 @@ class ExpertResult:
     - ``paths (T + 1, N, 2) int64``: ``paths[0]`` is the start state, ``paths[t + 1]`` the state after
       step ``t``.
     - ``solved``: every agent is on its goal at the end.
-    - ``solver``: what produced the plan, ``"cbs"``, ``"ecbs"`` or ``"pibt"``.
+    - ``solver``: what produced the plan, ``"cbs"``, ``"ecbs"`` or ``"pibt"`` (``"lacam"`` when it is on
+      and it solved what PIBT could not).
     - ``seconds``: wall time of the whole ``plan`` call, fallback included.
     - ``sum_of_costs``: per agent, the step after which it stays on its goal (``T`` for an agent that
       ends off its goal), summed; ``makespan``: the largest of them.
     - ``expanded`` / ``generated``: high-level nodes the primary conflict-based search expanded and
       generated (also when it gave up and PIBT produced the plan); ``None`` when no search ran.
-    - ``fallback_reason``: why the primary solver gave up, when PIBT took over; else ``None``.
+    - ``fallback_reason``: why the primary solver gave up, when PIBT took over (and why LaCAM did not
+      help, when it ran and failed); else ``None``.
     """
 
     actions: np.ndarray

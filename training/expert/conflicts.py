@@ -66,7 +66,7 @@ def padded_paths(paths: list[list[int]]) -> np.ndarray:
 def find_conflicts(paths: list[list[int]], num_cells: int) -> Conflicts:
     """Every vertex and swap conflict of ``paths`` (compact ids over ``num_cells`` cells), by time."""
     positions = padded_paths(paths)  # (N, L)
-    num, length = positions.shape
+    length = positions.shape[1]
     k = np.int64(num_cells)
     times = np.arange(length, dtype=np.int64)
 

@@ -116,7 +116,7 @@ def space_time_search(
     k = problem.num_cells
     start = int(problem.starts[agent])
     goal = int(problem.goals[agent])
-    h = problem.heuristics[agent]
+    h = problem.heuristic(agent)
     adjacency = problem.adjacency
     vertex_cons = constraints.vertex
     edge_cons = constraints.edge
@@ -194,8 +194,7 @@ def space_time_search(
             if hn >= UNREACHABLE_H:
                 continue
             fn = nt + hn
-            if fn < earliest:
-                fn = earliest
+            fn = max(fn, earliest)
             if fn > max_f:
                 continue
             nkey = base + nxt
@@ -205,9 +204,8 @@ def space_time_search(
                 blocked_at = block_from.get(nxt)
                 if blocked_at is not None and nt >= blocked_at:
                     continue
-            if nxt != cell:
-                if edge_base + nxt in edge_cons:
-                    continue
+            if nxt != cell and edge_base + nxt in edge_cons:
+                continue
             cn = c + cat_vertex.get(nkey, 0)
             parked_at = cat_parked.get(nxt)
             if parked_at is not None and nt >= parked_at:

@@ -4,8 +4,9 @@ Each step, agents decide in order of priority. An agent takes the best free cand
 its moves (by BFS distance to its goal, then preferring a cell no agent stands on now, then a keyed
 random draw); when that cell holds an agent that has not decided yet, the agent lends it its priority
 and that agent must move out first (recursively); if it cannot, the first agent tries its next
-candidate. An agent never moves into the cell of the agent that pushed it (that would be a swap), and
-a cell is taken by at most one agent, so the joint move has neither vertex nor swap conflicts. Chains of
+candidate. An agent never moves into the cell of an agent that moves into its own cell (a swap; in plain
+PIBT that is the agent that pushed it), and a cell is taken by at most one agent, so the joint move has
+neither vertex nor swap conflicts. Chains of
 agents following each other and rotations of three or more agents come out of it naturally, as the
 world's rules allow.
 
@@ -16,14 +17,81 @@ fraction when it is on it, so an agent that has waited long enough eventually ge
 from __future__ import annotations
 
 import sys
+from contextlib import contextmanager
 
 import numpy as np
 
+from scrimp_runtime.distance import UNREACHABLE
 from scrimp_runtime.keyed_random import keyed_uniform, keyed_uniforms
+from scrimp_runtime.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
 
 from .problem import Problem
 
 EXPERT_STREAM = 101  # the key word of the expert's draws (distinct from scrimp_runtime's Stream values)
+
+
+class CandidateOrder:
+    """Each agent's next cells (stay and its free moves) in order of preference, for all agents at once.
+
+    By BFS distance to the goal, then a cell that no agent stands on now (staying counts as free), then
+    a keyed draw of ``(seed, agent, step, action)``; vectorized with numpy over agents.
+    """
+
+    def __init__(self, problem: Problem, seed: int) -> None:
+        k = problem.num_cells
+        self.num_cells = k
+        self.distances = problem.distances
+        self.slots = self.distances.slots(problem.goal_cells)[:, None]  # (N, 1): read right away in rank()
+        self.index = np.pad(problem.graph.index, 1, constant_values=k)  # compact id of each cell, K off the map
+        self.cells = problem.graph.cells
+        self.seed = seed
+        self.agents = np.arange(problem.num_agents)
+        self._occupant = np.full(k + 1, -1, dtype=np.int64)
+
+    def rank(self, position: np.ndarray, step: int) -> tuple[list[list[int]], list[int]]:
+        """``(candidates, occupant)``: per agent its ranked next cells; per cell (and the sentinel) its agent or -1."""
+        occupant = self._occupant
+        occupant[position] = self.agents
+        here = self.cells[position]  # (N, 2)
+        wanted = here[:, None, :] + ACTION_DELTAS[None, :, :]  # (N, 5, 2), at most one cell off the map
+        pad = self.distances.padding
+        distance = self.distances.padded[self.slots, wanted[..., 0] + pad, wanted[..., 1] + pad].astype(np.int64)
+        ids = self.index[wanted[..., 0] + 1, wanted[..., 1] + 1]  # (N, 5), K where blocked or off the map
+        occupied = occupant[ids] >= 0
+        occupied[:, STAY] = False
+        draws = keyed_uniforms(NUM_ACTIONS, self.seed, EXPERT_STREAM, self.agents, step)  # (N, 5)
+        order = np.lexsort((draws, occupied, distance), axis=-1)
+        ranked = np.take_along_axis(ids, order, axis=1)
+        usable = np.take_along_axis(distance, order, axis=1) < int(UNREACHABLE)
+        ranked = np.where(usable, ranked, -1).tolist()
+        occupant_list = occupant.tolist()
+        occupant[position] = -1
+        return [[cell for cell in row if cell >= 0] for row in ranked], occupant_list
+
+
+@contextmanager
+def deep_recursion(num_agents: int):
+    """Priority inheritance recurses up to once per agent: make room for it, then put the limit back."""
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 4 * num_agents + 200))
+    try:
+        yield
+    finally:
+        sys.setrecursionlimit(limit)
+
+
+def joint_move(here: list[int], order: list[int], candidates: list[list[int]], occupant: list[int], target: list[int]) -> list[int]:
+    """One PIBT step: fill every ``target[agent] == -1`` (in ``order``), around the targets already set.
+
+    ``target`` may come with some agents' next cells fixed (LaCAM's constraints); PIBT never moves
+    them and never swaps with them. Without fixed targets the result is always conflict-free; with
+    them the caller must check it (a fixed agent may enter the cell of an agent that cannot leave).
+    """
+    reserved = {cell: agent for agent, cell in enumerate(target) if cell >= 0}
+    for agent in order:
+        if target[agent] < 0:
+            _decide(agent, here, target, occupant, reserved, candidates)
+    return target
 
 
 def pibt(problem: Problem, max_steps: int, seed: int) -> tuple[np.ndarray, bool]:
@@ -32,70 +100,41 @@ def pibt(problem: Problem, max_steps: int, seed: int) -> tuple[np.ndarray, bool]
     Stops at the first step where every agent is on its goal, or after ``max_steps`` steps.
     """
     n = problem.num_agents
-    k = problem.num_cells
-    goals = problem.goals.tolist()
-    heuristics = problem.heuristics
-    adjacency = problem.adjacency
-    position = problem.starts.tolist()
-    agents = np.arange(n)
-    fraction = keyed_uniform(seed, EXPERT_STREAM, agents, -1)  # distinct tie-break of equal priorities
+    goals = problem.goals
+    ranking = CandidateOrder(problem, seed)
+    fraction = keyed_uniform(seed, EXPERT_STREAM, np.arange(n), -1)  # distinct tie-break of equal priorities
     priority = fraction.copy()
-    history = [list(position)]
-    occupant = [-1] * (k + 1)
-    target = [-1] * n
-    limit = sys.getrecursionlimit()
-    if limit < 4 * n + 200:
-        sys.setrecursionlimit(4 * n + 200)
-
-    try:
-        solved = all(p == g for p, g in zip(position, goals))
+    position = problem.starts.copy()
+    history = [position]
+    with deep_recursion(n):
+        solved = bool((position == goals).all())
         step = 0
         while not solved and step < max_steps:
-            off_goal = np.array([p != g for p, g in zip(position, goals)])
-            priority = np.where(off_goal, priority + 1.0, fraction)
+            priority = np.where(position != goals, priority + 1.0, fraction)
             order = np.argsort(-priority, kind="stable").tolist()
-            draws = keyed_uniforms(5, seed, EXPERT_STREAM, agents, step).ravel().tolist()  # (N * 5)
-            for agent, cell in enumerate(position):
-                occupant[cell] = agent
-            reserved: dict[int, int] = {}  # cell -> the agent that takes it this step
-            for agent in order:
-                if target[agent] < 0:
-                    _decide(agent, -1, position, target, occupant, reserved, heuristics, adjacency, draws)
-            for agent, cell in enumerate(position):
-                occupant[cell] = -1
-            position = list(target)
-            for agent in range(n):
-                target[agent] = -1
-            history.append(list(position))
+            candidates, occupant = ranking.rank(position, step)
+            target = joint_move(position.tolist(), order, candidates, occupant, [-1] * n)
+            position = np.array(target, dtype=np.int64)
+            history.append(position)
             step += 1
-            solved = all(p == g for p, g in zip(position, goals))
-    finally:
-        sys.setrecursionlimit(limit)
-    return np.array(history, dtype=np.int64), solved
+            solved = bool((position == goals).all())
+    return np.stack(history), solved
 
 
-def _decide(agent, pusher, position, target, occupant, reserved, heuristics, adjacency, draws) -> bool:
-    """Choose ``agent``'s next cell (``pusher``: the agent whose priority it inherited, or -1)."""
-    here = position[agent]
-    h = heuristics[agent]
-    options = [here, *adjacency[here]]
-    base = agent * 5
-    # by distance to goal, then a cell nobody stands on now, then the keyed draw
-    keys = [(h[cell], cell != here and occupant[cell] >= 0, draws[base + slot]) for slot, cell in enumerate(options)]
-    candidates = [options[slot] for slot in sorted(range(len(options)), key=keys.__getitem__)]
-    pushed_from = position[pusher] if pusher >= 0 else -1
-    for cell in candidates:
+def _decide(agent: int, here: list[int], target: list[int], occupant: list[int], reserved: dict[int, int], candidates: list[list[int]]) -> bool:
+    """Choose ``agent``'s next cell; ``False`` (and it stays) when every candidate is taken or blocked."""
+    mine = here[agent]
+    for cell in candidates[agent]:
         if cell in reserved:
             continue
-        if cell == pushed_from:  # would swap with the agent that pushed us
+        other = occupant[cell]
+        if other >= 0 and other != agent and target[other] == mine:  # that agent moves into our cell: a swap
             continue
         reserved[cell] = agent
         target[agent] = cell
-        other = occupant[cell]
-        if other >= 0 and other != agent and target[other] < 0:
-            if not _decide(other, agent, position, target, occupant, reserved, heuristics, adjacency, draws):
-                continue  # it could not leave: it stays on ``cell`` (and holds it), try the next
+        if other >= 0 and other != agent and target[other] < 0 and not _decide(other, here, target, occupant, reserved, candidates):
+            continue  # it could not leave: it stays on ``cell`` (and holds it), try the next
         return True
-    target[agent] = here
-    reserved[here] = agent
+    target[agent] = mine
+    reserved[mine] = agent
     return False

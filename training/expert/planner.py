@@ -1,7 +1,8 @@
 """``plan``: the centralized expert's one entry point.
 
 CBS (or ECBS when ``suboptimality > 1``) searches until it finds a conflict-free joint plan or its time
-limit passes; then, when ``fallback`` is on, PIBT plans instead. Whatever produced it, the plan is
+limit passes; then, when ``fallback`` is on, PIBT plans instead (and LaCAM, when ``lacam_time_limit``
+is set and PIBT does not reach every goal). Whatever produced it, the plan is
 checked step by step against the world's rules before it is returned.
 """
 
@@ -19,6 +20,7 @@ from scrimp_runtime.scenario import Instance
 from .cbs import ConflictBasedSearch, SearchOutcome
 from .config import ExpertConfig, ExpertResult
 from .conflicts import padded_paths
+from .lacam import lacam
 from .pibt import pibt
 from .problem import Problem, SearchTimeout
 from .validate import actions_from_paths, plan_costs, validate_plan
@@ -56,6 +58,8 @@ def plan(
     reason = None
     if config.solver == "cbs":
         name = "cbs" if config.suboptimality == 1.0 else "ecbs"
+        if problem.num_agents == 0:
+            return _result(problem, instance, np.zeros((1, 0), dtype=np.int64), name, began, 0, 0, None)
         problem.deadline = began + config.time_limit
         search = ConflictBasedSearch(problem, config.max_steps, config.suboptimality)
         try:
@@ -74,7 +78,12 @@ def plan(
             ids = problem.starts[None, :]
             return _result(problem, instance, ids, name, began, expanded, generated, reason)
     problem.deadline = float("inf")
-    ids, _ = pibt(problem, config.max_steps, config.seed)
+    ids, solved = pibt(problem, config.max_steps, config.seed)
+    if not solved and config.lacam_time_limit > 0:
+        found, why = lacam(problem, config.max_steps, config.seed, time.perf_counter() + config.lacam_time_limit)
+        if found is not None:
+            return _result(problem, instance, found, "lacam", began, expanded, generated, reason)
+        reason = why if reason is None else f"{reason}; {why}"
     return _result(problem, instance, ids, "pibt", began, expanded, generated, reason)
 
 

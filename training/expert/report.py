@@ -5,7 +5,7 @@
 Cases: 8 agents in worlds of side 10, 20, 30, 40 at obstacle densities 0, 0.15 and 0.3
 (``--instances`` seeded instances each), then 64 and 128 agents on 40x40 at the same densities
 (``--large-instances`` each). Per case: how many were solved and by which solver (CBS / ECBS, or the
-PIBT fallback after the primary solver gave up), time median / p95 / max, and the mean sum of costs and
+PIBT fallback after the primary solver gave up, or LaCAM after PIBT when ``--lacam-time-limit`` is set), time median / p95 / max, and the mean sum of costs and
 makespan of the solved instances. One progress line per case goes to stderr.
 """
 
@@ -91,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=ExpertConfig.max_steps, help="horizon of every plan")
     parser.add_argument("--solver", choices=("cbs", "pibt"), default="cbs", help="primary solver")
     parser.add_argument("--suboptimality", type=float, default=1.0, help="w: 1 = optimal CBS, 1 < w <= 2 = ECBS")
+    parser.add_argument("--lacam-time-limit", type=float, default=ExpertConfig.lacam_time_limit,
+                        help="seconds for LaCAM after a failed PIBT fallback (0 = off)")
     parser.add_argument("--no-fallback", action="store_true", help="do not run PIBT when the primary solver gives up")
     parser.add_argument("--json", action="store_true", help="print the report as JSON on stdout")
     args = parser.parse_args(argv)
@@ -100,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         config = ExpertConfig(
             time_limit=args.time_limit, max_steps=args.max_steps, solver=args.solver,
             suboptimality=args.suboptimality, fallback=not args.no_fallback, seed=args.seed,
+            lacam_time_limit=args.lacam_time_limit,
         )
     except ValueError as error:
         parser.error(str(error))
@@ -116,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         "config": {
             "time_limit": config.time_limit, "max_steps": config.max_steps, "solver": config.solver,
             "suboptimality": config.suboptimality, "fallback": config.fallback, "seed": config.seed,
+            "lacam_time_limit": config.lacam_time_limit,
             "instances": args.instances, "large_instances": args.large_instances,
         },
         "cases": rows,

@@ -1,0 +1,193 @@
+"""Training throughput of both presets, and which part of the work dominates it.
+
+For each preset: one PPO rollout (``--worlds`` worlds of 8 agents, ``--steps`` steps, value-based
+tie-breaking) and one PPO update over it (``--epochs`` epochs), timed as a whole and split by
+wrapping the parts with timers:
+
+- world: the environment's step without the parts listed next (rules, rewards, buffer, metrics);
+- observations: ``build_observations`` (also inside tie-breaking's hypotheses);
+- blocking: the blocking term's A* searches;
+- tie_breaking: ``resolve_conflicts`` without the value callback's forward passes;
+- forward: the network's forward passes (decisions and tie-breaking values) in the rollout;
+- learner_forward / backward: the update's sequence replay and its backward passes.
+
+    python benchmarks/bench_training.py --json
+
+Reported: rollout agent-steps per second, learner samples (agent-steps x epochs) per second, and
+each part's share of the rollout and of the update. The shares are the comparison that holds on a
+shared machine; the compact preset's rates are measured next to the paper preset's in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import time
+from collections import defaultdict
+
+import numpy as np
+import torch
+
+import scrimp_runtime.env as env_module
+import scrimp_runtime.tie_breaking as tie_module
+from scrimp_runtime.env import VectorScrimpEnv
+from training import network as network_module
+from training import train as train_module
+
+TIMES: dict[str, float] = defaultdict(float)
+INSIDE = {"tie_breaking": False}
+
+
+@contextlib.contextmanager
+def timed_parts():
+    """Wrap the parts of the work with accumulating timers (restored afterwards)."""
+    patches = []
+
+    def wrap(module, name, label):
+        original = getattr(module, name)
+
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                TIMES[label] += time.perf_counter() - start
+
+        setattr(module, name, timed)
+        patches.append((module, name, original))
+
+    wrap(env_module, "build_observations", "env_observations")
+    wrap(tie_module, "build_observations", "tie_observations")
+    wrap(env_module, "blocking_counts", "blocking")
+    wrap(VectorScrimpEnv, "step", "env_total")
+    original_resolve = train_module.resolve_conflicts
+
+    def resolve(*args, **kwargs):
+        start = time.perf_counter()
+        INSIDE["tie_breaking"] = True
+        try:
+            return original_resolve(*args, **kwargs)
+        finally:
+            INSIDE["tie_breaking"] = False
+            TIMES["tie_breaking_total"] += time.perf_counter() - start
+
+    train_module.resolve_conflicts = resolve
+    patches.append((train_module, "resolve_conflicts", original_resolve))
+    original_step = network_module.SCRIMPNet.step
+    original_encoder = network_module.Encoder.forward
+
+    def step(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original_step(self, *args, **kwargs)
+        finally:
+            TIMES["net_step"] += time.perf_counter() - start
+
+    def encoder(self, *args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original_encoder(self, *args, **kwargs)
+        finally:
+            if INSIDE["tie_breaking"]:  # the value callback's forward passes
+                TIMES["tie_values"] += time.perf_counter() - start
+
+    network_module.SCRIMPNet.step = step
+    network_module.Encoder.forward = encoder
+    try:
+        yield
+    finally:
+        network_module.SCRIMPNet.step = original_step
+        network_module.Encoder.forward = original_encoder
+        for module, name, original in patches:
+            setattr(module, name, original)
+
+
+def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dict:
+    config = train_module.make_config(
+        preset, None, [f"num_worlds={worlds}", f"rollout_steps={steps}", f"epochs={epochs}", "sequence_length=8", "eval_every=0", "threads=1"]
+    )
+    torch.manual_seed(seed)
+    net = network_module.SCRIMPNet(config.network())
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    env = VectorScrimpEnv(worlds, config.env_config(intrinsic=False))
+    agents = train_module.Agents(net, config, worlds)
+    TIMES.clear()
+    with timed_parts():
+        start = time.perf_counter()
+        rollout = train_module.collect(env, agents, config, seed, False, steps)
+        rollout_seconds = time.perf_counter() - start
+        rollout_parts = dict(TIMES)
+        TIMES.clear()
+        original_backward = torch.Tensor.backward
+
+        def backward(self, *args, **kwargs):
+            begin = time.perf_counter()
+            try:
+                return original_backward(self, *args, **kwargs)
+            finally:
+                TIMES["backward"] += time.perf_counter() - begin
+
+        torch.Tensor.backward = backward
+        try:
+            start = time.perf_counter()
+            last = np.zeros(env.num_agents)
+            train_module.ppo_update(net, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
+            update_seconds = time.perf_counter() - start
+        finally:
+            torch.Tensor.backward = original_backward
+        update_parts = dict(TIMES)
+    agent_steps = worlds * config.num_agents * steps
+    part = rollout_parts.get
+    tie_values = part("tie_values", 0.0)  # encoder passes of the value callback (its heads are cheap)
+    shares = {
+        "world": part("env_total", 0.0) - part("blocking", 0.0) - part("env_observations", 0.0),
+        "observations": part("env_observations", 0.0) + part("tie_observations", 0.0),
+        "blocking": part("blocking", 0.0),
+        "tie_breaking": part("tie_breaking_total", 0.0) - tie_values - part("tie_observations", 0.0),
+        "forward": part("net_step", 0.0) + tie_values,
+    }
+    rollout_share = {k: round(v / rollout_seconds, 3) for k, v in shares.items()}
+    update_share = {
+        "learner_forward": round((update_parts.get("net_step", 0.0)) / update_seconds, 3),
+        "backward": round(update_parts.get("backward", 0.0) / update_seconds, 3),
+    }
+    return {
+        "preset": preset,
+        "parameters": network_module.count_parameters(net),
+        "worlds": worlds,
+        "agents_per_world": config.num_agents,
+        "rollout_steps": steps,
+        "rollout_agent_steps_per_second": round(agent_steps / rollout_seconds, 1),
+        "learner_samples_per_second": round(agent_steps * epochs / update_seconds, 1),
+        "rollout_seconds": round(rollout_seconds, 3),
+        "update_seconds": round(update_seconds, 3),
+        "rollout_share": rollout_share,
+        "update_share": update_share,
+        "dominant_rollout_part": max(rollout_share, key=rollout_share.get),
+        "dominant_update_part": max(update_share, key=update_share.get),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true", help="print only JSON")
+    parser.add_argument("--worlds", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=32)
+    parser.add_argument("--epochs", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--presets", default="compact,paper")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = [measure(p, args.worlds, args.steps, args.epochs, args.seed) for p in args.presets.split(",")]
+    out = {"benchmark": "bench_training", "torch_threads": 1, "cases": results}
+    if len(results) == 2:
+        a, b = results
+        out["compact_vs_paper_rollout_speedup"] = round(a["rollout_agent_steps_per_second"] / b["rollout_agent_steps_per_second"], 2)
+        out["compact_vs_paper_learner_speedup"] = round(a["learner_samples_per_second"] / b["learner_samples_per_second"], 2)
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
