@@ -5,6 +5,7 @@ tie-breaking) and one PPO update over it (``--epochs`` epochs), timed as a whole
 wrapping the parts with timers:
 
 - world: the environment's step without the parts listed next (rules, rewards, buffer, metrics);
+  its resets (new instances) happen inside the step too;
 - observations: ``build_observations`` (also inside tie-breaking's hypotheses);
 - blocking: the blocking term's A* searches;
 - tie_breaking: ``resolve_conflicts`` without the value callback's forward passes;
@@ -36,7 +37,7 @@ from training import network as network_module
 from training import train as train_module
 
 TIMES: dict[str, float] = defaultdict(float)
-INSIDE = {"tie_breaking": False}
+INSIDE = {"tie_breaking": False, "env": False}
 
 
 @contextlib.contextmanager
@@ -57,10 +58,32 @@ def timed_parts():
         setattr(module, name, timed)
         patches.append((module, name, original))
 
-    wrap(env_module, "build_observations", "env_observations")
+    original_observe = env_module.build_observations
+
+    def observe(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return original_observe(*args, **kwargs)
+        finally:
+            TIMES["env_observations" if INSIDE["env"] else "reset_observations"] += time.perf_counter() - start
+
+    env_module.build_observations = observe
+    patches.append((env_module, "build_observations", original_observe))
     wrap(tie_module, "build_observations", "tie_observations")
     wrap(env_module, "blocking_counts", "blocking")
-    wrap(VectorScrimpEnv, "step", "env_total")
+    original_env_step = VectorScrimpEnv.step
+
+    def env_step(self, *args, **kwargs):
+        start = time.perf_counter()
+        INSIDE["env"] = True
+        try:
+            return original_env_step(self, *args, **kwargs)
+        finally:
+            INSIDE["env"] = False
+            TIMES["env_total"] += time.perf_counter() - start
+
+    VectorScrimpEnv.step = env_step
+    patches.append((VectorScrimpEnv, "step", original_env_step))
     original_resolve = train_module.resolve_conflicts
 
     def resolve(*args, **kwargs):
@@ -142,7 +165,7 @@ def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dic
     tie_values = part("tie_values", 0.0)  # encoder passes of the value callback (its heads are cheap)
     shares = {
         "world": part("env_total", 0.0) - part("blocking", 0.0) - part("env_observations", 0.0),
-        "observations": part("env_observations", 0.0) + part("tie_observations", 0.0),
+        "observations": part("env_observations", 0.0) + part("reset_observations", 0.0) + part("tie_observations", 0.0),
         "blocking": part("blocking", 0.0),
         "tie_breaking": part("tie_breaking_total", 0.0) - tie_values - part("tie_observations", 0.0),
         "forward": part("net_step", 0.0) + tie_values,
@@ -173,7 +196,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print only JSON")
     parser.add_argument("--worlds", type=int, default=8)
-    parser.add_argument("--steps", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=64)
     parser.add_argument("--epochs", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--presets", default="compact,paper")

@@ -89,3 +89,14 @@ def test_bench_world_prints_its_json_contract():
     assert small["env_world_steps_per_second_1_world"] > 0
     assert small["env_world_steps_per_second_16_worlds"] > small["env_world_steps_per_second_1_world"]
     assert medium["execution_steps_per_second"] > 0
+
+
+def test_bench_training_reports_rates_and_shares():
+    pytest.importorskip("torch")
+    command = [sys.executable, str(ROOT / "benchmarks" / "bench_training.py"), "--json", "--presets", "compact", "--worlds", "2", "--steps", "8"]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, cwd=ROOT, timeout=300)
+    (case,) = json.loads(out.stdout)["cases"]
+    assert case["preset"] == "compact" and case["rollout_agent_steps_per_second"] > 0 and case["learner_samples_per_second"] > 0
+    assert set(case["rollout_share"]) == {"world", "observations", "blocking", "tie_breaking", "forward"}
+    assert all(0 <= share <= 1 for share in case["rollout_share"].values())
+    assert case["dominant_rollout_part"] in case["rollout_share"]

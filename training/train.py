@@ -521,7 +521,9 @@ def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 123
         solved = [m for m in case if m.solved]
         result[f"eval_sr_{int(density * 100)}"] = 100.0 * len(solved) / episodes
         result[f"eval_el_{int(density * 100)}"] = float(np.mean([m.episode_length for m in solved])) if solved else None
+        result[f"eval_isr_{int(density * 100)}"] = float(np.mean([m.individual_success_rate for m in case])) if case else None
     result["eval_sr"] = float(np.mean([result[f"eval_sr_{int(d * 100)}"] for d in EVAL_DENSITIES]))
+    result["eval_isr"] = float(np.mean([m.individual_success_rate for m in first.values()])) if first else None
     return result
 
 
@@ -618,8 +620,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             if config.dagger_states:
                 record |= dagger_update(net, optimizer, config, rollout, seed, rng)
             finished = rollout.episodes
-            record["episodes"] = len(finished)
-            record["rollout_success"] = float(np.mean([m.solved for m in finished])) if finished else None
+            # a rollout is shorter than the episode limit, so only solved episodes end inside it
+            record["episodes_solved"] = sum(m.solved for m in finished)
             record["reward_ex"] = float(rollout.reward_ex.mean())
             world_steps = config.rollout_steps * config.num_worlds
         state["iteration"] = iteration + 1
@@ -638,7 +640,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
         if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
             save_checkpoint(checkpoint, net, optimizer, config, state)
         bar.update(world_steps)
-        bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "rollout_success")})
+        bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "episodes_solved")})
         last = record
         iterations_done += 1
     save_checkpoint(checkpoint, net, optimizer, config, state)
@@ -687,7 +689,9 @@ def plot(run_dir: str | Path, out: str | Path | None = None) -> Path:
         ("imitation loss (behaviour cloning)", ["imitation", "dagger"]),
         ("PPO losses", ["policy", "value_ex", "valid", "blocking"]),
         ("evaluation success, 8 agents / 10x10 (%)", ["eval_sr_0", "eval_sr_15", "eval_sr_30"]),
-        ("rollout", ["rollout_success", "reward_ex", "entropy"]),
+        ("evaluation: fraction of agents on goal at the end", ["eval_isr_0", "eval_isr_15", "eval_isr_30"]),
+        ("rollout: mean extrinsic reward and policy entropy", ["reward_ex", "entropy"]),
+        ("rollout: episodes solved per PPO iteration", ["episodes_solved"]),
         ("speed (world steps / s)", ["world_steps_per_second"]),
     ]
     figure, axes = plt.subplots(len(panels), 1, figsize=(9, 3 * len(panels)), sharex=True)
@@ -699,6 +703,8 @@ def plot(run_dir: str | Path, out: str | Path | None = None) -> Path:
                 axis.plot(xs, ys, marker="." if len(points) < 50 else None, label=key)
         axis.set_title(title)
         axis.grid(alpha=0.3)
+        if not axis.lines:
+            axis.text(0.5, 0.5, "not logged in this run", ha="center", va="center", transform=axis.transAxes, color="gray")
         if axis.get_legend_handles_labels()[0]:
             axis.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("world steps")
