@@ -184,7 +184,8 @@ class Comm(nn.Module):
         v = self.value(y).reshape(*lead, n, self.heads, self.head_dim).transpose(-2, -3)
         logits = q @ k.transpose(-1, -2) / math.sqrt(self.head_dim)  # (..., heads, N, N)
         if mask is not None:
-            allowed = mask | torch.eye(n, dtype=torch.bool, device=mask.device)
+            index = torch.arange(n, device=mask.device)
+            allowed = mask | (index[:, None] == index[None, :])  # (not torch.eye: ONNX EyeLike has no bool kernel)
             logits = logits.masked_fill(~allowed.unsqueeze(-3), float("-inf"))
         attended = (torch.softmax(logits, dim=-1) @ v).transpose(-2, -3).reshape(*lead, n, -1)  # (..., N, heads*dv)
         x = self.gate1(x, self.out(attended))

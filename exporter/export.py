@@ -1,0 +1,199 @@
+"""scrimp-export: a training checkpoint -> the ONNX model package the runtime loads.
+
+    scrimp-export runs/compact/checkpoint.pt models/compact
+    scrimp-export --random --preset compact models/random-compact   # an untrained model, for tests
+
+The package is a folder with the three graphs of the model contract (DESIGN.md section 3), each with a
+dynamic agent axis ``N`` and the package metadata in its ``metadata_props``, and ``model.json``:
+
+- ``encoder.onnx``: ``obs (N,8,F,F), vec (N,7), h (N,H), c (N,H) -> feat (N,D), h_next, c_next``
+- ``comm.onnx``: ``messages (N,M), agent_index (N,) int64, mask (N,N) bool -> fused (N,M)``
+  (pass an all-true mask for global communication)
+- ``heads.onnx``: ``feat, h_next, fused -> logits (N,5), value_ex (N,), value_in (N,), blocking (N,),
+  message (N,M)``
+
+After writing, the export is verified: onnxruntime's outputs must match torch's within ``tolerance``
+(1e-5) for N = 1, 2, 8 and 128 on random inputs, and every graph must pass ``onnx.checker``. The
+package is written to a temporary folder and moved into place only when it passed, so a failed export
+leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+from torch import nn
+
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.model import MODEL_FORMAT_VERSION, GRAPH_SPECS, package_metadata
+from scrimp_runtime.observation import NUM_CHANNELS, VECTOR_SIZE
+from training.network import PRESETS, NetworkConfig, SCRIMPNet, network_config
+
+VERIFY_SIZES = (1, 2, 8, 128)
+
+
+class CommWithMask(nn.Module):
+    """The comm block with its mask as a required input (all true = global communication)."""
+
+    def __init__(self, comm: nn.Module) -> None:
+        super().__init__()
+        self.comm = comm
+
+    def forward(self, messages, agent_index, mask):
+        return self.comm(messages, agent_index, mask)
+
+
+def graph_modules(net: SCRIMPNet) -> dict[str, nn.Module]:
+    return {"encoder": net.encoder, "comm": CommWithMask(net.comm), "heads": net.heads}
+
+
+def example_inputs(config: NetworkConfig, n: int, rng: np.random.Generator) -> dict[str, dict[str, np.ndarray]]:
+    """Random inputs of every graph for ``n`` agents (binary observation maps, as the world makes them)."""
+    f = config.fov
+    mask = rng.random((n, n)) < 0.6
+    np.fill_diagonal(mask, True)
+    return {
+        "encoder": {
+            "obs": (rng.random((n, NUM_CHANNELS, f, f)) < 0.3).astype(np.float32),
+            "vec": rng.normal(size=(n, VECTOR_SIZE)).astype(np.float32),
+            "h": rng.normal(size=(n, config.lstm_size)).astype(np.float32) * 0.5,
+            "c": rng.normal(size=(n, config.lstm_size)).astype(np.float32) * 0.5,
+        },
+        "comm": {
+            "messages": rng.normal(size=(n, config.message_size)).astype(np.float32),
+            "agent_index": rng.integers(0, config.agent_index_table, n).astype(np.int64),
+            "mask": mask,
+        },
+        "heads": {
+            "feat": np.abs(rng.normal(size=(n, config.feature_size))).astype(np.float32),
+            "h_next": np.tanh(rng.normal(size=(n, config.lstm_size))).astype(np.float32),
+            "fused": rng.normal(size=(n, config.message_size)).astype(np.float32),
+        },
+    }
+
+
+def export_package(net: SCRIMPNet, out: str | os.PathLike, training: dict | None = None, tolerance: float = 1e-5, seed: int = 0) -> dict:
+    """Write and verify the model package of ``net`` at ``out``; returns the verification report."""
+    out = Path(out)
+    net = net.eval()
+    config = net.config
+    metadata = package_metadata(config.as_dict(), training or {})
+    rng = np.random.default_rng(seed)
+    staging = Path(tempfile.mkdtemp(prefix=".scrimp-export-", dir=out.parent if out.parent.exists() else None))
+    try:
+        for name, module in graph_modules(net).items():
+            spec = GRAPH_SPECS[name]
+            inputs = example_inputs(config, 3, rng)[name]
+            args = tuple(torch.as_tensor(inputs[key]) for key in spec["inputs"])
+            dynamic = {key: {0: "N"} for key in (*spec["inputs"], *spec["outputs"])}
+            dynamic["mask"] = {0: "N", 1: "N"} if name == "comm" else None
+            dynamic = {k: v for k, v in dynamic.items() if v is not None}
+            path = staging / f"{name}.onnx"
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                torch.onnx.export(
+                    module, args, str(path), input_names=list(spec["inputs"]), output_names=list(spec["outputs"]),
+                    dynamic_axes=dynamic, opset_version=17, dynamo=False,
+                )
+            model = onnx.load(str(path))
+            for key, value in (metadata | {"scrimp.graph": name}).items():
+                entry = model.metadata_props.add()
+                entry.key, entry.value = key, value
+            onnx.checker.check_model(model, full_check=True)
+            onnx.save(model, str(path))
+        report = verify_package(net, staging, tolerance, seed)
+        manifest = {"format_version": MODEL_FORMAT_VERSION, "graphs": {n: f"{n}.onnx" for n in GRAPH_SPECS}, "metadata": metadata, "verification": report}
+        (staging / "model.json").write_text(json.dumps(manifest, indent=2))
+        if out.exists():
+            shutil.rmtree(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging, out)
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging)
+    return report
+
+
+@torch.no_grad()
+def verify_package(net: SCRIMPNet, folder: Path, tolerance: float, seed: int = 0) -> dict:
+    """Largest |onnxruntime - torch| per graph over N = 1, 2, 8, 128; raises when above ``tolerance``."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    sessions = {name: ort.InferenceSession(str(folder / f"{name}.onnx"), options, providers=["CPUExecutionProvider"]) for name in GRAPH_SPECS}
+    modules = graph_modules(net)
+    rng = np.random.default_rng(seed + 1)
+    worst = {name: 0.0 for name in GRAPH_SPECS}
+    for n in VERIFY_SIZES:
+        inputs = example_inputs(net.config, n, rng)
+        for name, session in sessions.items():
+            spec = GRAPH_SPECS[name]
+            got = session.run(list(spec["outputs"]), inputs[name])
+            expected = modules[name](*(torch.as_tensor(inputs[name][key]) for key in spec["inputs"]))
+            expected = expected if isinstance(expected, tuple) else (expected,)
+            for output, value, reference in zip(spec["outputs"], got, expected):
+                if value.shape != tuple(reference.shape):
+                    raise ScrimpError(f"export check failed: {name}.{output} has shape {value.shape} for N={n}, torch {tuple(reference.shape)}")
+                worst[name] = max(worst[name], float(np.abs(value - reference.numpy()).max()))
+    bad = {name: error for name, error in worst.items() if error > tolerance}
+    if bad:
+        raise ScrimpError(f"export check failed: onnxruntime differs from torch by {bad} (tolerance {tolerance:g})")
+    return {"sizes": list(VERIFY_SIZES), "tolerance": tolerance, "max_abs_error": worst}
+
+
+def load_network(checkpoint: str | os.PathLike) -> tuple[SCRIMPNet, dict]:
+    """SCRIMPNet and its training summary from a ``scrimp-train`` checkpoint (weights only are used)."""
+    path = Path(checkpoint)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:
+        raise ScrimpError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+    if not isinstance(payload, dict) or "network_config" not in payload or "model" not in payload:
+        raise ScrimpError(f"{path}: not a SCRIMP checkpoint (no network_config / model)")
+    try:
+        net = SCRIMPNet(NetworkConfig(**payload["network_config"]))
+        net.load_state_dict(payload["model"])
+    except (TypeError, RuntimeError) as error:
+        raise ScrimpError(f"{path}: weights do not fit the network config: {error}") from None
+    training = {"train_config": payload.get("train_config", {}), "state": payload.get("state", {})}
+    return net, training
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="scrimp-export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("checkpoint", nargs="?", help="a scrimp-train checkpoint.pt (or a weights file with the same keys)")
+    parser.add_argument("out", help="model package folder to write")
+    parser.add_argument("--random", action="store_true", help="export a randomly initialised network instead of a checkpoint")
+    parser.add_argument("--preset", default="compact", choices=sorted(PRESETS), help="network preset for --random")
+    parser.add_argument("--seed", type=int, default=0, help="seed of --random weights and of the verification inputs")
+    parser.add_argument("--tolerance", type=float, default=1e-5, help="largest allowed |onnxruntime - torch|")
+    parser.add_argument("--json", action="store_true", help="print the verification report as JSON")
+    args = parser.parse_args(argv)
+    try:
+        if args.random:
+            torch.manual_seed(args.seed)
+            net, training = SCRIMPNet(network_config(args.preset)), {"note": f"random weights, seed {args.seed}"}
+        elif args.checkpoint:
+            net, training = load_network(args.checkpoint)
+        else:
+            raise ScrimpError("give a checkpoint, or --random")
+        report = export_package(net, args.out, training, args.tolerance, args.seed)
+    except ScrimpError as error:
+        print(f"scrimp-export: error: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps(report) if args.json else f"wrote {args.out}: max |onnxruntime - torch| {report['max_abs_error']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,156 @@
+"""The model contract: what the exporter writes and the runtime loads (DESIGN.md section 3).
+
+A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx`` and ``model.json``.
+``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
+layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
+it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScrimpError
+from .observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR_SIZE
+from .rules import ACTION_NAMES
+
+MODEL_FORMAT_VERSION = 1
+ACTION_ORDER = ",".join(ACTION_NAMES)
+GRAPH_SPECS = {
+    "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
+    "comm": {"inputs": ("messages", "agent_index", "mask"), "outputs": ("fused",)},
+    "heads": {"inputs": ("feat", "h_next", "fused"), "outputs": ("logits", "value_ex", "value_in", "blocking", "message")},
+}
+
+
+class ModelError(ScrimpError):
+    """A model package the runtime cannot run, with the reason."""
+
+
+def package_metadata(network: dict, training: dict) -> dict[str, str]:
+    """The metadata every graph of a package carries (string values, as ONNX metadata_props)."""
+    return {
+        "scrimp.format_version": str(MODEL_FORMAT_VERSION),
+        "scrimp.observation_layout_version": str(OBSERVATION_LAYOUT_VERSION),
+        "scrimp.action_order": ACTION_ORDER,
+        "scrimp.fov": str(network["fov"]),
+        "scrimp.lstm_size": str(network["lstm_size"]),
+        "scrimp.message_size": str(network["message_size"]),
+        "scrimp.feature_size": str(network["feature_size"]),
+        "scrimp.agent_index_table": str(network["agent_index_table"]),
+        "scrimp.network": json.dumps(network, sort_keys=True),
+        "scrimp.training": json.dumps(training, sort_keys=True, default=str),
+    }
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    path: Path
+    fov: int
+    lstm_size: int
+    message_size: int
+    feature_size: int
+    agent_index_table: int
+    network: dict
+    training: dict
+
+
+class Model:
+    """The three graphs of a model package as onnxruntime sessions."""
+
+    def __init__(self, path: str | os.PathLike, threads: int = 1) -> None:
+        import onnxruntime as ort  # the runtime's only heavy dependency, loaded when a model is
+
+        self.info = _check_manifest(Path(path))
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        self.sessions = {}
+        for name, spec in GRAPH_SPECS.items():
+            file = self.info.path / f"{name}.onnx"
+            try:
+                session = ort.InferenceSession(str(file), options, providers=["CPUExecutionProvider"])
+            except Exception as error:  # onnxruntime raises its own exception types
+                raise ModelError(f"{file}: onnxruntime cannot load it: {error}") from None
+            _check_graph(file, name, spec, session, self.info)
+            self.sessions[name] = session
+
+    def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
+        return self.sessions["encoder"].run(None, {"obs": obs, "vec": vec, "h": h, "c": c})
+
+    def comm(self, messages: np.ndarray, agent_index: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        return self.sessions["comm"].run(None, {"messages": messages, "agent_index": agent_index, "mask": mask})[0]
+
+    def heads(self, feat: np.ndarray, h_next: np.ndarray, fused: np.ndarray):
+        return self.sessions["heads"].run(None, {"feat": feat, "h_next": h_next, "fused": fused})
+
+
+def bundled_model_path() -> Path:
+    return Path(str(resources.files(__package__).joinpath("models", "default")))
+
+
+def load_model(path: str | os.PathLike | None = None, threads: int = 1) -> Model:
+    """The model package at ``path``, or the bundled default model when ``path`` is None."""
+    if path is None:
+        path = bundled_model_path()
+        if not (path / "model.json").exists():
+            raise ModelError(f"no bundled default model in {path} yet: pass the path of a model package (scrimp-export writes one)")
+    return Model(path, threads)
+
+
+def _check_manifest(path: Path) -> ModelInfo:
+    manifest_path = path / "model.json"
+    if not path.is_dir():
+        raise ModelError(f"{path}: a model package is a folder with model.json and three .onnx graphs")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ModelError(f"{manifest_path}: cannot read the manifest: {error}") from None
+    version = manifest.get("format_version")
+    if version != MODEL_FORMAT_VERSION:
+        raise ModelError(f"{manifest_path}: model format version {version!r}, this runtime reads version {MODEL_FORMAT_VERSION}")
+    meta = manifest.get("metadata", {})
+    layout = meta.get("scrimp.observation_layout_version")
+    if layout != str(OBSERVATION_LAYOUT_VERSION):
+        raise ModelError(f"{manifest_path}: observation layout version {layout!r}, this runtime builds version {OBSERVATION_LAYOUT_VERSION}")
+    if meta.get("scrimp.action_order") != ACTION_ORDER:
+        raise ModelError(f"{manifest_path}: action order {meta.get('scrimp.action_order')!r}, this runtime uses {ACTION_ORDER!r}")
+    try:
+        sizes = {key: int(meta[f"scrimp.{key}"]) for key in ("fov", "lstm_size", "message_size", "feature_size", "agent_index_table")}
+        network = json.loads(meta["scrimp.network"])
+        training = json.loads(meta.get("scrimp.training", "{}"))
+    except (KeyError, ValueError) as error:
+        raise ModelError(f"{manifest_path}: metadata incomplete or malformed ({error})") from None
+    if sizes["fov"] < 3 or sizes["fov"] % 2 == 0:
+        raise ModelError(f"{manifest_path}: FOV {sizes['fov']} is not an odd integer >= 3")
+    return ModelInfo(path=path, network=network, training=training, **sizes)
+
+
+def _check_graph(file: Path, name: str, spec: dict, session, info: ModelInfo) -> None:
+    props = session.get_modelmeta().custom_metadata_map
+    if props.get("scrimp.graph") != name:
+        raise ModelError(f"{file}: graph says it is {props.get('scrimp.graph')!r}, expected {name!r}")
+    for key in ("scrimp.format_version", "scrimp.observation_layout_version", "scrimp.fov", "scrimp.lstm_size", "scrimp.message_size"):
+        expected = {
+            "scrimp.format_version": str(MODEL_FORMAT_VERSION),
+            "scrimp.observation_layout_version": str(OBSERVATION_LAYOUT_VERSION),
+            "scrimp.fov": str(info.fov),
+            "scrimp.lstm_size": str(info.lstm_size),
+            "scrimp.message_size": str(info.message_size),
+        }[key]
+        if props.get(key) != expected:
+            raise ModelError(f"{file}: metadata {key} = {props.get(key)!r}, the package says {expected!r}")
+    inputs = tuple(i.name for i in session.get_inputs())
+    outputs = tuple(o.name for o in session.get_outputs())
+    if inputs != spec["inputs"] or outputs != spec["outputs"]:
+        raise ModelError(f"{file}: inputs {inputs} / outputs {outputs}, the contract says {spec['inputs']} / {spec['outputs']}")
+    if name == "encoder":
+        shape = session.get_inputs()[0].shape
+        if list(shape[1:]) != [NUM_CHANNELS, info.fov, info.fov] or session.get_inputs()[1].shape[1] != VECTOR_SIZE:
+            raise ModelError(f"{file}: obs input shape {shape}, expected (N, {NUM_CHANNELS}, {info.fov}, {info.fov})")
