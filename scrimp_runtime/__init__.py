@@ -22,10 +22,20 @@ from .rules import (
 )
 from .scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
 from .world import World
+from .model import Model, ModelError, load_model
+from .planner import AgentObservation, Decision, Planner, PlannerInputError, SolveResult
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AgentObservation",
+    "Decision",
+    "Model",
+    "ModelError",
+    "Planner",
+    "PlannerInputError",
+    "SolveResult",
+    "load_model",
     "ACTION_DELTAS",
     "ACTION_NAMES",
     "NUM_ACTIONS",

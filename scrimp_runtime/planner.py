@@ -1,0 +1,319 @@
+"""``Planner``: the fleet manager's API to SCRIMP (numpy + onnxruntime, no torch).
+
+    planner = Planner(GridMap.builtin("warehouse"), "path/to/model", seed=0)
+    decisions = planner.step({7: ((3, 4), (10, 2)), 9: AgentObservation(cell=(0, 0), goal=(5, 5))})
+    decisions[7].action, decisions[7].next_cell, decisions[7].conflict
+
+Each call takes every agent's reported cell and goal, builds all observations in one batch, runs the
+encoder, comm and heads graphs once for the team, draws actions, and settles conflicts with the one
+tie-breaking implementation (``scrimp_runtime.tie_breaking``), whose value callback runs the encoder
+and heads only for the agents a hypothesis affects. The returned joint move never has a vertex or
+swap conflict and never enters an obstacle.
+
+Per agent id the planner keeps the recurrent state (LSTM ``h, c``, last message), the episodic buffer
+and the last action and rewards. A new id starts fresh; an id that is not reported is forgotten; a
+changed goal starts that agent's episode anew (recurrent state, buffer and history reset), as a new
+episode does in training. Randomness is keyed by ``(seed, agent id, step)`` and by the conflict, so a
+process that runs one agent can reproduce these decisions.
+
+Bad input raises ``PlannerInputError`` (a ``ScrimpError``) naming the agent and field; nothing of
+the planner's state changes then.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .distance import DistanceCache
+from .episodic_buffer import EpisodicBuffer
+from .errors import ScrimpError
+from .grid import GridMap
+from .keyed_random import Stream, keyed_uniforms
+from .metrics import EpisodeMetrics, EpisodeRecorder
+from .model import Model, load_model
+from .observation import build_observations
+from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
+from .rules import STAY, check_joint_move, move_targets
+from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, DecisionState, draw_actions, resolve_conflicts
+
+
+class PlannerInputError(ScrimpError):
+    """An observation the planner refuses (the message names the agent and the field)."""
+
+
+@dataclass(frozen=True)
+class AgentObservation:
+    """What a fleet manager reports of one agent: its current cell and its goal, both ``(row, col)``."""
+
+    cell: tuple[int, int]
+    goal: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class Decision:
+    action: int  # 0 stay, 1 up, 2 down, 3 left, 4 right
+    next_cell: tuple[int, int]
+    probabilities: np.ndarray  # (5,) the policy
+    value: float  # V_ex + w V_in
+    value_ex: float
+    value_in: float
+    blocking: float  # the network's estimate that this agent blocks another
+    conflict: str  # "none", "won", "lost: took an alternative", "lost: stayed", "stopped"
+
+
+@dataclass
+class SolveResult:
+    paths: np.ndarray  # (T + 1, N, 2)
+    actions: np.ndarray  # (T, N)
+    metrics: EpisodeMetrics
+    seconds_per_step: float
+
+
+class Planner:
+    def __init__(
+        self,
+        grid: GridMap,
+        model: Model | str | None = None,
+        *,
+        seed: int | None = None,
+        greedy: bool = False,
+        tie_break: str = "value",
+        comm_radius: float | None = None,
+        naive_tie_break: bool = False,
+        rewards: RewardConfig | None = None,
+        threads: int = 1,
+    ) -> None:
+        if not isinstance(grid, GridMap):
+            raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
+        if tie_break not in TIE_BREAK_MODES:
+            raise ScrimpError(f"tie_break must be one of {', '.join(TIE_BREAK_MODES)}, got {tie_break!r}")
+        if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
+            raise ScrimpError(f"comm_radius must be None (global) or a positive number of cells, got {comm_radius!r}")
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, bool)):
+            raise ScrimpError(f"seed must be an integer or None, got {seed!r}")
+        self.grid = grid
+        self.model = model if isinstance(model, Model) else load_model(model, threads)
+        self.fov = self.model.info.fov
+        self.seed = 0 if seed is None else int(seed)
+        self.greedy = greedy
+        self.tie_break = tie_break
+        self.comm_radius = comm_radius
+        self.naive_tie_break = naive_tie_break
+        self.rewards = rewards or RewardConfig()
+        self.distances = DistanceCache(grid, padding=self.fov // 2 + 1)
+        self._components = grid.components()
+        training = self.model.info.training
+        steps = training.get("state", {}).get("world_steps", 0)
+        start = training.get("train_config", {}).get("intrinsic_start", math.inf)
+        self.intrinsic_weight = float(training.get("train_config", {}).get("intrinsic_weight", 0.2)) if steps >= start else 0.0
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget every agent (recurrent state, buffers, histories) and restart the step count."""
+        info = self.model.info
+        self.step_count = 0
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.goals = np.zeros((0, 2), dtype=np.int64)
+        self.h = np.zeros((0, info.lstm_size), dtype=np.float32)
+        self.c = np.zeros((0, info.lstm_size), dtype=np.float32)
+        self.messages = np.zeros((0, info.message_size), dtype=np.float32)
+        self.buffer = EpisodicBuffer(0)
+        self.reward_ex = np.zeros(0, dtype=np.float32)
+        self.reward_in = np.zeros(0, dtype=np.float32)
+        self.buffer_distance = np.zeros(0, dtype=np.float32)
+        self.last_actions = np.zeros(0, dtype=np.int64)
+
+    def _carry_state(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray):
+        """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
+        info = self.model.info
+        n = len(ids)
+        position_of = {int(i): k for k, i in enumerate(self.ids)}
+        old = np.array([position_of.get(int(i), -1) for i in ids], dtype=np.int64)
+        same_goal = old >= 0
+        same_goal[same_goal] = np.all(self.goals[old[same_goal]] == goals[same_goal], axis=1)
+        keep, fresh = np.flatnonzero(same_goal), np.flatnonzero(~same_goal)
+        h = np.zeros((n, info.lstm_size), dtype=np.float32)
+        c = np.zeros_like(h)
+        messages = np.zeros((n, info.message_size), dtype=np.float32)
+        buffer = EpisodicBuffer(n, self.buffer.config)
+        histories = [np.zeros(n, dtype=np.float32) for _ in range(3)] + [np.zeros(n, dtype=np.int64)]
+        h[keep], c[keep], messages[keep] = self.h[old[keep]], self.c[old[keep]], self.messages[old[keep]]
+        buffer.positions[keep] = self.buffer.positions[old[keep]]
+        buffer.sizes[keep] = self.buffer.sizes[old[keep]]
+        if len(fresh):
+            buffer.reset(cells[fresh], fresh)
+        for target, source in zip(histories, (self.reward_ex, self.reward_in, self.buffer_distance, self.last_actions)):
+            target[keep] = source[old[keep]]
+        return h, c, messages, buffer, histories
+
+    # ------------------------------------------------------------------ the step
+    def step(self, observations: Mapping) -> dict:
+        """Decide one joint move for the reported agents: ``{id: Decision}`` (see the module docstring)."""
+        ids, cells, goals = self._validate(observations)
+        n = len(ids)
+        if n == 0:
+            self.reset()
+            return {}
+        model, step = self.model, self.step_count
+        h, c, messages, buffer, (reward_ex, reward_in, buffer_distance, last_actions) = self._carry_state(ids, cells, goals)
+        obs, vec = build_observations(
+            self.grid, self.distances, cells, goals, self.fov,
+            reward_ex_prev=reward_ex, reward_in_prev=reward_in, buffer_distance_prev=buffer_distance, last_actions=last_actions,
+        )
+        feat, h_next, c_next = model.encoder(obs, vec, h, c)
+        rank = np.arange(n, dtype=np.int64) % model.info.agent_index_table
+        fused = model.comm(messages, rank, self._comm_mask(cells))
+        logits, value_ex, value_in, blocking, message = model.heads(feat, h_next, fused)
+        policies = _softmax(logits.astype(np.float64))
+        values = value_ex.astype(np.float64) + self.intrinsic_weight * value_in.astype(np.float64)
+        proposed = draw_actions(policies, self.seed, ids, step, self.greedy)
+
+        draws = keyed_uniforms(2, self.seed, int(Stream.EPISODIC_BUFFER), ids, step)
+        thresholds = buffer.draw_thresholds(draws[:, 0])
+        state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, buffer, thresholds, self.intrinsic_weight > 0)
+        weight = self.intrinsic_weight
+
+        def value_fn(agents: np.ndarray, hyp_obs: np.ndarray, hyp_vec: np.ndarray) -> np.ndarray:
+            hyp_feat, hyp_h, _ = model.encoder(hyp_obs, hyp_vec, h_next[agents], c_next[agents])
+            _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, fused[agents])
+            return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
+
+        result = resolve_conflicts(
+            state, proposed, policies, values, value_fn, seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break
+        )
+        actions = result.actions
+        report = check_joint_move(self.grid, cells, actions)
+        if not report.conflict_free:  # the tie-breaking guarantees this; a failure is a bug
+            raise AssertionError("tie-breaking returned a joint move with a conflict")
+        targets, hit = move_targets(self.grid, cells, actions)
+        on_goal = np.all(targets == goals, axis=1)
+        blocked = blocking_counts(self.distances, targets, goals, on_goal, self.rewards.blocking_threshold)
+        new_reward_ex = extrinsic_rewards(self.rewards, actions, hit, on_goal, blocked)
+        new_reward_in, nearest = buffer.step(targets, on_goal, thresholds, draws[:, 1])
+
+        # commit: nothing above changed the planner's state
+        self.ids, self.goals = ids, goals
+        self.h, self.c, self.messages, self.buffer = h_next, c_next, message, buffer
+        self.reward_ex = new_reward_ex
+        self.reward_in = (new_reward_in if self.intrinsic_weight > 0 else np.zeros(n)).astype(np.float32)
+        self.buffer_distance = nearest.astype(np.float32)
+        self.last_actions = np.where(hit, STAY, actions)
+        self.step_count = step + 1
+        self.last_tie_break = result
+        return {
+            int(agent): Decision(
+                action=int(actions[k]),
+                next_cell=(int(targets[k, 0]), int(targets[k, 1])),
+                probabilities=policies[k].copy(),
+                value=float(values[k]),
+                value_ex=float(value_ex[k]),
+                value_in=float(value_in[k]),
+                blocking=float(blocking[k]),
+                conflict=OUTCOME_NAMES[int(result.outcome[k])],
+            )
+            for k, agent in enumerate(ids)
+        }
+
+    def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
+        """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""
+        starts = np.asarray(starts)
+        goals = np.asarray(goals)
+        if starts.ndim != 2 or starts.shape[1:] != (2,) or goals.shape != starts.shape:
+            raise PlannerInputError(f"starts and goals must be (N, 2) arrays of the same shape, got {starts.shape} and {goals.shape}")
+        self.reset()
+        positions = starts.astype(np.int64).copy()
+        goals = goals.astype(np.int64)
+        recorder = EpisodeRecorder(np.all(positions == goals, axis=1))
+        paths, taken = [positions.copy()], []
+        began = time.perf_counter()
+        for _ in range(max_steps):
+            if np.all(positions == goals):
+                break
+            decisions = self.step({k: (tuple(positions[k]), tuple(goals[k])) for k in range(len(positions))})
+            actions = np.array([decisions[k].action for k in range(len(positions))], dtype=np.int64)
+            targets, hit = move_targets(self.grid, positions, actions)
+            positions = targets
+            recorder.record(hit, np.all(positions == goals, axis=1))
+            paths.append(positions.copy())
+            taken.append(actions)
+        steps = max(1, len(taken))
+        return SolveResult(
+            paths=np.stack(paths),
+            actions=np.stack(taken) if taken else np.zeros((0, len(positions)), dtype=np.int64),
+            metrics=recorder.finish(),
+            seconds_per_step=(time.perf_counter() - began) / steps,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _comm_mask(self, cells: np.ndarray) -> np.ndarray:
+        n = len(cells)
+        if self.comm_radius is None:
+            return np.ones((n, n), dtype=bool)
+        delta = cells[:, None, :] - cells[None, :, :]
+        return np.hypot(delta[..., 0], delta[..., 1]) <= self.comm_radius
+
+    def _validate(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if not isinstance(observations, Mapping):
+            raise PlannerInputError(f"observations must map agent id -> (cell, goal), got {type(observations).__name__}")
+        ids, cells, goals = [], [], []
+        for agent, item in observations.items():
+            if not isinstance(agent, (int, np.integer)) or isinstance(agent, bool) or agent < 0:
+                raise PlannerInputError(f"agent {agent!r}: ids must be non-negative integers")
+            if isinstance(item, AgentObservation):
+                cell, goal = item.cell, item.goal
+            elif isinstance(item, (tuple, list)) and len(item) == 2:
+                cell, goal = item
+            else:
+                raise PlannerInputError(f"agent {agent}: expected AgentObservation or (cell, goal), got {item!r}")
+            ids.append(int(agent))
+            cells.append(self._cell(agent, "cell", cell))
+            goals.append(self._cell(agent, "goal", goal))
+        if len(set(ids)) != len(ids):
+            raise PlannerInputError("duplicate agent ids")  # possible with numpy and Python ints mixed
+        order = np.argsort(ids, kind="stable")
+        ids_array = np.asarray(ids, dtype=np.int64)[order]
+        cells_array = np.asarray(cells, dtype=np.int64).reshape(-1, 2)[order]
+        goals_array = np.asarray(goals, dtype=np.int64).reshape(-1, 2)[order]
+        if len(ids_array):
+            flat = cells_array[:, 0] * self.grid.width + cells_array[:, 1]
+            unique, first, counts = np.unique(flat, return_index=True, return_counts=True)
+            if (counts > 1).any():
+                cell = flat[first[np.argmax(counts > 1)]]
+                pair = ids_array[flat == cell][:2]
+                shared = tuple(cells_array[flat == cell][0].tolist())
+                raise PlannerInputError(f"agents {int(pair[0])} and {int(pair[1])}: both report cell {shared}")
+            labels = self._components
+            reach = labels[cells_array[:, 0], cells_array[:, 1]] == labels[goals_array[:, 0], goals_array[:, 1]]
+            if not reach.all():
+                k = int(np.argmin(reach))
+                goal, cell = tuple(goals_array[k].tolist()), tuple(cells_array[k].tolist())
+                raise PlannerInputError(f"agent {int(ids_array[k])}: goal {goal} is unreachable from cell {cell}")
+        return ids_array, cells_array, goals_array
+
+    def _cell(self, agent, field: str, value) -> tuple[int, int]:
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise PlannerInputError(f"agent {agent}: {field} must be a (row, col) pair of integers, got {value!r}") from None
+        if array.shape != (2,) or not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
+            raise PlannerInputError(f"agent {agent}: {field} must be a (row, col) pair of integers, got {value!r}")
+        row, col = int(array[0]), int(array[1])
+        if not (0 <= row < self.grid.height and 0 <= col < self.grid.width):
+            raise PlannerInputError(f"agent {agent}: {field} {(row, col)} is outside the {self.grid.height}x{self.grid.width} map")
+        if self.grid.obstacles[row, col]:
+            raise PlannerInputError(f"agent {agent}: {field} {(row, col)} is on an obstacle")
+        return row, col
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    z = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return z / z.sum(axis=1, keepdims=True)
+
+
+__all__ = ["AgentObservation", "Decision", "Planner", "PlannerInputError", "SolveResult"]

@@ -1,0 +1,208 @@
+"""The exporter's package, the runtime's model loader, and Planner."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scrimp_runtime import GridMap, random_instance
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.model import ModelError, load_model
+from scrimp_runtime.planner import AgentObservation, Planner, PlannerInputError
+from scrimp_runtime.rules import check_joint_move
+
+torch = pytest.importorskip("torch")
+onnx = pytest.importorskip("onnx")
+from exporter.export import export_package  # noqa: E402
+from training.network import SCRIMPNet, network_config  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def package(tmp_path_factory):
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp("models") / "compact"
+    report = export_package(SCRIMPNet(network_config("compact")), folder, {"note": "test"})
+    assert report["sizes"] == [1, 2, 8, 128]
+    assert all(error <= 1e-5 for error in report["max_abs_error"].values())
+    return folder
+
+
+@pytest.fixture(scope="session")
+def model(package):
+    return load_model(package)
+
+
+def observations(instance, cells=None):
+    cells = instance.starts if cells is None else cells
+    return {k: (tuple(int(v) for v in cells[k]), tuple(int(v) for v in instance.goals[k])) for k in range(instance.num_agents)}
+
+
+def test_export_mismatch_fails_and_leaves_nothing(tmp_path):
+    net = SCRIMPNet(network_config("compact"))
+    with pytest.raises(ScrimpError, match="differs from torch"):
+        export_package(net, tmp_path / "out", tolerance=0.0)
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir()] == []
+
+
+def test_package_graphs_pass_the_checker_and_carry_metadata(package):
+    for name in ("encoder", "comm", "heads"):
+        graph = onnx.load(str(package / f"{name}.onnx"))
+        onnx.checker.check_model(graph)
+        props = {p.key: p.value for p in graph.metadata_props}
+        assert props["scrimp.graph"] == name and props["scrimp.fov"] == "3" and props["scrimp.action_order"] == "stay,up,down,left,right"
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("format_version", 2, "format version 2"),
+        ("scrimp.observation_layout_version", "9", "observation layout version '9'"),
+        ("scrimp.action_order", "up,down,left,right,stay", "action order"),
+        ("scrimp.fov", "4", "FOV 4"),
+    ],
+)
+def test_loader_refuses_what_it_cannot_run(package, tmp_path, field, value, message):
+    copy = tmp_path / "m"
+    shutil.copytree(package, copy)
+    manifest = json.loads((copy / "model.json").read_text())
+    if field == "format_version":
+        manifest["format_version"] = value
+    else:
+        manifest["metadata"][field] = value
+    (copy / "model.json").write_text(json.dumps(manifest))
+    with pytest.raises(ModelError, match=message):
+        load_model(copy)
+
+
+def test_loader_refuses_a_graph_whose_metadata_disagrees(package, tmp_path):
+    copy = tmp_path / "m"
+    shutil.copytree(package, copy)
+    graph = onnx.load(str(copy / "heads.onnx"))
+    for prop in graph.metadata_props:
+        if prop.key == "scrimp.message_size":
+            prop.value = "999"
+    onnx.save(graph, str(copy / "heads.onnx"))
+    with pytest.raises(ModelError, match="scrimp.message_size"):
+        load_model(copy)
+    with pytest.raises(ModelError, match="folder"):
+        load_model(tmp_path / "nothing")
+
+
+def test_step_returns_a_decision_per_agent(model):
+    instance = random_instance(1, 12, 12, 0.2)
+    planner = Planner(instance.grid, model, seed=3)
+    decisions = planner.step(observations(instance))
+    assert sorted(decisions) == list(range(12))
+    for k, decision in decisions.items():
+        assert decision.probabilities.shape == (5,) and abs(decision.probabilities.sum() - 1) < 1e-6
+        assert decision.conflict in ("none", "won", "lost: took an alternative", "lost: stayed", "stopped")
+        assert abs(decision.next_cell[0] - instance.starts[k][0]) + abs(decision.next_cell[1] - instance.starts[k][1]) <= 1
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["value", "random", "stop"]))
+def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, density, mode):
+    try:
+        instance = random_instance(seed, agents, size, density)
+    except ScrimpError:
+        return
+    planner = Planner(instance.grid, model, seed=seed, tie_break=mode)
+    cells = instance.starts.copy()
+    for _ in range(6):
+        decisions = planner.step(observations(instance, cells))
+        actions = np.array([decisions[k].action for k in range(agents)])
+        report = check_joint_move(instance.grid, cells, actions)
+        assert report.conflict_free
+        targets = np.array([decisions[k].next_cell for k in range(agents)])
+        assert np.array_equal(targets, report.targets)
+        assert not instance.grid.obstacles[targets[:, 0], targets[:, 1]].any()
+        cells = targets
+
+
+def test_batched_tie_breaking_decides_like_the_naive_one(model):
+    for seed in range(4):
+        instance = random_instance(seed, 40, 12, 0.2)
+        fast = Planner(instance.grid, model, seed=seed).solve(instance.starts, instance.goals, max_steps=12)
+        naive = Planner(instance.grid, model, seed=seed, naive_tie_break=True).solve(instance.starts, instance.goals, max_steps=12)
+        assert np.array_equal(fast.actions, naive.actions)
+
+
+def test_seeded_reproducibility(model):
+    instance = random_instance(2, 10, 10, 0.1)
+    a = Planner(instance.grid, model, seed=5).solve(instance.starts, instance.goals, max_steps=20)
+    b = Planner(instance.grid, model, seed=5).solve(instance.starts, instance.goals, max_steps=20)
+    c = Planner(instance.grid, model, seed=6).solve(instance.starts, instance.goals, max_steps=20)
+    assert np.array_equal(a.actions, b.actions)
+    assert not np.array_equal(a.actions, c.actions)
+
+
+def test_join_leave_and_goal_change(model):
+    grid = GridMap.builtin("empty-10")
+    planner = Planner(grid, model, seed=0)
+    planner.step({1: ((0, 0), (9, 9)), 2: ((5, 5), (0, 9))})
+    h_of_two = planner.h[1].copy()
+    assert np.any(h_of_two != 0)
+    planner.step({2: ((5, 5), (0, 9)), 7: AgentObservation(cell=(3, 3), goal=(3, 8))})  # 1 leaves, 7 joins
+    assert planner.ids.tolist() == [2, 7]
+    # agent 7 started fresh: its state equals a lone first step from zero state
+    lone = Planner(grid, model, seed=0)
+    lone.step_count = 1
+    lone.step({7: ((3, 3), (3, 8)), 2: ((5, 5), (0, 9))})
+    assert np.allclose(planner.h[1], lone.h[1], atol=1e-6)
+    planner.buffer.sizes[0] = 5  # pretend agent 2 had explored
+    planner.step({2: ((5, 5), (9, 0)), 7: ((3, 3), (3, 8))})  # agent 2 gets a new goal: its episode restarts
+    assert planner.buffer.sizes[0] <= 2  # the start cell, and at most this step's cell
+    assert planner.buffer.sizes[1] >= 1
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({-1: ((0, 0), (1, 1))}, "ids must be non-negative integers"),
+        ({"a": ((0, 0), (1, 1))}, "ids must be non-negative integers"),
+        ({0: ((0, 0), (1, 1)), 1: ((0, 0), (2, 2))}, "agents 0 and 1: both report cell"),
+        ({0: ((10, 0), (1, 1))}, "agent 0: cell (10, 0) is outside"),
+        ({3: ((0, 0), (0, 2))}, "agent 3: goal (0, 2) is on an obstacle"),
+        ({3: ((0, 2), (0, 0))}, "agent 3: cell (0, 2) is on an obstacle"),
+        ({0: ((0, 0), (9, 9))}, "agent 0: goal (9, 9) is unreachable"),
+        ({0: ((0, float("nan")), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
+        ({0: ((0.5, 0), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
+        ({0: "nowhere"}, "agent 0: expected AgentObservation"),
+        ([((0, 0), (1, 1))], "observations must map"),
+    ],
+)
+def test_bad_input_is_refused_and_changes_nothing(model, bad, message):
+    text = ["..@......."] + [".........."] * 7 + ["@@@@@@@@@@", ".........."]
+    grid = GridMap.from_text("\n".join(text))
+    planner = Planner(grid, model, seed=0)
+    planner.step({0: ((1, 0), (1, 5)), 4: ((2, 2), (5, 5))})
+    snapshot = (planner.ids.copy(), planner.h.copy(), planner.messages.copy(), planner.step_count, planner.last_actions.copy())
+    with pytest.raises(PlannerInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        planner.step(bad)
+    assert np.array_equal(planner.ids, snapshot[0]) and np.array_equal(planner.h, snapshot[1])
+    assert np.array_equal(planner.messages, snapshot[2]) and planner.step_count == snapshot[3]
+    assert np.array_equal(planner.last_actions, snapshot[4])
+
+
+def test_planner_configuration_errors(model):
+    grid = GridMap.builtin("empty-10")
+    with pytest.raises(ScrimpError, match="tie_break"):
+        Planner(grid, model, tie_break="coin")
+    with pytest.raises(ScrimpError, match="comm_radius"):
+        Planner(grid, model, comm_radius=-1)
+    with pytest.raises(ScrimpError, match="grid must be a GridMap"):
+        Planner("empty-10", model)
+
+
+def test_solve_reports_paths_and_metrics(model):
+    instance = random_instance(4, 6, 8, 0.0)
+    result = Planner(instance.grid, model, seed=0, comm_radius=3.0).solve(instance.starts, instance.goals, max_steps=15)
+    assert result.paths.shape[1:] == (6, 2) and np.array_equal(result.paths[0], instance.starts)
+    assert result.paths.shape[0] == result.actions.shape[0] + 1
+    assert result.metrics.num_agents == 6 and result.metrics.episode_length <= 15
