@@ -83,12 +83,33 @@ def example_inputs(config: NetworkConfig, n: int, rng: np.random.Generator) -> d
     }
 
 
-def export_package(net: SCRIMPNet, out: str | os.PathLike, training: dict | None = None, tolerance: float = 1e-5, seed: int = 0) -> dict:
-    """Write and verify the model package of ``net`` at ``out``; returns the verification report."""
+PRECISIONS = {"fp32": 1e-5, "fp16": 1e-2, "int8": 1e-1}  # the default tolerance of each precision
+MIN_ARGMAX_AGREEMENT = 0.95
+
+
+def export_package(
+    net: SCRIMPNet,
+    out: str | os.PathLike,
+    training: dict | None = None,
+    tolerance: float | None = None,
+    seed: int = 0,
+    precision: str = "fp32",
+    min_agreement: float = MIN_ARGMAX_AGREEMENT,
+) -> dict:
+    """Write and verify the model package of ``net`` at ``out``; returns the verification report.
+
+    ``precision`` fp16 or int8 stores the weights that way (fp16 keeps float32 inputs and outputs;
+    int8 is onnxruntime's dynamic quantization); the package is then verified against torch with the
+    precision's tolerance and must agree on the argmax action for ``min_agreement`` of random inputs
+    run through all three graphs.
+    """
+    if precision not in PRECISIONS:
+        raise ScrimpError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    tolerance = PRECISIONS[precision] if tolerance is None else tolerance
     out = Path(out)
     net = net.eval()
     config = net.config
-    metadata = package_metadata(config.as_dict(), training or {})
+    metadata = package_metadata(config.as_dict(), training or {}) | {"scrimp.precision": precision}
     rng = np.random.default_rng(seed)
     staging = Path(tempfile.mkdtemp(prefix=".scrimp-export-", dir=out.parent if out.parent.exists() else None))
     try:
@@ -112,7 +133,15 @@ def export_package(net: SCRIMPNet, out: str | os.PathLike, training: dict | None
                 entry.key, entry.value = key, value
             onnx.checker.check_model(model, full_check=True)
             onnx.save(model, str(path))
-        report = verify_package(net, staging, tolerance, seed)
+        report = verify_package(net, staging, min(tolerance, PRECISIONS["fp32"]), seed)
+        if precision != "fp32":
+            for name in GRAPH_SPECS:
+                _convert(staging / f"{name}.onnx", precision, metadata | {"scrimp.graph": name})
+            report = verify_package(net, staging, tolerance, seed) | {"fp32_max_abs_error": report["max_abs_error"]}
+            report["argmax_agreement"] = argmax_agreement(net, staging, seed)
+            if report["argmax_agreement"] < min_agreement:
+                raise ScrimpError(f"export check failed: {precision} agrees with torch on {report['argmax_agreement']:.3f} of actions (< {min_agreement})")
+        report["precision"] = precision
         manifest = {"format_version": MODEL_FORMAT_VERSION, "graphs": {n: f"{n}.onnx" for n in GRAPH_SPECS}, "metadata": metadata, "verification": report}
         (staging / "model.json").write_text(json.dumps(manifest, indent=2))
         if out.exists():
@@ -123,6 +152,66 @@ def export_package(net: SCRIMPNet, out: str | os.PathLike, training: dict | None
         if staging.exists():
             shutil.rmtree(staging)
     return report
+
+
+def _convert(path: Path, precision: str, metadata: dict) -> None:
+    """Store a graph's weights in fp16 or int8, keeping its metadata."""
+    if precision == "fp16":
+        from onnxruntime.transformers.float16 import convert_float_to_float16
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = convert_float_to_float16(onnx.load(str(path)), keep_io_types=True)
+        _sort_topologically(model.graph)  # the converter appends its input casts at the end
+    else:
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        quantized = path.with_name(path.stem + ".int8.onnx")
+        quantize_dynamic(str(path), str(quantized), weight_type=QuantType.QInt8)
+        model = onnx.load(str(quantized))
+        quantized.unlink()
+    del model.metadata_props[:]
+    for key, value in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+
+
+def _sort_topologically(graph) -> None:
+    """Reorder ``graph.node`` so that every node comes after the producers of its inputs."""
+    ready = {i.name for i in graph.input} | {t.name for t in graph.initializer} | {""}
+    pending, ordered = list(graph.node), []
+    while pending:
+        remaining = []
+        for node in pending:
+            if all(name in ready for name in node.input):
+                ordered.append(node)
+                ready.update(node.output)
+            else:
+                remaining.append(node)
+        if len(remaining) == len(pending):
+            raise ScrimpError("export failed: the fp16 graph has a cycle or a missing input")
+        pending = remaining
+    del graph.node[:]
+    graph.node.extend(ordered)
+
+
+@torch.no_grad()
+def argmax_agreement(net: SCRIMPNet, folder: Path, seed: int = 0, n: int = 256) -> float:
+    """Fraction of random agents whose argmax action is the same through the package and through torch."""
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    run = {name: ort.InferenceSession(str(folder / f"{name}.onnx"), options, providers=["CPUExecutionProvider"]).run for name in GRAPH_SPECS}
+    inputs = example_inputs(net.config, n, np.random.default_rng(seed + 2))
+    enc, com = inputs["encoder"], inputs["comm"]
+    feat, h_next, _ = run["encoder"](None, enc)
+    fused = run["comm"](None, com)[0]
+    logits = run["heads"](None, {"feat": feat, "h_next": h_next, "fused": fused})[0]
+    t_feat, t_h, _ = net.encoder(*(torch.as_tensor(enc[k]) for k in ("obs", "vec", "h", "c")))
+    t_fused = net.comm(*(torch.as_tensor(com[k]) for k in ("messages", "agent_index", "mask")))
+    t_logits = net.heads(t_feat, t_h, t_fused)[0].numpy()
+    return float(np.mean(np.argmax(logits, axis=1) == np.argmax(t_logits, axis=1)))
 
 
 @torch.no_grad()
@@ -176,7 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--random", action="store_true", help="export a randomly initialised network instead of a checkpoint")
     parser.add_argument("--preset", default="compact", choices=sorted(PRESETS), help="network preset for --random")
     parser.add_argument("--seed", type=int, default=0, help="seed of --random weights and of the verification inputs")
-    parser.add_argument("--tolerance", type=float, default=1e-5, help="largest allowed |onnxruntime - torch|")
+    parser.add_argument("--precision", default="fp32", choices=sorted(PRECISIONS), help="weight precision (fp16/int8 are verified with a looser tolerance and argmax agreement)")
+    parser.add_argument("--tolerance", type=float, help=f"largest allowed |onnxruntime - torch| (default per precision: {PRECISIONS})")
+    parser.add_argument("--min-agreement", type=float, default=MIN_ARGMAX_AGREEMENT, help="least argmax agreement for fp16/int8")
     parser.add_argument("--json", action="store_true", help="print the verification report as JSON")
     args = parser.parse_args(argv)
     try:
@@ -187,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             net, training = load_network(args.checkpoint)
         else:
             raise ScrimpError("give a checkpoint, or --random")
-        report = export_package(net, args.out, training, args.tolerance, args.seed)
+        report = export_package(net, args.out, training, args.tolerance, args.seed, args.precision, args.min_agreement)
     except ScrimpError as error:
         print(f"scrimp-export: error: {error}", file=sys.stderr)
         return 2

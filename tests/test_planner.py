@@ -206,3 +206,21 @@ def test_solve_reports_paths_and_metrics(model):
     assert result.paths.shape[1:] == (6, 2) and np.array_equal(result.paths[0], instance.starts)
     assert result.paths.shape[0] == result.actions.shape[0] + 1
     assert result.metrics.num_agents == 6 and result.metrics.episode_length <= 15
+
+
+@pytest.mark.parametrize("precision, tolerance", [("fp16", 1e-2), ("int8", 1e-1)])
+def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, tolerance):
+    torch.manual_seed(1)
+    net = SCRIMPNet(network_config("compact"))
+    report = export_package(net, tmp_path / precision, precision=precision)
+    assert report["precision"] == precision and report["tolerance"] == tolerance
+    assert all(error <= tolerance for error in report["max_abs_error"].values())
+    assert report["argmax_agreement"] >= 0.95
+    instance = random_instance(0, 6, 8, 0.1)
+    decisions = Planner(instance.grid, load_model(tmp_path / precision), seed=0).step(observations(instance))
+    assert len(decisions) == 6
+    with pytest.raises(ScrimpError, match="agrees with torch"):
+        export_package(net, tmp_path / "strict", precision=precision, min_agreement=1.01)
+    assert not (tmp_path / "strict").exists()
+    with pytest.raises(ScrimpError, match="precision must be one of"):
+        export_package(net, tmp_path / "x", precision="bf16")
