@@ -170,3 +170,20 @@ def test_a_short_run_logs_and_plots(tmp_path):
     assert result["state"]["world_steps"] > 0 and (run_dir / "checkpoint.pt").exists()
     png = plot(run_dir)
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_weights_file_to_fine_tune_from(tmp_path):
+    config = tiny(tmp_path, "imitation_ratio=0", "dagger_states=0")
+    trained = train(config, progress=False, max_iterations=1)["net"]
+    weights = tmp_path / "w.pt"
+    assert main(["weights", str(tmp_path / "run" / "checkpoint.pt"), str(weights)]) == 0
+    assert weights.stat().st_size < (tmp_path / "run" / "checkpoint.pt").stat().st_size
+    fresh = SCRIMPNet(config.network())
+    load_checkpoint(weights, fresh, None)
+    for a, b in zip(trained.parameters(), fresh.parameters()):
+        assert torch.equal(a, b)
+    with pytest.raises(ScrimpError, match="cannot be resumed"):
+        load_checkpoint(weights, fresh, torch.optim.Adam(fresh.parameters()))
+    tuned = tiny(tmp_path / "tuned", "imitation_ratio=0", "dagger_states=0", f"init_weights={weights}")
+    result = train(tuned, progress=False, max_iterations=1)
+    assert result["state"]["iteration"] == 1

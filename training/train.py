@@ -3,6 +3,8 @@
     scrimp-train --preset compact --run-dir runs/compact --set total_steps=200000
     scrimp-train --config my.toml --resume
     scrimp-train plot runs/compact
+    scrimp-train weights runs/compact/checkpoint.pt weights.pt     # weights only, to fine-tune from
+    scrimp-train --set init_weights=weights.pt ...
 
 Each iteration starts every world afresh from a seed keyed by ``(seed, iteration)``, so an iteration
 is a pure function of the weights, the optimizer state and the iteration number: a run resumed from a
@@ -56,6 +58,7 @@ class TrainConfig:
     preset: str = field(default="compact", metadata={"help": f"network preset: {', '.join(PRESETS)}"})
     total_steps: int = field(default=30_000_000, metadata={"help": "world steps to train for (the paper: 3e7)"})
     threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
+    init_weights: str = field(default="", metadata={"help": "start from these weights (scrimp-train weights writes them); ignored on --resume"})
     max_minutes: float = field(default=0.0, metadata={"help": "stop (with a checkpoint) after this much wall time; 0 = no limit"})
     # environment
     num_worlds: int = field(default=16, metadata={"help": "worlds stepped together"})
@@ -548,6 +551,25 @@ def save_checkpoint(path: Path, net, optimizer, config: TrainConfig, state: dict
             tmp.unlink()
 
 
+def save_weights(checkpoint: str | Path, out: str | Path) -> Path:
+    """A small file to fine-tune from: the weights, configs and counters of a checkpoint, no optimizer."""
+    payload = torch.load(Path(checkpoint), map_location="cpu", weights_only=False)
+    if not isinstance(payload, dict) or payload.get("format") != 1:
+        raise ScrimpError(f"{checkpoint}: not a SCRIMP training checkpoint")
+    light = {key: payload[key] for key in ("format", "train_config", "network_config", "model", "state")}
+    light["optimizer"] = None
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        torch.save(light, tmp)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
 def load_checkpoint(path: Path, net, optimizer) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
@@ -559,6 +581,8 @@ def load_checkpoint(path: Path, net, optimizer) -> dict:
         raise ScrimpError(f"{path}: checkpoint of another network config {payload['network_config']} (this run: {net.config.as_dict()})")
     net.load_state_dict(payload["model"])
     if optimizer is not None:
+        if payload.get("optimizer") is None:
+            raise ScrimpError(f"{path}: a weights file without optimizer state cannot be resumed; use init_weights")
         optimizer.load_state_dict(payload["optimizer"])
     return payload["state"]
 
@@ -581,6 +605,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
         state = load_checkpoint(checkpoint, net, optimizer)
     elif resume:
         raise ScrimpError(f"--resume: no checkpoint at {checkpoint}")
+    elif config.init_weights:
+        load_checkpoint(Path(config.init_weights), net, None)
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
     log_path = run_dir / "log.jsonl"
     writer = _tensorboard(run_dir)
@@ -733,6 +759,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["weights"]:
+        weights_parser = argparse.ArgumentParser(prog="scrimp-train weights", description="write a checkpoint's weights (no optimizer) to a small file")
+        weights_parser.add_argument("checkpoint")
+        weights_parser.add_argument("out")
+        args = weights_parser.parse_args(argv[1:])
+        try:
+            print(save_weights(args.checkpoint, args.out))
+        except (ScrimpError, OSError) as error:
+            print(f"scrimp-train: error: {error}", file=sys.stderr)
+            return 2
+        return 0
     if argv[:1] == ["plot"]:
         plot_parser = argparse.ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
         plot_parser.add_argument("run_dir")
