@@ -1,0 +1,261 @@
+"""scrimp-eval: run a model package through ``Planner.solve`` on seeded instance sets and report.
+
+    scrimp-eval --paper --episodes 100 --workers 2 --out results/   # the paper's grid of cases
+    scrimp-eval --case 8/10/0.3 --case 32/30/0.3 --model path/to/model --expert
+    scrimp-eval --map warehouse.map --scen warehouse.scen --agents 16,32
+
+Every case is ``agents/side/density``; its instances are ``random_instance(seed + i, ...)`` with a
+seed derived from the case, so a set regenerates bit-identically (``--write-instances DIR`` writes
+them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard deviations (PAPER.md),
+ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
+paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
+planner on the same instances as the reference row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ScrimpError
+from .grid import GridMap, load_map
+from .keyed_random import keyed_hash
+from .metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from .scenario import Instance, load_scenario, random_instance
+
+PAPER_TEAMS = ((8, 10), (16, 20), (32, 30), (64, 40), (128, 40), (256, 40))
+PAPER_DENSITIES = (0.0, 0.15, 0.3)
+MAX_STEPS = 256
+
+
+@dataclass(frozen=True)
+class Case:
+    agents: int
+    side: int
+    density: float
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.label or f"{self.agents} agents / {self.side}x{self.side} / {int(round(self.density * 100))}%"
+
+    def seed(self, base: int) -> int:
+        return int(keyed_hash(base, self.agents, self.side, int(round(self.density * 1000)))[0] >> np.uint64(2))
+
+    def instances(self, episodes: int, base_seed: int) -> list[Instance]:
+        first = self.seed(base_seed)
+        return [random_instance(first + i, self.agents, self.side, self.density) for i in range(episodes)]
+
+
+def parse_case(text: str) -> Case:
+    try:
+        agents, side, density = text.split("/")
+        return Case(int(agents), int(side), float(density))
+    except ValueError:
+        raise ScrimpError(f"a case is AGENTS/SIDE/DENSITY, for example 8/10/0.3; got {text!r}") from None
+
+
+def paper_cases() -> list[Case]:
+    return [Case(n, side, d) for n, side in PAPER_TEAMS for d in PAPER_DENSITIES]
+
+
+# ------------------------------------------------------------------------------------------ running
+_WORKER: dict = {}
+
+
+def _init_worker(model_path, tie_break: str, greedy: bool, seed: int) -> None:
+    from .model import load_model
+
+    _WORKER.update(model=load_model(model_path, threads=1), tie_break=tie_break, greedy=greedy, seed=seed)
+
+
+def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
+    from .planner import Planner
+
+    planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"])
+    result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
+    return result.metrics, result.seconds_per_step
+
+
+def _run_expert(instance: Instance) -> tuple[EpisodeMetrics, float]:
+    # The one import of another package from scrimp_runtime: the optional reference row of
+    # scrimp-eval needs the centralized planner, which lives with the trainer (numpy, no torch).
+    try:
+        from training.expert import ExpertConfig, plan
+    except ImportError as error:
+        raise ScrimpError(f"--expert needs the training package (pip install scrimp[train]): {error}") from None
+
+    started = time.perf_counter()
+    result = plan(instance.grid, instance.starts, instance.goals, ExpertConfig(time_limit=5.0, max_steps=MAX_STEPS))
+    seconds = time.perf_counter() - started
+    recorder = EpisodeRecorder(np.all(instance.starts == instance.goals, axis=1))
+    hit = np.zeros(instance.num_agents, dtype=bool)
+    for positions in result.paths[1:]:
+        recorder.record(hit, np.all(positions == instance.goals, axis=1))
+    metrics = recorder.finish()
+    if not result.solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
+        metrics = EpisodeMetrics(MAX_STEPS, False, metrics.max_reached, 0.0, metrics.num_agents, metrics.individual_success_rate, metrics.sum_of_costs, metrics.makespan)
+    return metrics, seconds / max(1, len(result.actions))
+
+
+def evaluate_cases(
+    cases: list[tuple[Case, list[Instance]]],
+    model_path,
+    *,
+    workers: int = 1,
+    tie_break: str = "value",
+    greedy: bool = False,
+    seed: int = 0,
+    expert: bool = False,
+    progress: bool = True,
+) -> list[dict]:
+    """Run every instance of every case; returns one summary dict per case (and per expert row)."""
+    tasks = [(k, instance) for k, (_, instances) in enumerate(cases) for instance in instances]
+    rows: list[dict] = []
+    if workers == 1:
+        _init_worker(model_path, tie_break, greedy, seed)
+    for runner, method in ((_run_planner, "SCRIMP"),) + (((_run_expert, "expert"),) if expert else ()):
+        results: dict[int, list] = {k: [] for k in range(len(cases))}
+        if workers > 1:
+            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(model_path, tie_break, greedy, seed)) as pool:
+                for done, ((k, _), outcome) in enumerate(zip(tasks, pool.map(runner, [t[1] for t in tasks], chunksize=1)), start=1):
+                    results[k].append(outcome)
+                    _progress(progress, method, done, len(tasks))
+        else:
+            for done, (k, instance) in enumerate(tasks, start=1):
+                results[k].append(runner(instance))
+                _progress(progress, method, done, len(tasks))
+        for k, (case, _) in enumerate(cases):
+            metrics = [m for m, _ in results[k]]
+            times = [t for _, t in results[k]]
+            rows.append({"method": method, "case": case.name, "agents": case.agents, "side": case.side, "density": case.density}
+                        | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
+    if progress:
+        print(file=sys.stderr)
+    return rows
+
+
+def _progress(enabled: bool, method: str, done: int, total: int) -> None:
+    if enabled:
+        print(f"\r{method}: {done}/{total} episodes", end="", file=sys.stderr, flush=True)
+
+
+# ------------------------------------------------------------------------------------------ output
+def markdown_table(rows: list[dict]) -> str:
+    """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables."""
+    lines = ["| method | case | EL | MR | CO | SR | ISR | SoC | makespan | ms/step |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        el = f"{r['EL']:.2f} ({r['EL_std']:.2f})" if r["EL"] is not None else "-"
+        lines.append(
+            f"| {r['method']} | {r['case']} | {el} | {r['MR']:.2f} ({r['MR_std']:.2f}) | {r['CO']:.2f}% ({r['CO_std']:.2f}%) | {r['SR']:.0f}% |"
+            f" {r['ISR']:.3f} | {r['sum_of_costs']:.1f} | {r['makespan']:.1f} | {1000 * r['seconds_per_step']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_success(rows: list[dict], path: Path) -> Path | None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("scrimp-eval: matplotlib is not installed: no PNG", file=sys.stderr)
+        return None
+    methods = sorted({r["method"] for r in rows}, key=lambda m: m != "SCRIMP")
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    figure, axis = plt.subplots(figsize=(max(6, 0.6 * len(cases) + 2), 4))
+    width = 0.8 / len(methods)
+    for k, method in enumerate(methods):
+        values = [next((r["SR"] for r in rows if r["method"] == method and r["case"] == case), 0) for case in cases]
+        axis.bar(np.arange(len(cases)) + k * width, values, width, label=method)
+    axis.set_xticks(np.arange(len(cases)) + width * (len(methods) - 1) / 2)
+    axis.set_xticklabels(cases, rotation=60, ha="right", fontsize=7)
+    axis.set_ylabel("success rate (%)")
+    axis.set_ylim(0, 105)
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scrimp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", help="model package folder (default: the bundled model)")
+    parser.add_argument("--paper", action="store_true", help="the paper's 18 cases (8/10x10 ... 256/40x40 at 0/15/30%%)")
+    parser.add_argument("--case", action="append", default=[], help="AGENTS/SIDE/DENSITY (repeatable)")
+    parser.add_argument("--max-agents", type=int, default=0, help="with --paper: leave out cases with more agents")
+    parser.add_argument("--map", help="a MovingAI .map file (with --scen)")
+    parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map")
+    parser.add_argument("--agents", default="", help="team sizes for --scen, comma separated")
+    parser.add_argument("--episodes", type=int, default=100, help="instances per case")
+    parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
+    parser.add_argument("--tie-break", default="value", choices=("value", "random", "stop"))
+    parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
+    parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances")
+    parser.add_argument("--workers", type=int, default=1, help="processes (each with its own single-threaded model)")
+    parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
+    parser.add_argument("--out", help="folder for results.json, results.md and success.png")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of the markdown table")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.episodes < 1 or args.workers < 1:
+            raise ScrimpError("--episodes and --workers must be >= 1")
+        cases: list[tuple[Case, list[Instance]]] = []
+        chosen = [parse_case(c) for c in args.case] + (paper_cases() if args.paper else [])
+        if args.max_agents:
+            chosen = [c for c in chosen if c.agents <= args.max_agents]
+        for case in chosen:
+            cases.append((case, case.instances(args.episodes, args.seed)))
+        if args.scen:
+            if not args.map or not args.agents:
+                raise ScrimpError("--scen needs --map and --agents")
+            grid = load_map(args.map)
+            for scen in args.scen:
+                for n in (int(a) for a in args.agents.split(",")):
+                    starts, goals = load_scenario(scen, n, grid)
+                    label = f"{Path(scen).stem} / {n} agents"
+                    cases.append((Case(n, max(grid.shape), float(grid.obstacles.mean()), label), [Instance(grid, starts, goals, name=label)]))
+        if not cases:
+            raise ScrimpError("nothing to evaluate: give --paper, --case or --map/--scen")
+        if args.write_instances:
+            folder = Path(args.write_instances)
+            for case, instances in cases:
+                for i, instance in enumerate(instances):
+                    instance.save(folder / f"{case.agents}-{case.side}-{int(round(case.density * 100))}-{i:03d}")
+        rows = evaluate_cases(
+            cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed,
+            expert=args.expert, progress=not args.no_progress,
+        )
+    except ScrimpError as error:
+        print(f"scrimp-eval: error: {error}", file=sys.stderr)
+        return 2
+    table = markdown_table(rows)
+    result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy, "cases": rows}
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(result, indent=2))
+        (out / "results.md").write_text(table)
+        plot_success(rows, out / "success.png")
+    print(json.dumps(result, indent=2) if args.json else table, end="" if not args.json else "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
