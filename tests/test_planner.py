@@ -224,3 +224,29 @@ def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, to
     assert not (tmp_path / "strict").exists()
     with pytest.raises(ScrimpError, match="precision must be one of"):
         export_package(net, tmp_path / "x", precision="bf16")
+
+
+def test_trainer_and_planner_take_the_same_steps(package):
+    """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed)."""
+    from scrimp_runtime.env import VectorScrimpEnv
+    from training.train import Agents, make_config
+
+    torch.manual_seed(0)
+    net = SCRIMPNet(network_config("compact")).eval()  # the weights of the session's package
+    config = make_config("compact", None, ["num_agents=8", "world_size=10"])
+    model = load_model(package)
+    for seed in range(3):
+        instance = random_instance(seed, 8, 10, 0.15)
+        env = VectorScrimpEnv(1, config.env_config(intrinsic=False))
+        agents = Agents(net, config, 1)
+        observation, _ = env.reset(seed=seed, instances=[instance])
+        planner = Planner(instance.grid, model, seed=seed)
+        cells = instance.starts.copy()
+        for t in range(15):
+            actions, *_ = agents.act(env, observation, seed, t, False)
+            decisions = planner.step(observations(instance, cells))
+            assert actions.tolist() == [decisions[k].action for k in range(8)], (seed, t)
+            observation, _, terminated, _, _ = env.step(actions)
+            cells = np.array([decisions[k].next_cell for k in range(8)])
+            if terminated[0]:
+                break
