@@ -19,7 +19,8 @@ from .baselines import greedy_actions
 from .errors import ScrimpError
 from .grid import GridMap, builtin_map_names, load_map
 from .metrics import EpisodeRecorder
-from .observation import build_observations
+from .model import ModelError, load_model
+from .planner import Planner
 from .rules import resolve_by_stopping
 from .scenario import load_instance, random_instance, random_instance_on
 from .world import World
@@ -36,39 +37,55 @@ def render(grid: GridMap, positions: np.ndarray, goals: np.ndarray) -> str:
     return "\n".join("".join(row) for row in rows)
 
 
+def _demo_policy(args: argparse.Namespace, grid: GridMap):
+    """The SCRIMP Planner when a model is at hand (--model, or the bundled one), else the greedy reference."""
+    if args.policy == "greedy":
+        return None, "greedy distance field + stop rule (reference, not SCRIMP)"
+    try:
+        model = load_model(args.model)
+    except ModelError as error:
+        if args.policy == "scrimp" and args.model:
+            raise
+        print(f"scrimp-world: {error}; using the greedy reference policy", file=sys.stderr)
+        return None, "greedy distance field + stop rule (reference, not SCRIMP: no model)"
+    return Planner(grid, model, seed=args.seed), f"SCRIMP ({model.info.path.name}, value-based tie-breaking)"
+
+
 def run_demo(args: argparse.Namespace) -> int:
     if args.scen:
         instance = load_instance(args.scen, args.agents, map_path=args.map if args.map.endswith(".map") else None)
     else:
         instance = random_instance_on(load_map(args.map), args.agents, args.seed)
     world = World.from_instance(instance)
+    planner, policy = _demo_policy(args, world.grid)
     recorder = EpisodeRecorder(world.on_goal)
     started = time.perf_counter()
-    observe_time = 0.0
     stopped_total = 0
     for step in range(args.max_steps):
         if world.solved:
             break
-        tick = time.perf_counter()
-        build_observations(world.grid, world.distances, world.positions, world.goals, args.fov)
-        observe_time += time.perf_counter() - tick
-        proposed = greedy_actions(world.distances, world.positions, world.goals, args.seed, step)
-        executed, stopped, _ = resolve_by_stopping(world.grid, world.positions, proposed)
-        stopped_total += int(stopped.sum())
+        if planner is not None:
+            decisions = planner.step({k: (tuple(world.positions[k]), tuple(world.goals[k])) for k in range(world.num_agents)})
+            executed = np.array([decisions[k].action for k in range(world.num_agents)])
+            stopped_total += sum(d.conflict.startswith("lost") for d in decisions.values())
+        else:
+            proposed = greedy_actions(world.distances, world.positions, world.goals, args.seed, step)
+            executed, stopped, _ = resolve_by_stopping(world.grid, world.positions, proposed)
+            stopped_total += int(stopped.sum())
         outcome = world.step(executed)
         recorder.record(outcome.hit_obstacle, outcome.on_goal)
     elapsed = time.perf_counter() - started
     metrics = recorder.finish()
     result = {
         "instance": instance.name,
-        "policy": "greedy distance field + stop rule (reference, not SCRIMP)",
+        "policy": policy,
         "map": f"{world.grid.height}x{world.grid.width}",
         "agents": instance.num_agents,
         "steps": int(recorder.steps[0]),
-        "agents_stopped_by_conflicts": stopped_total,
+        "agents_that_lost_a_conflict": stopped_total,
         "metrics": metrics.as_dict(),
         "seconds": round(elapsed, 4),
-        "observation_ms_per_step": round(1000 * observe_time / max(1, int(recorder.steps[0])), 3),
+        "ms_per_step": round(1000 * elapsed / max(1, int(recorder.steps[0])), 3),
     }
     if args.json:
         print(json.dumps(result, indent=2))
@@ -84,8 +101,8 @@ def run_demo(args: argparse.Namespace) -> int:
             f"  SR {100 * metrics.solved:.0f}%  ISR {metrics.individual_success_rate:.2f}"
             f"  SoC {metrics.sum_of_costs}  makespan {metrics.makespan}"
         )
-        print(f"{result['seconds']} s in all, observations {result['observation_ms_per_step']} ms per step")
-        print("policy: greedy distance field with the stop rule (a reference; the trained SCRIMP model comes later)")
+        print(f"{result['seconds']} s in all, {result['ms_per_step']} ms per step")
+        print(f"policy: {policy}")
     return 0
 
 
@@ -121,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")
     demo.add_argument("--seed", type=int, default=0, help="seed of the starts, goals and policy draws")
     demo.add_argument("--max-steps", type=int, default=256, help="episode limit (default 256)")
-    demo.add_argument("--fov", type=int, default=3, help="field of view of the observations built each step")
+    demo.add_argument("--policy", choices=("auto", "scrimp", "greedy"), default="auto", help="auto: SCRIMP when a model is available, else greedy")
+    demo.add_argument("--model", help="model package folder (default: the bundled model)")
     demo.add_argument("--json", action="store_true", help="print JSON only")
     demo.set_defaults(run=run_demo)
 

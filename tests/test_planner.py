@@ -250,3 +250,12 @@ def test_trainer_and_planner_take_the_same_steps(package):
             cells = np.array([decisions[k].next_cell for k in range(8)])
             if terminated[0]:
                 break
+
+
+def test_world_demo_runs_the_planner_with_a_model(package, capsys):
+    from scrimp_runtime.cli import main
+
+    assert main(["demo", "--model", str(package), "--agents", "4", "--map", "empty-10", "--max-steps", "20", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["policy"].startswith("SCRIMP") and result["steps"] <= 20
+    assert main(["demo", "--model", str(package) + "-missing", "--policy", "scrimp"]) == 2
