@@ -532,8 +532,7 @@ def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 123
 
 # ============================================================================================ checkpoints
 def save_checkpoint(path: Path, net, optimizer, config: TrainConfig, state: dict) -> None:
-    """Write atomically: a temporary file in the same folder, then an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Weights, optimizer, configs and counters, written atomically."""
     payload = {
         "format": 1,
         "train_config": dataclasses.asdict(config),
@@ -542,6 +541,12 @@ def save_checkpoint(path: Path, net, optimizer, config: TrainConfig, state: dict
         "optimizer": optimizer.state_dict(),
         "state": state,
     }
+    _save_atomically(payload, path)
+
+
+def _save_atomically(payload: dict, path: Path) -> None:
+    """torch.save to a temporary file in the same folder, then an atomic rename: never a half file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     try:
         torch.save(payload, tmp)
@@ -559,14 +564,7 @@ def save_weights(checkpoint: str | Path, out: str | Path) -> Path:
     light = {key: payload[key] for key in ("format", "train_config", "network_config", "model", "state")}
     light["optimizer"] = None
     out = Path(out)
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        torch.save(light, tmp)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    _save_atomically(light, out)
     return out
 
 
