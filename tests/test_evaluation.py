@@ -55,3 +55,29 @@ def test_cli_errors(capsys):
     assert "nothing to evaluate" in capsys.readouterr().err
     assert main(["--scen", "x.scen"]) == 2
     assert "--scen needs --map" in capsys.readouterr().err
+
+
+def test_expert_row_matches_a_hand_computed_episode(package):
+    from scrimp_runtime import GridMap, Instance
+    from scrimp_runtime.evaluation import evaluate_cases
+
+    # a corridor with a side pocket: agent 0 goes (0,0)->(0,4) in 4 moves; agent 1 is already on its goal
+    grid = GridMap.from_text(".....\n.@@@.")
+    instance = Instance(grid, np.array([[0, 0], [1, 4]]), np.array([[0, 4], [1, 4]]))
+    rows = evaluate_cases([(Case(2, 5, 0.3, "hand"), [instance])], package, expert=True, progress=False)
+    expert = rows[1]
+    assert expert["method"] == "expert" and expert["episodes"] == 1
+    assert expert["EL"] == 4 and expert["SR"] == 100.0 and expert["MR"] == 2 and expert["CO"] == 0.0
+    assert expert["sum_of_costs"] == 4 and expert["makespan"] == 4 and expert["ISR"] == 1.0
+    scrimp = rows[0]
+    assert scrimp["method"] == "SCRIMP" and 1 <= scrimp["MR"] <= 2 and scrimp["episodes"] == 1
+
+
+def test_two_workers_give_the_same_results_as_one(package):
+    from scrimp_runtime.evaluation import evaluate_cases
+
+    cases = [(Case(4, 8, 0.15), Case(4, 8, 0.15).instances(3, 2))]
+    one = evaluate_cases(cases, package, workers=1, progress=False)
+    two = evaluate_cases(cases, package, workers=2, progress=False)
+    keys = ("EL", "MR", "CO", "SR", "ISR", "sum_of_costs", "makespan")
+    assert [{k: r[k] for k in keys} for r in one] == [{k: r[k] for k in keys} for r in two]
