@@ -112,6 +112,7 @@ def export_package(
     metadata = package_metadata(config.as_dict(), training or {}) | {"scrimp.precision": precision}
     rng = np.random.default_rng(seed)
     staging = Path(tempfile.mkdtemp(prefix=".scrimp-export-", dir=out.parent if out.parent.exists() else None))
+    staging.chmod(0o755)  # mkdtemp makes it private; a model package is meant to be read by anyone
     try:
         for name, module in graph_modules(net).items():
             spec = GRAPH_SPECS[name]

@@ -81,3 +81,16 @@ def test_two_workers_give_the_same_results_as_one(package):
     two = evaluate_cases(cases, package, workers=2, progress=False)
     keys = ("EL", "MR", "CO", "SR", "ISR", "sum_of_costs", "makespan")
     assert [{k: r[k] for k in keys} for r in one] == [{k: r[k] for k in keys} for r in two]
+
+
+def test_bundled_model_loads_and_keeps_its_quality_floor():
+    """A regression guard for the shipped model: measured 75% SR on this set when it was bundled."""
+    from scrimp_runtime import GridMap, Planner, load_model
+    from scrimp_runtime.evaluation import evaluate_cases
+
+    model = load_model(None)
+    assert model.info.path.name == "default" and model.info.fov == 3
+    assert Planner(GridMap.builtin("empty-10")).model.info.path == model.info.path  # model=None: the bundled one
+    case = Case(8, 10, 0.15)
+    (row,) = evaluate_cases([(case, case.instances(20, 0))], None, progress=False)
+    assert row["SR"] >= 65.0
