@@ -40,90 +40,49 @@ TIMES: dict[str, float] = defaultdict(float)
 INSIDE = {"tie_breaking": False, "env": False}
 
 
+def _label(label):
+    return label if callable(label) else (lambda: label)
+
+
 @contextlib.contextmanager
-def timed_parts():
-    """Wrap the parts of the work with accumulating timers (restored afterwards)."""
-    patches = []
+def timed(owner, name: str, label, inside: str | None = None):
+    """Replace ``owner.name`` by a timer adding to ``TIMES[label()]``; ``inside`` names a flag held while it runs."""
+    original = getattr(owner, name)
+    label = _label(label)
 
-    def wrap(module, name, label):
-        original = getattr(module, name)
-
-        def timed(*args, **kwargs):
-            start = time.perf_counter()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                TIMES[label] += time.perf_counter() - start
-
-        setattr(module, name, timed)
-        patches.append((module, name, original))
-
-    original_observe = env_module.build_observations
-
-    def observe(*args, **kwargs):
+    def wrapper(*args, **kwargs):
         start = time.perf_counter()
+        if inside:
+            INSIDE[inside] = True
         try:
-            return original_observe(*args, **kwargs)
+            return original(*args, **kwargs)
         finally:
-            TIMES["env_observations" if INSIDE["env"] else "reset_observations"] += time.perf_counter() - start
+            if inside:
+                INSIDE[inside] = False
+            key = label()
+            if key:
+                TIMES[key] += time.perf_counter() - start
 
-    env_module.build_observations = observe
-    patches.append((env_module, "build_observations", original_observe))
-    wrap(tie_module, "build_observations", "tie_observations")
-    wrap(env_module, "blocking_counts", "blocking")
-    original_env_step = VectorScrimpEnv.step
-
-    def env_step(self, *args, **kwargs):
-        start = time.perf_counter()
-        INSIDE["env"] = True
-        try:
-            return original_env_step(self, *args, **kwargs)
-        finally:
-            INSIDE["env"] = False
-            TIMES["env_total"] += time.perf_counter() - start
-
-    VectorScrimpEnv.step = env_step
-    patches.append((VectorScrimpEnv, "step", original_env_step))
-    original_resolve = train_module.resolve_conflicts
-
-    def resolve(*args, **kwargs):
-        start = time.perf_counter()
-        INSIDE["tie_breaking"] = True
-        try:
-            return original_resolve(*args, **kwargs)
-        finally:
-            INSIDE["tie_breaking"] = False
-            TIMES["tie_breaking_total"] += time.perf_counter() - start
-
-    train_module.resolve_conflicts = resolve
-    patches.append((train_module, "resolve_conflicts", original_resolve))
-    original_step = network_module.SCRIMPNet.step
-    original_encoder = network_module.Encoder.forward
-
-    def step(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return original_step(self, *args, **kwargs)
-        finally:
-            TIMES["net_step"] += time.perf_counter() - start
-
-    def encoder(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return original_encoder(self, *args, **kwargs)
-        finally:
-            if INSIDE["tie_breaking"]:  # the value callback's forward passes
-                TIMES["tie_values"] += time.perf_counter() - start
-
-    network_module.SCRIMPNet.step = step
-    network_module.Encoder.forward = encoder
+    setattr(owner, name, wrapper)
     try:
         yield
     finally:
-        network_module.SCRIMPNet.step = original_step
-        network_module.Encoder.forward = original_encoder
-        for module, name, original in patches:
-            setattr(module, name, original)
+        setattr(owner, name, original)
+
+
+@contextlib.contextmanager
+def timed_parts():
+    """Wrap the parts of the work with accumulating timers (restored afterwards)."""
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(timed(env_module, "build_observations", lambda: "env_observations" if INSIDE["env"] else "reset_observations"))
+        stack.enter_context(timed(tie_module, "build_observations", "tie_observations"))
+        stack.enter_context(timed(env_module, "blocking_counts", "blocking"))
+        stack.enter_context(timed(VectorScrimpEnv, "step", "env_total", inside="env"))
+        stack.enter_context(timed(train_module, "resolve_conflicts", "tie_breaking_total", inside="tie_breaking"))
+        stack.enter_context(timed(network_module.SCRIMPNet, "step", "net_step"))
+        # the value callback's encoder passes (the encoder also runs inside SCRIMPNet.step: not counted there)
+        stack.enter_context(timed(network_module.Encoder, "forward", lambda: "tie_values" if INSIDE["tie_breaking"] else None))
+        yield
 
 
 def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dict:
@@ -142,23 +101,11 @@ def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dic
         rollout_seconds = time.perf_counter() - start
         rollout_parts = dict(TIMES)
         TIMES.clear()
-        original_backward = torch.Tensor.backward
-
-        def backward(self, *args, **kwargs):
-            begin = time.perf_counter()
-            try:
-                return original_backward(self, *args, **kwargs)
-            finally:
-                TIMES["backward"] += time.perf_counter() - begin
-
-        torch.Tensor.backward = backward
-        try:
+        with timed(torch.Tensor, "backward", "backward"):
             start = time.perf_counter()
             last = np.zeros(env.num_agents)
             train_module.ppo_update(net, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
             update_seconds = time.perf_counter() - start
-        finally:
-            torch.Tensor.backward = original_backward
         update_parts = dict(TIMES)
     agent_steps = worlds * config.num_agents * steps
     part = rollout_parts.get
