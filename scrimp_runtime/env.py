@@ -27,7 +27,7 @@ from .distance import DistanceCache
 from .episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
 from .errors import ScrimpError
 from .grid import GridMap, load_map
-from .keyed_random import Stream, keyed_hash, keyed_uniforms
+from .keyed_random import Stream, keyed_hash, keyed_uniform, keyed_uniforms
 from .metrics import EpisodeMetrics, EpisodeRecorder
 from .observation import build_observations, validate_fov
 from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
@@ -41,13 +41,16 @@ class EnvConfig:
     """The world distribution and the per-step computations of the training environment.
 
     ``size`` and ``density`` left at ``None`` draw them per episode from the paper's distribution;
-    ``map`` (a built-in name or a ``.map`` path) fixes the map and draws only starts and goals.
+    ``map`` (a built-in name or a ``.map`` path) fixes the map and draws only starts and goals. With
+    ``map_probability < 1`` an episode is on ``map`` with that probability and on a random world
+    (``size``, ``density``) otherwise: a deployment map mixed into the paper's distribution.
     """
 
     num_agents: int = PAPER_NUM_AGENTS
     size: int | None = None
     density: float | None = None
     map: str | None = None
+    map_probability: float = 1.0
     fov: int = 3
     max_steps: int = 256
     intrinsic_rewards: bool = True  # the episodic buffer's bonus enters the observation and infos
@@ -65,18 +68,25 @@ class EnvConfig:
             raise ScrimpError(f"EnvConfig.size must be None or an integer >= 2, got {self.size!r}")
         if self.density is not None and not 0.0 <= self.density < 1.0:
             raise ScrimpError(f"EnvConfig.density must be None or in [0, 1), got {self.density!r}")
-        if self.map is not None and (self.size is not None or self.density is not None):
+        if not 0.0 <= self.map_probability <= 1.0:
+            raise ScrimpError(f"EnvConfig.map_probability must be in [0, 1], got {self.map_probability!r}")
+        if self.map_probability < 1.0 and self.map is None:
+            raise ScrimpError("EnvConfig.map_probability < 1 mixes a map into the random worlds: set map")
+        if self.map is not None and self.map_probability == 1.0 and (self.size is not None or self.density is not None):
             raise ScrimpError("EnvConfig.map fixes the map: leave size and density at None")
 
     def tile_shape(self) -> tuple[int, int]:
         """The largest map this configuration can draw."""
-        if self.map is not None:
-            return load_map(self.map).shape
         side = self.size if self.size is not None else max(PAPER_WORLD_SIDES)
-        return (side, side)
+        if self.map is None:
+            return (side, side)
+        height, width = load_map(self.map).shape
+        if self.map_probability == 1.0:
+            return (height, width)
+        return (max(height, side), max(width, side))
 
     def draw_instance(self, seed: int) -> Instance:
-        if self.map is not None:
+        if self.map is not None and (self.map_probability == 1.0 or float(keyed_uniform(seed, 0x3A9)[0]) < self.map_probability):
             return random_instance_on(load_map(self.map), self.num_agents, seed)
         return random_instance(seed, self.num_agents, self.size, self.density)
 

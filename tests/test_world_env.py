@@ -571,3 +571,25 @@ def test_vector_env_bad_arguments():
     venv.reset(seed=0)
     with pytest.raises(ScrimpError, match="agent 3"):
         venv.step([0, 0, 0, 5])
+
+
+def test_map_mixed_into_random_worlds_by_seed():
+    config = EnvConfig(map="warehouse", map_probability=0.5)
+    names = [config.draw_instance(seed).grid.name for seed in range(40)]
+    on_map = sum(name == "warehouse" for name in names)
+    assert 8 <= on_map <= 32  # both kinds drawn
+    assert names == [config.draw_instance(seed).grid.name for seed in range(40)]  # a pure function of the seed
+    assert config.tile_shape() == (40, 42)  # fits the 21x42 warehouse and the 40x40 random worlds
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"map": "warehouse", "map_probability": 1.5}, "map_probability"),
+        ({"map_probability": 0.5}, "set map"),
+        ({"map": "warehouse", "size": 20}, "fixes the map"),
+    ],
+)
+def test_map_mix_rejects_bad_settings(kwargs, message):
+    with pytest.raises(ScrimpError, match=message):
+        EnvConfig(**kwargs)

@@ -65,6 +65,8 @@ class TrainConfig:
     num_agents: int = field(default=8, metadata={"help": "agents per world (the paper: 8)"})
     world_size: int = field(default=0, metadata={"help": "world side; 0 = the paper's distribution {10, 25, 40}"})
     density: float = field(default=-1.0, metadata={"help": "obstacle density; < 0 = the paper's triangular distribution"})
+    map: str = field(default="", metadata={"help": "a built-in map name or .map path mixed into the world distribution ('' = none)"})
+    map_probability: float = field(default=1.0, metadata={"help": "share of episodes on `map` (1 = only that map)"})
     fov: int = field(default=3, metadata={"help": "field of view (odd, >= 3)"})
     max_episode_steps: int = field(default=256, metadata={"help": "episode limit"})
     rollout_steps: int = field(default=128, metadata={"help": "steps per world per PPO iteration"})
@@ -116,13 +118,15 @@ class TrainConfig:
                 raise ScrimpError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if self.rollout_steps % self.sequence_length:
             raise ScrimpError("TrainConfig.rollout_steps must be a multiple of sequence_length")
-        EnvConfig(num_agents=self.num_agents, fov=self.fov, max_steps=self.max_episode_steps)  # validates those
+        self.env_config(intrinsic=False).tile_shape()  # validates the environment's keys and loads the map
 
     def env_config(self, intrinsic: bool) -> EnvConfig:
         return EnvConfig(
             num_agents=self.num_agents,
             size=self.world_size or None,
             density=None if self.density < 0 else self.density,
+            map=self.map or None,
+            map_probability=self.map_probability,
             fov=self.fov,
             max_steps=self.max_episode_steps,
             intrinsic_rewards=intrinsic,
