@@ -1,4 +1,35 @@
 """fleet_sim: pymunk continuous-dynamics validation of SCRIMP plans on ground vehicles.
 
-Not built yet: it arrives with the issue "fleet_sim: continuous-dynamics validation".
+    from fleet_sim import FleetSim, InProcessPlanner, SimConfig
+    report = FleetSim(grid, starts, goals, InProcessPlanner(grid, seed=0), SimConfig(), seed=0).run()
+    report.validation_passed, report.contacts_vehicle_vehicle, report.makespan_s
+
+``fleet-sim run`` (also ``python -m fleet_sim``) is the command line. How the planner's grid steps and
+the vehicles' continuous motion agree, and why that is safe, is written in ``fleet_sim.sim``.
 """
+
+from .config import Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
+from .execution import Dispatch, dispatch
+from .physics import Contact, PhysicsWorld, obstacle_rectangles
+from .planners import InProcessPlanner, PlannerBackend, RecordingPlanner, ReplayPlanner
+from .sim import FleetSim, Frame, SimReport
+
+__all__ = [
+    "Contact",
+    "Disturbances",
+    "Dispatch",
+    "FleetSim",
+    "FleetSimError",
+    "Frame",
+    "InProcessPlanner",
+    "PhysicsWorld",
+    "PlannerBackend",
+    "RecordingPlanner",
+    "ReplayPlanner",
+    "SimConfig",
+    "SimReport",
+    "Stop",
+    "VehicleConfig",
+    "dispatch",
+    "obstacle_rectangles",
+]

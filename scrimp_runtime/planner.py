@@ -11,7 +11,8 @@ and heads only for the agents a hypothesis affects. The returned joint move neve
 swap conflict and never enters an obstacle.
 
 Per agent id the planner keeps the recurrent state (LSTM ``h, c``, last message), the episodic buffer
-and the last action and rewards. A new id starts fresh; an id that is not reported is forgotten; a
+and the last action and rewards. An agent reported somewhere other than where its last decision led
+(its executor held it back) is taken to have stayed: its last-action input becomes "stay". A new id starts fresh; an id that is not reported is forgotten; a
 changed goal starts that agent's episode anew (recurrent state, buffer and history reset), as a new
 episode does in training. Randomness is keyed by ``(seed, agent id, step)`` and by the conflict, so a
 process that runs one agent can reproduce these decisions.
@@ -128,6 +129,7 @@ class Planner:
         self.reward_in = np.zeros(0, dtype=np.float32)
         self.buffer_distance = np.zeros(0, dtype=np.float32)
         self.last_actions = np.zeros(0, dtype=np.int64)
+        self.expected_cells = np.zeros((0, 2), dtype=np.int64)
 
     def _carry_state(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray):
         """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
@@ -150,6 +152,9 @@ class Planner:
             buffer.reset(cells[fresh], fresh)
         for target, source in zip(histories, (self.reward_ex, self.reward_in, self.buffer_distance, self.last_actions)):
             target[keep] = source[old[keep]]
+        # an agent that is not where its last decision led (held back by its executor) did not move
+        held = keep[np.any(cells[keep] != self.expected_cells[old[keep]], axis=1)]
+        histories[3][held] = STAY
         return h, c, messages, buffer, histories
 
     # ------------------------------------------------------------------ the step
@@ -204,6 +209,7 @@ class Planner:
         self.reward_in = (new_reward_in if self.intrinsic_weight > 0 else np.zeros(n)).astype(np.float32)
         self.buffer_distance = nearest.astype(np.float32)
         self.last_actions = np.where(hit, STAY, actions)
+        self.expected_cells = targets
         self.step_count = step + 1
         self.last_tie_break = result
         return {

@@ -144,6 +144,28 @@ def resolve_by_stopping(
         stopped |= conflicted
 
 
+def rotation_cycles(grid: GridMap, positions: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: agents of a conflict-free joint move that rotate around a cycle of cells.
+
+    In such a rotation every agent enters the cell the next one leaves at the same instant: fine on the
+    grid, but a vehicle that waits until the cell ahead is empty (``fleet_sim``, robots) would wait
+    forever. Followers form chains and cycles (each cell has at most one agent entering it); this marks
+    the cycles. ``actions`` must be conflict-free (``resolve_by_stopping`` makes any move so).
+    """
+    positions = np.asarray(positions, dtype=np.int64)
+    targets, _ = move_targets(grid, positions, np.asarray(actions, dtype=np.int64))
+    occupant = occupancy(grid, positions)
+    moving = (targets != positions).any(axis=1)
+    ahead = np.where(moving, occupant[targets[:, 0], targets[:, 1]], -1)  # the agent whose cell i enters
+    # With at most one agent entering each cell, a chain can never run into a cycle: i is on a cycle iff
+    # following "ahead" from i never ends. Pointer doubling: jump = ahead applied 2^k times.
+    jump = ahead
+    for _ in range(max(1, int(np.ceil(np.log2(max(len(positions), 2))))) + 1):
+        jump = np.where(jump >= 0, jump[np.maximum(jump, 0)], -1)
+    on_cycle = jump >= 0
+    return on_cycle & moving
+
+
 def valid_action_mask(grid: GridMap, positions: np.ndarray, last_actions: np.ndarray) -> np.ndarray:
     """``(N, 5)`` bool: actions that hit no obstacle or edge and do not go straight back.
 

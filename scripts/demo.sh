@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Install the runtime into .venv and run the main job.
+# Install the runtime and the simulator into .venv and run the main job: the headless validation of
+# 16 vehicles in the warehouse, planned by the bundled SCRIMP model (arguments go to `fleet-sim run`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh
-exec .venv/bin/scrimp-world demo "$@"
+scripts/setup.sh sim
+exec .venv/bin/fleet-sim run "$@"

@@ -259,3 +259,25 @@ def test_world_demo_runs_the_planner_with_a_model(package, capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["policy"].startswith("SCRIMP") and result["steps"] <= 20
     assert main(["demo", "--model", str(package) + "-missing", "--policy", "scrimp"]) == 2
+
+
+def test_an_agent_held_back_by_its_executor_counts_as_having_stayed(model):
+    grid = GridMap.builtin("empty-10")
+    agents = {0: ((5, 5), (0, 0)), 1: ((9, 9), (9, 0))}
+    seed = next(s for s in range(50) if Planner(grid, model, seed=s).step(agents)[0].next_cell != agents[0][0])
+
+    def after_first_step():
+        planner = Planner(grid, model, seed=seed)
+        first = planner.step(agents)
+        return planner, {0: agents[0], 1: (first[1].next_cell, agents[1][1])}  # agent 0 was held in place
+
+    held_planner, held = after_first_step()
+    held_planner.step(held)
+    told, _ = after_first_step()  # the same, but told outright that agent 0 stayed
+    told.last_actions[0], told.expected_cells[0] = 0, agents[0][0]
+    told.step(held)
+    unaware, _ = after_first_step()  # believes agent 0 moved (its last-action input is the move)
+    unaware.expected_cells[0] = agents[0][0]
+    unaware.step(held)
+    assert np.array_equal(held_planner.h, told.h) and np.array_equal(held_planner.last_actions, told.last_actions)
+    assert not np.array_equal(held_planner.h[0], unaware.h[0])

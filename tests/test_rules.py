@@ -23,7 +23,7 @@ from scrimp_runtime import (
     resolve_by_stopping,
     valid_action_mask,
 )
-from scrimp_runtime.rules import OPPOSITE_ACTION, validate_actions
+from scrimp_runtime.rules import OPPOSITE_ACTION, rotation_cycles, validate_actions
 
 S, U, D, L, R = 0, 1, 2, 3, 4
 
@@ -568,3 +568,36 @@ def test_rules_match_brute_force_and_stop_rule_is_safe(case):
     w = World(grid, positions, positions)
     w.step(executed)
     assert [tuple(p) for p in w.positions.tolist()] == final
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(joint_moves())
+def test_rotation_cycles_match_walking_the_followers(case):
+    obstacles, starts, actions = case
+    grid = GridMap(obstacles)
+    positions = np.array(starts, dtype=np.int64)
+    executed, _, report = resolve_by_stopping(grid, positions, np.array(actions, dtype=np.int64))
+    cycles = rotation_cycles(grid, positions, executed)
+    # oracle: walk from each mover to the agent whose cell it enters; a cycle returns to the start
+    where = {tuple(p): k for k, p in enumerate(starts)}
+    targets = [tuple(t) for t in report.targets.tolist()]
+    for i in range(len(starts)):
+        k, seen = i, 0
+        while k is not None and targets[k] != tuple(starts[k]) and seen <= len(starts):
+            k = where.get(targets[k])
+            seen += 1
+            if k == i:
+                break
+        assert bool(cycles[i]) == (k == i and targets[i] != tuple(starts[i]))
+    if cycles.any():  # holding the cycle and cascading leaves a joint move without any cycle
+        held = executed.copy()
+        held[cycles] = 0
+        held, _, _ = resolve_by_stopping(grid, positions, held)
+        assert not rotation_cycles(grid, positions, held).any()
+
+
+def test_a_two_by_two_rotation_is_a_cycle_and_a_train_is_not():
+    grid = GridMap(np.zeros((4, 6), dtype=bool))
+    positions = np.array([[0, 0], [0, 1], [1, 1], [1, 0], [3, 0], [3, 1], [3, 2]])
+    actions = np.array([R, D, L, U, R, R, R])  # a rotation, and a train of three heading right
+    assert rotation_cycles(grid, positions, actions).tolist() == [True] * 4 + [False] * 3

@@ -1,0 +1,190 @@
+"""``fleet-sim``: validate SCRIMP plans on simulated ground vehicles (pymunk), headless.
+
+    fleet-sim run                                   # the warehouse, 16 vehicles, seed 0, the bundled model
+    fleet-sim run --map warehouse --vehicles 16 --seed 0 --headless --json
+    fleet-sim run --runs 10 --speed-spread 0.3 --actuator-noise 0.2 --stops 3
+    fleet-sim run --map random --size 20 --density 0.15 --vehicles 12 --render run.gif
+    fleet-sim run --map maps/den312d.map --scen maps/den312d-even-1.scen --vehicles 32
+
+Exit code: 0 when every run passed its validation (no contact, every vehicle arrived within the time
+limit, no planner fault; in lifelong mode no contact and no fault), 1 when one failed, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.grid import GridMap, builtin_map_names, load_map
+from scrimp_runtime.scenario import Instance, load_instance, random_instance, random_instance_on
+
+from .config import Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
+from .planners import InProcessPlanner
+from .render import render
+from .sim import FleetSim, SimReport
+
+
+def _stop(text: str) -> Stop:
+    try:
+        vehicle, start, duration = text.split(":")
+        return Stop(int(vehicle), float(start), float(duration))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"expected VEHICLE:START:DURATION (for example 3:20:15), got {text!r} ({error})") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run the vehicles to completion or the time limit and validate what happened")
+    where = run.add_argument_group("scenario")
+    where.add_argument("--map", default="warehouse", help=f"built-in map ({', '.join(builtin_map_names())}), a .map file, or 'random'")
+    where.add_argument("--size", type=int, default=20, help="side of a --map random world (default 20)")
+    where.add_argument("--density", type=float, default=0.15, help="obstacle density of a --map random world (default 0.15)")
+    where.add_argument("--scen", help="MovingAI .scen file: starts and goals of the first --vehicles entries")
+    where.add_argument("--vehicles", type=int, default=16, help="number of vehicles (default 16)")
+    where.add_argument("--seed", type=int, default=0, help="seed of the starts, goals, planner draws and disturbances")
+    where.add_argument("--runs", type=int, default=1, help="validate seeds SEED .. SEED+RUNS-1 (default 1)")
+    where.add_argument("--lifelong", action="store_true", help="a vehicle that reaches its goal gets a new one; runs to --time-limit")
+    plan = run.add_argument_group("planner")
+    plan.add_argument("--planner", choices=("inprocess", "zenoh"), default="inprocess", help="SCRIMP Planner in this process, or Zenoh agents")
+    plan.add_argument("--model", help="model package folder (default: the bundled model)")
+    plan.add_argument("--greedy", action="store_true", help="take the most likely action instead of sampling")
+    plan.add_argument("--tie-break", choices=("value", "random", "stop"), default="value", help="conflict resolution (default value)")
+    physics = run.add_argument_group("vehicles and physics")
+    physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
+    physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")
+    physics.add_argument("--mass", type=float, default=20.0, help="vehicle mass, kg (default 20)")
+    physics.add_argument("--max-speed", type=float, default=1.0, help="m/s (default 1.0)")
+    physics.add_argument("--max-accel", type=float, default=1.0, help="m/s^2, braking too (default 1.0)")
+    physics.add_argument("--dt", type=float, default=0.02, help="physics and control step, s (default 0.02)")
+    physics.add_argument("--time-limit", type=float, default=1200.0, help="simulated seconds before the run is called (default 1200)")
+    disturb = run.add_argument_group("disturbances (seeded)")
+    disturb.add_argument("--speed-spread", type=float, default=0.0, help="top speeds drawn in [max*(1-s), max] (default 0)")
+    disturb.add_argument("--actuator-noise", type=float, default=0.0, help="acceleration noise, fraction of the limit (default 0)")
+    disturb.add_argument("--stops", type=int, default=0, help="this many vehicles stop once, at a random time in the first minute")
+    disturb.add_argument("--stop-duration", type=float, default=10.0, help="seconds each random stop lasts (default 10)")
+    disturb.add_argument("--stop", type=_stop, action="append", default=[], metavar="V:T:D", help="vehicle V stops at T s for D s (repeatable)")
+    out = run.add_argument_group("output")
+    out.add_argument("--render", help="write a picture: .gif (animation) or .png (last frame with trails)")
+    out.add_argument("--frame-interval", type=float, default=0.5, help="simulated seconds between rendered frames (default 0.5)")
+    out.add_argument("--json", action="store_true", help="print the report(s) as JSON")
+    out.add_argument("--headless", action="store_true", help="accepted for scripts: fleet-sim never opens a window")
+    out.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    run.set_defaults(run=run_command)
+    return parser
+
+
+def _scenario(args: argparse.Namespace, seed: int) -> Instance:
+    if args.vehicles < 1:
+        raise FleetSimError(f"--vehicles must be at least 1, got {args.vehicles}")
+    if args.map == "random":
+        if args.scen:
+            raise FleetSimError("--scen gives its own map: use --map with the .map file, not random")
+        return random_instance(seed, args.vehicles, args.size, args.density)
+    if args.scen:
+        return load_instance(args.scen, args.vehicles, map_path=args.map if args.map.endswith(".map") else None)
+    grid = load_map(args.map)
+    if args.vehicles > grid.num_free:
+        raise FleetSimError(f"{args.vehicles} vehicles do not fit on {grid.name or args.map}: it has {grid.num_free} free cells")
+    return random_instance_on(grid, args.vehicles, seed)
+
+
+def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
+    stops = tuple(args.stop) + Disturbances.random_stops(args.stops, vehicles, seed, duration=args.stop_duration)
+    return SimConfig(
+        cell_size=args.cell_size,
+        dt=args.dt,
+        time_limit=args.time_limit,
+        lifelong=args.lifelong,
+        vehicle=VehicleConfig(radius=args.radius, mass=args.mass, max_speed=args.max_speed, max_acceleration=args.max_accel),
+        disturbances=Disturbances(speed_spread=args.speed_spread, actuator_noise=args.actuator_noise, stops=stops),
+    )
+
+
+def _planner(args: argparse.Namespace, grid: GridMap, seed: int):
+    if args.planner == "zenoh":
+        raise FleetSimError("--planner zenoh needs the Zenoh agents (scrimp-agent), which this version does not include")
+    return InProcessPlanner(grid, args.model, seed=seed, greedy=args.greedy, tie_break=args.tie_break)
+
+
+def _progress(enabled: bool, seed: int):
+    if not enabled:
+        return None
+
+    def show(simulated: float, steps: int, on_goal: int) -> None:
+        print(f"\rfleet-sim seed {seed}: {simulated:7.1f} s simulated, {steps} planner steps, {on_goal} on goal", end="", file=sys.stderr)
+
+    return show
+
+
+def _metres(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f} m"
+
+
+def summary(report: SimReport) -> str:
+    verdict = "PASSED" if report.validation_passed else "FAILED: " + "; ".join(report.failures)
+    if report.lifelong:
+        outcome = f"{report.goals_reached} goals reached in {report.simulated_s:.1f} s simulated"
+    elif report.all_arrived:
+        outcome = f"all {report.vehicles} arrived in {report.makespan_s:.1f} s simulated"
+    else:
+        outcome = f"{report.arrived} of {report.vehicles} arrived by {report.simulated_s:.1f} s simulated"
+    return "\n".join(
+        [
+            f"fleet-sim: {report.map}, {report.vehicles} vehicles, seed {report.seed}, planner {report.planner}",
+            f"  {verdict}",
+            f"  {outcome}, {report.planner_steps} planner steps; contacts: {report.contacts_vehicle_vehicle} vehicle-vehicle, "
+            f"{report.contacts_vehicle_wall} vehicle-wall",
+            f"  min separation {_metres(report.min_separation_m)}, max tracking error {report.max_tracking_error_m:.3f} m, "
+            f"top speed {report.max_speed_mps:.2f} m/s, top acceleration {report.max_acceleration_mps2:.2f} m/s^2",
+            f"  planner faults {report.planner_faults}, held in rotations {report.held_in_rotation}",
+            f"  {report.real_time_factor:.0f}x real time ({report.wall_s:.1f} s wall), planner {report.planner_mean_step_ms:.2f} ms per step",
+        ]
+    )
+
+
+def run_command(args: argparse.Namespace) -> int:
+    if args.runs < 1:
+        raise FleetSimError(f"--runs must be at least 1, got {args.runs}")
+    if args.render and not args.render.lower().endswith((".gif", ".png")):
+        raise FleetSimError(f"--render: the file must end in .gif or .png, got {args.render!r}")
+    reports = []
+    for seed in range(args.seed, args.seed + args.runs):
+        instance = _scenario(args, seed)
+        config = _config(args, seed, instance.num_agents)
+        planner = _planner(args, instance.grid, seed)
+        record = args.render is not None and seed == args.seed
+        sim = FleetSim(instance.grid, instance.starts, instance.goals, planner, config, seed, args.frame_interval if record else None)
+        try:
+            report = sim.run(_progress(not args.no_progress and sys.stderr.isatty(), seed))
+        finally:
+            planner.close()
+        if not args.no_progress and sys.stderr.isatty():
+            print(file=sys.stderr)
+        if record:
+            render(args.render, instance.grid, config, report.frames, f"{report.map} seed {seed}")
+        reports.append(report)
+        if not args.json:
+            print(summary(report))
+    passed = all(r.validation_passed for r in reports)
+    if args.json:
+        data = [r.to_json() for r in reports]
+        print(json.dumps(data[0] if len(data) == 1 else {"validation_passed": passed, "runs": data}, indent=2))
+    elif len(reports) > 1:
+        print(f"fleet-sim: {sum(r.validation_passed for r in reports)} of {len(reports)} runs passed")
+    return 0 if passed else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except ScrimpError as error:
+        print(f"fleet-sim: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

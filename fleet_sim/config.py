@@ -1,0 +1,127 @@
+"""What a fleet simulation is made of: the vehicles, the run, the disturbances. Validated once, here."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scrimp_runtime.errors import ScrimpError
+
+
+class FleetSimError(ScrimpError):
+    """A simulation that cannot be set up as asked (the message names the field and what is allowed)."""
+
+
+def _positive(owner: str, name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise FleetSimError(f"{owner}.{name} must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """One ground vehicle: a disc with mass and limits (defaults: a small warehouse robot, 0.6 m across)."""
+
+    radius: float = 0.3  # m
+    mass: float = 20.0  # kg
+    max_speed: float = 1.0  # m/s
+    max_acceleration: float = 1.0  # m/s^2, braking too
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "mass", "max_speed", "max_acceleration"):
+            _positive("VehicleConfig", name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Vehicle ``vehicle`` (its index) brakes at ``start`` seconds and stays stopped for ``duration``."""
+
+    vehicle: int
+    start: float
+    duration: float
+
+    def __post_init__(self) -> None:
+        if isinstance(self.vehicle, bool) or not isinstance(self.vehicle, (int, np.integer)) or self.vehicle < 0:
+            raise FleetSimError(f"Stop.vehicle must be a vehicle index >= 0, got {self.vehicle!r}")
+        if not (isinstance(self.start, (int, float)) and math.isfinite(self.start) and self.start >= 0):
+            raise FleetSimError(f"Stop.start must be a time >= 0 s, got {self.start!r}")
+        _positive("Stop", "duration", self.duration)
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """What validation runs throw at the vehicles; every draw comes from the run's seed.
+
+    - ``speed_spread``: vehicle ``k``'s top speed is ``max_speed * (1 - speed_spread * u_k)``, u ~ U[0, 1).
+    - ``actuator_noise``: each control step adds Gaussian noise of this standard deviation (a fraction of
+      ``max_acceleration``) to the commanded acceleration, before the acceleration limit.
+    - ``stops``: vehicles that brake to a standstill for a while (see ``Stop``); ``random_stops`` draws them.
+    """
+
+    speed_spread: float = 0.0
+    actuator_noise: float = 0.0
+    stops: tuple[Stop, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.speed_spread, (int, float)) and 0.0 <= self.speed_spread < 1.0):
+            raise FleetSimError(f"Disturbances.speed_spread must be in [0, 1), got {self.speed_spread!r}")
+        if not (isinstance(self.actuator_noise, (int, float)) and 0.0 <= self.actuator_noise <= 1.0):
+            raise FleetSimError(f"Disturbances.actuator_noise must be in [0, 1], got {self.actuator_noise!r}")
+        for stop in self.stops:
+            if not isinstance(stop, Stop):
+                raise FleetSimError(f"Disturbances.stops must hold Stop entries, got {stop!r}")
+
+    @staticmethod
+    def random_stops(count: int, num_vehicles: int, seed: int, window: float = 60.0, duration: float = 10.0) -> tuple[Stop, ...]:
+        """``count`` distinct vehicles, each stopping once at a time drawn in ``[0, window)`` seconds."""
+        if not isinstance(count, int) or not 0 <= count <= num_vehicles:
+            raise FleetSimError(f"random stops: count must be in 0..{num_vehicles} (the vehicles), got {count!r}")
+        rng = np.random.default_rng([int(seed), 0x5709])
+        vehicles = rng.choice(num_vehicles, size=count, replace=False)
+        starts = rng.uniform(0.0, window, size=count)
+        return tuple(Stop(int(v), float(t), float(duration)) for v, t in zip(vehicles, starts))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The run: geometry, integration, tolerances, limits.
+
+    ``waypoint_tolerance`` and ``settle_speed`` say when a vehicle has reached a waypoint (and may be
+    given the next one); ``clearance`` is the margin by which a cell must be free of every other
+    vehicle's footprint before a vehicle enters it; ``min_step_interval`` is the shortest time between
+    two planner steps (a step in which nobody moves still takes that long).
+    """
+
+    cell_size: float = 1.0  # m
+    dt: float = 0.02  # s, physics and control step
+    time_limit: float = 1200.0  # s of simulated time
+    waypoint_tolerance: float = 0.05  # m
+    settle_speed: float = 0.05  # m/s
+    clearance: float = 0.02  # m
+    min_step_interval: float = 0.25  # s
+    velocity_time_constant: float = 0.15  # s, of the speed loop
+    lifelong: bool = False  # a vehicle on its goal gets a new one
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    disturbances: Disturbances = field(default_factory=Disturbances)
+
+    def __post_init__(self) -> None:
+        for name in ("cell_size", "dt", "time_limit", "waypoint_tolerance", "settle_speed", "min_step_interval", "velocity_time_constant"):
+            _positive("SimConfig", name, getattr(self, name))
+        if not (isinstance(self.clearance, (int, float)) and self.clearance >= 0):
+            raise FleetSimError(f"SimConfig.clearance must be >= 0 m, got {self.clearance!r}")
+        if self.dt > 0.05:
+            raise FleetSimError(f"SimConfig.dt must be at most 0.05 s (contacts are missed otherwise), got {self.dt!r}")
+        # the footprint, its tracking tolerance and the clearance must fit in one cell with room to spare:
+        # a vehicle centred in a one-cell aisle then keeps a gap to both walls
+        room = self.cell_size / 2 - self.vehicle.radius - self.waypoint_tolerance - self.clearance
+        if room <= 0:
+            raise FleetSimError(
+                f"a vehicle of radius {self.vehicle.radius} m does not fit a {self.cell_size} m cell: radius + waypoint "
+                f"tolerance + clearance must stay below half the cell ({self.cell_size / 2} m)"
+            )
+
+    @property
+    def wall_gap(self) -> float:
+        """The gap between a vehicle centred in its cell and the cell's edge, in metres."""
+        return self.cell_size / 2 - self.vehicle.radius

@@ -1,0 +1,138 @@
+"""The pymunk world of a grid map: merged static obstacles, border walls, disc vehicles, contact records.
+
+Coordinates: cell ``(row, col)`` has its centre at ``x = (col + 0.5) * cell_size``,
+``y = (row + 0.5) * cell_size`` (y grows downward like the rows; there is no gravity, this is a top view).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from scrimp_runtime.grid import GridMap
+
+from .config import SimConfig
+
+VEHICLE, WALL = 1, 2
+
+
+def obstacle_rectangles(obstacles: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Cover the obstacle cells with few rectangles ``(row0, col0, row1, col1)`` (exclusive ends).
+
+    Runs of obstacles along each row, then a run merged with the identical runs of the rows below it:
+    every obstacle cell is in exactly one rectangle.
+    """
+    obstacles = np.asarray(obstacles, dtype=bool)
+    height, width = obstacles.shape
+    open_runs: dict[tuple[int, int], int] = {}  # (col0, col1) -> first row of the rectangle growing downward
+    rectangles = []
+    for row in range(height + 1):
+        runs = set()
+        if row < height:
+            line = np.concatenate([[False], obstacles[row], [False]]).astype(np.int8)
+            edges = np.flatnonzero(np.diff(line))
+            runs = {(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])}
+        for run in [r for r in open_runs if r not in runs]:
+            rectangles.append((open_runs.pop(run), run[0], row, run[1]))
+        for run in runs:
+            open_runs.setdefault(run, row)
+    return sorted(rectangles)
+
+
+@dataclass
+class Contact:
+    time: float
+    kind: str  # "vehicle-vehicle" or "vehicle-wall"
+    vehicles: tuple[int, ...]
+    point: tuple[float, float]  # metres
+
+
+class PhysicsWorld:
+    """The space, its static geometry and the vehicles' bodies; every contact that begins is recorded."""
+
+    def __init__(self, grid: GridMap, starts: np.ndarray, config: SimConfig) -> None:
+        self.grid = grid
+        self.config = config
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.time = 0.0
+        self.contacts: list[Contact] = []
+        self.wall_shapes = self._build_walls()
+        self.bodies, self.shapes = self._build_vehicles(np.asarray(starts))
+        self._vehicle_of = {shape: k for k, shape in enumerate(self.shapes)}
+        self.space.on_collision(VEHICLE, VEHICLE, begin=self._on_vehicle_vehicle)
+        self.space.on_collision(VEHICLE, WALL, begin=self._on_vehicle_wall)
+
+    def cell_centres(self, cells: np.ndarray) -> np.ndarray:
+        """``(N, 2)`` cells -> ``(N, 2)`` points ``(x, y)`` in metres."""
+        cells = np.asarray(cells, dtype=np.float64)
+        return (cells[:, ::-1] + 0.5) * self.config.cell_size
+
+    # ------------------------------------------------------------------ building
+    def _build_walls(self) -> list[pymunk.Shape]:
+        s = self.config.cell_size
+        height, width = self.grid.shape
+        body = self.space.static_body
+        shapes = []
+        for row0, col0, row1, col1 in obstacle_rectangles(self.grid.obstacles):
+            shapes.append(pymunk.Poly.create_box_bb(body, pymunk.BB(col0 * s, row0 * s, col1 * s, row1 * s)))
+        thick = s  # the border: four boxes just outside the map
+        for bb in (
+            pymunk.BB(-thick, -thick, width * s + thick, 0.0),
+            pymunk.BB(-thick, height * s, width * s + thick, height * s + thick),
+            pymunk.BB(-thick, 0.0, 0.0, height * s),
+            pymunk.BB(width * s, 0.0, width * s + thick, height * s),
+        ):
+            shapes.append(pymunk.Poly.create_box_bb(body, bb))
+        for shape in shapes:
+            shape.collision_type = WALL
+            shape.friction = 0.5
+            shape.elasticity = 0.0
+        self.space.add(*shapes)
+        return shapes
+
+    def _build_vehicles(self, starts: np.ndarray) -> tuple[list[pymunk.Body], list[pymunk.Circle]]:
+        vehicle = self.config.vehicle
+        moment = pymunk.moment_for_circle(vehicle.mass, 0.0, vehicle.radius)
+        bodies, shapes = [], []
+        for x, y in self.cell_centres(starts):
+            body = pymunk.Body(vehicle.mass, moment)
+            body.position = (float(x), float(y))
+            shape = pymunk.Circle(body, vehicle.radius)
+            shape.collision_type = VEHICLE
+            shape.friction = 0.5
+            shape.elasticity = 0.0
+            self.space.add(body, shape)
+            bodies.append(body)
+            shapes.append(shape)
+        return bodies, shapes
+
+    # ------------------------------------------------------------------ contacts
+    def _record(self, arbiter: pymunk.Arbiter, kind: str) -> None:
+        vehicles = tuple(sorted(self._vehicle_of[s] for s in arbiter.shapes if s in self._vehicle_of))
+        points = arbiter.contact_point_set.points
+        point = tuple(points[0].point_a) if points else (float("nan"), float("nan"))
+        self.contacts.append(Contact(self.time, kind, vehicles, (float(point[0]), float(point[1]))))
+
+    def _on_vehicle_vehicle(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data) -> None:
+        self._record(arbiter, "vehicle-vehicle")
+
+    def _on_vehicle_wall(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data) -> None:
+        self._record(arbiter, "vehicle-wall")
+
+    # ------------------------------------------------------------------ stepping
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities, ``(N, 2)`` each, in metres and metres per second."""
+        positions = np.array([tuple(body.position) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
+        velocities = np.array([tuple(body.velocity) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
+        return positions, velocities
+
+    def step(self, accelerations: np.ndarray) -> None:
+        """Apply ``(N, 2)`` accelerations as forces for one ``dt`` and integrate."""
+        mass = self.config.vehicle.mass
+        for body, (ax, ay) in zip(self.bodies, accelerations.tolist()):
+            body.force = (mass * ax, mass * ay)
+        self.space.step(self.config.dt)
+        self.time += self.config.dt

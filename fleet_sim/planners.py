@@ -1,0 +1,78 @@
+"""The planners that drive the simulated vehicles, behind one small interface.
+
+A planner backend takes every vehicle's held cell and goal, ``{id: ((row, col), (row, col))}``, and
+answers with the next cell of each, ``{id: (row, col)}``. The simulator checks every answer itself
+(``fleet_sim.execution``): a backend that returns nonsense gets its vehicles held, never obeyed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Protocol
+
+import numpy as np
+
+from scrimp_runtime.grid import GridMap
+from scrimp_runtime.planner import Planner
+
+Cell = tuple[int, int]
+
+
+class PlannerBackend(Protocol):
+    name: str
+
+    def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> Mapping[int, object]: ...
+
+    def close(self) -> None: ...
+
+
+class InProcessPlanner:
+    """``scrimp_runtime.Planner`` in this process (the bundled model unless ``model`` is given)."""
+
+    def __init__(self, grid: GridMap, model=None, *, seed: int = 0, greedy: bool = False, tie_break: str = "value") -> None:
+        self.planner = Planner(grid, model, seed=seed, greedy=greedy, tie_break=tie_break)
+        self.name = f"inprocess ({self.planner.model.info.path.name}, tie-break {tie_break}{', greedy' if greedy else ''})"
+
+    def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> dict[int, Cell]:
+        return {agent: decision.next_cell for agent, decision in self.planner.step(agents).items()}
+
+    def close(self) -> None:
+        pass
+
+
+class ReplayPlanner:
+    """Answers with recorded joint moves, one per call (for benchmarks without inference, and tests)."""
+
+    name = "replay"
+
+    def __init__(self, steps: list[Mapping[int, Cell]]) -> None:
+        self.steps = list(steps)
+        self.calls = 0
+
+    def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> Mapping[int, Cell]:
+        if self.calls < len(self.steps):
+            answer = self.steps[self.calls]
+        else:
+            answer = {agent: cell for agent, (cell, _) in agents.items()}
+        self.calls += 1
+        return answer
+
+    def close(self) -> None:
+        pass
+
+
+class RecordingPlanner:
+    """Wraps a backend and keeps every answer it gave (``ReplayPlanner(recording.answers)`` replays them)."""
+
+    def __init__(self, backend: PlannerBackend) -> None:
+        self.backend = backend
+        self.name = backend.name
+        self.answers: list[dict[int, Cell]] = []
+
+    def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> Mapping[int, object]:
+        answer = self.backend.step(agents)
+        self.answers.append({int(k): tuple(int(x) for x in np.asarray(v).tolist()) for k, v in answer.items()})
+        return answer
+
+    def close(self) -> None:
+        self.backend.close()

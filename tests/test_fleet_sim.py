@@ -1,0 +1,264 @@
+"""fleet_sim: the pymunk world, the controller, the entry rule, contacts, bad planners, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet_sim import (
+    Disturbances,
+    FleetSim,
+    FleetSimError,
+    InProcessPlanner,
+    PhysicsWorld,
+    ReplayPlanner,
+    SimConfig,
+    Stop,
+    VehicleConfig,
+    dispatch,
+    obstacle_rectangles,
+)
+from fleet_sim.cli import main
+from scrimp_runtime import GridMap, InstanceError
+from scrimp_runtime.scenario import random_instance_on
+
+EMPTY = GridMap.builtin("empty-10")
+
+
+def path_planner(paths: dict[int, list[tuple[int, int]]]) -> ReplayPlanner:
+    """Replay per-vehicle cell paths (all of one length), one cell per planner step."""
+    length = len(next(iter(paths.values())))
+    return ReplayPlanner([{k: path[t] for k, path in paths.items()} for t in range(1, length)])
+
+
+class FixedAnswers:
+    """A planner that returns whatever the test wants (or raises), then holds everyone."""
+
+    name = "fixed"
+
+    def __init__(self, answers):
+        self.answers = list(answers)
+
+    def step(self, agents):
+        answer = self.answers.pop(0) if self.answers else {k: cell for k, (cell, _) in agents.items()}
+        if isinstance(answer, Exception):
+            raise answer
+        return answer(agents) if callable(answer) else answer
+
+    def close(self):
+        pass
+
+
+# ---------------------------------------------------------------------------- the static world
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 9), st.integers(1, 9), st.floats(0.0, 1.0), st.integers(0, 2**16))
+def test_obstacle_rectangles_cover_each_obstacle_cell_exactly_once(height, width, density, seed):
+    obstacles = np.random.default_rng(seed).random((height, width)) < density
+    cover = np.zeros((height, width), dtype=np.int64)
+    for row0, col0, row1, col1 in obstacle_rectangles(obstacles):
+        assert row0 < row1 and col0 < col1
+        cover[row0:row1, col0:col1] += 1
+    assert np.array_equal(cover, obstacles.astype(np.int64))
+
+
+def test_warehouse_shelves_merge_into_few_static_shapes():
+    grid = GridMap.builtin("warehouse")
+    rectangles = obstacle_rectangles(grid.obstacles)
+    assert len(rectangles) == 30  # 6 shelf rows x 5 shelves, each 2 x 6 cells
+    world = PhysicsWorld(grid, np.array([[0, 0]]), SimConfig())
+    assert len(world.wall_shapes) == 30 + 4  # the shelves and the four border walls
+    assert len(world.space.bodies) == 1
+
+
+# ---------------------------------------------------------------------------- contacts
+def test_a_staged_crash_and_a_wall_hit_are_recorded():
+    world = PhysicsWorld(EMPTY, np.array([[5, 2], [5, 4], [0, 8]]), SimConfig())
+    world.bodies[0].velocity = (1.0, 0.0)  # vehicle 0 drives right into vehicle 1
+    world.bodies[1].velocity = (-1.0, 0.0)
+    world.bodies[2].velocity = (0.0, -1.0)  # vehicle 2 drives up into the map border
+    for _ in range(100):
+        world.step(np.zeros((3, 2)))
+    kinds = {(c.kind, c.vehicles) for c in world.contacts}
+    assert ("vehicle-vehicle", (0, 1)) in kinds
+    assert ("vehicle-wall", (2,)) in kinds
+
+
+def test_a_vehicle_driven_into_a_shelf_is_a_wall_contact():
+    grid = GridMap.builtin("warehouse")
+    world = PhysicsWorld(grid, np.array([[1, 5]]), SimConfig())  # the shelf starts at row 2
+    world.bodies[0].velocity = (0.0, 1.0)
+    for _ in range(100):
+        world.step(np.zeros((1, 2)))
+    assert [c.kind for c in world.contacts] == ["vehicle-wall"]
+
+
+# ---------------------------------------------------------------------------- controller and limits
+def test_controller_reaches_and_holds_waypoints_within_limits():
+    path = [(1, 1), (1, 2), (1, 3), (2, 3), (3, 3), (3, 3), (3, 3), (3, 3)]  # then holds three steps
+    config = SimConfig(time_limit=30.0)
+    sim = FleetSim(EMPTY, np.array([path[0]]), np.array([(9, 9)]), path_planner({0: path}), config, frame_interval=0.1)
+    report = sim.run()
+    assert report.planner_steps > len(path)  # all the path was driven, then the replay holds
+    final = sim.world.state()[0][0]
+    assert np.hypot(*(final - sim.world.cell_centres(np.array([(3, 3)]))[0])) < config.waypoint_tolerance
+    assert report.max_speed_mps <= config.vehicle.max_speed + 1e-6
+    assert report.max_acceleration_mps2 <= config.vehicle.max_acceleration * 1.01
+    # without noise the vehicle leaves the straight segments only by the offset it may settle with
+    assert report.max_tracking_error_m <= config.waypoint_tolerance
+    # while holding (t after the last move) the vehicle stays at the waypoint
+    holding = [f for f in report.frames if f.time > report.simulated_s - 0.1 * report.planner_steps]
+    assert holding and all(np.hypot(*(f.positions[0] - final)) < config.waypoint_tolerance for f in holding)
+    assert not report.all_arrived and report.failures  # its goal (9, 9) was never reached
+
+
+def test_a_one_cell_move_takes_the_time_the_limits_allow():
+    path = [(1, 1), (1, 2)]
+    vehicle = VehicleConfig(max_speed=0.5, max_acceleration=0.5)
+    sim = FleetSim(EMPTY, np.array([(1, 1)]), np.array([(1, 2)]), path_planner({0: path}), SimConfig(vehicle=vehicle))
+    report = sim.run()
+    assert report.validation_passed and report.all_arrived
+    # 1 m with a = 0.5 m/s^2 cannot take less than 2 * sqrt(1 / 0.5) s (accelerate half way, brake half way)
+    assert report.makespan_s >= 2 * np.sqrt(1.0 / 0.5)
+    assert report.max_speed_mps <= 0.5 + 1e-6
+
+
+# ---------------------------------------------------------------------------- the entry rule
+def test_a_follower_waits_until_the_stopped_vehicle_ahead_has_left():
+    # vehicle 0 leads along row 5, vehicle 1 follows one cell behind; the leader stops for 8 s mid-move
+    lead = [(5, c) for c in range(2, 8)]
+    follow = [(5, c) for c in range(1, 7)]
+    stops = (Stop(vehicle=0, start=0.6, duration=8.0),)
+    config = SimConfig(disturbances=Disturbances(stops=stops))
+    sim = FleetSim(EMPTY, np.array([lead[0], follow[0]]), np.array([lead[-1], follow[-1]]), path_planner({0: lead, 1: follow}), config, frame_interval=0.05)
+    report = sim.run()
+    assert report.validation_passed, report.failures
+    assert report.contacts_vehicle_vehicle == 0
+    # the follower enters a cell only once the leader's footprint (radius + clearance) has left it, so
+    # the centres never come closer than the one cell they started apart; while the leader stands
+    # still half way into its next cell, the follower stays put
+    gaps = [np.hypot(*(f.positions[0] - f.positions[1])) for f in report.frames]
+    assert min(gaps) >= 1.0 - 1e-6
+    during = [f.positions[1] for f in report.frames if 1.0 < f.time < 8.5]
+    assert np.ptp(np.stack(during), axis=0).max() < SimConfig().waypoint_tolerance
+    assert report.makespan_s > 8.0  # the stop cost the whole fleet its duration
+
+
+def test_slow_vehicles_and_noise_keep_zero_contacts_in_a_dense_random_run():
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 24, seed=5)
+    disturbances = Disturbances(speed_spread=0.4, actuator_noise=0.3, stops=Disturbances.random_stops(4, 24, seed=5, window=20.0))
+    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=5), SimConfig(disturbances=disturbances, time_limit=240.0), seed=5)
+    report = sim.run()
+    assert report.contacts_vehicle_vehicle == 0 and report.contacts_vehicle_wall == 0
+    assert report.planner_faults == 0
+    assert report.min_separation_m > 0.2
+    assert report.max_tracking_error_m < SimConfig().wall_gap
+
+
+# ---------------------------------------------------------------------------- bad planners
+def test_nonsense_answers_hold_the_vehicle_and_are_reported():
+    starts = np.array([(0, 0), (0, 5), (9, 9), (5, 5)])
+    goals = np.array([(0, 1), (0, 6), (9, 8), (5, 6)])
+    answers = [
+        {0: (3, 3), 1: "left", 2: (9, 10), 3: (5, 6)},  # teleport, not a cell, off the map; 3 is fine
+        RuntimeError("planner crashed"),
+        {0: (0, 1), 1: (0, 6), 2: (9, 8)},  # vehicle 3 missing
+        lambda agents: {k: np.array(goal) for k, (_, goal) in agents.items()},  # numpy cells are fine
+    ]
+    sim = FleetSim(EMPTY, starts, goals, FixedAnswers(answers), SimConfig(time_limit=60.0))
+    report = sim.run()
+    assert report.contacts_vehicle_vehicle == 0
+    assert report.planner_faults == 3 + 1 + 1
+    text = " ".join(report.fault_examples)
+    assert "vehicle 0" in text and "vehicle 1" in text and "RuntimeError" in text
+    assert report.all_arrived  # 3 moved in step 1, 0-2 in step 3, and 3 was already there
+    assert not report.validation_passed and "planner faults" in report.failures[0]
+
+
+def test_conflicting_answers_are_stopped_and_rotations_held():
+    grid = EMPTY
+    cells = np.array([(0, 0), (0, 1), (1, 1), (1, 0), (5, 5), (5, 7)])
+    answer = {0: (0, 1), 1: (1, 1), 2: (1, 0), 3: (0, 0), 4: (5, 6), 5: (5, 6)}  # a 2x2 rotation, a vertex conflict
+    result = dispatch(grid, cells, answer, np.arange(6))
+    assert np.array_equal(result.targets, cells)  # everyone holds
+    assert result.held_in_rotation == 4
+    assert len(result.faults) == 2 and all("conflicts" in f for f in result.faults)
+    answer[0], answer[2] = (1, 0), (2, 1)  # no cycle now: 0 and 3 swap; 1 follows 2 out of the block
+    result = dispatch(grid, cells, answer, np.arange(6))
+    assert sorted(int(f.split()[1].rstrip(":")) for f in result.faults) == [0, 3, 4, 5]
+    assert result.targets[[1, 2]].tolist() == [[1, 1], [2, 1]] and result.held_in_rotation == 0
+
+
+def test_bad_setups_are_refused():
+    with pytest.raises(FleetSimError, match="does not fit"):
+        SimConfig(vehicle=VehicleConfig(radius=0.48))
+    with pytest.raises(FleetSimError, match="max_acceleration"):
+        VehicleConfig(max_acceleration=0.0)
+    with pytest.raises(FleetSimError, match="speed_spread"):
+        Disturbances(speed_spread=1.0)
+    with pytest.raises(InstanceError, match="obstacle"):
+        FleetSim(GridMap.builtin("warehouse"), np.array([(2, 4)]), np.array([(0, 0)]), ReplayPlanner([]))
+    with pytest.raises(FleetSimError, match="Stop.vehicle 3"):
+        FleetSim(EMPTY, np.array([(0, 0)]), np.array([(1, 1)]), ReplayPlanner([]), SimConfig(disturbances=Disturbances(stops=(Stop(3, 0, 1),))))
+
+
+# ---------------------------------------------------------------------------- the warehouse
+def test_warehouse_validation_runs_with_zero_contacts_on_several_seeds():
+    grid = GridMap.builtin("warehouse")
+    for seed in (1, 4):
+        instance = random_instance_on(grid, 16, seed)
+        disturbances = Disturbances(speed_spread=0.3, actuator_noise=0.2, stops=Disturbances.random_stops(2, 16, seed))
+        sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=seed), SimConfig(disturbances=disturbances), seed)
+        report = sim.run()
+        assert report.validation_passed, (seed, report.failures)
+        assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
+        assert report.real_time_factor > 10
+
+
+def test_lifelong_mode_keeps_assigning_goals():
+    grid = GridMap.builtin("empty-20")
+    instance = random_instance_on(grid, 8, seed=2)
+    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=2), SimConfig(lifelong=True, time_limit=150.0), seed=2)
+    report = sim.run()
+    assert report.goals_reached > 8  # more goals than vehicles: new goals were handed out and reached
+    assert report.validation_passed and report.simulated_s >= 150.0
+
+
+# ---------------------------------------------------------------------------- the command line
+def test_cli_json_and_exit_codes(tmp_path, capsys):
+    assert main(["run", "--map", "empty-10", "--vehicles", "4", "--seed", "3", "--json", "--headless"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["validation_passed"] and report["all_arrived"] and report["contacts_vehicle_vehicle"] == 0
+    assert report["vehicles"] == 4 and report["planner_steps"] >= 1
+
+    assert main(["run", "--map", "empty-10", "--vehicles", "4", "--time-limit", "1", "--json"]) == 1
+    assert "at the 1 s limit" in json.loads(capsys.readouterr().out)["failures"][0]
+
+    assert main(["run", "--map", "empty-10", "--vehicles", "3", "--runs", "2", "--json"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert both["validation_passed"] and [r["seed"] for r in both["runs"]] == [0, 1]
+
+    png = tmp_path / "last.png"
+    assert main(["run", "--map", "empty-10", "--vehicles", "3", "--render", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "PASSED" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--map", "nowhere"], "unknown built-in map"),
+        (["--map", "empty-10", "--vehicles", "101"], "do not fit"),
+        (["--radius", "0.49"], "does not fit a 1.0 m cell"),
+        (["--max-speed", "0"], "max_speed"),
+        (["--render", "out.mp4"], ".gif or .png"),
+        (["--planner", "zenoh"], "Zenoh agents"),
+    ],
+)
+def test_cli_bad_input_is_a_clear_error(argv, message, capsys):
+    assert main(["run", *argv]) == 2
+    assert message in capsys.readouterr().err
