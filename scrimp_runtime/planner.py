@@ -68,6 +68,46 @@ class Decision:
 
 
 @dataclass
+class Forward:
+    """The network's outputs for some agents of a team, and the action each proposes."""
+
+    proposed: np.ndarray  # (R,) keyed draw (or argmax) from the policy
+    policies: np.ndarray  # (R, 5)
+    values: np.ndarray  # (R,) V_ex + w V_in
+    value_ex: np.ndarray
+    value_in: np.ndarray
+    blocking: np.ndarray
+    message: np.ndarray  # (R, M) sent at the next step
+    h_next: np.ndarray  # (R, H)
+    c_next: np.ndarray
+    fused: np.ndarray  # (R, M)
+
+
+@dataclass
+class Team:
+    """What settling a step needs of every agent of the team (sorted by id)."""
+
+    proposed: np.ndarray  # (N,)
+    policies: np.ndarray  # (N, 5)
+    values: np.ndarray  # (N,)
+    h_next: np.ndarray  # (N, H)
+    c_next: np.ndarray  # (N, H)
+    fused: np.ndarray  # (N, M)
+    buffer: EpisodicBuffer  # the N agents' episodic buffers (stepped by settle)
+
+
+@dataclass
+class Settled:
+    tie_break: object  # TieBreakResult
+    actions: np.ndarray  # (N,) the conflict-free joint move
+    executed: np.ndarray  # (N,) what each agent did (a bump into an obstacle is "stay")
+    targets: np.ndarray  # (N, 2) where each agent ends
+    reward_ex: np.ndarray  # (N,) the step's rewards, inputs of the next observation
+    reward_in: np.ndarray
+    buffer_distance: np.ndarray
+
+
+@dataclass
 class SolveResult:
     paths: np.ndarray  # (T + 1, N, 2)
     actions: np.ndarray  # (T, N)
@@ -165,66 +205,91 @@ class Planner:
         if n == 0:
             self.reset()
             return {}
-        model, step = self.model, self.step_count
-        h, c, messages, buffer, (reward_ex, reward_in, buffer_distance, last_actions) = self._carry_state(ids, cells, goals)
+        step = self.step_count
+        h, c, messages, buffer, histories = self._carry_state(ids, cells, goals)
+        out = self.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), step)
+        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer)
+        settled = self.settle(ids, cells, goals, team, step)
+
+        # commit: nothing above changed the planner's state
+        self.ids, self.goals = ids, goals
+        self.h, self.c, self.messages, self.buffer = out.h_next, out.c_next, out.message, buffer
+        self.reward_ex = settled.reward_ex
+        self.reward_in = settled.reward_in
+        self.buffer_distance = settled.buffer_distance
+        self.last_actions = settled.executed
+        self.expected_cells = settled.targets
+        self.step_count = step + 1
+        self.last_tie_break = settled.tie_break
+        return {
+            int(agent): Decision(
+                action=int(settled.actions[k]),
+                next_cell=(int(settled.targets[k, 0]), int(settled.targets[k, 1])),
+                probabilities=out.policies[k].copy(),
+                value=float(out.values[k]),
+                value_ex=float(out.value_ex[k]),
+                value_in=float(out.value_in[k]),
+                blocking=float(out.blocking[k]),
+                conflict=OUTCOME_NAMES[int(settled.tie_break.outcome[k])],
+            )
+            for k, agent in enumerate(ids)
+        }
+
+    def forward(self, ids, cells, goals, messages, h, c, histories, rows: np.ndarray, step: int, comm_mask=None) -> Forward:
+        """Observation, encoder, comm and heads for the agents ``rows`` of a team, and their proposals.
+
+        ``ids, cells, goals, messages`` describe the whole team (sorted by id); ``h, c`` and the four
+        ``histories`` (reward_ex, reward_in, buffer distance, last action) are those of ``rows``. A Zenoh
+        agent calls this for its own row with the team it heard from; ``step`` calls it for everyone.
+        """
+        model = self.model
+        reward_ex, reward_in, buffer_distance, last_actions = histories
         obs, vec = build_observations(
-            self.grid, self.distances, cells, goals, self.fov,
+            self.grid, self.distances, cells, goals, self.fov, viewers=rows,
             reward_ex_prev=reward_ex, reward_in_prev=reward_in, buffer_distance_prev=buffer_distance, last_actions=last_actions,
         )
         feat, h_next, c_next = model.encoder(obs, vec, h, c)
-        rank = np.arange(n, dtype=np.int64) % model.info.agent_index_table
-        fused = model.comm(messages, rank, self._comm_mask(cells))
+        rank = np.arange(len(ids), dtype=np.int64) % model.info.agent_index_table
+        mask = self._comm_mask(cells) if comm_mask is None else comm_mask
+        fused = model.comm(messages, rank, mask)[rows]
         logits, value_ex, value_in, blocking, message = model.heads(feat, h_next, fused)
         policies = _softmax(logits.astype(np.float64))
         values = value_ex.astype(np.float64) + self.intrinsic_weight * value_in.astype(np.float64)
-        proposed = draw_actions(policies, self.seed, ids, step, self.greedy)
+        proposed = draw_actions(policies, self.seed, ids[rows], step, self.greedy)
+        return Forward(proposed, policies, values, value_ex, value_in, blocking, message, h_next, c_next, fused)
 
+    def settle(self, ids, cells, goals, team: Team, step: int) -> Settled:
+        """Resolve the team's proposals into a conflict-free joint move and what it earns each agent.
+
+        Every input is the team's (sorted by id): the proposals and, for the value callback of the
+        tie-breaking, each agent's recurrent state after this step's encoder and its fused message.
+        A deterministic function of its inputs: agents that hear the same proposals settle alike.
+        ``team.buffer`` is stepped in place.
+        """
+        model, weight = self.model, self.intrinsic_weight
         draws = keyed_uniforms(2, self.seed, int(Stream.EPISODIC_BUFFER), ids, step)
-        thresholds = buffer.draw_thresholds(draws[:, 0])
-        state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, buffer, thresholds, self.intrinsic_weight > 0)
-        weight = self.intrinsic_weight
+        thresholds = team.buffer.draw_thresholds(draws[:, 0])
+        state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
 
         def value_fn(agents: np.ndarray, hyp_obs: np.ndarray, hyp_vec: np.ndarray) -> np.ndarray:
-            hyp_feat, hyp_h, _ = model.encoder(hyp_obs, hyp_vec, h_next[agents], c_next[agents])
-            _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, fused[agents])
+            hyp_feat, hyp_h, _ = model.encoder(hyp_obs, hyp_vec, team.h_next[agents], team.c_next[agents])
+            _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, team.fused[agents])
             return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
 
         result = resolve_conflicts(
-            state, proposed, policies, values, value_fn, seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break
+            state, team.proposed, team.policies, team.values, value_fn,
+            seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
         )
         actions = result.actions
-        report = check_joint_move(self.grid, cells, actions)
-        if not report.conflict_free:  # the tie-breaking guarantees this; a failure is a bug
+        if not check_joint_move(self.grid, cells, actions).conflict_free:  # the tie-breaking guarantees this
             raise AssertionError("tie-breaking returned a joint move with a conflict")
         targets, hit = move_targets(self.grid, cells, actions)
         on_goal = np.all(targets == goals, axis=1)
         blocked = blocking_counts(self.distances, targets, goals, on_goal, self.rewards.blocking_threshold)
-        new_reward_ex = extrinsic_rewards(self.rewards, actions, hit, on_goal, blocked)
-        new_reward_in, nearest = buffer.step(targets, on_goal, thresholds, draws[:, 1])
-
-        # commit: nothing above changed the planner's state
-        self.ids, self.goals = ids, goals
-        self.h, self.c, self.messages, self.buffer = h_next, c_next, message, buffer
-        self.reward_ex = new_reward_ex
-        self.reward_in = (new_reward_in if self.intrinsic_weight > 0 else np.zeros(n)).astype(np.float32)
-        self.buffer_distance = nearest.astype(np.float32)
-        self.last_actions = np.where(hit, STAY, actions)
-        self.expected_cells = targets
-        self.step_count = step + 1
-        self.last_tie_break = result
-        return {
-            int(agent): Decision(
-                action=int(actions[k]),
-                next_cell=(int(targets[k, 0]), int(targets[k, 1])),
-                probabilities=policies[k].copy(),
-                value=float(values[k]),
-                value_ex=float(value_ex[k]),
-                value_in=float(value_in[k]),
-                blocking=float(blocking[k]),
-                conflict=OUTCOME_NAMES[int(result.outcome[k])],
-            )
-            for k, agent in enumerate(ids)
-        }
+        reward_ex = extrinsic_rewards(self.rewards, actions, hit, on_goal, blocked)
+        reward_in, nearest = team.buffer.step(targets, on_goal, thresholds, draws[:, 1])
+        reward_in = (reward_in if weight > 0 else np.zeros(len(ids))).astype(np.float32)
+        return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
         """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""

@@ -1,0 +1,558 @@
+"""A SCRIMP agent for one robot, over Zenoh: no central arbiter (extra ``zenoh``).
+
+Each agent holds its own copy of the model, its own recurrent state and episodic buffer, and its own
+position (it is the authority on where its robot is). Every step ``t`` has three phases, each ended by
+a barrier with a deadline (``phase_timeout``):
+
+1. **state**: put ``State(t)`` (cell, goal, the message of step t-1); gather the members' ``State(t)``.
+2. **proposal**: build its own observation from what it heard, run encoder, comm (over the messages
+   received) and heads for itself, draw its action (keyed by fleet seed, agent id and step); put a
+   ``Proposal(t)`` carrying what anybody needs to value a hypothesis about it (policy, value, its
+   recurrent state after the encoder, its fused message, its episodic buffer); gather the others'.
+3. **commit**: settle the team's proposals with the one tie-breaking implementation
+   (``Planner.settle``, the same code ``Planner.step`` runs). It is a deterministic function of the
+   published data, so all agents that heard the same messages reach the same joint move; with a
+   fixed seed it is the joint move ``Planner`` computes in one process. Put ``Commit(t)`` (the cell it
+   will enter) and gather the others'.
+
+Then it moves, but only when it is safe whatever the others concluded: it heard every member in every
+phase, no other commit claims its cell, the cell is not blocked by a missing or dead peer, and, when it
+follows an agent into the cell that agent leaves, that agent's ``State(t+1)`` shows it has left.
+Otherwise it stays. An agent that missed anything stays and treats the missing peer's cells (its last
+reported cell and the one it last committed to) as occupied; a peer that left the fleet (its
+liveliness token is gone: killed, or frozen past its lease) keeps those cells blocked. Rotation cycles
+are held (every member would wait for the one ahead). An agent that falls behind (it sees states of
+later steps) or joins a running fleet skips to the fleet's step and stays for one step before it moves.
+
+Membership is the set of liveliness tokens ``scrimp/<fleet>/alive/<id>/<zid>``. An id already taken
+is refused at start; of two agents that claimed one id at the same moment, the one with the larger
+session id leaves. Messages are checked by ``fleet_protocol.Codec``; bad ones are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .episodic_buffer import EpisodicBuffer
+from .errors import ScrimpError
+from .fleet_protocol import (
+    CONTROL_START,
+    CONTROL_STOP,
+    FLAG_JOINING,
+    FLAG_ON_GOAL,
+    KIND_COMMIT,
+    KIND_PROPOSAL,
+    KIND_STATE,
+    Codec,
+    Commit,
+    Control,
+    GoalAssignment,
+    Proposal,
+    ProtocolError,
+    State,
+    agent_of_key,
+    keys,
+)
+from .grid import GridMap, load_map
+from .keyed_random import Stream, keyed_uniforms
+from .planner import Planner, Team
+from .rewards import extrinsic_rewards
+from .rules import ACTION_DELTAS, STAY, rotation_cycles
+
+MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
+GHOST_BASE = 1 << 30  # ids of blocked cells in the team arrays (after every real id)
+_KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
+
+
+@dataclass
+class ZenohOptions:
+    """How the agent's Zenoh session connects. Defaults: a client of a router on this machine."""
+
+    mode: str = "client"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    lease_ms: int = 3000  # a frozen peer is dropped after this long
+
+    def config(self):
+        import zenoh
+
+        if self.mode not in ("client", "peer", "router"):
+            raise ScrimpError(f"zenoh mode must be client, peer or router, got {self.mode!r}")
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.config_file:  # one machine by default: no multicast scouting of other fleets
+            conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        return conf
+
+
+@dataclass
+class AgentConfig:
+    agent_id: int
+    start: tuple[int, int]
+    fleet: str = "default"
+    map: str = "warehouse"
+    model: str | None = None  # None: the bundled model
+    seed: int = 0  # the fleet's seed (all agents of a fleet must share it)
+    goal: tuple[int, int] | None = None  # None: wait for the manager's assignment
+    phase_timeout: float = 2.0  # s to wait for the members' messages of one phase
+    follow_timeout: float = 2.0  # s to wait for the agent ahead to leave
+    start_timeout: float = 60.0  # s to wait for a goal and a start (or a running fleet to join)
+    max_steps: int | None = None
+    step_period: float = 0.0  # s, the shortest step (a robot's time to drive a cell)
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.agent_id, bool) or not isinstance(self.agent_id, int) or not 0 <= self.agent_id < GHOST_BASE:
+            raise ScrimpError(f"agent id must be an integer in 0..{GHOST_BASE - 1}, got {self.agent_id!r}")
+        for name in ("phase_timeout", "follow_timeout", "start_timeout"):
+            if not getattr(self, name) > 0:
+                raise ScrimpError(f"{name} must be > 0 s, got {getattr(self, name)!r}")
+
+
+class DuplicateAgentError(ScrimpError):
+    """Another live agent of the fleet already has this id."""
+
+
+class Inbox:
+    """Messages by (kind, step, agent), filled by Zenoh's callback thread, read by the step loop."""
+
+    def __init__(self) -> None:
+        self.condition = threading.Condition()
+        self.messages: dict[tuple[int, int], dict[int, object]] = defaultdict(dict)
+        self.drops: Counter = Counter()
+        self.received = 0
+        self.bytes = 0
+        self.max_step_seen = -1
+        self.goal: GoalAssignment | None = None
+        self.control: Control | None = None
+
+    def put(self, kind: int, message) -> None:
+        with self.condition:
+            slot = self.messages[(kind, message.step)]
+            if len(slot) >= MAX_AGENTS_PER_STEP:
+                self.drops["flood"] += 1
+                return
+            previous = slot.get(message.agent)
+            if previous is not None:
+                self.drops["duplicate" if _same(previous, message) else "conflicting"] += 1
+                if not _same(previous, message):
+                    slot[message.agent] = None  # two different messages for one slot: trust neither
+                return
+            slot[message.agent] = message
+            if kind == KIND_STATE:
+                self.max_step_seen = max(self.max_step_seen, message.step)
+            self.condition.notify_all()
+
+    def gather(self, kind: int, step: int, agents: set[int], deadline: float, live: callable) -> dict[int, object]:
+        """Wait until every agent of ``agents`` still live has a message of ``kind`` for ``step``."""
+        with self.condition:
+            while True:
+                slot = self.messages.get((kind, step), {})
+                waiting = {a for a in agents if a not in slot and live(a)}
+                remaining = deadline - time.monotonic()
+                if not waiting or remaining <= 0:
+                    return {a: slot[a] for a in agents if slot.get(a) is not None}
+                self.condition.wait(min(remaining, 0.05))
+
+    def forget_before(self, step: int) -> None:
+        with self.condition:
+            for key in [k for k in self.messages if k[1] < step]:
+                del self.messages[key]
+
+
+def _same(a, b) -> bool:
+    for name, value in vars(a).items():
+        other = getattr(b, name)
+        if isinstance(value, np.ndarray):
+            if not np.array_equal(value, other):
+                return False
+        elif value != other:
+            return False
+    return True
+
+
+@dataclass
+class AgentReport:
+    agent_id: int
+    steps: int
+    moves: int
+    on_goal: bool
+    cell: tuple[int, int]
+    held: Counter  # why the agent stayed against its decision
+    drops: Counter  # dropped messages by reason
+    received: int
+    bytes_received: int
+    bytes_sent: int
+    step_seconds: list[float]
+
+
+class Agent:
+    """One robot's SCRIMP agent; ``run()`` steps until stopped (``stop()``, the manager, ``max_steps``)."""
+
+    def __init__(self, config: AgentConfig, planner: Planner | None = None) -> None:
+        self.config = config
+        self.grid: GridMap = load_map(config.map)
+        self.planner = planner or Planner(self.grid, config.model, seed=config.seed)
+        info = self.planner.model.info
+        self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity)
+        self.keys = keys(config.fleet)
+        self.id = config.agent_id
+        self.cell = self._checked_cell(config.start, "start")
+        self.goal = None if config.goal is None else self._checked_cell(config.goal, "goal")
+        self.inbox = Inbox()
+        self.members: dict[int, set[str]] = defaultdict(set)  # live id -> session ids of its tokens
+        self.blocked: dict[int, set[tuple[int, int]]] = {}  # peer -> cells it may occupy (last state, last commit)
+        self.held: Counter = Counter()
+        self.bytes_sent = 0
+        self.steps_done = 0
+        self.moves = 0
+        self.step_seconds: list[float] = []
+        self._stop = threading.Event()
+        self._restart_episode()
+
+    # ------------------------------------------------------------------ own state
+    def _checked_cell(self, cell, what: str) -> tuple[int, int]:
+        row, col = (int(v) for v in cell)
+        if not (0 <= row < self.grid.height and 0 <= col < self.grid.width) or self.grid.obstacles[row, col]:
+            raise ScrimpError(f"agent {self.id}: {what} {(row, col)} is not a free cell of {self.grid.name or 'the map'}")
+        return row, col
+
+    def _restart_episode(self) -> None:
+        """Fresh recurrent state and buffer (a new goal starts a new episode, as in ``Planner``)."""
+        info = self.planner.model.info
+        self.h = np.zeros((1, info.lstm_size), dtype=np.float32)
+        self.c = np.zeros_like(self.h)
+        self.message = np.zeros(info.message_size, dtype=np.float32)
+        self.buffer = EpisodicBuffer(1)
+        self.buffer.reset(np.array([self.cell]))
+        self.histories = [np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, np.int64)]
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self.inbox.condition:
+            self.inbox.condition.notify_all()
+
+    # ------------------------------------------------------------------ zenoh
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        self.inbox.received += 1
+        self.inbox.bytes += len(payload)
+        parsed = agent_of_key(key, self.keys["agent"])
+        if parsed is None:
+            self.inbox.drops["bad key"] += 1
+            return
+        agent, leaf = parsed
+        try:
+            message = self.codec.decode(payload, key_agent=agent)
+        except ProtocolError as error:
+            self.inbox.drops[error.reason] += 1
+            return
+        if _KIND_OF_LEAF.get(leaf) is not type(message):
+            self.inbox.drops["malformed"] += 1
+            return
+        if isinstance(message, GoalAssignment):
+            if agent == self.id:
+                with self.inbox.condition:
+                    if self.inbox.goal is None or message.step > self.inbox.goal.step:
+                        self.inbox.goal = message
+                    self.inbox.condition.notify_all()
+            return
+        if agent == self.id:
+            return  # our own messages come back to us
+        current = self.steps_done
+        if message.step < current - 1:
+            self.inbox.drops["stale"] += 1
+            return
+        if message.step > current + 1 and (not isinstance(message, State) or message.step > current + 1000):
+            self.inbox.drops["future"] += 1
+            return
+        kind = {State: KIND_STATE, Proposal: KIND_PROPOSAL, Commit: KIND_COMMIT}[type(message)]
+        self.inbox.put(kind, message)
+
+    def _on_control(self, sample) -> None:
+        try:
+            message = self.codec.decode(sample.payload.to_bytes())
+        except ProtocolError as error:
+            self.inbox.drops[error.reason] += 1
+            return
+        if not isinstance(message, Control):
+            self.inbox.drops["malformed"] += 1
+            return
+        with self.inbox.condition:
+            self.inbox.control = message
+            self.inbox.condition.notify_all()
+        if message.command == CONTROL_STOP:
+            self.stop()
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        parts = str(sample.key_expr)[len(self.keys["alive"]) + 1 :].split("/")
+        if len(parts) != 2 or not parts[0].isdigit():
+            return
+        agent, zid = int(parts[0]), parts[1]
+        with self.inbox.condition:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.members[agent].add(zid)
+                if agent == self.id and zid != self.zid and zid < self.zid:
+                    self.duplicate = zid  # an agent with our id and a smaller session id: we leave
+                    self._stop.set()
+            else:
+                self.members[agent].discard(zid)
+                if not self.members[agent]:
+                    del self.members[agent]
+            self.inbox.condition.notify_all()
+
+    def _live(self, agent: int) -> bool:
+        return agent in self.members
+
+    def _put(self, publisher, payload: bytes) -> None:
+        publisher.put(payload)
+        self.bytes_sent += len(payload)
+
+    # ------------------------------------------------------------------ the run
+    def run(self, session=None) -> AgentReport:
+        """Open a session (or use ``session``), join the fleet, step until stopped; return the report."""
+        import zenoh
+
+        own = session is None
+        session = zenoh.open(self.config.zenoh.config()) if own else session
+        try:
+            self.zid = str(session.zid())
+            alive = f"{self.keys['alive']}/{self.id}"
+            taken = [r for r in session.liveliness().get(f"{alive}/*", timeout=1.0) if r.ok is not None]
+            if taken:
+                raise DuplicateAgentError(f"agent id {self.id} is already live in fleet {self.config.fleet!r}")
+            self.duplicate = None
+            token = session.liveliness().declare_token(f"{alive}/{self.zid}")
+            subscribers = [
+                session.declare_subscriber(self.keys["agents_all"], self._on_sample),
+                session.declare_subscriber(self.keys["control"], self._on_control),
+                session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_liveliness, history=True),
+            ]
+            base = f"{self.keys['agent']}/{self.id}"
+            block = zenoh.CongestionControl.BLOCK
+            publishers = {leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block) for leaf in ("state", "proposal", "commit")}
+            try:
+                self._loop(publishers)
+            finally:
+                for item in [*subscribers, *publishers.values(), token]:
+                    item.undeclare()
+            if self.duplicate is not None:
+                raise DuplicateAgentError(f"agent id {self.id} was claimed at the same time by session {self.duplicate}; leaving")
+        finally:
+            if own:
+                session.close()
+        return AgentReport(
+            self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
+            self.held, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
+        )
+
+    def _wait_to_start(self) -> int | None:
+        """The step to begin with: 0 on the manager's start, the fleet's step when joining a running fleet."""
+        deadline = time.monotonic() + self.config.start_timeout
+        with self.inbox.condition:
+            while not self._stop.is_set():
+                if self.inbox.goal is not None and (self.goal is None or self.inbox.goal.goal != self.goal):
+                    self.goal = self._checked_cell(self.inbox.goal.goal, "goal")
+                started = self.inbox.control is not None and self.inbox.control.command == CONTROL_START
+                if self.goal is not None and (started or self.inbox.max_step_seen >= 0):
+                    return max(0, self.inbox.max_step_seen)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise ScrimpError(f"agent {self.id}: no goal and start within {self.config.start_timeout:g} s")
+                self.inbox.condition.wait(min(remaining, 0.1))
+        return None
+
+    def _loop(self, publishers) -> None:
+        step = self._wait_to_start()
+        if step is None:
+            return
+        joining = step > 0
+        while not self._stop.is_set() and (self.config.max_steps is None or step < self.config.max_steps):
+            began = time.monotonic()
+            if self.inbox.max_step_seen > step + 1:  # fell behind the fleet: skip ahead and warm up
+                step, joining = self.inbox.max_step_seen, True
+            self.steps_done = step
+            self._take_new_goal()
+            self._step(step, publishers, joining)
+            joining = False
+            self.inbox.forget_before(step)
+            step += 1
+            self.steps_done = step
+            spent = time.monotonic() - began
+            self.step_seconds.append(spent)
+            if self.config.step_period > spent:
+                self._stop.wait(self.config.step_period - spent)
+        # the last state, so that followers and the manager see where we ended
+        self._put(publishers["state"], self._state_payload(step, joining=False))
+
+    def _take_new_goal(self) -> None:
+        assignment = self.inbox.goal
+        if assignment is not None and assignment.goal != self.goal:
+            self.goal = self._checked_cell(assignment.goal, "goal")
+            self._restart_episode()
+
+    def _state_payload(self, step: int, joining: bool) -> bytes:
+        flags = (FLAG_JOINING if joining else 0) | (FLAG_ON_GOAL if self.cell == self.goal else 0)
+        return self.codec.state(State(self.id, step, self.cell, self.goal, flags, self.message))
+
+    # ------------------------------------------------------------------ one step
+    def _step(self, step: int, publishers, joining: bool) -> None:
+        timeout = self.config.phase_timeout
+        self._put(publishers["state"], self._state_payload(step, joining))
+        peers = {a for a in self.members if a != self.id}
+        states = self.inbox.gather(KIND_STATE, step, peers, time.monotonic() + timeout, self._live)
+        complete = set(states) == peers and not self._stop.is_set()
+        for agent in set(self.blocked) & set(states):
+            del self.blocked[agent]
+        missing = {a: self.blocked.get(a, set()) for a in peers - set(states)}
+
+        team = self._team(states, missing)
+        if team is None:  # inconsistent reports (two agents in one cell): nothing is safe but staying
+            self.held["inconsistent states"] += 1
+            team = self._team({}, {**missing, **{a: {s.cell} for a, s in states.items()}})
+            complete = False
+        ids, cells, goals, messages, mask, me = team
+        forward = self.planner.forward(ids, cells, goals, messages, self.h, self.c, self.histories, np.array([me]), step, comm_mask=mask)
+        proposed = STAY if joining else int(forward.proposed[0])
+        buffer_cells = self.buffer.positions[0, : self.buffer.sizes[0]].astype(np.int64)
+        self._put(
+            publishers["proposal"],
+            self.codec.proposal(
+                Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells)
+            ),
+        )
+        real = [int(a) for a in ids if a < GHOST_BASE and a != self.id]
+        proposals = self.inbox.gather(KIND_PROPOSAL, step, set(real), time.monotonic() + timeout, self._live)
+        complete &= set(proposals) == set(real)
+
+        settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step)
+        target = tuple(int(v) for v in settled.targets[me])
+        if not complete:
+            target = self.cell
+            self.held["missing messages"] += 1 if settled.targets[me].tolist() != list(self.cell) else 0
+        elif target != self.cell and rotation_cycles(self.grid, cells, settled.actions)[me]:
+            target = self.cell
+            self.held["rotation"] += 1
+        self._put(publishers["commit"], self.codec.commit(Commit(self.id, step, target)))
+        commits = self.inbox.gather(KIND_COMMIT, step, set(real), time.monotonic() + timeout, self._live)
+        for agent, commit in commits.items():
+            self.blocked[agent] = {states[agent].cell, commit.target} if agent in states else {commit.target}
+        for agent in set(states) - set(commits):  # it may have entered any neighbouring cell
+            cell = np.array(states[agent].cell)
+            around = cell + ACTION_DELTAS
+            around = around[~self.grid.blocked_near(around)]
+            self.blocked[agent] = {tuple(int(v) for v in c) for c in around}
+        if target != self.cell and not self._may_enter(target, step, states, commits, complete and set(commits) == set(real), ghosts=cells[len(real) + 1 :]):
+            target = self.cell
+        self._advance(target, step, settled, team_buffer, me, forward)
+
+    def _team(self, states: dict[int, State], missing: dict[int, set]):
+        """The team arrays (sorted ids, then the blocked cells as stayers) and this agent's row."""
+        ids = sorted([self.id, *states])
+        cells = {self.id: self.cell, **{a: s.cell for a, s in states.items()}}
+        goals = {self.id: self.goal, **{a: s.goal for a, s in states.items()}}
+        if len(set(cells.values())) != len(cells):
+            return None
+        info = self.planner.model.info
+        messages = {self.id: self.message, **{a: s.message for a, s in states.items()}}
+        occupied = set(cells.values())
+        ghosts = sorted({cell for blocked in (*missing.values(), *self.blocked.values()) for cell in blocked} - occupied)
+        all_ids = np.array(ids + [GHOST_BASE + k for k in range(len(ghosts))], dtype=np.int64)
+        all_cells = np.array([cells[a] for a in ids] + ghosts, dtype=np.int64).reshape(-1, 2)
+        all_goals = np.array([goals[a] for a in ids] + ghosts, dtype=np.int64).reshape(-1, 2)
+        all_messages = np.zeros((len(all_ids), info.message_size), dtype=np.float32)
+        all_messages[: len(ids)] = np.stack([messages[a] for a in ids])
+        mask = self.planner._comm_mask(all_cells)
+        mask[len(ids) :, :] = False  # blocked cells take no part in communication
+        mask[:, len(ids) :] = False
+        mask[np.arange(len(all_ids)), np.arange(len(all_ids))] = True
+        return all_ids, all_cells, all_goals, all_messages, mask, ids.index(self.id)
+
+    def _settle(self, ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step):
+        n, info = len(ids), self.planner.model.info
+        team = Team(
+            proposed=np.zeros(n, np.int64),
+            policies=np.tile(np.eye(5)[STAY], (n, 1)),
+            values=np.zeros(n),
+            h_next=np.zeros((n, info.lstm_size), np.float32),
+            c_next=np.zeros((n, info.lstm_size), np.float32),
+            fused=np.zeros((n, info.message_size), np.float32),
+            buffer=EpisodicBuffer(n),
+        )
+        team.buffer.reset(cells)
+        rows = {self.id: (proposed, forward.policies[0], forward.values[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells)}
+        for agent, p in proposals.items():
+            rows[agent] = (p.action, p.policy.astype(np.float64), p.value, p.h, p.c, p.fused, p.buffer)
+        for k, agent in enumerate(ids.tolist()):
+            if agent not in rows:
+                continue  # a blocked cell, or a member whose proposal is missing: it stays
+            action, policy, value, h, c, fused, buffer = rows[agent]
+            team.proposed[k], team.policies[k], team.values[k] = action, policy, value
+            team.h_next[k], team.c_next[k], team.fused[k] = h, c, fused
+            team.buffer.positions[k, : len(buffer)] = buffer
+            team.buffer.sizes[k] = len(buffer)
+        return self.planner.settle(ids, cells, goals, team, step), team.buffer
+
+    def _may_enter(self, target, step, states, commits, complete, ghosts) -> bool:
+        """The entry rule: every commit heard, nobody else claims the cell, and whoever held it has left."""
+        if not complete:
+            self.held["missing commits"] += 1
+            return False
+        if any(tuple(g) == target for g in ghosts.tolist()):
+            self.held["blocked cell"] += 1
+            return False
+        if any(c.target == target for a, c in commits.items()):
+            self.held["claimed by another"] += 1
+            return False
+        ahead = [a for a, s in states.items() if s.cell == target]
+        if not ahead:
+            return True
+        leader = ahead[0]
+        if commits[leader].target == target:
+            self.held["leader stays"] += 1
+            return False
+        # wait for the leader's next state: it shows where the leader went
+        deadline = time.monotonic() + self.config.follow_timeout
+        seen = self.inbox.gather(KIND_STATE, step + 1, {leader}, deadline, self._live)
+        if leader in seen and seen[leader].cell != target:
+            return True
+        self.held["leader did not leave"] += 1
+        return False
+
+    def _advance(self, target: tuple[int, int], step: int, settled, team_buffer: EpisodicBuffer, me: int, forward) -> None:
+        """Move (or stay) and carry the recurrent state, the buffer and the histories to the next step."""
+        self.h, self.c = forward.h_next, forward.c_next
+        self.message = forward.message[0].astype(np.float32)
+        if target == tuple(int(v) for v in settled.targets[me]):  # as settled: what Planner.step stores
+            self.histories = [settled.reward_ex[me : me + 1], settled.reward_in[me : me + 1], settled.buffer_distance[me : me + 1], settled.executed[me : me + 1]]
+            self.buffer.positions[0], self.buffer.sizes[0] = team_buffer.positions[me], team_buffer.sizes[me]
+        else:  # held back: the outcome of staying, by the same reward and buffer rules
+            stay = np.array([STAY])
+            on_goal = np.array([self.cell == self.goal])
+            reward_ex = extrinsic_rewards(self.planner.rewards, stay, np.array([False]), on_goal, np.zeros(1))
+            draws = keyed_uniforms(2, self.planner.seed, int(Stream.EPISODIC_BUFFER), np.array([self.id]), step)
+            reward_in, nearest = self.buffer.step(np.array([self.cell]), on_goal, self.buffer.draw_thresholds(draws[:, 0]), draws[:, 1])
+            if self.planner.intrinsic_weight == 0:
+                reward_in = np.zeros(1)
+            self.histories = [reward_ex.astype(np.float32), reward_in.astype(np.float32), nearest.astype(np.float32), stay]
+        if target != self.cell:
+            self.moves += 1
+        self.cell = target
+
+
+__all__ = ["Agent", "AgentConfig", "AgentReport", "DuplicateAgentError", "ZenohOptions"]

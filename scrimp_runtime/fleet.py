@@ -1,0 +1,290 @@
+"""Managing a fleet of Zenoh agents: goals, start and stop, and watching what they report (extra ``zenoh``).
+
+The manager is not an arbiter: agents decide and settle among themselves; the manager assigns goals
+(``scrimp/<fleet>/agent/<id>/goal``, any time), says start and stop (``scrimp/<fleet>/control``) and
+listens to the agents' states, from which it computes the paper's metrics and checks, independently
+of the agents, that no two agents ever shared a cell or swapped cells.
+
+``launch`` runs a whole fleet on this machine: a router process (``scrimp-router``), one process per
+agent (``scrimp-agent``), goals from an instance, until every agent is on its goal or the step limit;
+then it stops everything and reports.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .agent import ZenohOptions
+from .episodic_buffer import EpisodicBuffer
+from .errors import ScrimpError
+from .fleet_protocol import CONTROL_START, CONTROL_STOP, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
+from .grid import GridMap
+from .metrics import EpisodeRecorder
+from .model import load_model
+
+
+class FleetManager:
+    """Goals, start/stop and a record of every agent's reported state, over one Zenoh session."""
+
+    def __init__(self, session, fleet: str, grid: GridMap, model=None) -> None:
+        info = load_model(model).info if not hasattr(model, "info") else model.info
+        self.session, self.fleet, self.grid = session, fleet, grid
+        self.codec = Codec(fleet, grid.height, grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity)
+        self.keys = keys(fleet)
+        self.lock = threading.Condition()
+        self.states: dict[int, dict[int, State]] = defaultdict(dict)  # step -> agent -> state
+        self.live: set[int] = set()
+        self.drops = 0
+        self.bytes = 0
+        self.sequence = 0
+        self._subscribers = [
+            session.declare_subscriber(f"{self.keys['agent']}/*/state", self._on_state),
+            session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_alive, history=True),
+        ]
+
+    def _on_state(self, sample) -> None:
+        parsed = agent_of_key(str(sample.key_expr), self.keys["agent"])
+        payload = sample.payload.to_bytes()
+        try:
+            message = self.codec.decode(payload, key_agent=None if parsed is None else parsed[0])
+        except ProtocolError:
+            self.drops += 1
+            return
+        if not isinstance(message, State):
+            self.drops += 1
+            return
+        with self.lock:
+            self.bytes += len(payload)
+            self.states[message.step].setdefault(message.agent, message)
+            self.lock.notify_all()
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        parts = str(sample.key_expr)[len(self.keys["alive"]) + 1 :].split("/")
+        if not parts or not parts[0].isdigit():
+            return
+        with self.lock:
+            (self.live.add if sample.kind == zenoh.SampleKind.PUT else self.live.discard)(int(parts[0]))
+            self.lock.notify_all()
+
+    def wait_for(self, agents: set[int], timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while not agents <= self.live:
+                if time.monotonic() > deadline:
+                    raise ScrimpError(f"agents {sorted(agents - self.live)} did not join fleet {self.fleet!r} within {timeout:g} s")
+                self.lock.wait(0.1)
+
+    def assign(self, goals: dict[int, tuple[int, int]]) -> None:
+        self.sequence += 1
+        for agent, goal in goals.items():
+            payload = self.codec.goal(GoalAssignment(int(agent), self.sequence, (int(goal[0]), int(goal[1]))))
+            self.session.put(f"{self.keys['agent']}/{int(agent)}/goal", payload)
+
+    def start(self) -> None:
+        self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_START)))
+
+    def stop(self) -> None:
+        self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_STOP)))
+
+    def wait_until_on_goal(self, agents: set[int], max_steps: int, timeout: float) -> int | None:
+        """The first step at which every agent reported being on its goal; None at the limits."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while time.monotonic() < deadline:
+                for step in sorted(self.states):
+                    reports = self.states[step]
+                    if agents <= set(reports) and all(reports[a].flags & FLAG_ON_GOAL for a in agents):
+                        return step
+                if self.states and max(self.states) >= max_steps:
+                    return None
+                self.lock.wait(0.1)
+        return None
+
+    def trajectory(self, agents: list[int], starts: np.ndarray) -> np.ndarray:
+        """``(T + 1, N, 2)``: each agent's reported cell per step (the last known one where a report is missing)."""
+        with self.lock:
+            last = max(self.states) if self.states else 0
+            cells = [np.array(starts, dtype=np.int64)]
+            for step in range(0, last + 1):
+                row = cells[-1].copy()
+                for k, agent in enumerate(agents):
+                    state = self.states.get(step, {}).get(agent)
+                    if state is not None:
+                        row[k] = state.cell
+                cells.append(row)
+        return np.stack(cells[1:])
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+
+
+def collisions(trajectory: np.ndarray) -> dict[str, int]:
+    """Vertex collisions (two agents in one cell at one step) and swaps between consecutive steps."""
+    vertex = swaps = 0
+    for t in range(len(trajectory)):
+        cells = [tuple(c) for c in trajectory[t].tolist()]
+        vertex += len(cells) - len(set(cells))
+        if t:
+            before = [tuple(c) for c in trajectory[t - 1].tolist()]
+            where = {c: k for k, c in enumerate(before)}
+            for i, cell in enumerate(cells):
+                j = where.get(cell)
+                if j is not None and j != i and cells[j] == before[i]:
+                    swaps += 1
+    return {"vertex": vertex, "swap": swaps // 2}
+
+
+# ------------------------------------------------------------------------------------ launching
+@dataclass
+class LaunchResult:
+    solved: bool
+    makespan: int | None
+    steps: int
+    sum_of_costs: int | None
+    on_goal: int
+    agents: int
+    collisions: dict
+    wall_s: float
+    seconds_per_step: float
+    agent_reports: list = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in vars(self).items()}
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def agent_command(fleet: str, agent: int, start, endpoint: str, *, map_spec: str, seed: int, model: str | None, extra: list[str] | None = None) -> list[str]:
+    command = [
+        sys.executable, "-m", "scrimp_runtime.zenoh_cli", "agent",
+        "--fleet", fleet, "--id", str(agent), "--start", f"{int(start[0])},{int(start[1])}",
+        "--map", map_spec, "--seed", str(seed), "--connect", endpoint, "--json",
+    ]
+    if model:
+        command += ["--model", str(model)]
+    return command + list(extra or [])
+
+
+def router_command(endpoint: str) -> list[str]:
+    return [sys.executable, "-m", "scrimp_runtime.zenoh_cli", "router", "--listen", endpoint]
+
+
+class LocalFleet:
+    """A router and agent processes on this machine, stopped and reaped on ``close`` (a ``with`` block)."""
+
+    def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
+                 port: int | None = None, agent_args: list[str] | None = None) -> None:
+        self.fleet, self.map_spec, self.grid, self.seed, self.model = fleet, map_spec, grid, seed, model
+        self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+        self.agent_args = agent_args or []
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.processes: dict[int, subprocess.Popen] = {}
+        self.router = subprocess.Popen(router_command(self.endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(0.3)
+        if self.router.poll() is not None:
+            raise ScrimpError(f"scrimp-router did not start on {self.endpoint}: {self.router.stderr.read().decode()[-500:]}")
+        import zenoh
+
+        self.session = zenoh.open(ZenohOptions(connect=(self.endpoint,)).config())
+        self.manager = FleetManager(self.session, fleet, grid, model)
+
+    def spawn(self, agent: int, start=None, extra: list[str] | None = None) -> subprocess.Popen:
+        start = self.starts[agent] if start is None else start
+        command = agent_command(self.fleet, agent, start, self.endpoint, map_spec=self.map_spec, seed=self.seed, model=self.model,
+                                extra=self.agent_args + list(extra or []))
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        self.processes[agent] = process
+        return process
+
+    def close(self) -> None:
+        try:
+            self.manager.stop()
+        except Exception:  # noqa: BLE001 - the session may already be gone; the processes are reaped below
+            pass
+        deadline = time.monotonic() + 10
+        for process in self.processes.values():
+            if process.poll() is None:
+                try:
+                    process.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    process.kill()
+                    process.wait()
+        self.manager.close()
+        self.session.close()
+        self.router.send_signal(signal.SIGINT)
+        try:
+            self.router.wait(5)
+        except subprocess.TimeoutExpired:
+            self.router.kill()
+            self.router.wait()
+
+    def __enter__(self) -> LocalFleet:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, *, fleet: str = "launch", seed: int = 0,
+           model: str | None = None, max_steps: int = 256, timeout: float = 600.0, port: int | None = None,
+           agent_args: list[str] | None = None, progress=None) -> LaunchResult:
+    """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report."""
+    import json
+
+    agents = list(range(len(starts)))
+    began = time.monotonic()
+    with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args) as local:
+        for agent in agents:
+            local.spawn(agent)
+        local.manager.wait_for(set(agents), timeout=120.0)
+        local.manager.assign({a: tuple(goals[a]) for a in agents})
+        time.sleep(0.5)  # the goals reach every agent before the start
+        started = time.monotonic()
+        local.manager.start()
+        done = local.manager.wait_until_on_goal(set(agents), max_steps, timeout)
+        stepped = time.monotonic() - started
+        local.manager.stop()
+        trajectory = local.manager.trajectory(agents, starts)
+        reports = []
+        for agent, process in local.processes.items():
+            try:
+                out, _ = process.communicate(timeout=15)
+                reports.append(json.loads(out.decode().strip().splitlines()[-1]))
+            except (subprocess.TimeoutExpired, ValueError, IndexError):
+                reports.append({"agent_id": agent, "error": "no report"})
+    steps = len(trajectory) - 1 if done is None else done
+    on_goal = int(np.all(trajectory[min(steps, len(trajectory) - 1)] == goals, axis=1).sum())
+    recorder = EpisodeRecorder(np.all(np.asarray(starts) == goals, axis=1))
+    for t in range(1, min(steps, len(trajectory) - 1) + 1):
+        recorder.record(np.zeros(len(agents), dtype=bool), np.all(trajectory[t] == goals, axis=1))
+    metrics = recorder.finish()
+    return LaunchResult(
+        solved=done is not None,
+        makespan=done,
+        steps=steps,
+        sum_of_costs=getattr(metrics, "sum_of_costs", None) if done is not None else None,
+        on_goal=on_goal,
+        agents=len(agents),
+        collisions=collisions(trajectory[: steps + 1]),
+        wall_s=round(time.monotonic() - began, 3),
+        seconds_per_step=round(stepped / max(1, steps), 4),
+        agent_reports=reports,
+    )

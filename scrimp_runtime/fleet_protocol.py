@@ -1,0 +1,264 @@
+"""The wire format of a SCRIMP fleet over Zenoh: key expressions and binary messages (no zenoh here).
+
+Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>`` an agent id):
+
+| key | who puts | what |
+|---|---|---|
+| ``scrimp/<fleet>/alive/<id>/<zid>`` | each agent (liveliness token) | membership; ``<zid>`` is its Zenoh session id |
+| ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, the message of the previous step |
+| ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, policy, value, recurrent state, fused message, episodic buffer |
+| ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
+| ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
+| ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start or stop |
+
+Every message starts with the same 16-byte header, little-endian:
+``magic b"SC" | version u8 | kind u8 | fleet tag u32 (CRC-32 of the fleet name) | agent id u32 | step i32``,
+followed by a body of a fixed size for its kind (the proposal's ends with its buffer, ``u16`` count
+then ``count`` cells). ``decode`` checks all of it (size, magic, version, kind, fleet, the agent id of
+the key, finite numbers, cells on the map) and raises ``ProtocolError`` with a short reason that the
+agent counts; it never trusts a field it has not checked.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScrimpError
+
+VERSION = 1
+MAGIC = b"SC"
+MAX_PAYLOAD = 65536
+HEADER = struct.Struct("<2sBBIIi")
+KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL = 1, 2, 3, 4, 5
+FLAG_JOINING, FLAG_ON_GOAL = 1, 2
+CONTROL_START, CONTROL_STOP = 1, 2
+_STATE = struct.Struct("<hhhhB")
+_PROPOSAL = struct.Struct("<Bd")
+_CELL = struct.Struct("<hh")
+_GOAL = struct.Struct("<hhI")
+_CONTROL = struct.Struct("<B")
+_COUNT = struct.Struct("<H")
+
+
+class ProtocolError(ScrimpError):
+    """A message that is dropped; ``reason`` is the counter it goes to."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def fleet_tag(fleet: str) -> int:
+    return zlib.crc32(fleet.encode()) & 0xFFFFFFFF
+
+
+def validate_fleet_name(fleet: str) -> str:
+    if not isinstance(fleet, str) or not fleet or not all(ch.isalnum() or ch in "-_" for ch in fleet):
+        raise ScrimpError(f"fleet name must be non-empty letters, digits, '-' or '_', got {fleet!r}")
+    return fleet
+
+
+def keys(fleet: str) -> dict[str, str]:
+    base = f"scrimp/{validate_fleet_name(fleet)}"
+    return {
+        "alive": f"{base}/alive",
+        "agent": f"{base}/agent",
+        "control": f"{base}/control",
+        "agents_all": f"{base}/agent/*/*",
+        "alive_all": f"{base}/alive/**",
+    }
+
+
+@dataclass
+class State:
+    agent: int
+    step: int
+    cell: tuple[int, int]
+    goal: tuple[int, int]
+    flags: int
+    message: np.ndarray  # (M,) float32
+
+
+@dataclass
+class Proposal:
+    agent: int
+    step: int
+    action: int
+    value: float
+    policy: np.ndarray  # (5,) float64 (exact: every agent settles with the same numbers)
+    h: np.ndarray  # (H,)
+    c: np.ndarray  # (H,)
+    fused: np.ndarray  # (M,)
+    buffer: np.ndarray  # (B, 2) int cells, in slot order
+
+
+@dataclass
+class Commit:
+    agent: int
+    step: int
+    target: tuple[int, int]
+
+
+@dataclass
+class GoalAssignment:
+    agent: int
+    step: int  # the manager's sequence number of this assignment
+    goal: tuple[int, int]
+
+
+@dataclass
+class Control:
+    agent: int  # 0 (unused)
+    step: int
+    command: int
+
+
+class Codec:
+    """Encode and decode the fleet's messages for one fleet, map and model size."""
+
+    def __init__(self, fleet: str, height: int, width: int, lstm_size: int, message_size: int, buffer_capacity: int) -> None:
+        self.fleet = validate_fleet_name(fleet)
+        self.tag = fleet_tag(fleet)
+        self.height, self.width = height, width
+        self.lstm_size, self.message_size, self.buffer_capacity = lstm_size, message_size, buffer_capacity
+
+    # ------------------------------------------------------------------ encoding
+    def _header(self, kind: int, agent: int, step: int) -> bytes:
+        return HEADER.pack(MAGIC, VERSION, kind, self.tag, agent, step)
+
+    def state(self, message: State) -> bytes:
+        body = _STATE.pack(*message.cell, *message.goal, message.flags)
+        return self._header(KIND_STATE, message.agent, message.step) + body + _floats(message.message, self.message_size)
+
+    def proposal(self, message: Proposal) -> bytes:
+        buffer = np.asarray(message.buffer, dtype=np.int16).reshape(-1, 2)
+        return b"".join(
+            [
+                self._header(KIND_PROPOSAL, message.agent, message.step),
+                _PROPOSAL.pack(message.action, message.value),
+                np.asarray(message.policy, dtype="<f8").reshape(5).tobytes(),
+                _floats(message.h, self.lstm_size),
+                _floats(message.c, self.lstm_size),
+                _floats(message.fused, self.message_size),
+                _COUNT.pack(len(buffer)),
+                buffer.astype("<i2").tobytes(),
+            ]
+        )
+
+    def commit(self, message: Commit) -> bytes:
+        return self._header(KIND_COMMIT, message.agent, message.step) + _CELL.pack(*message.target)
+
+    def goal(self, message: GoalAssignment) -> bytes:
+        return self._header(KIND_GOAL, message.agent, message.step) + _GOAL.pack(*message.goal, message.step & 0xFFFFFFFF)
+
+    def control(self, message: Control) -> bytes:
+        return self._header(KIND_CONTROL, 0, message.step) + _CONTROL.pack(message.command)
+
+    # ------------------------------------------------------------------ decoding
+    def decode(self, payload: bytes, key_agent: int | None = None):
+        """The message in ``payload``, checked; ``key_agent`` is the agent id of the key it came on."""
+        if len(payload) > MAX_PAYLOAD:
+            raise ProtocolError("oversized", f"{len(payload)} bytes")
+        if len(payload) < HEADER.size:
+            raise ProtocolError("malformed", "shorter than the header")
+        magic, version, kind, tag, agent, step = HEADER.unpack_from(payload)
+        if magic != MAGIC:
+            raise ProtocolError("malformed", "bad magic")
+        if version != VERSION:
+            raise ProtocolError("version", f"version {version}, expected {VERSION}")
+        if tag != self.tag:
+            raise ProtocolError("foreign", "another fleet's message")
+        if key_agent is not None and agent != key_agent:
+            raise ProtocolError("foreign", f"agent {agent} on agent {key_agent}'s key")
+        body = memoryview(payload)[HEADER.size :]
+        if kind == KIND_STATE:
+            return self._decode_state(agent, step, body)
+        if kind == KIND_PROPOSAL:
+            return self._decode_proposal(agent, step, body)
+        if kind == KIND_COMMIT:
+            _expect(body, _CELL.size)
+            return Commit(agent, step, self._cell(_CELL.unpack_from(body), "target"))
+        if kind == KIND_GOAL:
+            _expect(body, _GOAL.size)
+            row, col, _ = _GOAL.unpack_from(body)
+            return GoalAssignment(agent, step, self._cell((row, col), "goal"))
+        if kind == KIND_CONTROL:
+            _expect(body, _CONTROL.size)
+            (command,) = _CONTROL.unpack_from(body)
+            if command not in (CONTROL_START, CONTROL_STOP):
+                raise ProtocolError("malformed", f"unknown control command {command}")
+            return Control(agent, step, command)
+        raise ProtocolError("malformed", f"unknown kind {kind}")
+
+    def _decode_state(self, agent: int, step: int, body: memoryview) -> State:
+        _expect(body, _STATE.size + 4 * self.message_size)
+        row, col, goal_row, goal_col, flags = _STATE.unpack_from(body)
+        message = _read_floats(body, _STATE.size, self.message_size)
+        return State(agent, step, self._cell((row, col), "cell"), self._cell((goal_row, goal_col), "goal"), flags, message)
+
+    def _decode_proposal(self, agent: int, step: int, body: memoryview) -> Proposal:
+        fixed = _PROPOSAL.size + 8 * 5 + 4 * (2 * self.lstm_size + self.message_size)
+        if len(body) < fixed + _COUNT.size:
+            raise ProtocolError("malformed", "proposal too short")
+        (count,) = _COUNT.unpack_from(body, fixed)
+        if not 1 <= count <= self.buffer_capacity:
+            raise ProtocolError("malformed", f"buffer of {count} cells (1..{self.buffer_capacity})")
+        _expect(body, fixed + _COUNT.size + 4 * count)
+        action, value = _PROPOSAL.unpack_from(body)
+        if action > 4 or not np.isfinite(value):
+            raise ProtocolError("malformed", "action or value out of range")
+        offset = _PROPOSAL.size
+        policy = np.frombuffer(body, dtype="<f8", count=5, offset=offset).astype(np.float64)
+        if not np.all(np.isfinite(policy)):
+            raise ProtocolError("malformed", "non-finite policy")
+        offset += 40
+        h = _read_floats(body, offset, self.lstm_size)
+        offset += 4 * self.lstm_size
+        c = _read_floats(body, offset, self.lstm_size)
+        offset += 4 * self.lstm_size
+        fused = _read_floats(body, offset, self.message_size)
+        if np.any(policy < 0) or abs(float(policy.sum()) - 1.0) > 1e-3:
+            raise ProtocolError("malformed", "policy is not a distribution")
+        cells = np.frombuffer(body, dtype="<i2", count=2 * count, offset=fixed + _COUNT.size).reshape(count, 2).astype(np.int64)
+        if np.any(cells < 0) or np.any(cells[:, 0] >= self.height) or np.any(cells[:, 1] >= self.width):
+            raise ProtocolError("malformed", "buffer cell off the map")
+        return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells)
+
+    def _cell(self, cell: tuple[int, int], what: str) -> tuple[int, int]:
+        row, col = int(cell[0]), int(cell[1])
+        if not (0 <= row < self.height and 0 <= col < self.width):
+            raise ProtocolError("malformed", f"{what} {(row, col)} off the {self.height}x{self.width} map")
+        return row, col
+
+
+def _floats(values: np.ndarray, size: int) -> bytes:
+    array = np.asarray(values, dtype="<f4").reshape(-1)
+    if array.shape != (size,):
+        raise ScrimpError(f"expected {size} floats, got {array.shape}")
+    return array.tobytes()
+
+
+def _read_floats(body: memoryview, offset: int, count: int) -> np.ndarray:
+    array = np.frombuffer(body, dtype="<f4", count=count, offset=offset).astype(np.float32)
+    if not np.all(np.isfinite(array)):
+        raise ProtocolError("malformed", "non-finite numbers")
+    return array
+
+
+def _expect(body: memoryview, size: int) -> None:
+    if len(body) != size:
+        raise ProtocolError("malformed", f"body of {len(body)} bytes, expected {size}")
+
+
+def agent_of_key(key: str, prefix: str) -> tuple[int, str] | None:
+    """``(agent id, leaf)`` of ``<prefix>/<id>/<leaf>``, or None when the key is not of that shape."""
+    if not key.startswith(prefix + "/"):
+        return None
+    parts = key[len(prefix) + 1 :].split("/")
+    if len(parts) != 2 or not parts[0].isdigit() or len(parts[0]) > 9:
+        return None
+    return int(parts[0]), parts[1]

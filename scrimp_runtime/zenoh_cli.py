@@ -1,0 +1,176 @@
+"""Command lines of the Zenoh fleet (extra ``zenoh``): ``scrimp-agent``, ``scrimp-router``, ``scrimp-fleet``.
+
+    scrimp-router --listen tcp/127.0.0.1:7447
+    scrimp-agent --fleet demo --id 3 --start 4,10 --connect tcp/127.0.0.1:7447     # waits for a goal and a start
+    scrimp-fleet launch --agents 16 --map warehouse --seed 0                        # router + 16 agents, to completion
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+
+from .errors import ScrimpError
+
+
+def _cell(text: str) -> tuple[int, int]:
+    try:
+        row, col = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ROW,COL (for example 4,10), got {text!r}") from None
+    return row, col
+
+
+def _zenoh_arguments(parser: argparse.ArgumentParser, mode: str, connect: list[str]) -> None:
+    group = parser.add_argument_group("zenoh (passed through)")
+    group.add_argument("--mode", choices=("client", "peer", "router"), default=mode, help=f"session mode (default {mode})")
+    group.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help=f"endpoint to connect to (default {connect or 'none'})")
+    group.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="endpoint to listen on")
+    group.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file (TLS, authentication, access control)")
+    group.add_argument("--lease-ms", type=int, default=3000, help="link lease: a frozen peer is dropped after this long (default 3000)")
+    parser.set_defaults(_default_connect=connect)
+
+
+def _options(args):
+    from .agent import ZenohOptions
+
+    connect = tuple(args.connect) if args.connect is not None else tuple(args._default_connect)
+    return ZenohOptions(mode=args.mode, connect=connect, listen=tuple(args.listen or ()), config_file=args.zenoh_config, lease_ms=args.lease_ms)
+
+
+# ------------------------------------------------------------------------------------ scrimp-agent
+def agent_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.agent).")
+    parser.add_argument("--fleet", default="default", help="fleet name: key expressions live under scrimp/<fleet>/ (default 'default')")
+    parser.add_argument("--id", type=int, required=True, help="this agent's id (unique in the fleet)")
+    parser.add_argument("--start", type=_cell, required=True, help="the robot's cell ROW,COL")
+    parser.add_argument("--goal", type=_cell, help="a goal ROW,COL (default: wait for the manager's)")
+    parser.add_argument("--map", default="warehouse", help="built-in map name or .map file (default warehouse)")
+    parser.add_argument("--model", help="model package folder (default: the bundled model)")
+    parser.add_argument("--seed", type=int, default=0, help="the fleet's seed (all agents of a fleet share it)")
+    parser.add_argument("--phase-timeout", type=float, default=2.0, help="seconds to wait for the others in each phase (default 2)")
+    parser.add_argument("--follow-timeout", type=float, default=2.0, help="seconds to wait for the agent ahead to leave (default 2)")
+    parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
+    parser.add_argument("--max-steps", type=int, help="stop after this many steps")
+    parser.add_argument("--step-period", type=float, default=0.0, help="shortest step in seconds (a robot's time to drive a cell)")
+    parser.add_argument("--json", action="store_true", help="print the agent's report as JSON when it stops")
+    _zenoh_arguments(parser, "client", ["tcp/127.0.0.1:7447"])
+    return parser
+
+
+def agent_main(argv: list[str] | None = None) -> int:
+    args = agent_parser().parse_args(argv)
+    try:
+        from .agent import Agent, AgentConfig
+
+        config = AgentConfig(
+            agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
+            phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
+            max_steps=args.max_steps, step_period=args.step_period, zenoh=_options(args),
+        )
+        agent = Agent(config)
+        signal.signal(signal.SIGTERM, lambda *_: agent.stop())
+        signal.signal(signal.SIGINT, lambda *_: agent.stop())
+        report = agent.run()
+    except ScrimpError as error:
+        print(f"scrimp-agent: error: {error}", file=sys.stderr)
+        return 2
+    summary = {
+        "agent_id": report.agent_id, "steps": report.steps, "moves": report.moves, "on_goal": report.on_goal, "cell": list(report.cell),
+        "held": dict(report.held), "drops": dict(report.drops), "received": report.received,
+        "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent,
+        "median_step_ms": round(1000 * sorted(report.step_seconds)[len(report.step_seconds) // 2], 3) if report.step_seconds else None,
+    }
+    print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------ scrimp-router
+def router_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scrimp-router", description="A Zenoh router for a fleet with no other infrastructure; runs until interrupted.")
+    _zenoh_arguments(parser, "router", [])
+    parser.set_defaults(listen=None)
+    return parser
+
+
+def router_main(argv: list[str] | None = None) -> int:
+    args = router_parser().parse_args(argv)
+    if args.listen is None:
+        args.listen = ["tcp/127.0.0.1:7447"]
+    try:
+        import zenoh
+
+        options = _options(args)
+        stop = threading.Event()
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+        with zenoh.open(options.config()) as session:
+            print(f"scrimp-router: {session.zid()} listening on {', '.join(options.listen)}", flush=True)
+            while not stop.wait(0.5):
+                pass
+    except (ScrimpError, Exception) as error:  # noqa: BLE001 - zenoh raises its own ZError on a taken port
+        print(f"scrimp-router: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+# ------------------------------------------------------------------------------------ scrimp-fleet
+def fleet_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="scrimp-fleet", description="Run a fleet of Zenoh agents on this machine.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    launch = commands.add_parser("launch", help="start a router and N agent processes, assign goals, run to completion, stop, report")
+    launch.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")
+    launch.add_argument("--map", default="warehouse", help="built-in map name or .map file (default warehouse)")
+    launch.add_argument("--scen", help="MovingAI .scen file for the starts and goals (default: random, from --seed)")
+    launch.add_argument("--seed", type=int, default=0, help="seed of the instance and of the fleet's draws")
+    launch.add_argument("--model", help="model package folder (default: the bundled model)")
+    launch.add_argument("--fleet", default="launch", help="fleet name (default 'launch')")
+    launch.add_argument("--port", type=int, help="router port on 127.0.0.1 (default: a free one)")
+    launch.add_argument("--max-steps", type=int, default=256, help="step limit (default 256)")
+    launch.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds (default 600)")
+    launch.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser
+
+
+def fleet_main(argv: list[str] | None = None) -> int:
+    args = fleet_parser().parse_args(argv)
+    try:
+        from .fleet import launch
+        from .grid import load_map
+        from .scenario import load_instance, random_instance_on
+
+        if args.scen:
+            instance = load_instance(args.scen, args.agents, map_path=args.map if args.map.endswith(".map") else None)
+        else:
+            instance = random_instance_on(load_map(args.map), args.agents, args.seed)
+        map_spec = args.map if not args.scen or args.map.endswith(".map") else args.map
+        result = launch(instance.grid, map_spec, instance.starts, instance.goals, fleet=args.fleet, seed=args.seed, model=args.model,
+                        max_steps=args.max_steps, timeout=args.timeout, port=args.port)
+    except ScrimpError as error:
+        print(f"scrimp-fleet: error: {error}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result.to_json(), indent=2))
+    else:
+        verdict = f"solved in {result.makespan} steps" if result.solved else f"not solved: {result.on_goal} of {result.agents} on goal after {result.steps} steps"
+        print(f"scrimp-fleet: {result.agents} agents on {args.map}, seed {args.seed}: {verdict}; collisions {result.collisions}; "
+              f"{1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall")
+    return 0 if result.solved and not any(result.collisions.values()) else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    commands = {"agent": agent_main, "router": router_main, "fleet": fleet_main}
+    if not argv or argv[0] not in commands:
+        print("usage: python -m scrimp_runtime.zenoh_cli {agent,router,fleet} ...", file=sys.stderr)
+        return 2
+    return commands[argv[0]](argv[1:])
+
+
+if __name__ == "__main__":
+    time.sleep(0)
+    raise SystemExit(main())
