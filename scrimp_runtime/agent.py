@@ -344,6 +344,9 @@ class Agent:
                 session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_liveliness, history=True),
             ]
             base = f"{self.keys['agent']}/{self.id}"
+            for reply in session.get(f"{base}/goal", timeout=1.0):  # the manager's current goal for us, if any
+                if reply.ok is not None:
+                    self._on_sample(reply.ok)
             block = zenoh.CongestionControl.BLOCK
             publishers = {leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block) for leaf in ("state", "proposal", "commit")}
             try:

@@ -1,7 +1,8 @@
 """Managing a fleet of Zenoh agents: goals, start and stop, and watching what they report (extra ``zenoh``).
 
 The manager is not an arbiter: agents decide and settle among themselves; the manager assigns goals
-(``scrimp/<fleet>/agent/<id>/goal``, any time), says start and stop (``scrimp/<fleet>/control``) and
+(puts on ``scrimp/<fleet>/agent/<id>/goal``, any time, and answers queries on that key, so an agent
+that starts or restarts asks for its current goal), says start and stop (``scrimp/<fleet>/control``) and
 listens to the agents' states, from which it computes the paper's metrics and checks, independently
 of the agents, that no two agents ever shared a cell or swapped cells.
 
@@ -47,7 +48,9 @@ class FleetManager:
         self.drops = 0
         self.bytes = 0
         self.sequence = 0
+        self.goals: dict[int, GoalAssignment] = {}
         self._subscribers = [
+            session.declare_queryable(f"{self.keys['agent']}/*/goal", self._on_goal_query),
             session.declare_subscriber(f"{self.keys['agent']}/*/state", self._on_state),
             session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_alive, history=True),
         ]
@@ -78,6 +81,13 @@ class FleetManager:
             (self.live.add if sample.kind == zenoh.SampleKind.PUT else self.live.discard)(int(parts[0]))
             self.lock.notify_all()
 
+    def _on_goal_query(self, query) -> None:
+        """An agent that starts (or restarts) asks for its current goal."""
+        parsed = agent_of_key(str(query.key_expr), self.keys["agent"])
+        assignment = self.goals.get(parsed[0]) if parsed else None
+        if assignment is not None:
+            query.reply(query.key_expr, self.codec.goal(assignment))
+
     def wait_for(self, agents: set[int], timeout: float) -> None:
         deadline = time.monotonic() + timeout
         with self.lock:
@@ -89,8 +99,9 @@ class FleetManager:
     def assign(self, goals: dict[int, tuple[int, int]]) -> None:
         self.sequence += 1
         for agent, goal in goals.items():
-            payload = self.codec.goal(GoalAssignment(int(agent), self.sequence, (int(goal[0]), int(goal[1]))))
-            self.session.put(f"{self.keys['agent']}/{int(agent)}/goal", payload)
+            assignment = GoalAssignment(int(agent), self.sequence, (int(goal[0]), int(goal[1])))
+            self.goals[int(agent)] = assignment
+            self.session.put(f"{self.keys['agent']}/{int(agent)}/goal", self.codec.goal(assignment))
 
     def start(self) -> None:
         self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_START)))

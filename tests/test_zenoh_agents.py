@@ -1,0 +1,262 @@
+"""Zenoh agents: the wire format, agreement with Planner, and faults with real processes on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import signal
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+zenoh = pytest.importorskip("zenoh")
+
+from scrimp_runtime import GridMap, Planner  # noqa: E402
+from scrimp_runtime.agent import Agent, AgentConfig, ZenohOptions  # noqa: E402
+from scrimp_runtime.fleet import LocalFleet, collisions, free_port, launch  # noqa: E402
+from scrimp_runtime.fleet_protocol import (  # noqa: E402
+    CONTROL_START,
+    HEADER,
+    Codec,
+    Commit,
+    Control,
+    GoalAssignment,
+    Proposal,
+    ProtocolError,
+    State,
+    keys,
+)
+from scrimp_runtime.scenario import random_instance_on  # noqa: E402
+
+CODEC = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
+
+
+# ---------------------------------------------------------------------------- wire format
+def test_every_message_round_trips():
+    state = State(3, 7, (1, 2), (9, 9), 2, np.array([0.5, -1.0, 2.0], np.float32))
+    proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.arange(4, dtype=np.float32),
+                        -np.arange(4, dtype=np.float32), np.ones(3, np.float32), np.array([[1, 2], [1, 3]]))
+    for message, encode in ((state, CODEC.state), (proposal, CODEC.proposal), (Commit(3, 7, (1, 3)), CODEC.commit),
+                            (GoalAssignment(3, 2, (5, 5)), CODEC.goal), (Control(0, 0, CONTROL_START), CODEC.control)):
+        decoded = CODEC.decode(encode(message), key_agent=message.agent)
+        for name, value in vars(message).items():
+            assert np.array_equal(np.asarray(getattr(decoded, name)), np.asarray(value)), name
+
+
+@pytest.mark.parametrize(
+    "mutate, reason",
+    [
+        (lambda b: b[:10], "malformed"),  # shorter than the header
+        (lambda b: b"XX" + b[2:], "malformed"),  # magic
+        (lambda b: b[:2] + bytes([9]) + b[3:], "version"),
+        (lambda b: Codec("other", 10, 10, 4, 3, 8).state(State(3, 7, (1, 2), (9, 9), 0, np.zeros(3, np.float32))), "foreign"),
+        (lambda b: b + b"\0", "malformed"),  # wrong body size
+        (lambda b: b[:HEADER.size] + struct.pack("<hhhhB", 10, 0, 1, 1, 0) + b[HEADER.size + 9 :], "malformed"),  # off the map
+        (lambda b: b[: len(b) - 4] + struct.pack("<f", float("nan")), "malformed"),
+        (lambda b: b[:3] + bytes([42]) + b[4:], "malformed"),  # unknown kind
+        (lambda b: b * 5000, "oversized"),
+    ],
+)
+def test_bad_messages_are_refused_with_a_reason(mutate, reason):
+    good = CODEC.state(State(3, 7, (1, 2), (9, 9), 0, np.zeros(3, np.float32)))
+    with pytest.raises(ProtocolError) as raised:
+        CODEC.decode(mutate(good), key_agent=3)
+    assert raised.value.reason == reason
+    with pytest.raises(ProtocolError, match="on agent 4's key"):
+        CODEC.decode(good, key_agent=4)
+
+
+# ---------------------------------------------------------------------------- agreement with Planner
+def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int):
+    """Agents as threads, each with its own Zenoh session, through a router session; returns states."""
+    port = free_port()
+    router = zenoh.open(ZenohOptions(mode="router", connect=(), listen=(f"tcp/127.0.0.1:{port}",)).config())
+    options = ZenohOptions(connect=(f"tcp/127.0.0.1:{port}",))
+    grid = GridMap.builtin(grid_name)
+    instance = random_instance_on(grid, agents, seed)
+    fleet = f"eq{seed}"
+    members = [Agent(AgentConfig(agent_id=k, start=tuple(int(v) for v in instance.starts[k]), fleet=fleet, map=grid_name,
+                                 seed=seed, max_steps=steps, zenoh=options)) for k in range(agents)]
+    reports = [None] * agents
+    threads = [threading.Thread(target=lambda k=k: reports.__setitem__(k, members[k].run())) for k in range(agents)]
+    for thread in threads:
+        thread.start()
+    manager = zenoh.open(options.config())
+    states: dict[int, dict[int, tuple]] = {}
+    codec, k_ = members[0].codec, keys(fleet)
+
+    def on_state(sample):
+        message = codec.decode(sample.payload.to_bytes())
+        states.setdefault(message.step, {})[message.agent] = message.cell
+
+    subscriber = manager.declare_subscriber(f"{k_['agent']}/*/state", on_state)
+    try:
+        deadline = time.monotonic() + 30
+        while not all(len(m.members) == agents for m in members):  # everyone sees everyone before the start
+            assert time.monotonic() < deadline, "agents did not see each other"
+            time.sleep(0.05)
+        for k in range(agents):
+            manager.put(f"{k_['agent']}/{k}/goal", codec.goal(GoalAssignment(k, 1, tuple(int(v) for v in instance.goals[k]))))
+        time.sleep(0.3)
+        manager.put(k_["control"], codec.control(Control(0, 0, CONTROL_START)))
+        for thread in threads:
+            thread.join(120)
+    finally:
+        subscriber.undeclare()
+        manager.close()
+        router.close()
+    return instance, states, reports
+
+
+@pytest.mark.parametrize("grid_name, agents, seed, steps", [("empty-10", 10, 3, 30), ("warehouse", 12, 1, 25)])
+def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, steps):
+    instance, states, reports = run_threaded_fleet(grid_name, agents, seed, steps)
+    planner = Planner(GridMap.builtin(grid_name), seed=seed)
+    cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(agents)}
+    moved = 0
+    for t in range(steps):
+        assert {k: states.get(t, {}).get(k) for k in range(agents)} == cells, f"step {t}"
+        decisions = planner.step({k: (cells[k], tuple(int(v) for v in instance.goals[k])) for k in range(agents)})
+        moved += sum(decisions[k].next_cell != cells[k] for k in range(agents))
+        cells = {k: decisions[k].next_cell for k in range(agents)}
+    assert moved > agents  # the comparison covered real motion, conflicts included
+    assert all(not r.held for r in reports)  # nobody had to hold back: all heard everything
+
+
+# ---------------------------------------------------------------------------- faults with processes
+FAST = ["--lease-ms", "1000", "--phase-timeout", "0.5", "--follow-timeout", "0.5", "--step-period", "0.05"]
+
+
+def wait_for_step(local: LocalFleet, step: int, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while (max(local.manager.states) if local.manager.states else -1) < step:
+        assert time.monotonic() < deadline, f"the fleet did not reach step {step}"
+        time.sleep(0.05)
+
+
+def last_cell(local: LocalFleet, agent: int) -> tuple[int, int]:
+    with local.manager.lock:
+        for step in sorted(local.manager.states, reverse=True):
+            if agent in local.manager.states[step]:
+                return local.manager.states[step][agent].cell
+    raise AssertionError(f"agent {agent} never reported")
+
+
+def reports_of(local: LocalFleet) -> dict[int, dict]:
+    out = {}
+    for agent, process in local.processes.items():
+        stdout, _ = process.communicate(timeout=20)
+        lines = stdout.decode().strip().splitlines()
+        if lines:
+            out[agent] = json.loads(lines[-1])
+    return out
+
+
+def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
+    grid = GridMap.builtin("empty-20")
+    instance = random_instance_on(grid, 6, seed=11)
+    with LocalFleet("faults", "empty-20", grid, instance.starts, seed=11, agent_args=FAST) as local:
+        for agent in range(6):
+            local.spawn(agent)
+        local.manager.wait_for(set(range(6)), timeout=60)
+        goals = {k: tuple(int(v) for v in instance.goals[k]) for k in range(6)}
+        local.manager.assign(goals)
+        time.sleep(0.3)
+        local.manager.start()
+        wait_for_step(local, 5)
+
+        local.processes[1].send_signal(signal.SIGSTOP)  # frozen: detected when its lease runs out
+        frozen_at = max(local.manager.states)
+        time.sleep(3.0)
+        stepped_while_frozen = max(local.manager.states) - frozen_at
+        local.processes[1].send_signal(signal.SIGCONT)
+
+        local.processes[2].kill()  # dead: its cell stays blocked
+        local.processes[2].wait()
+        wait_for_step(local, max(local.manager.states) + 3)
+        dead_cell, killed_at = last_cell(local, 2), max(local.manager.states)
+        wait_for_step(local, killed_at + 10)
+        local.spawn(2, start=dead_cell)  # restarted where its robot stands: it rejoins
+        rejoin_from = max(local.manager.states)
+        local.manager.assign({k: tuple(int(v) for v in instance.goals[(k + 1) % 6]) for k in range(6)})  # new goals mid-run
+        wait_for_step(local, rejoin_from + 15, timeout=60)
+        local.manager.stop()
+        trajectory = local.manager.trajectory(list(range(6)), instance.starts)
+        reports = reports_of(local)
+
+    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
+    assert stepped_while_frozen >= 2  # the others went on once the frozen agent's lease expired
+    others = [k for k in range(6) if k != 2]
+    between = trajectory[killed_at + 1 : rejoin_from]
+    assert not any(tuple(c) == dead_cell for c in between[:, others].reshape(-1, 2).tolist())  # nobody drove into the dead robot
+    with local.manager.lock:
+        assert any(2 in local.manager.states.get(t, {}) for t in range(rejoin_from + 1, rejoin_from + 15))  # it rejoined
+    assert set(reports) >= {0, 1, 3, 4, 5} and all(local.processes[k].returncode == 0 for k in (0, 1, 3, 4, 5))
+
+
+def test_rogue_and_malformed_traffic_and_duplicate_ids_are_dropped_and_counted():
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 4, seed=5)
+    with LocalFleet("rogue", "empty-10", grid, instance.starts, seed=5, agent_args=FAST) as local:
+        for agent in range(4):
+            local.spawn(agent)
+        local.manager.wait_for(set(range(4)), timeout=60)
+        first = local.processes[0]
+        second = local.spawn(0)  # a second agent 0 is refused
+        local.processes[0] = first
+        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(4)})
+        time.sleep(0.3)
+        local.manager.start()
+        wait_for_step(local, 2)
+        session, codec, base = local.session, local.manager.codec, keys("rogue")["agent"]
+        foreign = Codec("elsewhere", 10, 10, codec.lstm_size, codec.message_size, codec.buffer_capacity)
+        captured, replayed = {}, set()
+
+        def capture(sample):  # agent 1's states: keep the first, and send each one again at once (a duplicate)
+            payload = sample.payload.to_bytes()
+            captured.setdefault("first", payload)
+            if payload not in replayed:
+                replayed.add(payload)
+                session.put(f"{base}/1/state", payload)
+
+        spy = session.declare_subscriber(f"{base}/1/state", capture)
+        wait_for_step(local, 4)
+        for _ in range(5):
+            now = max(local.manager.states)
+            state = State(1, now, (0, 0), (0, 0), 0, np.zeros(codec.message_size, np.float32))
+            session.put(f"{base}/1/state", b"\x00garbage")  # malformed
+            session.put(f"{base}/1/state", codec.state(state)[:2] + bytes([7]) + codec.state(state)[3:])  # version
+            session.put(f"{base}/1/state", foreign.state(state))  # another fleet's
+            session.put(f"{base}/2/state", codec.state(state))  # agent 1's message on agent 2's key
+            session.put(f"{base}/1/state", b"\x00" * 70000)  # oversized
+            session.put(f"{base}/1/proposal", codec.state(state))  # a state on the proposal key
+            session.put(f"{base}/1/state", captured["first"])  # a delayed replay: stale by now
+            session.put(f"{base}/one/state", b"hello")  # not an agent's key
+            time.sleep(0.1)
+        spy.undeclare()
+        done = local.manager.wait_until_on_goal(set(range(4)), max_steps=200, timeout=60)
+        local.manager.stop()
+        trajectory = local.manager.trajectory(list(range(4)), instance.starts)
+        second_out = second.communicate(timeout=20)
+        reports = reports_of(local)
+    assert second.returncode == 2 and b"already live" in second_out[1]
+    assert done is not None  # the fleet still solved its instance
+    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
+    drops = {}
+    for report in reports.values():
+        for reason, count in report["drops"].items():
+            drops[reason] = drops.get(reason, 0) + count
+    for reason in ("malformed", "version", "foreign", "oversized", "stale", "duplicate", "bad key"):
+        assert drops.get(reason, 0) > 0, (reason, drops)
+
+
+def test_scrimp_fleet_launch_solves_an_instance_like_planner():
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 6, seed=2)
+    result = launch(grid, "empty-10", instance.starts, instance.goals, fleet="launchtest", seed=2, max_steps=100, timeout=120)
+    reference = Planner(grid, seed=2).solve(instance.starts, instance.goals, max_steps=100)
+    assert result.solved and result.collisions == {"vertex": 0, "swap": 0}
+    assert result.makespan == reference.metrics.episode_length
+    assert all(r.get("on_goal") for r in result.agent_reports)
