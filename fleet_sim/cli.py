@@ -103,10 +103,19 @@ def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
     )
 
 
-def _planner(args: argparse.Namespace, grid: GridMap, seed: int):
+def _planner(args: argparse.Namespace, instance: Instance, seed: int):
     if args.planner == "zenoh":
-        raise FleetSimError("--planner zenoh needs the Zenoh agents (scrimp-agent), which this version does not include")
-    return InProcessPlanner(grid, args.model, seed=seed, greedy=args.greedy, tie_break=args.tie_break)
+        if args.greedy or args.tie_break != "value":
+            raise FleetSimError("--planner zenoh runs the agents' own sampling and value-based tie-breaking: drop --greedy/--tie-break")
+        try:
+            from .planners import ZenohPlanner
+        except ImportError as error:
+            raise FleetSimError(f"--planner zenoh needs the zenoh extra (pip install 'scrimp[zenoh]'): {error}") from None
+        spec = args.map if args.map != "random" else None
+        if spec is None:
+            raise FleetSimError("--planner zenoh needs a map the agent processes can load: a built-in name or a .map file")
+        return ZenohPlanner(instance.grid, spec, instance.starts, seed=seed, model=args.model)
+    return InProcessPlanner(instance.grid, args.model, seed=seed, greedy=args.greedy, tie_break=args.tie_break)
 
 
 def _progress(enabled: bool, seed: int):
@@ -154,7 +163,7 @@ def run_command(args: argparse.Namespace) -> int:
     for seed in range(args.seed, args.seed + args.runs):
         instance = _scenario(args, seed)
         config = _config(args, seed, instance.num_agents)
-        planner = _planner(args, instance.grid, seed)
+        planner = _planner(args, instance, seed)
         record = args.render is not None and seed == args.seed
         sim = FleetSim(instance.grid, instance.starts, instance.goals, planner, config, seed, args.frame_interval if record else None)
         try:

@@ -7,6 +7,7 @@ answers with the next cell of each, ``{id: (row, col)}``. The simulator checks e
 
 from __future__ import annotations
 
+import time
 from collections.abc import Mapping
 from typing import Protocol
 
@@ -76,3 +77,51 @@ class RecordingPlanner:
 
     def close(self) -> None:
         self.backend.close()
+
+
+class ZenohPlanner:
+    """SCRIMP agents over Zenoh, one process per vehicle, paced by the simulator (extra ``zenoh``).
+
+    A router and one ``scrimp-agent --paced`` process per vehicle start on this machine. Each ``step``
+    lets the agents take one step (a tick on ``scrimp/<fleet>/control``) and answers with the cell
+    each agent reports next: the agents decide and settle among themselves; the simulator only reads
+    where they went and drives the vehicles there. An agent that does not report in ``step_timeout``
+    seconds gets no answer (its vehicle holds: a planner fault).
+    """
+
+    def __init__(self, grid: GridMap, map_spec: str, starts: np.ndarray, *, seed: int = 0, model=None,
+                 fleet: str = "fleetsim", step_timeout: float = 10.0) -> None:
+        from scrimp_runtime.fleet import LocalFleet
+
+        self.grid, self.step_timeout = grid, step_timeout
+        self.ids = list(range(len(starts)))
+        self.local = LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, agent_args=["--paced"])
+        try:
+            for agent in self.ids:
+                self.local.spawn(agent)
+            self.local.manager.wait_for(set(self.ids), timeout=120.0)
+        except BaseException:
+            self.local.close()
+            raise
+        self.name = f"zenoh ({len(self.ids)} agent processes, fleet {fleet!r})"
+        self.steps = 0
+        self.goals: dict[int, Cell] = {}
+
+    def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> dict[int, Cell]:
+        manager = self.local.manager
+        goals = {int(k): tuple(int(v) for v in goal) for k, (_, goal) in agents.items()}
+        if goals != self.goals:
+            changed = {k: g for k, g in goals.items() if self.goals.get(k) != g}
+            manager.assign(changed)
+            if not self.goals:
+                time.sleep(0.3)  # the first goals reach every agent before the start
+                manager.start()
+            self.goals = goals
+        step = self.steps
+        manager.tick(step)
+        states = manager.wait_for_states(step + 1, set(self.ids), self.step_timeout)
+        self.steps += 1
+        return {agent: state.cell for agent, state in states.items()}
+
+    def close(self) -> None:
+        self.local.close()

@@ -44,6 +44,7 @@ from .errors import ScrimpError
 from .fleet_protocol import (
     CONTROL_START,
     CONTROL_STOP,
+    CONTROL_TICK,
     FLAG_JOINING,
     FLAG_ON_GOAL,
     KIND_COMMIT,
@@ -111,6 +112,7 @@ class AgentConfig:
     start_timeout: float = 60.0  # s to wait for a goal and a start (or a running fleet to join)
     max_steps: int | None = None
     step_period: float = 0.0  # s, the shortest step (a robot's time to drive a cell)
+    paced: bool = False  # begin step t only on the manager's tick for t (a simulator drives the robots)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
     def __post_init__(self) -> None:
@@ -137,6 +139,7 @@ class Inbox:
         self.max_step_seen = -1
         self.goal: GoalAssignment | None = None
         self.control: Control | None = None
+        self.tick = -1  # the latest step a paced fleet's manager let begin
 
     def put(self, kind: int, message) -> None:
         with self.condition:
@@ -292,7 +295,10 @@ class Agent:
             self.inbox.drops["malformed"] += 1
             return
         with self.inbox.condition:
-            self.inbox.control = message
+            if message.command == CONTROL_TICK:
+                self.inbox.tick = max(self.inbox.tick, message.step)
+            else:
+                self.inbox.control = message
             self.inbox.condition.notify_all()
         if message.command == CONTROL_STOP:
             self.stop()
@@ -414,9 +420,21 @@ class Agent:
         return self.codec.state(State(self.id, step, self.cell, self.goal, flags, self.message))
 
     # ------------------------------------------------------------------ one step
+    def _wait_for_tick(self, step: int) -> bool:
+        deadline = time.monotonic() + self.config.start_timeout
+        with self.inbox.condition:
+            while self.inbox.tick < step and not self._stop.is_set():
+                if time.monotonic() > deadline:
+                    self._stop.set()  # the manager is gone
+                    break
+                self.inbox.condition.wait(0.1)
+        return not self._stop.is_set()
+
     def _step(self, step: int, publishers, joining: bool) -> None:
         timeout = self.config.phase_timeout
         self._put(publishers["state"], self._state_payload(step, joining))
+        if self.config.paced and not self._wait_for_tick(step):
+            return
         peers = {a for a in self.members if a != self.id}
         states = self.inbox.gather(KIND_STATE, step, peers, time.monotonic() + timeout, self._live)
         complete = set(states) == peers and not self._stop.is_set()

@@ -28,7 +28,7 @@ import numpy as np
 from .agent import ZenohOptions
 from .episodic_buffer import EpisodicBuffer
 from .errors import ScrimpError
-from .fleet_protocol import CONTROL_START, CONTROL_STOP, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
+from .fleet_protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from .grid import GridMap
 from .metrics import EpisodeRecorder
 from .model import load_model
@@ -44,6 +44,7 @@ class FleetManager:
         self.keys = keys(fleet)
         self.lock = threading.Condition()
         self.states: dict[int, dict[int, State]] = defaultdict(dict)  # step -> agent -> state
+        self.first_seen: dict[int, float] = {}  # step -> when its first state arrived (monotonic s)
         self.live: set[int] = set()
         self.drops = 0
         self.bytes = 0
@@ -69,6 +70,7 @@ class FleetManager:
         with self.lock:
             self.bytes += len(payload)
             self.states[message.step].setdefault(message.agent, message)
+            self.first_seen.setdefault(message.step, time.monotonic())
             self.lock.notify_all()
 
     def _on_alive(self, sample) -> None:
@@ -108,6 +110,18 @@ class FleetManager:
 
     def stop(self) -> None:
         self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_STOP)))
+
+    def tick(self, step: int) -> None:
+        """Let a paced fleet begin ``step``."""
+        self.session.put(self.keys["control"], self.codec.control(Control(0, step, CONTROL_TICK)))
+
+    def wait_for_states(self, step: int, agents: set[int], timeout: float) -> dict[int, State]:
+        """The states of ``step`` from ``agents`` that arrive within ``timeout`` seconds."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while not agents <= set(self.states.get(step, {})) and time.monotonic() < deadline:
+                self.lock.wait(0.05)
+            return {a: s for a, s in self.states.get(step, {}).items() if a in agents}
 
     def wait_until_on_goal(self, agents: set[int], max_steps: int, timeout: float) -> int | None:
         """The first step at which every agent reported being on its goal; None at the limits."""
@@ -171,9 +185,10 @@ class LaunchResult:
     wall_s: float
     seconds_per_step: float
     agent_reports: list = field(default_factory=list)
+    step_times: list = field(default_factory=list)  # when the manager first heard of each step (monotonic s)
 
     def to_json(self) -> dict:
-        return {k: v for k, v in vars(self).items()}
+        return {k: v for k, v in vars(self).items() if k != "step_times"}
 
 
 def free_port() -> int:
@@ -274,6 +289,7 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
         stepped = time.monotonic() - started
         local.manager.stop()
         trajectory = local.manager.trajectory(agents, starts)
+        step_times = [local.manager.first_seen[t] for t in sorted(local.manager.first_seen)]
         reports = []
         for agent, process in local.processes.items():
             try:
@@ -298,4 +314,5 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
         wall_s=round(time.monotonic() - began, 3),
         seconds_per_step=round(stepped / max(1, steps), 4),
         agent_reports=reports,
+        step_times=step_times,
     )

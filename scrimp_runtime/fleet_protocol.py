@@ -9,7 +9,7 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 | ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, policy, value, recurrent state, fused message, episodic buffer |
 | ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
 | ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
-| ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start or stop |
+| ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start, stop, or (paced fleets) the step that may begin |
 
 Every message starts with the same 16-byte header, little-endian:
 ``magic b"SC" | version u8 | kind u8 | fleet tag u32 (CRC-32 of the fleet name) | agent id u32 | step i32``,
@@ -35,7 +35,7 @@ MAX_PAYLOAD = 65536
 HEADER = struct.Struct("<2sBBIIi")
 KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL = 1, 2, 3, 4, 5
 FLAG_JOINING, FLAG_ON_GOAL = 1, 2
-CONTROL_START, CONTROL_STOP = 1, 2
+CONTROL_START, CONTROL_STOP, CONTROL_TICK = 1, 2, 3
 _STATE = struct.Struct("<hhhhB")
 _PROPOSAL = struct.Struct("<Bd")
 _CELL = struct.Struct("<hh")
@@ -189,7 +189,7 @@ class Codec:
         if kind == KIND_CONTROL:
             _expect(body, _CONTROL.size)
             (command,) = _CONTROL.unpack_from(body)
-            if command not in (CONTROL_START, CONTROL_STOP):
+            if command not in (CONTROL_START, CONTROL_STOP, CONTROL_TICK):
                 raise ProtocolError("malformed", f"unknown control command {command}")
             return Control(agent, step, command)
         raise ProtocolError("malformed", f"unknown kind {kind}")

@@ -14,6 +14,8 @@ import sys
 import threading
 import time
 
+import numpy as np
+
 from .errors import ScrimpError
 
 
@@ -57,6 +59,7 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps")
     parser.add_argument("--step-period", type=float, default=0.0, help="shortest step in seconds (a robot's time to drive a cell)")
+    parser.add_argument("--paced", action="store_true", help="begin each step only on the manager's tick (fleet-sim --planner zenoh)")
     parser.add_argument("--json", action="store_true", help="print the agent's report as JSON when it stops")
     _zenoh_arguments(parser, "client", ["tcp/127.0.0.1:7447"])
     return parser
@@ -70,7 +73,7 @@ def agent_main(argv: list[str] | None = None) -> int:
         config = AgentConfig(
             agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
             phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
-            max_steps=args.max_steps, step_period=args.step_period, zenoh=_options(args),
+            max_steps=args.max_steps, step_period=args.step_period, paced=args.paced, zenoh=_options(args),
         )
         agent = Agent(config)
         signal.signal(signal.SIGTERM, lambda *_: agent.stop())
@@ -83,7 +86,8 @@ def agent_main(argv: list[str] | None = None) -> int:
         "agent_id": report.agent_id, "steps": report.steps, "moves": report.moves, "on_goal": report.on_goal, "cell": list(report.cell),
         "held": dict(report.held), "drops": dict(report.drops), "received": report.received,
         "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent,
-        "median_step_ms": round(1000 * sorted(report.step_seconds)[len(report.step_seconds) // 2], 3) if report.step_seconds else None,
+        "median_step_ms": round(1000 * float(np.median(report.step_seconds)), 3) if report.step_seconds else None,
+        "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,
     }
     print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}")
     return 0

@@ -15,6 +15,7 @@ from fleet_sim import (
     FleetSimError,
     InProcessPlanner,
     PhysicsWorld,
+    RecordingPlanner,
     ReplayPlanner,
     SimConfig,
     Stop,
@@ -256,9 +257,29 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
         (["--radius", "0.49"], "does not fit a 1.0 m cell"),
         (["--max-speed", "0"], "max_speed"),
         (["--render", "out.mp4"], ".gif or .png"),
-        (["--planner", "zenoh"], "Zenoh agents"),
+        (["--planner", "zenoh", "--greedy"], "drop --greedy"),
     ],
 )
 def test_cli_bad_input_is_a_clear_error(argv, message, capsys):
     assert main(["run", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_zenoh_agents_drive_the_vehicles_like_the_in_process_planner():
+    pytest.importorskip("zenoh")
+    from fleet_sim.planners import ZenohPlanner
+
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 6, seed=7)
+    config = SimConfig(time_limit=90.0)
+    inprocess = RecordingPlanner(InProcessPlanner(grid, seed=7))
+    in_report = FleetSim(grid, instance.starts, instance.goals, inprocess, config, seed=7).run()
+    planner = RecordingPlanner(ZenohPlanner(grid, "empty-10", instance.starts, seed=7, fleet="simtest"))
+    try:
+        report = FleetSim(grid, instance.starts, instance.goals, planner, config, seed=7).run()
+    finally:
+        planner.close()
+    assert report.planner.startswith("zenoh")
+    assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == report.planner_faults == 0
+    assert planner.answers == inprocess.answers  # the agents went where Planner sends them, step for step
+    assert (report.planner_steps, report.arrived, report.simulated_s) == (in_report.planner_steps, in_report.arrived, in_report.simulated_s)

@@ -1,0 +1,77 @@
+"""Step latency and traffic of a Zenoh fleet: 16 agent processes and a router on this machine.
+
+The fleet runs the warehouse instance of ``--seed`` through ``scrimp-fleet``'s launcher (one process
+per agent, a router process, goals from the manager) for up to ``--steps`` steps. Reported: the step
+interval the manager sees (time between the first states of consecutive steps: the whole three-phase
+step including tie-breaking), each agent's own step time (median, p95), and bytes sent and received
+per agent per step. The reference measured in the same run is ``Planner.step`` for the same 16 agents
+in one process (one onnxruntime thread), so the ratio says what distribution costs.
+
+    python benchmarks/bench_zenoh.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from scrimp_runtime import GridMap, Planner
+from scrimp_runtime.fleet import launch
+from scrimp_runtime.scenario import random_instance_on
+
+
+def planner_reference(grid: GridMap, instance, seed: int, steps: int) -> list[float]:
+    planner = Planner(grid, seed=seed)
+    cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(instance.num_agents)}
+    goals = {k: tuple(int(v) for v in instance.goals[k]) for k in range(instance.num_agents)}
+    times = []
+    for _ in range(steps):
+        began = time.perf_counter()
+        decisions = planner.step({k: (cells[k], goals[k]) for k in cells})
+        times.append(time.perf_counter() - began)
+        cells = {k: d.next_cell for k, d in decisions.items()}
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=1, help="warehouse instance and fleet seed (default 1)")
+    parser.add_argument("--steps", type=int, default=60, help="step limit (default 60)")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    grid = GridMap.builtin("warehouse")
+    instance = random_instance_on(grid, args.agents, args.seed)
+    result = launch(grid, "warehouse", instance.starts, instance.goals, fleet="bench", seed=args.seed, max_steps=args.steps, timeout=600)
+    reports = [r for r in result.agent_reports if "steps" in r]
+    steps = max(1, result.steps)
+    reference = planner_reference(grid, instance, args.seed, steps)
+    intervals = np.diff(sorted(result.step_times))[: steps] if len(result.step_times) > 1 else np.array([np.nan])
+    out = {
+        "benchmark": "zenoh fleet, one process per agent, router on 127.0.0.1",
+        "agents": args.agents,
+        "steps": result.steps,
+        "solved": result.solved,
+        "collisions": result.collisions,
+        "step_interval_ms": {"median": round(1000 * float(np.median(intervals)), 2), "p95": round(1000 * float(np.percentile(intervals, 95)), 2)},
+        "agent_step_ms": {
+            "median_of_medians": round(float(np.median([r["median_step_ms"] for r in reports])), 2),
+            "max_p95": round(float(np.max([r["p95_step_ms"] for r in reports])), 2),
+        },
+        "bytes_per_agent_per_step": {
+            "sent": round(float(np.mean([r["bytes_sent"] / max(1, r["steps"]) for r in reports])), 1),
+            "received": round(float(np.mean([r["bytes_received"] / max(1, r["steps"]) for r in reports])), 1),
+        },
+        "reference_planner_step_ms": {"median": round(1000 * float(np.median(reference)), 2)},
+        "ratio_fleet_to_planner": round(float(np.median(intervals)) / float(np.median(reference)), 2),
+        "target_median_ms": 50.0,
+    }
+    print(json.dumps(out, indent=2 if args.json else None))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
