@@ -67,7 +67,8 @@ from .rewards import extrinsic_rewards
 from .rules import ACTION_DELTAS, STAY, rotation_cycles
 
 MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
-GHOST_BASE = 1 << 30  # ids of blocked cells in the team arrays (after every real id)
+GHOST_BASE = 1 << 30
+LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)  # ids of blocked cells in the team arrays (after every real id)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
 
 
@@ -357,6 +358,7 @@ class Agent:
             publishers = {leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block) for leaf in ("state", "proposal", "commit")}
             try:
                 self._loop(publishers)
+                time.sleep(LINGER)  # our last messages reach the others before our token disappears
             finally:
                 for item in [*subscribers, *publishers.values(), token]:
                     item.undeclare()

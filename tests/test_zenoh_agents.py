@@ -122,7 +122,7 @@ def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, st
         moved += sum(decisions[k].next_cell != cells[k] for k in range(agents))
         cells = {k: decisions[k].next_cell for k in range(agents)}
     assert moved > agents  # the comparison covered real motion, conflicts included
-    assert all(not r.held for r in reports)  # nobody had to hold back: all heard everything
+    assert all(not r.held for r in reports), [(r.agent_id, dict(r.held)) for r in reports if r.held]  # all heard everything
 
 
 # ---------------------------------------------------------------------------- faults with processes
