@@ -260,3 +260,25 @@ def test_scrimp_fleet_launch_solves_an_instance_like_planner():
     assert result.solved and result.collisions == {"vertex": 0, "swap": 0}
     assert result.makespan == reference.metrics.episode_length
     assert all(r.get("on_goal") for r in result.agent_reports)
+
+
+def test_zenoh_settings_pass_through_and_a_config_file_is_read(tmp_path):
+    config = tmp_path / "fleet.json5"
+    config.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:0"] }, /* comments are JSON5 */ }')
+    options = ZenohOptions(mode="peer", connect=(), config_file=str(config), lease_ms=1500)
+    conf = options.config()
+    assert json.loads(conf.get_json("listen/endpoints")) in (["tcp/127.0.0.1:0"], {"router": ["tcp/127.0.0.1:0"], "peer": ["tcp/127.0.0.1:0"], "client": ["tcp/127.0.0.1:0"]})
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 1500
+    with pytest.raises(Exception, match="mode"):
+        ZenohOptions(mode="broker").config()
+
+
+def test_agent_command_line_refuses_bad_input(capsys):
+    from scrimp_runtime.zenoh_cli import agent_main
+
+    assert agent_main(["--id", "1", "--start", "2,4", "--map", "warehouse"]) == 2  # (2, 4) is a shelf
+    assert "not a free cell" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        agent_main(["--id", "1", "--start", "two,four"])
+    assert agent_main(["--id", "-3", "--start", "0,0"]) == 2
+    assert "agent id" in capsys.readouterr().err
