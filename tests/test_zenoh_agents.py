@@ -282,3 +282,12 @@ def test_agent_command_line_refuses_bad_input(capsys):
         agent_main(["--id", "1", "--start", "two,four"])
     assert agent_main(["--id", "-3", "--start", "0,0"]) == 2
     assert "agent id" in capsys.readouterr().err
+
+
+def test_the_collision_check_of_the_fault_tests_sees_collisions():
+    clean = np.array([[[0, 0], [0, 2]], [[0, 1], [0, 3]], [[1, 1], [0, 2]]])  # a follow and moves apart
+    assert collisions(clean) == {"vertex": 0, "swap": 0}
+    vertex = np.array([[[0, 0], [0, 2]], [[0, 1], [0, 1]]])
+    swap = np.array([[[0, 0], [0, 1]], [[0, 1], [0, 0]]])
+    assert collisions(vertex) == {"vertex": 1, "swap": 0}
+    assert collisions(swap) == {"vertex": 0, "swap": 1}
