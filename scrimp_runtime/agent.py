@@ -114,6 +114,11 @@ class AgentConfig:
     max_steps: int | None = None
     step_period: float = 0.0  # s, the shortest step (a robot's time to drive a cell)
     paced: bool = False  # begin step t only on the manager's tick for t (a simulator drives the robots)
+    # fault injection (tests, validation): each outgoing message is lost with this probability, or
+    # sent late (by up to delay_seconds) with delay_probability; seeded by the fleet seed and agent id
+    drop_probability: float = 0.0
+    delay_probability: float = 0.0
+    delay_seconds: float = 0.0
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
     def __post_init__(self) -> None:
@@ -122,6 +127,9 @@ class AgentConfig:
         for name in ("phase_timeout", "follow_timeout", "start_timeout"):
             if not getattr(self, name) > 0:
                 raise ScrimpError(f"{name} must be > 0 s, got {getattr(self, name)!r}")
+        for name in ("drop_probability", "delay_probability"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ScrimpError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
 
 
 class DuplicateAgentError(ScrimpError):
@@ -195,6 +203,7 @@ class AgentReport:
     on_goal: bool
     cell: tuple[int, int]
     held: Counter  # why the agent stayed against its decision
+    injected: Counter  # faults injected into its own outgoing messages
     drops: Counter  # dropped messages by reason
     received: int
     bytes_received: int
@@ -224,6 +233,8 @@ class Agent:
         self.moves = 0
         self.step_seconds: list[float] = []
         self._stop = threading.Event()
+        self._faults = np.random.default_rng([config.seed, config.agent_id, 0xFA17])
+        self.injected: Counter = Counter()
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -327,7 +338,17 @@ class Agent:
         return agent in self.members
 
     def _put(self, publisher, payload: bytes) -> None:
-        publisher.put(payload)
+        config = self.config
+        if config.drop_probability and self._faults.random() < config.drop_probability:
+            self.injected["dropped"] += 1
+            return
+        if config.delay_probability and self._faults.random() < config.delay_probability:
+            self.injected["delayed"] += 1
+            timer = threading.Timer(self._faults.uniform(0, config.delay_seconds), publisher.put, args=(payload,))
+            timer.daemon = True
+            timer.start()
+        else:
+            publisher.put(payload)
         self.bytes_sent += len(payload)
 
     # ------------------------------------------------------------------ the run
@@ -369,7 +390,7 @@ class Agent:
                 session.close()
         return AgentReport(
             self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
-            self.held, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
+            self.held, self.injected, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
         )
 
     def _wait_to_start(self) -> int | None:

@@ -59,6 +59,10 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps")
     parser.add_argument("--step-period", type=float, default=0.0, help="shortest step in seconds (a robot's time to drive a cell)")
+    faults = parser.add_argument_group("fault injection (validation runs)")
+    faults.add_argument("--drop-outgoing", type=float, default=0.0, metavar="P", help="lose each outgoing message with probability P")
+    faults.add_argument("--delay-outgoing", type=float, default=0.0, metavar="P", help="send each outgoing message late with probability P")
+    faults.add_argument("--delay-seconds", type=float, default=1.0, help="how late a delayed message may be (default 1 s)")
     parser.add_argument("--paced", action="store_true", help="begin each step only on the manager's tick (fleet-sim --planner zenoh)")
     parser.add_argument("--json", action="store_true", help="print the agent's report as JSON when it stops")
     _zenoh_arguments(parser, "client", ["tcp/127.0.0.1:7447"])
@@ -74,6 +78,7 @@ def agent_main(argv: list[str] | None = None) -> int:
             agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
             phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
             max_steps=args.max_steps, step_period=args.step_period, paced=args.paced, zenoh=_options(args),
+            drop_probability=args.drop_outgoing, delay_probability=args.delay_outgoing, delay_seconds=args.delay_seconds,
         )
         agent = Agent(config)
         signal.signal(signal.SIGTERM, lambda *_: agent.stop())
@@ -84,7 +89,7 @@ def agent_main(argv: list[str] | None = None) -> int:
         return 2
     summary = {
         "agent_id": report.agent_id, "steps": report.steps, "moves": report.moves, "on_goal": report.on_goal, "cell": list(report.cell),
-        "held": dict(report.held), "drops": dict(report.drops), "received": report.received,
+        "held": dict(report.held), "injected": dict(report.injected), "drops": dict(report.drops), "received": report.received,
         "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent,
         "median_step_ms": round(1000 * float(np.median(report.step_seconds)), 3) if report.step_seconds else None,
         "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,

@@ -291,3 +291,25 @@ def test_the_collision_check_of_the_fault_tests_sees_collisions():
     swap = np.array([[[0, 0], [0, 1]], [[0, 1], [0, 0]]])
     assert collisions(vertex) == {"vertex": 1, "swap": 0}
     assert collisions(swap) == {"vertex": 0, "swap": 1}
+
+
+def test_lost_and_late_messages_make_agents_wait_never_collide():
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 6, seed=8)
+    lossy = FAST + ["--phase-timeout", "0.2", "--follow-timeout", "0.2", "--drop-outgoing", "0.05", "--delay-outgoing", "0.05", "--delay-seconds", "0.4"]
+    with LocalFleet("lossy", "empty-10", grid, instance.starts, seed=8, agent_args=lossy) as local:
+        for agent in range(6):
+            local.spawn(agent)
+        local.manager.wait_for(set(range(6)), timeout=60)
+        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(6)})
+        time.sleep(0.3)
+        local.manager.start()
+        wait_for_step(local, 30, timeout=90)
+        local.manager.stop()
+        trajectory = local.manager.trajectory(list(range(6)), instance.starts)
+        reports = reports_of(local)
+    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
+    injected = sum(sum(r["injected"].values()) for r in reports.values())
+    held = sum(sum(r["held"].values()) for r in reports.values())
+    moves = sum(r["moves"] for r in reports.values())
+    assert injected > 0 and held > 0 and moves > 6  # faults happened, agents waited, and still made progress
