@@ -283,3 +283,14 @@ def test_zenoh_agents_drive_the_vehicles_like_the_in_process_planner():
     assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == report.planner_faults == 0
     assert planner.answers == inprocess.answers  # the agents went where Planner sends them, step for step
     assert (report.planner_steps, report.arrived, report.simulated_s) == (in_report.planner_steps, in_report.arrived, in_report.simulated_s)
+
+
+def test_cli_runs_movingai_map_and_scenario_files(tmp_path, capsys):
+    instance = random_instance_on(GridMap.builtin("empty-10"), 5, seed=4)
+    map_path, scen_path = instance.save(tmp_path / "case")
+    code = main(["run", "--map", str(map_path), "--scen", str(scen_path), "--vehicles", "3", "--json", "--time-limit", "300"])
+    report = json.loads(capsys.readouterr().out)
+    assert code == (0 if report["validation_passed"] else 1)
+    assert report["vehicles"] == 3 and report["contacts_vehicle_vehicle"] == 0
+    assert main(["run", "--map", str(map_path), "--vehicles", "4", "--json", "--time-limit", "300"]) in (0, 1)  # random goals on the file's map
+    assert json.loads(capsys.readouterr().out)["vehicles"] == 4
