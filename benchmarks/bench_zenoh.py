@@ -4,7 +4,8 @@ The fleet runs the warehouse instance of ``--seed`` through ``scrimp-fleet``'s l
 per agent, a router process, goals from the manager) for up to ``--steps`` steps. Reported: the step
 interval the manager sees (time between the first states of consecutive steps: the whole three-phase
 step including tie-breaking), each agent's own step time (median, p95), and bytes sent and received
-per agent per step. The reference measured in the same run is ``Planner.step`` for the same 16 agents
+per agent per step, and the CPU time one agent process spends per step (all its threads: the
+Zenoh runtime, decoding, inference, settling). The reference measured in the same run is ``Planner.step`` for the same 16 agents
 in one process (one onnxruntime thread), so the ratio says what distribution costs.
 
     python benchmarks/bench_zenoh.py --json
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         "agent_step_ms": {
             "median_of_medians": round(float(np.median([r["median_step_ms"] for r in reports])), 2),
             "max_p95": round(float(np.max([r["p95_step_ms"] for r in reports])), 2),
+            "cpu_ms_per_agent": round(float(np.median([r["cpu_ms_per_step"] for r in reports])), 2),
         },
         "bytes_per_agent_per_step": {
             "sent": round(float(np.mean([r["bytes_sent"] / max(1, r["steps"]) for r in reports])), 1),

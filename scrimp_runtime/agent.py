@@ -209,6 +209,7 @@ class AgentReport:
     bytes_received: int
     bytes_sent: int
     step_seconds: list[float]
+    cpu_seconds: float  # CPU time of the process while it stepped (all its threads)
 
 
 class Agent:
@@ -377,8 +378,10 @@ class Agent:
                     self._on_sample(reply.ok)
             block = zenoh.CongestionControl.BLOCK
             publishers = {leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block) for leaf in ("state", "proposal", "commit")}
+            cpu_began = time.process_time()
             try:
                 self._loop(publishers)
+                self.cpu_seconds = time.process_time() - cpu_began
                 time.sleep(LINGER)  # our last messages reach the others before our token disappears
             finally:
                 for item in [*subscribers, *publishers.values(), token]:
@@ -391,6 +394,7 @@ class Agent:
         return AgentReport(
             self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
             self.held, self.injected, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
+            getattr(self, "cpu_seconds", 0.0),
         )
 
     def _wait_to_start(self) -> int | None:

@@ -92,6 +92,7 @@ def agent_main(argv: list[str] | None = None) -> int:
         "held": dict(report.held), "injected": dict(report.injected), "drops": dict(report.drops), "received": report.received,
         "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent,
         "median_step_ms": round(1000 * float(np.median(report.step_seconds)), 3) if report.step_seconds else None,
+        "cpu_ms_per_step": round(1000 * report.cpu_seconds / max(1, report.steps), 3),
         "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,
     }
     print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}")
