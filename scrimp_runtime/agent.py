@@ -377,7 +377,11 @@ class Agent:
                 if reply.ok is not None:
                     self._on_sample(reply.ok)
             block = zenoh.CongestionControl.BLOCK
-            publishers = {leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block) for leaf in ("state", "proposal", "commit")}
+            remote = zenoh.Locality.REMOTE  # our own messages need not come back to us
+            publishers = {
+                leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block, allowed_destination=remote)
+                for leaf in ("state", "proposal", "commit")
+            }
             cpu_began = time.process_time()
             try:
                 self._loop(publishers)
