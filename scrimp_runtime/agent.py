@@ -358,7 +358,12 @@ class Agent:
         import zenoh
 
         own = session is None
-        session = zenoh.open(self.config.zenoh.config()) if own else session
+        if own:
+            try:
+                session = zenoh.open(self.config.zenoh.config())
+            except zenoh.ZError as error:
+                options = self.config.zenoh
+                raise ScrimpError(f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}): {error}") from None
         try:
             self.zid = str(session.zid())
             alive = f"{self.keys['alive']}/{self.id}"

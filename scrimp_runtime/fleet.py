@@ -223,13 +223,24 @@ class LocalFleet:
         self.starts = np.asarray(starts, dtype=np.int64)
         self.processes: dict[int, subprocess.Popen] = {}
         self.router = subprocess.Popen(router_command(self.endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(0.3)
-        if self.router.poll() is not None:
-            raise ScrimpError(f"scrimp-router did not start on {self.endpoint}: {self.router.stderr.read().decode()[-500:]}")
+        self.session = self._connect(timeout=30.0)
+        self.manager = FleetManager(self.session, fleet, grid, model)
+
+    def _connect(self, timeout: float):
+        """A client session to the router, once it listens (it may take a while on a busy machine)."""
         import zenoh
 
-        self.session = zenoh.open(ZenohOptions(connect=(self.endpoint,)).config())
-        self.manager = FleetManager(self.session, fleet, grid, model)
+        deadline = time.monotonic() + timeout
+        while True:
+            if self.router.poll() is not None:
+                raise ScrimpError(f"scrimp-router did not start on {self.endpoint}: {self.router.stderr.read().decode()[-500:]}")
+            try:
+                return zenoh.open(ZenohOptions(connect=(self.endpoint,)).config())
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    self.router.kill()
+                    raise ScrimpError(f"could not connect to scrimp-router on {self.endpoint} within {timeout:g} s") from None
+                time.sleep(0.2)
 
     def spawn(self, agent: int, start=None, extra: list[str] | None = None) -> subprocess.Popen:
         start = self.starts[agent] if start is None else start
