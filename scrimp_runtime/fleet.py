@@ -191,6 +191,14 @@ class LaunchResult:
         return {k: v for k, v in vars(self).items() if k != "step_times"}
 
 
+def _die_with_parent() -> None:
+    """In a child process: get SIGTERM when the launching process dies (Linux), so nothing is left running."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def free_port() -> int:
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -222,9 +230,15 @@ class LocalFleet:
         self.agent_args = agent_args or []
         self.starts = np.asarray(starts, dtype=np.int64)
         self.processes: dict[int, subprocess.Popen] = {}
-        self.router = subprocess.Popen(router_command(self.endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        self.session = self._connect(timeout=30.0)
-        self.manager = FleetManager(self.session, fleet, grid, model)
+        self.router = subprocess.Popen(router_command(self.endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                       preexec_fn=_die_with_parent)
+        try:
+            self.session = self._connect(timeout=30.0)
+            self.manager = FleetManager(self.session, fleet, grid, model)
+        except BaseException:
+            self.router.kill()
+            self.router.wait()
+            raise
 
     def _connect(self, timeout: float):
         """A client session to the router, once it listens (it may take a while on a busy machine)."""
@@ -247,7 +261,7 @@ class LocalFleet:
         command = agent_command(self.fleet, agent, start, self.endpoint, map_spec=self.map_spec, seed=self.seed, model=self.model,
                                 extra=self.agent_args + list(extra or []))
         env = dict(os.environ, OMP_NUM_THREADS="1")
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, preexec_fn=_die_with_parent)
         self.processes[agent] = process
         return process
 
