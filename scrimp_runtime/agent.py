@@ -500,8 +500,9 @@ class Agent:
         settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step)
         target = tuple(int(v) for v in settled.targets[me])
         if not complete:
+            if target != self.cell:
+                self.held["missing messages"] += 1
             target = self.cell
-            self.held["missing messages"] += 1 if settled.targets[me].tolist() != list(self.cell) else 0
         elif target != self.cell and rotation_cycles(self.grid, cells, settled.actions)[me]:
             target = self.cell
             self.held["rotation"] += 1

@@ -172,6 +172,7 @@ def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
         time.sleep(3.0)
         stepped_while_frozen = max(local.manager.states) - frozen_at
         local.processes[1].send_signal(signal.SIGCONT)
+        resumed_at = max(local.manager.states)
 
         local.processes[2].kill()  # dead: its cell stays blocked
         local.processes[2].wait()
@@ -193,6 +194,7 @@ def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
     assert not any(tuple(c) == dead_cell for c in between[:, others].reshape(-1, 2).tolist())  # nobody drove into the dead robot
     with local.manager.lock:
         assert any(2 in local.manager.states.get(t, {}) for t in range(rejoin_from + 1, rejoin_from + 15))  # it rejoined
+        assert any(1 in local.manager.states.get(t, {}) for t in range(resumed_at + 1, rejoin_from + 15))  # so did the frozen one
     assert set(reports) >= {0, 1, 3, 4, 5} and all(local.processes[k].returncode == 0 for k in (0, 1, 3, 4, 5))
 
 
