@@ -84,7 +84,7 @@ def test_two_workers_give_the_same_results_as_one(package):
 
 
 def test_bundled_model_loads_and_keeps_its_quality_floor():
-    """A regression guard for the shipped model: measured 75% SR on this set when it was bundled."""
+    """A regression guard for the shipped model: measured 95% SR on this set when it was bundled."""
     from scrimp_runtime import GridMap, Planner, load_model
     from scrimp_runtime.evaluation import evaluate_cases
 
@@ -93,4 +93,4 @@ def test_bundled_model_loads_and_keeps_its_quality_floor():
     assert Planner(GridMap.builtin("empty-10")).model.info.path == model.info.path  # model=None: the bundled one
     case = Case(8, 10, 0.15)
     (row,) = evaluate_cases([(case, case.instances(20, 0))], None, progress=False)
-    assert row["SR"] >= 65.0
+    assert row["SR"] >= 90.0
