@@ -158,8 +158,9 @@ class Inbox:
                 return
             previous = slot.get(message.agent)
             if previous is not None:
-                self.drops["duplicate" if _same(previous, message) else "conflicting"] += 1
-                if not _same(previous, message):
+                same = _same(previous, message)
+                self.drops["duplicate" if same else "conflicting"] += 1
+                if not same:
                     slot[message.agent] = None  # two different messages for one slot: trust neither
                 return
             slot[message.agent] = message
@@ -319,10 +320,10 @@ class Agent:
     def _on_liveliness(self, sample) -> None:
         import zenoh
 
-        parts = str(sample.key_expr)[len(self.keys["alive"]) + 1 :].split("/")
-        if len(parts) != 2 or not parts[0].isdigit():
+        parsed = agent_of_key(str(sample.key_expr), self.keys["alive"])
+        if parsed is None:
             return
-        agent, zid = int(parts[0]), parts[1]
+        agent, zid = parsed
         with self.inbox.condition:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.members[agent].add(zid)

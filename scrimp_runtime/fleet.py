@@ -76,11 +76,11 @@ class FleetManager:
     def _on_alive(self, sample) -> None:
         import zenoh
 
-        parts = str(sample.key_expr)[len(self.keys["alive"]) + 1 :].split("/")
-        if not parts or not parts[0].isdigit():
+        parsed = agent_of_key(str(sample.key_expr), self.keys["alive"])
+        if parsed is None:
             return
         with self.lock:
-            (self.live.add if sample.kind == zenoh.SampleKind.PUT else self.live.discard)(int(parts[0]))
+            (self.live.add if sample.kind == zenoh.SampleKind.PUT else self.live.discard)(parsed[0])
             self.lock.notify_all()
 
     def _on_goal_query(self, query) -> None:
@@ -332,7 +332,7 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
         solved=done is not None,
         makespan=done,
         steps=steps,
-        sum_of_costs=getattr(metrics, "sum_of_costs", None) if done is not None else None,
+        sum_of_costs=metrics.sum_of_costs if done is not None else None,
         on_goal=on_goal,
         agents=len(agents),
         collisions=collisions(trajectory[: steps + 1]),

@@ -255,7 +255,11 @@ def _expect(body: memoryview, size: int) -> None:
 
 
 def agent_of_key(key: str, prefix: str) -> tuple[int, str] | None:
-    """``(agent id, leaf)`` of ``<prefix>/<id>/<leaf>``, or None when the key is not of that shape."""
+    """``(agent id, leaf)`` of ``<prefix>/<id>/<leaf>``, or None when the key is not of that shape.
+
+    Agent keys (``<prefix>`` = ``scrimp/<fleet>/agent``, leaf the message) and liveliness tokens
+    (``<prefix>`` = ``scrimp/<fleet>/alive``, leaf the session id) have this shape.
+    """
     if not key.startswith(prefix + "/"):
         return None
     parts = key[len(prefix) + 1 :].split("/")
