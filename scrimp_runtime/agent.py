@@ -156,9 +156,9 @@ class Inbox:
             if len(slot) >= MAX_AGENTS_PER_STEP:
                 self.drops["flood"] += 1
                 return
-            previous = slot.get(message.agent)
-            if previous is not None:
-                same = _same(previous, message)
+            if message.agent in slot:  # a repeat, or a slot already distrusted (None)
+                previous = slot[message.agent]
+                same = previous is not None and _same(previous, message)
                 self.drops["duplicate" if same else "conflicting"] += 1
                 if not same:
                     slot[message.agent] = None  # two different messages for one slot: trust neither
