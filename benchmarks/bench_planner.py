@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-import scrimp_runtime.planner as planner_module
+import scrimp_runtime.planning.planner as planner_module
 from scrimp_runtime import Planner, load_model, random_instance
 
 SIZES = (8, 16, 64, 128, 256, 1024)

@@ -20,7 +20,7 @@ import numpy as np
 
 from fleet_sim import FleetSim, InProcessPlanner, PhysicsWorld, RecordingPlanner, ReplayPlanner, SimConfig
 from scrimp_runtime import GridMap
-from scrimp_runtime.scenario import random_instance_on
+from scrimp_runtime.world.scenario import random_instance_on
 
 
 def pymunk_only(grid: GridMap, starts: np.ndarray, config: SimConfig, simulated: float) -> float:

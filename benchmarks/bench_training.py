@@ -30,9 +30,9 @@ from collections import defaultdict
 import numpy as np
 import torch
 
-import scrimp_runtime.env as env_module
-import scrimp_runtime.tie_breaking as tie_module
-from scrimp_runtime.env import VectorScrimpEnv
+import scrimp_runtime.env.environment as env_module
+import scrimp_runtime.world.hypothesis as hypothesis_module
+from scrimp_runtime.env.environment import VectorScrimpEnv
 from training import network as network_module
 from training import train as train_module
 
@@ -75,7 +75,7 @@ def timed_parts():
     """Wrap the parts of the work with accumulating timers (restored afterwards)."""
     with contextlib.ExitStack() as stack:
         stack.enter_context(timed(env_module, "build_observations", lambda: "env_observations" if INSIDE["env"] else "reset_observations"))
-        stack.enter_context(timed(tie_module, "build_observations", "tie_observations"))
+        stack.enter_context(timed(hypothesis_module, "build_observations", "tie_observations"))
         stack.enter_context(timed(env_module, "blocking_counts", "blocking"))
         stack.enter_context(timed(VectorScrimpEnv, "step", "env_total", inside="env"))
         stack.enter_context(timed(train_module, "resolve_conflicts", "tie_breaking_total", inside="tie_breaking"))

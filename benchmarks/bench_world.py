@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from scrimp_runtime import DistanceCache, EnvConfig, ScrimpEnv, VectorScrimpEnv, World, build_observations, random_instance
-from scrimp_runtime.rules import resolve_by_stopping
+from scrimp_runtime.world.rules import resolve_by_stopping
 
 HERE = Path(__file__).resolve().parent
 

@@ -20,8 +20,8 @@ import time
 import numpy as np
 
 from scrimp_runtime import GridMap, Planner
-from scrimp_runtime.fleet import launch
-from scrimp_runtime.scenario import random_instance_on
+from scrimp_runtime.fleet.manager import launch
+from scrimp_runtime.world.scenario import random_instance_on
 
 
 def planner_reference(grid: GridMap, instance, seed: int, steps: int) -> list[float]:

@@ -36,8 +36,8 @@ import torch
 from torch import nn
 
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.model import MODEL_FORMAT_VERSION, GRAPH_SPECS, package_metadata
-from scrimp_runtime.observation import NUM_CHANNELS, VECTOR_SIZE
+from scrimp_runtime.planning.model import MODEL_FORMAT_VERSION, GRAPH_SPECS, package_metadata
+from scrimp_runtime.world.observation import NUM_CHANNELS, VECTOR_SIZE
 from training.network import PRESETS, NetworkConfig, SCRIMPNet, network_config
 
 VERIFY_SIZES = (1, 2, 8, 128)

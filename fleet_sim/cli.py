@@ -17,8 +17,8 @@ import json
 import sys
 
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.grid import builtin_map_names, load_map
-from scrimp_runtime.scenario import Instance, load_instance, random_instance, random_instance_on
+from scrimp_runtime.world.grid import builtin_map_names, load_map
+from scrimp_runtime.world.scenario import Instance, load_instance, random_instance, random_instance_on
 
 from .config import Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
 from .planners import InProcessPlanner

@@ -6,7 +6,7 @@ vehicle, holding (target = the vehicle's own cell) every vehicle whose answer is
 - no answer for it, or an answer that is not a cell, or a cell that is not its own or a 4-neighbour;
 - a cell that is an obstacle or off the map;
 - a move in conflict with another vehicle's (a vertex or swap conflict), with the stop rule cascading
-  to the vehicles that followed it (``scrimp_runtime.rules.resolve_by_stopping``);
+  to the vehicles that followed it (``scrimp_runtime.world.rules.resolve_by_stopping``);
 - a move on a rotation cycle (``rules.rotation_cycles``): legal on the grid, where all agents of the
   cycle move at one instant, but vehicles that wait for the cell ahead to be empty would wait forever;
   the cycle holds, and so do the vehicles that were to follow it.
@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.rules import ACTION_DELTAS, STAY, resolve_by_stopping, rotation_cycles
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.rules import ACTION_DELTAS, STAY, resolve_by_stopping, rotation_cycles
 
 
 @dataclass

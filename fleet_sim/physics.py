@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
-from scrimp_runtime.grid import GridMap
+from scrimp_runtime.world.grid import GridMap
 
 from .config import SimConfig
 

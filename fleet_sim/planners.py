@@ -13,8 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.planner import Planner
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.planning.planner import Planner
 
 Cell = tuple[int, int]
 
@@ -91,7 +91,7 @@ class ZenohPlanner:
 
     def __init__(self, grid: GridMap, map_spec: str, starts: np.ndarray, *, seed: int = 0, model=None,
                  fleet: str = "fleetsim", step_timeout: float = 10.0) -> None:
-        from scrimp_runtime.fleet import LocalFleet
+        from scrimp_runtime.fleet.manager import LocalFleet
 
         self.grid, self.step_timeout = grid, step_timeout
         self.ids = list(range(len(starts)))

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from scrimp_runtime.grid import GridMap
+from scrimp_runtime.world.grid import GridMap
 
 from .config import FleetSimError, SimConfig
 from .sim import Frame

@@ -31,8 +31,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.scenario import validate_agents
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.scenario import validate_agents
 
 from .config import FleetSimError, SimConfig
 from .execution import dispatch

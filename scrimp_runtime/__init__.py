@@ -1,17 +1,29 @@
-"""SCRIMP runtime: the grid world, observations and rules shared by training, evaluation and execution.
+"""SCRIMP runtime: the grid world shared by training, evaluation and execution, and the deployment path.
 
-numpy only (onnxruntime joins for model inference); never torch.
+numpy only (onnxruntime joins for model inference, zenoh for the fleet); never torch. Its layers, each
+importing only those above it in this list (``tests/test_architecture.py`` holds them to it):
+
+- ``errors``: the project's error classes;
+- ``world``: maps, instances, distance fields, observations, joint-move rules, rewards, episodic
+  buffer, metrics, keyed randomness;
+- ``env``: the training environment (batched worlds with rewards and resets);
+- ``planning``: the model contract, ``Planner`` and the settling of joint moves (beside ``env``, not
+  on it);
+- ``fleet``: the Zenoh agents, manager and their command lines, on ``planning``;
+- ``evaluation`` (``scrimp-eval``) and ``cli`` (``scrimp-world``) on top.
+
+Everything a user needs is exported here: ``from scrimp_runtime import Planner, GridMap, ...``.
 """
 
-from .distance import UNREACHABLE, DistanceCache
-from .env import EnvConfig, ScrimpEnv, VectorScrimpEnv
-from .episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
+from .world.distance import UNREACHABLE, DistanceCache
+from .env.environment import EnvConfig, ScrimpEnv, VectorScrimpEnv
+from .world.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
 from .errors import ConflictError, InstanceError, MapFormatError, ScrimpError
-from .grid import GridMap, builtin_map_names, load_map
-from .metrics import EpisodeMetrics, EpisodeRecorder, summarize
-from .observation import OBSERVATION_LAYOUT_VERSION, build_observations
-from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
-from .rules import (
+from .world.grid import GridMap, builtin_map_names, load_map
+from .world.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from .world.observation import OBSERVATION_LAYOUT_VERSION, build_observations
+from .world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
+from .world.rules import (
     ACTION_DELTAS,
     ACTION_NAMES,
     NUM_ACTIONS,
@@ -20,10 +32,10 @@ from .rules import (
     resolve_by_stopping,
     valid_action_mask,
 )
-from .scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
-from .world import World
-from .model import Model, ModelError, load_model
-from .planner import AgentObservation, Decision, Planner, PlannerInputError, SolveResult
+from .world.scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
+from .world.world import World
+from .planning.model import Model, ModelError, load_model
+from .planning.planner import AgentObservation, Decision, Planner, PlannerInputError, SolveResult
 
 __version__ = "0.1.0"
 

@@ -15,15 +15,15 @@ import time
 import numpy as np
 
 from . import __version__
-from .baselines import greedy_actions
+from .planning.baselines import greedy_actions
 from .errors import ScrimpError
-from .grid import GridMap, builtin_map_names, load_map
-from .metrics import EpisodeRecorder
-from .model import ModelError, load_model
-from .planner import Planner
-from .rules import resolve_by_stopping
-from .scenario import load_instance, random_instance, random_instance_on
-from .world import World
+from .world.grid import GridMap, builtin_map_names, load_map
+from .world.metrics import EpisodeRecorder
+from .planning.model import ModelError, load_model
+from .planning.planner import Planner
+from .world.rules import resolve_by_stopping
+from .world.scenario import load_instance, random_instance, random_instance_on
+from .world.world import World
 
 
 def render(grid: GridMap, positions: np.ndarray, goals: np.ndarray) -> str:

@@ -9,7 +9,8 @@ seed derived from the case, so a set regenerates bit-identically (``--write-inst
 them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard deviations (PAPER.md),
 ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
 paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
-planner on the same instances as the reference row.
+planner on the same instances as a reference row (``--reference NAME`` any installed reference
+planner: the entry-point group ``scrimp.reference_planners``).
 """
 
 from __future__ import annotations
@@ -26,10 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ScrimpError
-from .grid import GridMap, load_map
-from .keyed_random import keyed_hash
-from .metrics import EpisodeMetrics, EpisodeRecorder, summarize
-from .scenario import Instance, load_scenario, random_instance
+from .world.grid import GridMap, load_map
+from .world.keyed_random import keyed_hash
+from .world.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from .world.scenario import Instance, load_scenario, random_instance
 
 PAPER_TEAMS = ((8, 10), (16, 20), (32, 30), (64, 40), (128, 40), (256, 40))
 PAPER_DENSITIES = (0.0, 0.15, 0.3)
@@ -72,38 +73,64 @@ _WORKER: dict = {}
 
 
 def _init_worker(model_path, tie_break: str, greedy: bool, seed: int) -> None:
-    from .model import load_model
+    from .planning.model import load_model
 
     _WORKER.update(model=load_model(model_path, threads=1), tie_break=tie_break, greedy=greedy, seed=seed)
 
 
 def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
-    from .planner import Planner
+    from .planning.planner import Planner
 
     planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"])
     result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
     return result.metrics, result.seconds_per_step
 
 
-def _run_expert(instance: Instance) -> tuple[EpisodeMetrics, float]:
-    # The one import of another package from scrimp_runtime: the optional reference row of
-    # scrimp-eval needs the centralized planner, which lives with the trainer (numpy, no torch).
-    try:
-        from training.expert import ExpertConfig, plan
-    except ImportError as error:
-        raise ScrimpError(f"--expert needs the training package (pip install scrimp[train]): {error}") from None
+# Reference planners: rows computed on the same instances by planners that are not the model. They
+# plug in through the entry-point group below: ``solve(instance, max_steps) -> (paths, solved)`` with
+# ``paths (T + 1, N, 2)`` the cells after each step (``paths[0]`` the starts) and ``solved`` whether the
+# planner found a solution. The project's centralized expert registers itself as "expert" (pyproject);
+# the runtime never imports the trainer.
+REFERENCE_GROUP = "scrimp.reference_planners"
 
+
+def reference_planners() -> dict:
+    """The installed reference planners by name (entry points of ``REFERENCE_GROUP``)."""
+    from importlib.metadata import entry_points
+
+    return {entry.name: entry for entry in entry_points(group=REFERENCE_GROUP)}
+
+
+def load_reference(name: str):
+    available = reference_planners()
+    if name not in available:
+        known = ", ".join(sorted(available)) or "none"
+        hint = " (the expert comes with the training package: pip install 'scrimp[train]')" if name == "expert" else ""
+        raise ScrimpError(f"no reference planner {name!r} is installed{hint}; installed: {known}")
+    try:
+        return available[name].load()
+    except ImportError as error:
+        raise ScrimpError(f"reference planner {name!r} cannot be imported: {error}") from None
+
+
+def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float]:
+    solve = _WORKER["reference"]
     started = time.perf_counter()
-    result = plan(instance.grid, instance.starts, instance.goals, ExpertConfig(time_limit=5.0, max_steps=MAX_STEPS))
+    paths, solved = solve(instance, MAX_STEPS)
     seconds = time.perf_counter() - started
+    paths = np.asarray(paths, dtype=np.int64)
     recorder = EpisodeRecorder(np.all(instance.starts == instance.goals, axis=1))
     hit = np.zeros(instance.num_agents, dtype=bool)
-    for positions in result.paths[1:]:
+    for positions in paths[1:]:
         recorder.record(hit, np.all(positions == instance.goals, axis=1))
     metrics = recorder.finish()
-    if not result.solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
+    if not solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
         metrics = EpisodeMetrics(MAX_STEPS, False, metrics.max_reached, 0.0, metrics.num_agents, metrics.individual_success_rate, metrics.sum_of_costs, metrics.makespan)
-    return metrics, seconds / max(1, len(result.actions))
+    return metrics, seconds / max(1, len(paths) - 1)
+
+
+def _init_reference(name: str) -> None:
+    _WORKER.update(reference=load_reference(name))
 
 
 def evaluate_cases(
@@ -115,21 +142,30 @@ def evaluate_cases(
     greedy: bool = False,
     seed: int = 0,
     expert: bool = False,
+    references: tuple[str, ...] = (),
     progress: bool = True,
 ) -> list[dict]:
-    """Run every instance of every case; returns one summary dict per case (and per expert row)."""
+    """Run every instance of every case; returns one summary dict per case and method.
+
+    The methods are SCRIMP (the model) and then each reference planner named in ``references``
+    (``expert=True`` adds "expert").
+    """
+    references = tuple(references) + (("expert",) if expert and "expert" not in references else ())
+    for name in references:
+        load_reference(name)  # a missing reference fails before any episode runs
     tasks = [(k, instance) for k, (_, instances) in enumerate(cases) for instance in instances]
+    methods = [("SCRIMP", _run_planner, _init_worker, (model_path, tie_break, greedy, seed))]
+    methods += [(name, _run_reference, _init_reference, (name,)) for name in references]
     rows: list[dict] = []
-    if workers == 1:
-        _init_worker(model_path, tie_break, greedy, seed)
-    for runner, method in ((_run_planner, "SCRIMP"),) + (((_run_expert, "expert"),) if expert else ()):
+    for method, runner, initializer, initargs in methods:
         results: dict[int, list] = {k: [] for k in range(len(cases))}
         if workers > 1:
-            with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(model_path, tie_break, greedy, seed)) as pool:
+            with ProcessPoolExecutor(workers, initializer=initializer, initargs=initargs) as pool:
                 for done, ((k, _), outcome) in enumerate(zip(tasks, pool.map(runner, [t[1] for t in tasks], chunksize=1)), start=1):
                     results[k].append(outcome)
                     _progress(progress, method, done, len(tasks))
         else:
+            initializer(*initargs)
             for done, (k, instance) in enumerate(tasks, start=1):
                 results[k].append(runner(instance))
                 _progress(progress, method, done, len(tasks))
@@ -202,7 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
     parser.add_argument("--tie-break", default="value", choices=("value", "random", "stop"))
     parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
-    parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances")
+    parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances (= --reference expert)")
+    parser.add_argument("--reference", action="append", default=[], metavar="NAME",
+                        help="add an installed reference planner's row on the same instances (repeatable)")
     parser.add_argument("--workers", type=int, default=1, help="processes (each with its own single-threaded model)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")
@@ -240,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
                     instance.save(folder / f"{case.agents}-{case.side}-{int(round(case.density * 100))}-{i:03d}")
         rows = evaluate_cases(
             cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed,
-            expert=args.expert, progress=not args.no_progress,
+            expert=args.expert, references=tuple(args.reference), progress=not args.no_progress,
         )
     except ScrimpError as error:
         print(f"scrimp-eval: error: {error}", file=sys.stderr)

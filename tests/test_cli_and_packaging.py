@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_runtime_never_imports_torch():
-    code = "import sys, scrimp_runtime, scrimp_runtime.cli, scrimp_runtime.env; print('torch' in sys.modules)"
+    code = "import sys, scrimp_runtime, scrimp_runtime.cli, scrimp_runtime.env.environment; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
 

@@ -8,10 +8,10 @@ from collections import deque
 import numpy as np
 import pytest
 
-from scrimp_runtime.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, path_length_avoiding
+from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, path_length_avoiding
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.rewards import blocking_counts
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.rewards import blocking_counts
 
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
 BIG = int(UNREACHABLE)

@@ -9,9 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from scrimp_runtime.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
+from scrimp_runtime.world.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.keyed_random import (
+from scrimp_runtime.world.keyed_random import (
     Stream,
     keyed_hash,
     keyed_integers,

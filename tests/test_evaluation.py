@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from scrimp_runtime.evaluation import Case, main, paper_cases, parse_case
-from scrimp_runtime.scenario import load_instance
+from scrimp_runtime.world.scenario import load_instance
 
 torch = pytest.importorskip("torch")
 from exporter.export import export_package  # noqa: E402
@@ -55,6 +55,17 @@ def test_cli_errors(capsys):
     assert "nothing to evaluate" in capsys.readouterr().err
     assert main(["--scen", "x.scen"]) == 2
     assert "--scen needs --map" in capsys.readouterr().err
+    assert main(["--case", "4/8/0.0", "--episodes", "1", "--reference", "no-such-planner", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no reference planner 'no-such-planner' is installed" in err and "expert" in err  # lists what is
+
+
+def test_the_expert_is_found_through_its_entry_point():
+    from scrimp_runtime.evaluation import load_reference, reference_planners
+    from training.expert.reference import solve
+
+    assert reference_planners()["expert"].value == "training.expert.reference:solve"
+    assert load_reference("expert") is solve
 
 
 def test_expert_row_matches_a_hand_computed_episode(package):

@@ -25,7 +25,7 @@ from fleet_sim import (
 )
 from fleet_sim.cli import main
 from scrimp_runtime import GridMap, InstanceError
-from scrimp_runtime.scenario import random_instance_on
+from scrimp_runtime.world.scenario import random_instance_on
 
 EMPTY = GridMap.builtin("empty-10")
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from scrimp_runtime.errors import MapFormatError, ScrimpError
-from scrimp_runtime.grid import GridMap, builtin_map_names, connected_components, load_map
+from scrimp_runtime.world.grid import GridMap, builtin_map_names, connected_components, load_map
 
 
 def bfs_components(obstacles: np.ndarray) -> np.ndarray:

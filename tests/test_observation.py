@@ -9,10 +9,10 @@ from collections import deque
 import numpy as np
 import pytest
 
-from scrimp_runtime.distance import DistanceCache
+from scrimp_runtime.world.distance import DistanceCache
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.observation import (
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.observation import (
     CHANNEL_NAMES,
     DISTANCE_SCALE,
     NUM_CHANNELS,

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 
 from scrimp_runtime import GridMap, random_instance
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.model import ModelError, load_model
-from scrimp_runtime.planner import AgentObservation, Planner, PlannerInputError
-from scrimp_runtime.rules import check_joint_move
+from scrimp_runtime.planning.model import ModelError, load_model
+from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
+from scrimp_runtime.world.rules import check_joint_move
 
 torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
@@ -228,7 +228,7 @@ def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, to
 
 def test_trainer_and_planner_take_the_same_steps(package):
     """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed)."""
-    from scrimp_runtime.env import VectorScrimpEnv
+    from scrimp_runtime.env.environment import VectorScrimpEnv
     from training.train import Agents, make_config
 
     torch.manual_seed(0)

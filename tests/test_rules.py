@@ -23,7 +23,7 @@ from scrimp_runtime import (
     resolve_by_stopping,
     valid_action_mask,
 )
-from scrimp_runtime.rules import OPPOSITE_ACTION, rotation_cycles, validate_actions
+from scrimp_runtime.world.rules import OPPOSITE_ACTION, rotation_cycles, validate_actions
 
 S, U, D, L, R = 0, 1, 2, 3, 4
 

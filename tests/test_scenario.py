@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from scrimp_runtime.errors import InstanceError, MapFormatError, ScrimpError
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
 
 # 5 rows x 6 columns; (row, col) (1, 1), (1, 2) and (3, 3) are blocked.
 MAP_TEXT = "type octile\nheight 5\nwidth 6\nmap\n......\n.@@...\n......\n...@..\n......\n"

@@ -9,19 +9,18 @@ from hypothesis import strategies as st
 
 from scrimp_runtime import DistanceCache, EnvConfig, EpisodicBuffer, GridMap, ScrimpEnv, random_instance
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.rules import DOWN, LEFT, RIGHT, STAY, UP, check_joint_move
-from scrimp_runtime.scenario import Instance
-from scrimp_runtime.tie_breaking import (
+from scrimp_runtime.world.rules import DOWN, LEFT, RIGHT, STAY, UP, check_joint_move
+from scrimp_runtime.world.scenario import Instance
+from scrimp_runtime.planning.tie_breaking import (
     LOST_ALTERNATIVE,
     LOST_STAYED,
     NO_CONFLICT,
     STOPPED,
     WON,
-    DecisionState,
     draw_actions,
-    hypothetical_observations,
     resolve_conflicts,
 )
+from scrimp_runtime.world.hypothesis import DecisionState, hypothetical_observations
 
 WEIGHTS = np.random.default_rng(0).normal(size=(8 * 9 + 7))
 

@@ -25,8 +25,8 @@ from training.train import (
     sequence_batches,
     train,
 )
-from scrimp_runtime.env import VectorScrimpEnv
-from scrimp_runtime.rules import STAY
+from scrimp_runtime.env.environment import VectorScrimpEnv
+from scrimp_runtime.world.rules import STAY
 
 TINY = [
     "num_worlds=2",

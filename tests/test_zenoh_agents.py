@@ -14,9 +14,9 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from scrimp_runtime import GridMap, Planner  # noqa: E402
-from scrimp_runtime.agent import Agent, AgentConfig, ZenohOptions  # noqa: E402
-from scrimp_runtime.fleet import LocalFleet, collisions, free_port, launch  # noqa: E402
-from scrimp_runtime.fleet_protocol import (  # noqa: E402
+from scrimp_runtime.fleet.agent import Agent, AgentConfig, ZenohOptions  # noqa: E402
+from scrimp_runtime.fleet.manager import LocalFleet, collisions, free_port, launch  # noqa: E402
+from scrimp_runtime.fleet.protocol import (  # noqa: E402
     CONTROL_START,
     HEADER,
     Codec,
@@ -28,7 +28,7 @@ from scrimp_runtime.fleet_protocol import (  # noqa: E402
     State,
     keys,
 )
-from scrimp_runtime.scenario import random_instance_on  # noqa: E402
+from scrimp_runtime.world.scenario import random_instance_on  # noqa: E402
 
 CODEC = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
 
@@ -276,7 +276,7 @@ def test_zenoh_settings_pass_through_and_a_config_file_is_read(tmp_path):
 
 
 def test_agent_command_line_refuses_bad_input(capsys):
-    from scrimp_runtime.zenoh_cli import agent_main
+    from scrimp_runtime.fleet.cli import agent_main
 
     assert agent_main(["--id", "1", "--start", "2,4", "--map", "warehouse"]) == 2  # (2, 4) is a shelf
     assert "not a free cell" in capsys.readouterr().err

@@ -27,8 +27,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.observation import NUM_CHANNELS, VECTOR_SIZE
-from scrimp_runtime.rules import NUM_ACTIONS
+from scrimp_runtime.world.observation import NUM_CHANNELS, VECTOR_SIZE
+from scrimp_runtime.world.rules import NUM_ACTIONS
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ is a pure function of the weights, the optimizer state and the iteration number:
 checkpoint takes exactly the step the uninterrupted run would have taken. An iteration is either
 
 - a PPO iteration: ``rollout_steps`` steps of ``num_worlds`` worlds, actions drawn from the policy and
-  made conflict-free by value-based tie-breaking (``scrimp_runtime.tie_breaking``), GAE on the
+  made conflict-free by value-based tie-breaking (``scrimp_runtime.planning.tie_breaking``), GAE on the
   extrinsic and intrinsic streams, then ``epochs`` passes of clipped PPO over sequences of
   ``sequence_length`` steps (the message emitted at t reaches the loss at t+1 through the comm block),
   plus DAgger: a few visited states relabelled by the centralized expert planning from them; or
@@ -38,12 +38,12 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from scrimp_runtime.env import EnvConfig, VectorScrimpEnv
+from scrimp_runtime.env.environment import EnvConfig, VectorScrimpEnv
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.keyed_random import keyed_hash, keyed_uniform
-from scrimp_runtime.rules import NUM_ACTIONS, STAY
-from scrimp_runtime.scenario import random_instance
-from scrimp_runtime.tie_breaking import draw_actions, resolve_conflicts
+from scrimp_runtime.world.keyed_random import keyed_hash, keyed_uniform
+from scrimp_runtime.world.rules import NUM_ACTIONS, STAY
+from scrimp_runtime.world.scenario import random_instance
+from scrimp_runtime.planning.tie_breaking import draw_actions, resolve_conflicts
 
 from .expert import ExpertConfig, plan
 from .network import PRESETS, NetworkConfig, SCRIMPNet, network_config

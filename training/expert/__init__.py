@@ -3,7 +3,7 @@
 ``plan(grid, starts, goals, config)`` runs Conflict-Based Search (optimal; ECBS when
 ``config.suboptimality > 1``) with a time limit and falls back to PIBT (then, if
 ``config.lacam_time_limit > 0``, to LaCAM), and returns an ``ExpertResult`` whose every step has been
-checked against ``scrimp_runtime.rules``.
+checked against ``scrimp_runtime.world.rules``.
 """
 
 from .config import ExpertConfig, ExpertResult

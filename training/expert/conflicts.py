@@ -4,7 +4,7 @@ Paths are lists of compact cell ids, ``path[t]`` for ``t = 0..C``; after ``C`` t
 goal. ``find_conflicts`` pads them into one ``(N, L)`` array and finds, with sorts instead of Python
 loops, every vertex conflict (two agents in one cell at one time) and every swap conflict (two agents
 exchanging cells between ``t`` and ``t + 1``): the two conflicts the world's rules forbid. Following
-into a vacated cell and rotations are not conflicts, exactly as in ``scrimp_runtime.rules``.
+into a vacated cell and rotations are not conflicts, exactly as in ``scrimp_runtime.world.rules``.
 
 Cardinality (Boyarski et al. 2015, ICBS) uses the width of each agent's multi-valued decision diagram
 (the cells of all its cost-``C`` paths at each time): a conflict is cardinal for an agent when the

@@ -16,7 +16,7 @@ from collections import deque
 
 import numpy as np
 
-from scrimp_runtime.keyed_random import keyed_uniform
+from scrimp_runtime.world.keyed_random import keyed_uniform
 
 from .pibt import EXPERT_STREAM, CandidateOrder, deep_recursion, joint_move
 from .problem import Problem

@@ -21,9 +21,9 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from scrimp_runtime.distance import UNREACHABLE
-from scrimp_runtime.keyed_random import keyed_uniform, keyed_uniforms
-from scrimp_runtime.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
+from scrimp_runtime.world.distance import UNREACHABLE
+from scrimp_runtime.world.keyed_random import keyed_uniform, keyed_uniforms
+from scrimp_runtime.world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
 
 from .problem import Problem
 

@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from scrimp_runtime.distance import DistanceCache
+from scrimp_runtime.world.distance import DistanceCache
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.scenario import Instance
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.scenario import Instance
 
 from .cbs import ConflictBasedSearch, SearchOutcome
 from .config import ExpertConfig, ExpertResult

@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from scrimp_runtime.distance import UNREACHABLE, DistanceCache, bfs_fields
-from scrimp_runtime.grid import GridMap
+from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, bfs_fields
+from scrimp_runtime.world.grid import GridMap
 
 HUGE = 1 << 40  # distance of unreachable cells in the int64 fields
 

@@ -19,7 +19,7 @@ from collections import Counter
 
 import numpy as np
 
-from scrimp_runtime.scenario import random_instance
+from scrimp_runtime.world.scenario import random_instance
 
 from .config import ExpertConfig
 from .planner import plan

@@ -1,6 +1,6 @@
 """Turning joint paths into actions, and checking every step of a plan against the world's rules.
 
-The check is ``scrimp_runtime.rules.check_joint_move``, the one implementation of the rules: a plan
+The check is ``scrimp_runtime.world.rules.check_joint_move``, the one implementation of the rules: a plan
 whose step has a vertex or swap conflict, bumps into an obstacle or does not lead to the next state
 is a bug of the expert and raises ``ExpertPlanError`` (an ``AssertionError``) naming step and agents.
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from scrimp_runtime.grid import GridMap
-from scrimp_runtime.rules import ACTION_DELTAS, check_joint_move
+from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.rules import ACTION_DELTAS, check_joint_move
 
 # action of each unit delta, indexed by (d_row + 1) * 3 + (d_col + 1); -1 for a jump
 _ACTION_OF_DELTA = np.full(9, -1, dtype=np.int64)

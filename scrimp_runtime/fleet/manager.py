@@ -26,12 +26,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .agent import ZenohOptions
-from .episodic_buffer import EpisodicBuffer
-from .errors import ScrimpError
-from .fleet_protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
-from .grid import GridMap
-from .metrics import EpisodeRecorder
-from .model import load_model
+from ..world.episodic_buffer import EpisodicBuffer
+from ..errors import ScrimpError
+from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
+from ..world.grid import GridMap
+from ..world.metrics import EpisodeRecorder
+from ..planning.model import load_model
 
 
 class FleetManager:
@@ -207,7 +207,7 @@ def free_port() -> int:
 
 def agent_command(fleet: str, agent: int, start, endpoint: str, *, map_spec: str, seed: int, model: str | None, extra: list[str] | None = None) -> list[str]:
     command = [
-        sys.executable, "-m", "scrimp_runtime.zenoh_cli", "agent",
+        sys.executable, "-m", "scrimp_runtime.fleet.cli", "agent",
         "--fleet", fleet, "--id", str(agent), "--start", f"{int(start[0])},{int(start[1])}",
         "--map", map_spec, "--seed", str(seed), "--connect", endpoint, "--json",
     ]
@@ -217,7 +217,7 @@ def agent_command(fleet: str, agent: int, start, endpoint: str, *, map_spec: str
 
 
 def router_command(endpoint: str) -> list[str]:
-    return [sys.executable, "-m", "scrimp_runtime.zenoh_cli", "router", "--listen", endpoint]
+    return [sys.executable, "-m", "scrimp_runtime.fleet.cli", "router", "--listen", endpoint]
 
 
 class LocalFleet:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .distance import DistanceCache
-from .errors import ConflictError, ScrimpError
+from ..errors import ConflictError, ScrimpError
 from .grid import GridMap
 from .rules import JointMoveReport, check_joint_move, validate_actions
 from .scenario import Instance

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .distance import UNREACHABLE, DistanceCache
-from .keyed_random import Stream, keyed_uniforms
-from .rules import ACTION_DELTAS, NUM_ACTIONS, STAY
+from ..world.distance import UNREACHABLE, DistanceCache
+from ..world.keyed_random import Stream, keyed_uniforms
+from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
 
 
 def greedy_actions(distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, seed: int, step: int, epsilon: float = 0.1) -> np.ndarray:

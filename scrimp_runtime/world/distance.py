@@ -12,7 +12,7 @@ import heapq
 
 import numpy as np
 
-from .errors import InstanceError, ScrimpError
+from ..errors import InstanceError, ScrimpError
 from .grid import GridMap
 
 UNREACHABLE = np.int32(np.iinfo(np.int32).max)

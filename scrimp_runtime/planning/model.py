@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ScrimpError
-from .observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR_SIZE
-from .rules import ACTION_NAMES
+from ..errors import ScrimpError
+from ..world.observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR_SIZE
+from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
 ACTION_ORDER = ",".join(ACTION_NAMES)
@@ -92,7 +92,7 @@ class Model:
 
 
 def bundled_model_path() -> Path:
-    return Path(str(resources.files(__package__).joinpath("models", "default")))
+    return Path(str(resources.files("scrimp_runtime").joinpath("models", "default")))
 
 
 def load_model(path: str | os.PathLike | None = None, threads: int = 1) -> Model:

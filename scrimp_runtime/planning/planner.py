@@ -6,7 +6,7 @@
 
 Each call takes every agent's reported cell and goal, builds all observations in one batch, runs the
 encoder, comm and heads graphs once for the team, draws actions, and settles conflicts with the one
-tie-breaking implementation (``scrimp_runtime.tie_breaking``), whose value callback runs the encoder
+tie-breaking implementation (``scrimp_runtime.planning.tie_breaking``), whose value callback runs the encoder
 and heads only for the agents a hypothesis affects. The returned joint move never has a vertex or
 swap conflict and never enters an obstacle.
 
@@ -30,17 +30,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import DistanceCache
-from .episodic_buffer import EpisodicBuffer
-from .errors import ScrimpError
-from .grid import GridMap
-from .keyed_random import Stream, keyed_uniforms
-from .metrics import EpisodeMetrics, EpisodeRecorder
+from ..world.distance import DistanceCache
+from ..world.episodic_buffer import EpisodicBuffer
+from ..errors import ScrimpError
+from ..world.grid import GridMap
+from ..world.keyed_random import Stream, keyed_uniforms
+from ..world.metrics import EpisodeMetrics, EpisodeRecorder
 from .model import Model, load_model
-from .observation import build_observations
-from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
-from .rules import STAY, check_joint_move, move_targets
-from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, DecisionState, draw_actions, resolve_conflicts
+from ..world.observation import build_observations
+from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
+from ..world.rules import STAY, check_joint_move, move_targets
+from ..world.hypothesis import DecisionState
+from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, draw_actions, resolve_conflicts
 
 
 class PlannerInputError(ScrimpError):

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScrimpError
+from ..errors import ScrimpError
 
 VERSION = 1
 MAGIC = b"SC"

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .distance import UNREACHABLE, DistanceCache
-from .errors import ScrimpError
+from ..errors import ScrimpError
 from .grid import GridMap
 
 OBSERVATION_LAYOUT_VERSION = 1

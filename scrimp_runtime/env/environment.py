@@ -23,17 +23,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .distance import DistanceCache
-from .episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
-from .errors import ScrimpError
-from .grid import GridMap, load_map
-from .keyed_random import Stream, keyed_hash, keyed_uniform, keyed_uniforms
-from .metrics import EpisodeMetrics, EpisodeRecorder
-from .observation import build_observations, validate_fov
-from .rewards import RewardConfig, blocking_counts, extrinsic_rewards
-from .rules import resolve_by_stopping, valid_action_mask, validate_actions
-from .tie_breaking import DecisionState
-from .scenario import PAPER_NUM_AGENTS, PAPER_WORLD_SIDES, Instance, random_instance, random_instance_on
+from ..world.distance import DistanceCache
+from ..world.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
+from ..errors import ScrimpError
+from ..world.grid import GridMap, load_map
+from ..world.keyed_random import Stream, keyed_hash, keyed_uniform, keyed_uniforms
+from ..world.metrics import EpisodeMetrics, EpisodeRecorder
+from ..world.observation import build_observations, validate_fov
+from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
+from ..world.rules import resolve_by_stopping, valid_action_mask, validate_actions
+from ..world.hypothesis import DecisionState
+from ..world.scenario import PAPER_NUM_AGENTS, PAPER_WORLD_SIDES, Instance, random_instance, random_instance_on
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from .errors import ScrimpError
+from ..errors import ScrimpError
 
 
 def _cell(text: str) -> tuple[int, int]:
@@ -46,7 +46,7 @@ def _options(args):
 
 # ------------------------------------------------------------------------------------ scrimp-agent
 def agent_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.agent).")
+    parser = argparse.ArgumentParser(prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.fleet.agent).")
     parser.add_argument("--fleet", default="default", help="fleet name: key expressions live under scrimp/<fleet>/ (default 'default')")
     parser.add_argument("--id", type=int, required=True, help="this agent's id (unique in the fleet)")
     parser.add_argument("--start", type=_cell, required=True, help="the robot's cell ROW,COL")
@@ -149,9 +149,9 @@ def fleet_parser() -> argparse.ArgumentParser:
 def fleet_main(argv: list[str] | None = None) -> int:
     args = fleet_parser().parse_args(argv)
     try:
-        from .fleet import launch
-        from .grid import load_map
-        from .scenario import load_instance, random_instance_on
+        from .manager import launch
+        from ..world.grid import load_map
+        from ..world.scenario import load_instance, random_instance_on
 
         if args.scen:
             instance = load_instance(args.scen, args.agents, map_path=args.map if args.map.endswith(".map") else None)
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     commands = {"agent": agent_main, "router": router_main, "fleet": fleet_main}
     if not argv or argv[0] not in commands:
-        print("usage: python -m scrimp_runtime.zenoh_cli {agent,router,fleet} ...", file=sys.stderr)
+        print("usage: python -m scrimp_runtime.fleet.cli {agent,router,fleet} ...", file=sys.stderr)
         return 2
     return commands[argv[0]](argv[1:])
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScrimpError
+from ..errors import ScrimpError
 
 
 @dataclass(frozen=True)

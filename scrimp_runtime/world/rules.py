@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ScrimpError, integer_array
+from ..errors import ScrimpError, integer_array
 from .grid import GridMap
 
 NUM_ACTIONS = 5

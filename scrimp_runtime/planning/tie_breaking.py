@@ -27,26 +27,21 @@ Randomness is keyed (``keyed_random``): a loser's alternative by ``(seed, agent 
 a conflict's winner by ``(seed, step, the conflict's agent ids and cells)``, so separate processes that
 see the same conflict decide it the same way.
 
-The hypothetical next observation is the one the world would produce after that joint move, with one
-simplification: the blocking term of the reward is left out of the extrinsic-reward input (it needs an
-A* per pair; the policy sees the blocking term one step later anyway).
+The hypothetical next observation comes from ``scrimp_runtime.world.hypothesis`` (the world's own
+observation after that joint move, the blocking term of the reward left out).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import DistanceCache
-from .episodic_buffer import EpisodicBuffer
-from .errors import ScrimpError
-from .grid import GridMap
-from .keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
-from .observation import build_observations
-from .rewards import RewardConfig, extrinsic_rewards
-from .rules import ACTION_DELTAS, NUM_ACTIONS, STAY, check_joint_move, move_targets
+from ..errors import ScrimpError
+from ..world.hypothesis import DecisionState, hypothetical_observations
+from ..world.keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
+from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY, check_joint_move, move_targets
 
 ValueFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``value_fn(agents (B,), obs (B, 8, F, F), vec (B, 7)) -> (B,)`` team-value terms ``V_ex + w V_in``
@@ -61,54 +56,12 @@ OUTCOME_NAMES = ("none", "won", "lost: took an alternative", "lost: stayed", "st
 
 
 @dataclass
-class DecisionState:
-    """The world as the deciding agents see it at step t (what a hypothetical observation needs)."""
-
-    grid: GridMap
-    distances: DistanceCache
-    positions: np.ndarray  # (N, 2)
-    goals: np.ndarray  # (N, 2)
-    fov: int = 3
-    rewards: RewardConfig = field(default_factory=RewardConfig)
-    buffer: EpisodicBuffer | None = None  # the episodic buffers of the N agents
-    buffer_thresholds: np.ndarray | None = None  # (N,) this step's tau draws
-    intrinsic_rewards: bool = True
-
-
-@dataclass
 class TieBreakResult:
     actions: np.ndarray  # (N,) the conflict-free joint move
     outcome: np.ndarray  # (N,) NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED or STOPPED
     rounds: int
     evaluations: int  # (hypothesis, agent) values asked of the callback
     callback_calls: int
-
-
-def hypothetical_observations(state: DecisionState, actions: np.ndarray, viewers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The observations ``viewers`` would get at t+1 after the joint move ``actions`` (conflict-free)."""
-    targets, hit = move_targets(state.grid, state.positions, actions)
-    on_goal = np.all(targets[viewers] == state.goals[viewers], axis=1)
-    moved_actions = np.where(hit, STAY, actions)
-    reward_ex = extrinsic_rewards(state.rewards, actions[viewers], hit[viewers], on_goal, np.zeros(len(viewers)))
-    if state.buffer is not None:
-        thresholds = state.buffer_thresholds if state.buffer_thresholds is not None else np.ones(len(actions))
-        reward_in, nearest = state.buffer.score(targets[viewers], on_goal, thresholds[viewers], viewers)
-        if not state.intrinsic_rewards:
-            reward_in = np.zeros_like(reward_in)
-    else:
-        reward_in = nearest = np.zeros(len(viewers))
-    return build_observations(
-        state.grid,
-        state.distances,
-        targets,
-        state.goals,
-        state.fov,
-        reward_ex_prev=reward_ex,
-        reward_in_prev=reward_in,
-        buffer_distance_prev=nearest,
-        last_actions=moved_actions[viewers],
-        viewers=viewers,
-    )
 
 
 def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False) -> np.ndarray:

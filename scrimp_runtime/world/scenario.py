@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .distance import DistanceCache
-from .errors import InstanceError, MapFormatError, ScrimpError, integer_array
+from ..errors import InstanceError, MapFormatError, ScrimpError, integer_array
 from .grid import GridMap, _write_atomically, connected_components
 from .keyed_random import Stream, keyed_uniform
 

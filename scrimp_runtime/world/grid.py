@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MapFormatError, ScrimpError
+from ..errors import MapFormatError, ScrimpError
 
 # MovingAI terrain letters. Ground vehicles may use '.', 'G' and 'S' (swamp); the rest is blocked.
 MOVINGAI_FREE = frozenset(".GS")
@@ -197,13 +197,13 @@ class GridMap:
         names = builtin_map_names()
         if name not in names:
             raise ScrimpError(f"unknown built-in map {name!r}; known: {', '.join(names)}")
-        text = resources.files(__package__).joinpath("maps", f"{name}.map").read_text()
+        text = resources.files("scrimp_runtime").joinpath("maps", f"{name}.map").read_text()
         return cls.parse_movingai(text, source=f"built-in map {name!r}", name=name)
 
 
 def builtin_map_names() -> list[str]:
     """Names of the maps shipped in ``scrimp_runtime/maps``."""
-    folder = resources.files(__package__).joinpath("maps")
+    folder = resources.files("scrimp_runtime").joinpath("maps")
     return sorted(entry.name[: -len(".map")] for entry in folder.iterdir() if entry.name.endswith(".map"))
 
 

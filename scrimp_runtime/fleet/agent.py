@@ -26,7 +26,7 @@ later steps) or joins a running fleet skips to the fleet's step and stays for on
 
 Membership is the set of liveliness tokens ``scrimp/<fleet>/alive/<id>/<zid>``. An id already taken
 is refused at start; of two agents that claimed one id at the same moment, the one with the larger
-session id leaves. Messages are checked by ``fleet_protocol.Codec``; bad ones are dropped and counted.
+session id leaves. Messages are checked by ``protocol.Codec``; bad ones are dropped and counted.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .episodic_buffer import EpisodicBuffer
-from .errors import ScrimpError
-from .fleet_protocol import (
+from ..world.episodic_buffer import EpisodicBuffer
+from ..errors import ScrimpError
+from .protocol import (
     CONTROL_START,
     CONTROL_STOP,
     CONTROL_TICK,
@@ -60,11 +60,11 @@ from .fleet_protocol import (
     agent_of_key,
     keys,
 )
-from .grid import GridMap, load_map
-from .keyed_random import Stream, keyed_uniforms
-from .planner import Planner, Team
-from .rewards import extrinsic_rewards
-from .rules import ACTION_DELTAS, STAY, rotation_cycles
+from ..world.grid import GridMap, load_map
+from ..world.keyed_random import Stream, keyed_uniforms
+from ..planning.planner import Planner, Team
+from ..world.rewards import extrinsic_rewards
+from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
 MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
 GHOST_BASE = 1 << 30

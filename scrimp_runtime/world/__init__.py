@@ -1,0 +1,7 @@
+"""The grid world every part of SCRIMP shares: maps and instances, distance fields, observations, the
+joint-move rules, rewards, the episodic buffer, metrics and keyed randomness.
+
+Training, deployment, the Zenoh fleet and the simulator all take these rules from here, written once.
+May import: ``scrimp_runtime.errors`` and numpy. Nothing else of the project (no model, no onnxruntime,
+no zenoh, no torch).
+"""
