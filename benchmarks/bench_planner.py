@@ -5,7 +5,9 @@ given) and each team size N, a seeded instance dense enough to cause conflicts (
 seven free cells, 15% obstacles) is stepped ``--steps`` times, the agents moving as decided. Reported
 per case: median and p95 step latency, the share of the step spent in tie-breaking (including its
 value passes), the conflicts settled, and the same run with the naive tie-breaking (the whole team
-re-valued per hypothesis) as the reference, for N up to ``--naive-max``.
+re-valued per hypothesis) as the reference, for N up to ``--naive-max``. The same instance is then run
+with the PIBT collision shield (``tie_break="pibt"``): its median step, the share spent in the shield,
+and its ratio to the value mode's step (the reference measured in the same run).
 
     python benchmarks/bench_planner.py --json
 """
@@ -32,11 +34,12 @@ def instance_for(n: int, seed: int):
     return random_instance(seed, n, side, 0.15)
 
 
-def run_case(model, n: int, steps: int, seed: int, naive: bool) -> dict:
+def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str = "value") -> dict:
     instance = instance_for(n, seed)
-    planner = Planner(instance.grid, model, seed=seed, naive_tie_break=naive)
+    planner = Planner(instance.grid, model, seed=seed, naive_tie_break=naive, tie_break=tie_break)
     spent = {"tie": 0.0}
-    original = planner_module.resolve_conflicts
+    owner, name = (planner_module, "resolve_conflicts") if tie_break != "pibt" else (planner_module.Planner, "_shield")
+    original = getattr(owner, name)
 
     def timed(*args, **kwargs):
         start = time.perf_counter()
@@ -45,7 +48,7 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool) -> dict:
         finally:
             spent["tie"] += time.perf_counter() - start
 
-    planner_module.resolve_conflicts = timed
+    setattr(owner, name, timed)
     cells = instance.starts.copy()
     latencies, conflicts = [], 0
     try:
@@ -59,7 +62,7 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool) -> dict:
             cells = np.array([decisions[k].next_cell for k in range(n)])
             conflicts += sum(d.conflict != "none" for d in decisions.values())
     finally:
-        planner_module.resolve_conflicts = original
+        setattr(owner, name, original)
     latencies = np.array(latencies) * 1000
     return {
         "median_ms": round(float(np.median(latencies)), 3),
@@ -103,6 +106,11 @@ def main() -> int:
                     naive = run_case(model, n, args.steps, args.seed, naive=True)  # the same steps, the same conflicts
                     case["naive_median_ms"] = naive["median_ms"]
                     case["batched_speedup_vs_naive"] = round(naive["median_ms"] / case["median_ms"], 2)
+                shield = run_case(model, n, args.steps, args.seed, naive=False, tie_break="pibt")
+                case["shield_median_ms"] = shield["median_ms"]
+                case["shield_share"] = shield["tie_breaking_share"]
+                case["shield_agents_settled_per_step"] = shield["agents_in_conflicts_per_step"]
+                case["shield_vs_value"] = round(shield["median_ms"] / case["median_ms"], 3)
                 results.append(case)
                 if not args.json:
                     print(case, flush=True)

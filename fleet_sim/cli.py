@@ -17,6 +17,7 @@ import json
 import sys
 
 from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
 from scrimp_runtime.world.scenario import Instance, load_instance, random_instance, random_instance_on
 
@@ -51,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--planner", choices=("inprocess", "zenoh"), default="inprocess", help="SCRIMP Planner in this process, or Zenoh agents")
     plan.add_argument("--model", help="model package folder (default: the bundled model)")
     plan.add_argument("--greedy", action="store_true", help="take the most likely action instead of sampling")
-    plan.add_argument("--tie-break", choices=("value", "random", "stop"), default="value", help="conflict resolution (default value)")
+    plan.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
+                      help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop (default {DEFAULT_TIE_BREAK})")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
     physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")
@@ -105,8 +107,8 @@ def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
 
 def _planner(args: argparse.Namespace, instance: Instance, seed: int):
     if args.planner == "zenoh":
-        if args.greedy or args.tie_break != "value":
-            raise FleetSimError("--planner zenoh runs the agents' own sampling and value-based tie-breaking: drop --greedy/--tie-break")
+        if args.greedy:
+            raise FleetSimError("--planner zenoh runs the agents' own keyed sampling: drop --greedy")
         try:
             from .planners import ZenohPlanner
         except ImportError as error:
@@ -114,7 +116,7 @@ def _planner(args: argparse.Namespace, instance: Instance, seed: int):
         spec = args.map if args.map != "random" else None
         if spec is None:
             raise FleetSimError("--planner zenoh needs a map the agent processes can load: a built-in name or a .map file")
-        return ZenohPlanner(instance.grid, spec, instance.starts, seed=seed, model=args.model)
+        return ZenohPlanner(instance.grid, spec, instance.starts, seed=seed, model=args.model, tie_break=args.tie_break)
     return InProcessPlanner(instance.grid, args.model, seed=seed, greedy=args.greedy, tie_break=args.tie_break)
 
 

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from scrimp_runtime.world.grid import GridMap
-from scrimp_runtime.planning.planner import Planner
+from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, Planner
 
 Cell = tuple[int, int]
 
@@ -30,7 +30,7 @@ class PlannerBackend(Protocol):
 class InProcessPlanner:
     """``scrimp_runtime.Planner`` in this process (the bundled model unless ``model`` is given)."""
 
-    def __init__(self, grid: GridMap, model=None, *, seed: int = 0, greedy: bool = False, tie_break: str = "value") -> None:
+    def __init__(self, grid: GridMap, model=None, *, seed: int = 0, greedy: bool = False, tie_break: str = DEFAULT_TIE_BREAK) -> None:
         self.planner = Planner(grid, model, seed=seed, greedy=greedy, tie_break=tie_break)
         self.name = f"inprocess ({self.planner.model.info.path.name}, tie-break {tie_break}{', greedy' if greedy else ''})"
 
@@ -90,12 +90,12 @@ class ZenohPlanner:
     """
 
     def __init__(self, grid: GridMap, map_spec: str, starts: np.ndarray, *, seed: int = 0, model=None,
-                 fleet: str = "fleetsim", step_timeout: float = 10.0) -> None:
+                 fleet: str = "fleetsim", step_timeout: float = 10.0, tie_break: str = DEFAULT_TIE_BREAK) -> None:
         from scrimp_runtime.fleet.manager import LocalFleet
 
         self.grid, self.step_timeout = grid, step_timeout
         self.ids = list(range(len(starts)))
-        self.local = LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, agent_args=["--paced"])
+        self.local = LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, agent_args=["--paced", "--tie-break", tie_break])
         try:
             for agent in self.ids:
                 self.local.spawn(agent)
@@ -103,7 +103,7 @@ class ZenohPlanner:
         except BaseException:
             self.local.close()
             raise
-        self.name = f"zenoh ({len(self.ids)} agent processes, fleet {fleet!r})"
+        self.name = f"zenoh ({len(self.ids)} agent processes, fleet {fleet!r}, tie-break {tie_break})"
         self.steps = 0
         self.goals: dict[int, Cell] = {}
 

@@ -48,7 +48,8 @@ def _demo_policy(args: argparse.Namespace, grid: GridMap):
             raise
         print(f"scrimp-world: {error}; using the greedy reference policy", file=sys.stderr)
         return None, "greedy distance field + stop rule (reference, not SCRIMP: no model)"
-    return Planner(grid, model, seed=args.seed), f"SCRIMP ({model.info.path.name}, value-based tie-breaking)"
+    planner = Planner(grid, model, seed=args.seed)
+    return planner, f"SCRIMP ({model.info.path.name}, tie-break {planner.tie_break})"
 
 
 def run_demo(args: argparse.Namespace) -> int:

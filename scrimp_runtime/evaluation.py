@@ -10,7 +10,9 @@ them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard d
 ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
 paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
 planner on the same instances as a reference row (``--reference NAME`` any installed reference
-planner: the entry-point group ``scrimp.reference_planners``).
+planner: the entry-point group ``scrimp.reference_planners``). The row "pibt" is always there (unless
+``--no-baseline``): plain PIBT that orders each agent's moves by distance to its goal alone, no
+learning, the floor a learned policy must beat.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from .errors import ScrimpError
 from .world.grid import GridMap, load_map
 from .world.keyed_random import keyed_hash
 from .world.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from .world.scenario import Instance, load_scenario, random_instance
 
 PAPER_TEAMS = ((8, 10), (16, 20), (32, 30), (64, 40), (128, 40), (256, 40))
@@ -138,7 +141,7 @@ def evaluate_cases(
     model_path,
     *,
     workers: int = 1,
-    tie_break: str = "value",
+    tie_break: str = DEFAULT_TIE_BREAK,
     greedy: bool = False,
     seed: int = 0,
     expert: bool = False,
@@ -236,17 +239,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--agents", default="", help="team sizes for --scen, comma separated")
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
-    parser.add_argument("--tie-break", default="value", choices=("value", "random", "stop"))
+    parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
+                        help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop (default {DEFAULT_TIE_BREAK})")
     parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances (= --reference expert)")
     parser.add_argument("--reference", action="append", default=[], metavar="NAME",
-                        help="add an installed reference planner's row on the same instances (repeatable)")
+                        help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added)")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="leave out the baseline row 'pibt': PIBT ordering each agent's moves by distance alone, no learning")
     parser.add_argument("--workers", type=int, default=1, help="processes (each with its own single-threaded model)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the markdown table")
     parser.add_argument("--no-progress", action="store_true")
     return parser
+
+
+def _references(args) -> tuple[str, ...]:
+    chosen = ([] if args.no_baseline else ["pibt"]) + [name for name in args.reference if name != "pibt" or args.no_baseline]
+    return tuple(dict.fromkeys(chosen))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -278,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                     instance.save(folder / f"{case.agents}-{case.side}-{int(round(case.density * 100))}-{i:03d}")
         rows = evaluate_cases(
             cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed,
-            expert=args.expert, references=tuple(args.reference), progress=not args.no_progress,
+            expert=args.expert, references=_references(args), progress=not args.no_progress,
         )
     except ScrimpError as error:
         print(f"scrimp-eval: error: {error}", file=sys.stderr)

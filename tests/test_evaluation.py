@@ -40,9 +40,10 @@ def test_cli_writes_json_markdown_and_instances(package, tmp_path, capsys):
     assert code == 0
     result = json.loads((out / "results.json").read_text())
     rows = result["cases"]
-    assert [r["method"] for r in rows] == ["SCRIMP", "SCRIMP", "expert", "expert"]
+    assert [r["method"] for r in rows] == ["SCRIMP", "SCRIMP", "pibt", "pibt", "expert", "expert"]
     assert all(r["episodes"] == 2 for r in rows)
-    assert rows[2]["SR"] == 100.0 and rows[2]["CO"] == 0.0  # the expert solves these small instances
+    assert rows[4]["SR"] == 100.0 and rows[4]["CO"] == 0.0  # the expert solves these small instances
+    assert rows[2]["CO"] == 0.0  # PIBT never bumps into an obstacle
     assert "| SCRIMP | 4 agents / 8x8 / 0% |" in (out / "results.md").read_text()
     written = sorted(p.name for p in (tmp_path / "sets").iterdir())
     assert len(written) == 8  # 2 cases x 2 episodes x (.map + .scen)

@@ -243,6 +243,9 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
     both = json.loads(capsys.readouterr().out)
     assert both["validation_passed"] and [r["seed"] for r in both["runs"]] == [0, 1]
 
+    assert main(["run", "--map", "empty-10", "--vehicles", "6", "--seed", "2", "--tie-break", "pibt", "--json"]) == 0
+    assert "tie-break pibt" in json.loads(capsys.readouterr().out)["planner"]
+
     png = tmp_path / "last.png"
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--render", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -265,21 +268,22 @@ def test_cli_bad_input_is_a_clear_error(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_zenoh_agents_drive_the_vehicles_like_the_in_process_planner():
+@pytest.mark.parametrize("tie_break", ["value", "pibt"])
+def test_zenoh_agents_drive_the_vehicles_like_the_in_process_planner(tie_break):
     pytest.importorskip("zenoh")
     from fleet_sim.planners import ZenohPlanner
 
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 6, seed=7)
     config = SimConfig(time_limit=90.0)
-    inprocess = RecordingPlanner(InProcessPlanner(grid, seed=7))
+    inprocess = RecordingPlanner(InProcessPlanner(grid, seed=7, tie_break=tie_break))
     in_report = FleetSim(grid, instance.starts, instance.goals, inprocess, config, seed=7).run()
-    planner = RecordingPlanner(ZenohPlanner(grid, "empty-10", instance.starts, seed=7, fleet="simtest"))
+    planner = RecordingPlanner(ZenohPlanner(grid, "empty-10", instance.starts, seed=7, fleet=f"simtest{tie_break}", tie_break=tie_break))
     try:
         report = FleetSim(grid, instance.starts, instance.goals, planner, config, seed=7).run()
     finally:
         planner.close()
-    assert report.planner.startswith("zenoh")
+    assert report.planner.startswith("zenoh") and f"tie-break {tie_break}" in report.planner
     assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == report.planner_faults == 0
     assert planner.answers == inprocess.answers  # the agents went where Planner sends them, step for step
     assert (report.planner_steps, report.arrived, report.simulated_s) == (in_report.planner_steps, in_report.arrived, in_report.simulated_s)

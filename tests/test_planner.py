@@ -14,7 +14,7 @@ from scrimp_runtime import GridMap, random_instance
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.model import ModelError, load_model
 from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
-from scrimp_runtime.world.rules import check_joint_move
+from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
 
 torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
@@ -106,7 +106,7 @@ def test_step_returns_a_decision_per_agent(model):
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["value", "random", "stop"]))
+@given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["pibt", "value", "random", "stop"]))
 def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, density, mode):
     try:
         instance = random_instance(seed, agents, size, density)
@@ -122,6 +122,8 @@ def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, densit
         targets = np.array([decisions[k].next_cell for k in range(agents)])
         assert np.array_equal(targets, report.targets)
         assert not instance.grid.obstacles[targets[:, 0], targets[:, 1]].any()
+        if mode == "pibt":
+            assert not rotation_cycles(instance.grid, cells, actions).any()  # executable by robots that wait for the cell ahead
         cells = targets
 
 
@@ -226,21 +228,22 @@ def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, to
         export_package(net, tmp_path / "x", precision="bf16")
 
 
-def test_trainer_and_planner_take_the_same_steps(package):
+@pytest.mark.parametrize("tie_break", ["value", "pibt"])
+def test_trainer_and_planner_take_the_same_steps(package, tie_break):
     """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed)."""
     from scrimp_runtime.env.environment import VectorScrimpEnv
     from training.train import Agents, make_config
 
     torch.manual_seed(0)
     net = SCRIMPNet(network_config("compact")).eval()  # the weights of the session's package
-    config = make_config("compact", None, ["num_agents=8", "world_size=10"])
+    config = make_config("compact", None, ["num_agents=8", "world_size=10", f"tie_break={tie_break}"])
     model = load_model(package)
     for seed in range(3):
         instance = random_instance(seed, 8, 10, 0.15)
         env = VectorScrimpEnv(1, config.env_config(intrinsic=False))
         agents = Agents(net, config, 1)
         observation, _ = env.reset(seed=seed, instances=[instance])
-        planner = Planner(instance.grid, model, seed=seed)
+        planner = Planner(instance.grid, model, seed=seed, tie_break=tie_break)
         cells = instance.starts.copy()
         for t in range(15):
             actions, *_ = agents.act(env, observation, seed, t, False)

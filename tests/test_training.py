@@ -187,3 +187,25 @@ def test_weights_file_to_fine_tune_from(tmp_path):
     tuned = tiny(tmp_path / "tuned", "imitation_ratio=0", "dagger_states=0", f"init_weights={weights}")
     result = train(tuned, progress=False, max_iterations=1)
     assert result["state"]["iteration"] == 1
+
+
+def test_rollouts_can_run_with_the_collision_shield(tmp_path):
+    """tie_break=pibt: the deployment's shield settles every rollout step (no conflict, no obstacle bump)."""
+    from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
+
+    config = tiny(tmp_path, "tie_break=pibt", "num_agents=6", "density=0.3")
+    net = SCRIMPNet(config.network())
+    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
+    agents = Agents(net, config, config.num_worlds)
+    observation, info = env.reset(seed=3)
+    for t in range(12):
+        actions, *_ = agents.act(env, observation, 3, t, False)
+        report = check_joint_move(env.grid, env.positions, actions)
+        assert report.conflict_free and not report.hit_obstacle.any()
+        assert not rotation_cycles(env.grid, env.positions, actions).any()
+        observation, reward, terminated, truncated, info = env.step(actions)
+        agents.reset(np.flatnonzero(terminated | truncated))
+    result = train(tiny(tmp_path / "run2", "tie_break=pibt", "imitation_ratio=0", "dagger_states=0"), progress=False, max_iterations=1)
+    assert result["state"]["world_steps"] > 0
+    with pytest.raises(ScrimpError, match="tie_break must be one of pibt, value, random, stop"):
+        tiny(tmp_path, "tie_break=shield")

@@ -37,7 +37,7 @@ CODEC = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
 def test_every_message_round_trips():
     state = State(3, 7, (1, 2), (9, 9), 2, np.array([0.5, -1.0, 2.0], np.float32))
     proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.arange(4, dtype=np.float32),
-                        -np.arange(4, dtype=np.float32), np.ones(3, np.float32), np.array([[1, 2], [1, 3]]))
+                        -np.arange(4, dtype=np.float32), np.ones(3, np.float32), np.array([[1, 2], [1, 3]]), priority=12.625)
     for message, encode in ((state, CODEC.state), (proposal, CODEC.proposal), (Commit(3, 7, (1, 3)), CODEC.commit),
                             (GoalAssignment(3, 2, (5, 5)), CODEC.goal), (Control(0, 0, CONTROL_START), CODEC.control)):
         decoded = CODEC.decode(encode(message), key_agent=message.agent)
@@ -69,7 +69,7 @@ def test_bad_messages_are_refused_with_a_reason(mutate, reason):
 
 
 # ---------------------------------------------------------------------------- agreement with Planner
-def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int):
+def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int, tie_break: str = "value"):
     """Agents as threads, each with its own Zenoh session, through a router session; returns states."""
     port = free_port()
     router = zenoh.open(ZenohOptions(mode="router", connect=(), listen=(f"tcp/127.0.0.1:{port}",)).config())
@@ -78,7 +78,7 @@ def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int):
     instance = random_instance_on(grid, agents, seed)
     fleet = f"eq{seed}"
     members = [Agent(AgentConfig(agent_id=k, start=tuple(int(v) for v in instance.starts[k]), fleet=fleet, map=grid_name,
-                                 seed=seed, max_steps=steps, zenoh=options)) for k in range(agents)]
+                                 seed=seed, max_steps=steps, zenoh=options, tie_break=tie_break)) for k in range(agents)]
     reports = [None] * agents
     threads = [threading.Thread(target=lambda k=k: reports.__setitem__(k, members[k].run())) for k in range(agents)]
     for thread in threads:
@@ -110,10 +110,12 @@ def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int):
     return instance, states, reports
 
 
-@pytest.mark.parametrize("grid_name, agents, seed, steps", [("empty-10", 10, 3, 30), ("warehouse", 12, 1, 25)])
-def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, steps):
-    instance, states, reports = run_threaded_fleet(grid_name, agents, seed, steps)
-    planner = Planner(GridMap.builtin(grid_name), seed=seed)
+@pytest.mark.parametrize("grid_name, agents, seed, steps, tie_break", [
+    ("empty-10", 10, 3, 30, "value"), ("warehouse", 12, 1, 25, "value"), ("empty-10", 14, 5, 30, "pibt"), ("warehouse", 16, 2, 25, "pibt"),
+])
+def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, steps, tie_break):
+    instance, states, reports = run_threaded_fleet(grid_name, agents, seed, steps, tie_break)
+    planner = Planner(GridMap.builtin(grid_name), seed=seed, tie_break=tie_break)
     cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(agents)}
     moved = 0
     for t in range(steps):
@@ -254,11 +256,13 @@ def test_rogue_and_malformed_traffic_and_duplicate_ids_are_dropped_and_counted()
         assert drops.get(reason, 0) > 0, (reason, drops)
 
 
-def test_scrimp_fleet_launch_solves_an_instance_like_planner():
+@pytest.mark.parametrize("tie_break", ["value", "pibt"])
+def test_scrimp_fleet_launch_solves_an_instance_like_planner(tie_break):
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 6, seed=2)
-    result = launch(grid, "empty-10", instance.starts, instance.goals, fleet="launchtest", seed=2, max_steps=100, timeout=120)
-    reference = Planner(grid, seed=2).solve(instance.starts, instance.goals, max_steps=100)
+    result = launch(grid, "empty-10", instance.starts, instance.goals, fleet=f"launchtest{tie_break}", seed=2, max_steps=100, timeout=120,
+                    tie_break=tie_break)
+    reference = Planner(grid, seed=2, tie_break=tie_break).solve(instance.starts, instance.goals, max_steps=100)
     assert result.solved and result.collisions == {"vertex": 0, "swap": 0}
     assert result.makespan == reference.metrics.episode_length
     assert all(r.get("on_goal") for r in result.agent_reports)
@@ -315,3 +319,12 @@ def test_lost_and_late_messages_make_agents_wait_never_collide():
     held = sum(sum(r["held"].values()) for r in reports.values())
     moves = sum(r["moves"] for r in reports.values())
     assert injected > 0 and held > 0 and moves > 6  # faults happened, agents waited, and still made progress
+
+
+@pytest.mark.parametrize("priority", [float("nan"), float("inf"), -float("inf")])
+def test_a_proposal_with_a_bad_priority_is_refused(priority):
+    proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.zeros(4, np.float32), np.zeros(4, np.float32),
+                        np.zeros(3, np.float32), np.array([[1, 2]]), priority=priority)
+    with pytest.raises(ProtocolError, match="priority out of range") as raised:
+        CODEC.decode(CODEC.proposal(proposal), key_agent=3)
+    assert raised.value.reason == "malformed"

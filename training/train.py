@@ -43,6 +43,8 @@ from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.world.keyed_random import keyed_hash, keyed_uniform
 from scrimp_runtime.world.rules import NUM_ACTIONS, STAY
 from scrimp_runtime.world.scenario import random_instance
+from scrimp_runtime.planning.pibt import DEFAULT_SHIELD_PRIORITY, next_counters, next_waits, own_priorities, settle_with_shield
+from scrimp_runtime.planning.planner import SETTLE_MODES
 from scrimp_runtime.planning.tie_breaking import draw_actions, resolve_conflicts
 
 from .expert import ExpertConfig, plan
@@ -70,7 +72,7 @@ class TrainConfig:
     fov: int = field(default=3, metadata={"help": "field of view (odd, >= 3)"})
     max_episode_steps: int = field(default=256, metadata={"help": "episode limit"})
     rollout_steps: int = field(default=128, metadata={"help": "steps per world per PPO iteration"})
-    tie_break: str = field(default="value", metadata={"help": "value, random or stop (the paper's ablations)"})
+    tie_break: str = field(default="value", metadata={"help": "value (the paper's), random or stop (its ablations), or pibt (the collision shield of deployment)"})
     comm_radius: float = field(default=0.0, metadata={"help": "local communication radius in cells; 0 = global"})
     # PPO (the authors' coefficients)
     learning_rate: float = field(default=1e-5, metadata={"help": "Adam learning rate (the authors: 1e-5)"})
@@ -105,8 +107,8 @@ class TrainConfig:
                 raise ScrimpError(f"TrainConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
         if self.preset not in PRESETS:
             raise ScrimpError(f"TrainConfig.preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
-        if self.tie_break not in ("value", "random", "stop"):
-            raise ScrimpError(f"TrainConfig.tie_break must be value, random or stop, got {self.tie_break!r}")
+        if self.tie_break not in SETTLE_MODES:
+            raise ScrimpError(f"TrainConfig.tie_break must be one of {', '.join(SETTLE_MODES)}, got {self.tie_break!r}")
         for name in ("imitation_ratio",):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ScrimpError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
@@ -192,6 +194,7 @@ class Agents:
         total = num_worlds * config.num_agents
         self.h, self.c, self.messages = net.initial_state(total)
         self.agent_index = torch.arange(config.num_agents).repeat(num_worlds)
+        self.counters, self.waits = np.zeros(total), np.zeros(total)  # the shield's priority state (tie_break "pibt")
 
     def reset(self, agents: np.ndarray) -> None:
         """Zero the recurrent state of agents whose episode starts anew."""
@@ -200,6 +203,8 @@ class Agents:
             self.h[index] = 0
             self.c[index] = 0
             self.messages[index] = 0
+            self.counters[agents] = 0.0
+            self.waits[agents] = 0.0
 
     def comm_mask(self, positions: np.ndarray) -> torch.Tensor | None:
         radius = self.config.comm_radius
@@ -227,6 +232,11 @@ class Agents:
         proposed = draw_actions(policies, seed, ids, step)
         if cfg.tie_break == "stop" or not tie_break:
             actions = proposed  # the environment's stop rule applies (and its collision reward)
+        elif cfg.tie_break == "pibt":  # the collision shield, as Planner settles in deployment
+            self.counters = next_counters(self.counters, np.all(env.positions == env.goals, axis=1))
+            own = own_priorities(DEFAULT_SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
+            actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids)
+            self.waits = next_waits(self.waits, outcome)
         else:
 
             def value_fn(agents: np.ndarray, hyp_obs: np.ndarray, hyp_vec: np.ndarray) -> np.ndarray:

@@ -7,10 +7,12 @@ a barrier with a deadline (``phase_timeout``):
 1. **state**: put ``State(t)`` (cell, goal, the message of step t-1); gather the members' ``State(t)``.
 2. **proposal**: build its own observation from what it heard, run encoder, comm (over the messages
    received) and heads for itself, draw its action (keyed by fleet seed, agent id and step); put a
-   ``Proposal(t)`` carrying what anybody needs to value a hypothesis about it (policy, value, its
-   recurrent state after the encoder, its fused message, its episodic buffer); gather the others'.
-3. **commit**: settle the team's proposals with the one tie-breaking implementation
-   (``Planner.settle``, the same code ``Planner.step`` runs). It is a deterministic function of the
+   ``Proposal(t)`` carrying what anybody needs to settle the step with it (policy, value, its own
+   priority for the shield (``Planner.own_priorities``, from its own waits and value), its recurrent
+   state after the encoder, its fused message, its episodic buffer); gather the others'.
+3. **commit**: settle the team's proposals with the one settling implementation (``Planner.settle``,
+   the same code ``Planner.step`` runs: the PIBT collision shield or value-based tie-breaking, as
+   ``tie_break`` says; every agent of a fleet must use the same). It is a deterministic function of the
    published data, so all agents that heard the same messages reach the same joint move; with a
    fixed seed it is the joint move ``Planner`` computes in one process. Put ``Commit(t)`` (the cell it
    will enter) and gather the others'.
@@ -62,7 +64,8 @@ from .protocol import (
 )
 from ..world.grid import GridMap, load_map
 from ..world.keyed_random import Stream, keyed_uniforms
-from ..planning.planner import Planner, Team
+from ..planning.pibt import next_counters, next_waits
+from ..planning.planner import DEFAULT_TIE_BREAK, Planner, Team
 from ..world.rewards import extrinsic_rewards
 from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
@@ -107,6 +110,7 @@ class AgentConfig:
     map: str = "warehouse"
     model: str | None = None  # None: the bundled model
     seed: int = 0  # the fleet's seed (all agents of a fleet must share it)
+    tie_break: str = DEFAULT_TIE_BREAK  # how the team's proposals are settled (all agents of a fleet must share it)
     goal: tuple[int, int] | None = None  # None: wait for the manager's assignment
     phase_timeout: float = 2.0  # s to wait for the members' messages of one phase
     follow_timeout: float = 2.0  # s to wait for the agent ahead to leave
@@ -219,7 +223,7 @@ class Agent:
     def __init__(self, config: AgentConfig, planner: Planner | None = None) -> None:
         self.config = config
         self.grid: GridMap = load_map(config.map)
-        self.planner = planner or Planner(self.grid, config.model, seed=config.seed)
+        self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=config.tie_break)
         info = self.planner.model.info
         self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity)
         self.keys = keys(config.fleet)
@@ -255,6 +259,8 @@ class Agent:
         self.buffer = EpisodicBuffer(1)
         self.buffer.reset(np.array([self.cell]))
         self.histories = [np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, np.float32), np.zeros(1, np.int64)]
+        self.counter = np.zeros(1)  # steps since on goal, and steps without its first choice: as Planner carries them
+        self.waits = np.zeros(1)
 
     def stop(self) -> None:
         self._stop.set()
@@ -487,18 +493,22 @@ class Agent:
         ids, cells, goals, messages, mask, me = team
         forward = self.planner.forward(ids, cells, goals, messages, self.h, self.c, self.histories, np.array([me]), step, comm_mask=mask)
         proposed = STAY if joining else int(forward.proposed[0])
+        self.counter = next_counters(self.counter, np.array([self.cell == self.goal]))
+        priority = float(self.planner.own_priorities(cells[me : me + 1], goals[me : me + 1], forward.values, self.counter, self.waits)[0])
         buffer_cells = self.buffer.positions[0, : self.buffer.sizes[0]].astype(np.int64)
         self._put(
             publishers["proposal"],
             self.codec.proposal(
-                Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells)
+                Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells,
+                         priority)
             ),
         )
         real = [int(a) for a in ids if a < GHOST_BASE and a != self.id]
         proposals = self.inbox.gather(KIND_PROPOSAL, step, set(real), time.monotonic() + timeout, self._live)
         complete &= set(proposals) == set(real)
 
-        settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step)
+        settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step, priority)
+        self.waits = next_waits(self.waits, settled.tie_break.outcome[me : me + 1])
         target = tuple(int(v) for v in settled.targets[me])
         if not complete:
             if target != self.cell:
@@ -542,7 +552,7 @@ class Agent:
         mask[np.arange(len(all_ids)), np.arange(len(all_ids))] = True
         return all_ids, all_cells, all_goals, all_messages, mask, ids.index(self.id)
 
-    def _settle(self, ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step):
+    def _settle(self, ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step, priority):
         n, info = len(ids), self.planner.model.info
         team = Team(
             proposed=np.zeros(n, np.int64),
@@ -552,16 +562,17 @@ class Agent:
             c_next=np.zeros((n, info.lstm_size), np.float32),
             fused=np.zeros((n, info.message_size), np.float32),
             buffer=EpisodicBuffer(n),
+            priorities=np.zeros(n),
         )
         team.buffer.reset(cells)
-        rows = {self.id: (proposed, forward.policies[0], forward.values[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells)}
+        rows = {self.id: (proposed, forward.policies[0], forward.values[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells, priority)}
         for agent, p in proposals.items():
-            rows[agent] = (p.action, p.policy.astype(np.float64), p.value, p.h, p.c, p.fused, p.buffer)
+            rows[agent] = (p.action, p.policy.astype(np.float64), p.value, p.h, p.c, p.fused, p.buffer, p.priority)
         for k, agent in enumerate(ids.tolist()):
             if agent not in rows:
-                continue  # a blocked cell, or a member whose proposal is missing: it stays
-            action, policy, value, h, c, fused, buffer = rows[agent]
-            team.proposed[k], team.policies[k], team.values[k] = action, policy, value
+                continue  # a blocked cell, or a member whose proposal is missing: it stays (all on "stay": never pushed)
+            action, policy, value, h, c, fused, buffer, priority = rows[agent]
+            team.proposed[k], team.policies[k], team.values[k], team.priorities[k] = action, policy, value, priority
             team.h_next[k], team.c_next[k], team.fused[k] = h, c, fused
             team.buffer.positions[k, : len(buffer)] = buffer
             team.buffer.sizes[k] = len(buffer)

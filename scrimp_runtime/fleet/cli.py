@@ -44,6 +44,14 @@ def _options(args):
     return ZenohOptions(mode=args.mode, connect=connect, listen=tuple(args.listen or ()), config_file=args.zenoh_config, lease_ms=args.lease_ms)
 
 
+def _tie_break_argument(parser: argparse.ArgumentParser, note: str) -> None:
+    from ..planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
+
+    parser.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
+                        help=f"how the team's proposals are settled: pibt (the collision shield), value (the paper's), random, stop; "
+                             f"{note} (default {DEFAULT_TIE_BREAK})")
+
+
 # ------------------------------------------------------------------------------------ scrimp-agent
 def agent_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.fleet.agent).")
@@ -54,6 +62,7 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--map", default="warehouse", help="built-in map name or .map file (default warehouse)")
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--seed", type=int, default=0, help="the fleet's seed (all agents of a fleet share it)")
+    _tie_break_argument(parser, "all agents of a fleet share it")
     parser.add_argument("--phase-timeout", type=float, default=2.0, help="seconds to wait for the others in each phase (default 2)")
     parser.add_argument("--follow-timeout", type=float, default=2.0, help="seconds to wait for the agent ahead to leave (default 2)")
     parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
@@ -76,6 +85,7 @@ def agent_main(argv: list[str] | None = None) -> int:
 
         config = AgentConfig(
             agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
+            tie_break=args.tie_break,
             phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
             max_steps=args.max_steps, step_period=args.step_period, paced=args.paced, zenoh=_options(args),
             drop_probability=args.drop_outgoing, delay_probability=args.delay_outgoing, delay_seconds=args.delay_seconds,
@@ -138,6 +148,7 @@ def fleet_parser() -> argparse.ArgumentParser:
     launch.add_argument("--scen", help="MovingAI .scen file for the starts and goals (default: random, from --seed)")
     launch.add_argument("--seed", type=int, default=0, help="seed of the instance and of the fleet's draws")
     launch.add_argument("--model", help="model package folder (default: the bundled model)")
+    _tie_break_argument(launch, "passed to every agent")
     launch.add_argument("--fleet", default="launch", help="fleet name (default 'launch')")
     launch.add_argument("--port", type=int, help="router port on 127.0.0.1 (default: a free one)")
     launch.add_argument("--max-steps", type=int, default=256, help="step limit (default 256)")
@@ -159,7 +170,7 @@ def fleet_main(argv: list[str] | None = None) -> int:
             instance = random_instance_on(load_map(args.map), args.agents, args.seed)
         map_spec = args.map if not args.scen or args.map.endswith(".map") else args.map
         result = launch(instance.grid, map_spec, instance.starts, instance.goals, fleet=args.fleet, seed=args.seed, model=args.model,
-                        max_steps=args.max_steps, timeout=args.timeout, port=args.port)
+                        max_steps=args.max_steps, timeout=args.timeout, port=args.port, tie_break=args.tie_break)
     except ScrimpError as error:
         print(f"scrimp-fleet: error: {error}", file=sys.stderr)
         return 2

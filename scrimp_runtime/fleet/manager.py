@@ -296,11 +296,13 @@ class LocalFleet:
 
 def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, *, fleet: str = "launch", seed: int = 0,
            model: str | None = None, max_steps: int = 256, timeout: float = 600.0, port: int | None = None,
-           agent_args: list[str] | None = None, progress=None) -> LaunchResult:
+           agent_args: list[str] | None = None, progress=None, tie_break: str | None = None) -> LaunchResult:
     """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report."""
     import json
 
     agents = list(range(len(starts)))
+    if tie_break is not None:
+        agent_args = list(agent_args or []) + ["--tie-break", tie_break]
     began = time.monotonic()
     with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args) as local:
         for agent in agents:

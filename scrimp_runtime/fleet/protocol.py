@@ -6,7 +6,7 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 |---|---|---|
 | ``scrimp/<fleet>/alive/<id>/<zid>`` | each agent (liveliness token) | membership; ``<zid>`` is its Zenoh session id |
 | ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, the message of the previous step |
-| ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, policy, value, recurrent state, fused message, episodic buffer |
+| ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, value, shield priority, policy, recurrent state, fused message, episodic buffer |
 | ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
 | ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
 | ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start, stop, or (paced fleets) the step that may begin |
@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import ScrimpError
 
-VERSION = 1
+VERSION = 2  # 2: the proposal carries the agent's priority for the collision shield
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
 HEADER = struct.Struct("<2sBBIIi")
@@ -37,7 +37,7 @@ KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL = 1, 2, 3, 4, 5
 FLAG_JOINING, FLAG_ON_GOAL = 1, 2
 CONTROL_START, CONTROL_STOP, CONTROL_TICK = 1, 2, 3
 _STATE = struct.Struct("<hhhhB")
-_PROPOSAL = struct.Struct("<Bd")
+_PROPOSAL = struct.Struct("<Bdd")
 _CELL = struct.Struct("<hh")
 _GOAL = struct.Struct("<hhI")
 _CONTROL = struct.Struct("<B")
@@ -94,6 +94,7 @@ class Proposal:
     c: np.ndarray  # (H,)
     fused: np.ndarray  # (M,)
     buffer: np.ndarray  # (B, 2) int cells, in slot order
+    priority: float = 0.0  # the agent's own priority this step (the collision shield's order: Planner.own_priorities)
 
 
 @dataclass
@@ -139,7 +140,7 @@ class Codec:
         return b"".join(
             [
                 self._header(KIND_PROPOSAL, message.agent, message.step),
-                _PROPOSAL.pack(message.action, message.value),
+                _PROPOSAL.pack(message.action, message.value, message.priority),
                 np.asarray(message.policy, dtype="<f8").reshape(5).tobytes(),
                 _floats(message.h, self.lstm_size),
                 _floats(message.c, self.lstm_size),
@@ -208,9 +209,9 @@ class Codec:
         if not 1 <= count <= self.buffer_capacity:
             raise ProtocolError("malformed", f"buffer of {count} cells (1..{self.buffer_capacity})")
         _expect(body, fixed + _COUNT.size + 4 * count)
-        action, value = _PROPOSAL.unpack_from(body)
-        if action > 4 or not np.isfinite(value):
-            raise ProtocolError("malformed", "action or value out of range")
+        action, value, priority = _PROPOSAL.unpack_from(body)
+        if action > 4 or not np.isfinite(value) or not np.isfinite(priority):
+            raise ProtocolError("malformed", "action, value or priority out of range")
         offset = _PROPOSAL.size
         policy = np.frombuffer(body, dtype="<f8", count=5, offset=offset).astype(np.float64)
         if not np.all(np.isfinite(policy)):
@@ -226,7 +227,7 @@ class Codec:
         cells = np.frombuffer(body, dtype="<i2", count=2 * count, offset=fixed + _COUNT.size).reshape(count, 2).astype(np.int64)
         if np.any(cells < 0) or np.any(cells[:, 0] >= self.height) or np.any(cells[:, 1] >= self.width):
             raise ProtocolError("malformed", "buffer cell off the map")
-        return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells)
+        return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells, float(priority))
 
     def _cell(self, cell: tuple[int, int], what: str) -> tuple[int, int]:
         row, col = int(cell[0]), int(cell[1])

@@ -41,7 +41,11 @@ from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
-from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, draw_actions, resolve_conflicts
+from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
+from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
+
+SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
+DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
 
 
 class PlannerInputError(ScrimpError):
@@ -95,6 +99,7 @@ class Team:
     c_next: np.ndarray  # (N, H)
     fused: np.ndarray  # (N, M)
     buffer: EpisodicBuffer  # the N agents' episodic buffers (stepped by settle)
+    priorities: np.ndarray | None = None  # (N,) each agent's own priority this step (the shield's order; see own_priorities)
 
 
 @dataclass
@@ -124,7 +129,8 @@ class Planner:
         *,
         seed: int | None = None,
         greedy: bool = False,
-        tie_break: str = "value",
+        tie_break: str = DEFAULT_TIE_BREAK,
+        shield_priority: str = DEFAULT_SHIELD_PRIORITY,
         comm_radius: float | None = None,
         naive_tie_break: bool = False,
         rewards: RewardConfig | None = None,
@@ -132,8 +138,10 @@ class Planner:
     ) -> None:
         if not isinstance(grid, GridMap):
             raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
-        if tie_break not in TIE_BREAK_MODES:
-            raise ScrimpError(f"tie_break must be one of {', '.join(TIE_BREAK_MODES)}, got {tie_break!r}")
+        if tie_break not in SETTLE_MODES:
+            raise ScrimpError(f"tie_break must be one of {', '.join(SETTLE_MODES)}, got {tie_break!r}")
+        if shield_priority not in SHIELD_PRIORITIES:
+            raise ScrimpError(f"shield_priority must be one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
         if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
             raise ScrimpError(f"comm_radius must be None (global) or a positive number of cells, got {comm_radius!r}")
         if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, bool)):
@@ -144,6 +152,7 @@ class Planner:
         self.seed = 0 if seed is None else int(seed)
         self.greedy = greedy
         self.tie_break = tie_break
+        self.shield_priority = shield_priority
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
         self.rewards = rewards or RewardConfig()
@@ -171,6 +180,8 @@ class Planner:
         self.buffer_distance = np.zeros(0, dtype=np.float32)
         self.last_actions = np.zeros(0, dtype=np.int64)
         self.expected_cells = np.zeros((0, 2), dtype=np.int64)
+        self.counters = np.zeros(0, dtype=np.float64)  # per agent: steps since it was last on its goal
+        self.waits = np.zeros(0, dtype=np.float64)  # per agent: steps in a row it did not get its first choice
 
     def _carry_state(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray):
         """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
@@ -186,6 +197,7 @@ class Planner:
         messages = np.zeros((n, info.message_size), dtype=np.float32)
         buffer = EpisodicBuffer(n, self.buffer.config)
         histories = [np.zeros(n, dtype=np.float32) for _ in range(3)] + [np.zeros(n, dtype=np.int64)]
+        counters, waits = np.zeros(n), np.zeros(n)  # a fresh agent has waited for nothing
         h[keep], c[keep], messages[keep] = self.h[old[keep]], self.c[old[keep]], self.messages[old[keep]]
         buffer.positions[keep] = self.buffer.positions[old[keep]]
         buffer.sizes[keep] = self.buffer.sizes[old[keep]]
@@ -193,10 +205,12 @@ class Planner:
             buffer.reset(cells[fresh], fresh)
         for target, source in zip(histories, (self.reward_ex, self.reward_in, self.buffer_distance, self.last_actions)):
             target[keep] = source[old[keep]]
+        counters[keep], waits[keep] = self.counters[old[keep]], self.waits[old[keep]]
+        counters = next_counters(counters, np.all(cells == goals, axis=1))
         # an agent that is not where its last decision led (held back by its executor) did not move
         held = keep[np.any(cells[keep] != self.expected_cells[old[keep]], axis=1)]
         histories[3][held] = STAY
-        return h, c, messages, buffer, histories
+        return h, c, messages, buffer, histories, (counters, waits)
 
     # ------------------------------------------------------------------ the step
     def step(self, observations: Mapping) -> dict:
@@ -207,9 +221,10 @@ class Planner:
             self.reset()
             return {}
         step = self.step_count
-        h, c, messages, buffer, histories = self._carry_state(ids, cells, goals)
+        h, c, messages, buffer, histories, (counters, waits) = self._carry_state(ids, cells, goals)
         out = self.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), step)
-        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer)
+        priorities = self.own_priorities(cells, goals, out.values, counters, waits)
+        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities)
         settled = self.settle(ids, cells, goals, team, step)
 
         # commit: nothing above changed the planner's state
@@ -220,6 +235,8 @@ class Planner:
         self.buffer_distance = settled.buffer_distance
         self.last_actions = settled.executed
         self.expected_cells = settled.targets
+        self.counters = counters
+        self.waits = next_waits(waits, settled.tie_break.outcome)
         self.step_count = step + 1
         self.last_tie_break = settled.tie_break
         return {
@@ -277,10 +294,13 @@ class Planner:
             _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, team.fused[agents])
             return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
 
-        result = resolve_conflicts(
-            state, team.proposed, team.policies, team.values, value_fn,
-            seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
-        )
+        if self.tie_break == "pibt":
+            result = self._shield(ids, cells, goals, team, step)
+        else:
+            result = resolve_conflicts(
+                state, team.proposed, team.policies, team.values, value_fn,
+                seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
+            )
         actions = result.actions
         if not check_joint_move(self.grid, cells, actions).conflict_free:  # the tie-breaking guarantees this
             raise AssertionError("tie-breaking returned a joint move with a conflict")
@@ -291,6 +311,16 @@ class Planner:
         reward_in, nearest = team.buffer.step(targets, on_goal, thresholds, draws[:, 1])
         reward_in = (reward_in if weight > 0 else np.zeros(len(ids))).astype(np.float32)
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
+
+    def own_priorities(self, cells: np.ndarray, goals: np.ndarray, values: np.ndarray, counters: np.ndarray, waits: np.ndarray) -> np.ndarray:
+        """Each agent's priority for the shield by this planner's ``shield_priority`` rule (``pibt.own_priorities``)."""
+        return own_priorities(self.shield_priority, self.distances, cells, goals, values, counters, waits)
+
+    def _shield(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
+        """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities."""
+        own = team.priorities if team.priorities is not None else np.zeros(len(ids))
+        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step, agent_ids=ids)
+        return TieBreakResult(actions, outcome, rounds=int((outcome != 0).any()), evaluations=0, callback_calls=0)
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
         """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""

@@ -50,15 +50,16 @@ recurrent state, and the heads with this step's fused messages."""
 
 TIE_BREAK_MODES = ("value", "random", "stop")
 
-# How a conflict went for an agent (``TieBreakResult.outcome``).
-NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED, STOPPED = range(5)
-OUTCOME_NAMES = ("none", "won", "lost: took an alternative", "lost: stayed", "stopped")
+# How a conflict went for an agent (``TieBreakResult.outcome``); PUSHED only under the PIBT shield
+# (an agent that wanted to stay and was moved aside for a higher-priority one).
+NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED, STOPPED, PUSHED = range(6)
+OUTCOME_NAMES = ("none", "won", "lost: took an alternative", "lost: stayed", "stopped", "pushed aside")
 
 
 @dataclass
 class TieBreakResult:
     actions: np.ndarray  # (N,) the conflict-free joint move
-    outcome: np.ndarray  # (N,) NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED or STOPPED
+    outcome: np.ndarray  # (N,) NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED, STOPPED or PUSHED
     rounds: int
     evaluations: int  # (hypothesis, agent) values asked of the callback
     callback_calls: int

@@ -29,6 +29,7 @@ class Stream(IntEnum):
     CONFLICT = 3
     EPISODIC_BUFFER = 4
     INSTANCE = 5
+    PIBT = 101  # PIBT's candidate and priority draws (the number the expert used before it moved here)
 
 
 _S30, _S27, _S31 = np.uint64(30), np.uint64(27), np.uint64(31)

@@ -16,9 +16,8 @@ from collections import deque
 
 import numpy as np
 
-from scrimp_runtime.world.keyed_random import keyed_uniform
+from scrimp_runtime.planning.pibt import CandidateOrder, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
 
-from .pibt import EXPERT_STREAM, CandidateOrder, deep_recursion, joint_move
 from .problem import Problem
 
 _ROOT = None  # the low-level root: no constraint
@@ -35,7 +34,7 @@ class _Configuration:
         self.depth = 0 if parent is None else parent.depth + 1
         self.tree: deque = deque([_ROOT])  # low-level nodes: (parent, agent, cell, depth) or _ROOT
         self.priority = priority
-        self.order = np.argsort(-priority, kind="stable").tolist()
+        self.order = decision_order(priority)
         self.ranked = None  # (candidates, occupant) of PIBT, made on the first visit
 
 
@@ -45,11 +44,11 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
     goals_array = problem.goals
     goals = tuple(goals_array.tolist())
     adjacency = problem.adjacency
-    ranking = CandidateOrder(problem, seed)
+    ranking = CandidateOrder(problem.distances, problem.goal_cells, seed)
     shuffle = random.Random(seed).shuffle
-    fraction = keyed_uniform(seed, EXPERT_STREAM, np.arange(n), -1)
+    fraction = priority_fractions(seed, np.arange(n))
     start = tuple(problem.starts.tolist())
-    first = np.where(problem.starts != goals_array, fraction + 1.0, fraction)
+    first = next_priorities(fraction, problem.starts == goals_array, fraction)
     root = _Configuration(start, None, first)
     explored = {start: root}
     stack = [root]
@@ -87,7 +86,7 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
                 stack.append(known)
                 continue
             on_goal = np.array(successor) == goals_array
-            child = _Configuration(successor, node, np.where(on_goal, fraction, node.priority + 1.0))
+            child = _Configuration(successor, node, next_priorities(node.priority, on_goal, fraction))
             explored[successor] = child
             stack.append(child)
     return None, "lacam: no solution exists (every configuration was explored)"

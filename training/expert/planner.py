@@ -16,12 +16,12 @@ from scrimp_runtime.world.distance import DistanceCache
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.world.grid import GridMap
 from scrimp_runtime.world.scenario import Instance
+from scrimp_runtime.planning.pibt import run_pibt
 
 from .cbs import ConflictBasedSearch, SearchOutcome
 from .config import ExpertConfig, ExpertResult
 from .conflicts import padded_paths
 from .lacam import lacam
-from .pibt import pibt
 from .problem import Problem, SearchTimeout
 from .validate import actions_from_paths, plan_costs, validate_plan
 
@@ -78,7 +78,7 @@ def plan(
             ids = problem.starts[None, :]
             return _result(problem, instance, ids, name, began, expanded, generated, reason)
     problem.deadline = float("inf")
-    ids, solved = pibt(problem, config.max_steps, config.seed)
+    ids, solved = run_pibt(problem.distances, problem.start_cells, problem.goal_cells, config.max_steps, config.seed)
     if not solved and config.lacam_time_limit > 0:
         found, why = lacam(problem, config.max_steps, config.seed, time.perf_counter() + config.lacam_time_limit)
         if found is not None:

@@ -1,0 +1,297 @@
+"""PIBT: Priority Inheritance with Backtracking (Okumura et al. 2019, 2022), written once.
+
+Three users share it:
+- the collision shield of ``Planner`` (``tie_break="pibt"``), in the manner of CS-PIBT (Veerapaneni et
+  al., ICAPS 2024): each agent's candidate cells are ordered by its SCRIMP policy;
+- the non-learned PIBT baseline (``scrimp-eval --reference pibt``): candidates by distance alone;
+- the centralized expert's fallback (``training.expert``), also by distance.
+
+One step: agents decide in order of priority. An agent takes its first candidate cell that is free;
+when that cell holds an agent that has not decided yet, that agent inherits the priority and must move
+out first (recursively); if it cannot, the asker tries its next candidate (backtracking). An agent never
+moves into the cell of an agent that moves into its own (a swap), and a cell is taken by at most one
+agent, so the joint move has neither vertex nor swap conflicts; chains of agents following each other
+come out of it. An agent resting on its goal is pushed aside when a higher-priority agent needs its
+cell, instead of blocking a corridor.
+
+Rotations (three or more agents moving around a cycle of cells at once) are legal on the grid and the
+expert uses them (``rotations=True``), but robots that wait for the cell ahead to empty cannot execute
+them (the Zenoh agents and ``fleet_sim`` hold them): the shield and the baseline never produce one. An
+agent then also refuses a cell whose chain of moving occupants leads back to its own cell.
+
+Priorities grow by one each step an agent is off its goal and fall back to its keyed, distinct
+fraction (``priority_fractions``) when it is on it, so an agent that has waited long enough gets
+through. Cells are the compact free-cell ids of ``DistanceCache.graph``; randomness is keyed by
+``(seed, Stream.PIBT, agent id, step)``, so separate processes settle the same proposals alike.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+
+import numpy as np
+
+from ..world.distance import UNREACHABLE, DistanceCache
+from ..world.keyed_random import Stream, keyed_uniform, keyed_uniforms
+from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
+from .tie_breaking import LOST_ALTERNATIVE, LOST_STAYED, NO_CONFLICT, PUSHED
+
+SHIELD_PRIORITIES = ("distance", "value", "pibt")
+DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
+
+_ACTION_OF_DELTA = {(int(d[0]), int(d[1])): a for a, d in enumerate(ACTION_DELTAS)}
+
+
+class CandidateOrder:
+    """Each agent's next cells (stay and its free moves) in order of preference, for all agents at once.
+
+    By ``preference (N, 5)`` over the actions when given (higher first; the policy, for the shield), then
+    by BFS distance to the goal, then a cell that no agent stands on now (staying counts as free), then
+    a keyed draw of ``(seed, agent id, step, action)``; vectorized with numpy over agents. Moves into an
+    obstacle or off the map are never candidates (they keep the agent in place, as staying does), nor
+    is an action whose preference is zero or less (an agent whose preference is all on "stay" cannot be
+    pushed: a missing peer, a blocked cell).
+    """
+
+    def __init__(self, distances: DistanceCache, goals: np.ndarray, seed: int, agent_ids: np.ndarray | None = None) -> None:
+        graph = distances.graph
+        k = graph.num_cells
+        self.num_cells = k
+        self.distances = distances
+        self.slots = distances.slots(np.asarray(goals, dtype=np.int64))[:, None]  # (N, 1): read right away in rank()
+        self.index = np.pad(graph.index, 1, constant_values=k)  # compact id of each cell, K off the map
+        self.cells = graph.cells
+        self.seed = seed
+        self.agents = np.arange(len(goals))
+        self.ids = self.agents if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
+        self._occupant = np.full(k + 1, -1, dtype=np.int64)
+
+    def rank(self, position: np.ndarray, step: int, preference: np.ndarray | None = None) -> tuple[list[list[int]], list[int]]:
+        """``(candidates, occupant)``: per agent its ranked next cells; per cell (and the sentinel) its agent or -1."""
+        occupant = self._occupant
+        occupant[position] = self.agents
+        here = self.cells[position]  # (N, 2)
+        wanted = here[:, None, :] + ACTION_DELTAS[None, :, :]  # (N, 5, 2), at most one cell off the map
+        pad = self.distances.padding
+        distance = self.distances.padded[self.slots, wanted[..., 0] + pad, wanted[..., 1] + pad].astype(np.int64)
+        ids = self.index[wanted[..., 0] + 1, wanted[..., 1] + 1]  # (N, 5), K where blocked or off the map
+        occupied = occupant[ids] >= 0
+        occupied[:, STAY] = False
+        draws = keyed_uniforms(NUM_ACTIONS, self.seed, int(Stream.PIBT), self.ids, step)  # (N, 5)
+        usable = distance < int(UNREACHABLE)
+        if preference is None:
+            order = np.lexsort((draws, occupied, distance), axis=-1)
+        else:
+            preference = np.asarray(preference, dtype=np.float64)
+            usable &= preference > 0
+            usable[:, STAY] = True
+            order = np.lexsort((draws, occupied, distance, -preference), axis=-1)
+        ranked = np.take_along_axis(ids, order, axis=1)
+        ranked = np.where(np.take_along_axis(usable, order, axis=1), ranked, -1).tolist()
+        occupant_list = occupant.tolist()
+        occupant[position] = -1
+        return [[cell for cell in row if cell >= 0] for row in ranked], occupant_list
+
+
+@contextmanager
+def deep_recursion(num_agents: int):
+    """Priority inheritance recurses up to once per agent: make room for it, then put the limit back."""
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(max(limit, 4 * num_agents + 200))
+    try:
+        yield
+    finally:
+        sys.setrecursionlimit(limit)
+
+
+def priority_fractions(seed: int, agent_ids: np.ndarray) -> np.ndarray:
+    """Each agent's keyed fraction in [0, 1): its priority on its goal, and the tie-break of equal ones."""
+    return keyed_uniform(seed, int(Stream.PIBT), np.asarray(agent_ids, dtype=np.int64), -1)
+
+
+def next_priorities(previous: np.ndarray, on_goal: np.ndarray, fractions: np.ndarray) -> np.ndarray:
+    """PIBT's rule: one more than before while off the goal, the agent's fraction on it."""
+    return np.where(on_goal, fractions, np.asarray(previous, dtype=np.float64) + 1.0)
+
+
+def decision_order(priorities: np.ndarray, agent_ids: np.ndarray | None = None) -> list[int]:
+    """Agents by decreasing priority, equal priorities by increasing id (a total, shared order)."""
+    ids = np.arange(len(priorities)) if agent_ids is None else np.asarray(agent_ids)
+    return np.lexsort((ids, -np.asarray(priorities, dtype=np.float64))).tolist()
+
+
+def joint_move(here: list[int], order: list[int], candidates: list[list[int]], occupant: list[int], target: list[int], rotations: bool = True) -> list[int]:
+    """One PIBT step: fill every ``target[agent] == -1`` (in ``order``), around the targets already set.
+
+    ``target`` may come with some agents' next cells fixed (LaCAM's constraints); PIBT never moves
+    them and never swaps with them. Without fixed targets the result is always conflict-free; with
+    them the caller must check it (a fixed agent may enter the cell of an agent that cannot leave).
+    """
+    reserved = {cell: agent for agent, cell in enumerate(target) if cell >= 0}
+    closes = _swaps if rotations else _closes_cycle
+    for agent in order:
+        if target[agent] < 0:
+            _decide(agent, here, target, occupant, reserved, candidates, closes)
+    return target
+
+
+def _swaps(agent: int, other: int, here: list[int], target: list[int], occupant: list[int]) -> bool:
+    return target[other] == here[agent]  # that agent moves into our cell
+
+
+def _closes_cycle(agent: int, other: int, here: list[int], target: list[int], occupant: list[int]) -> bool:
+    """Would following ``other`` close a cycle: its chain of decided moves leads into ``agent``'s cell?"""
+    current = other
+    for _ in range(len(here)):
+        cell = target[current]
+        if cell < 0 or cell == here[current]:
+            return False  # undecided or staying: the chain ends
+        current = occupant[cell]
+        if current == agent:
+            return True
+        if current < 0:
+            return False  # into a free cell
+    return False
+
+
+def _decide(agent: int, here: list[int], target: list[int], occupant: list[int], reserved: dict[int, int], candidates: list[list[int]], closes) -> bool:
+    """Choose ``agent``'s next cell; ``False`` (and it stays) when every candidate is taken or blocked."""
+    mine = here[agent]
+    for cell in candidates[agent]:
+        if cell in reserved:
+            continue
+        other = occupant[cell]
+        if other >= 0 and other != agent and closes(agent, other, here, target, occupant):  # a swap (or a rotation)
+            continue
+        reserved[cell] = agent
+        target[agent] = cell
+        if other >= 0 and other != agent and target[other] < 0 and not _decide(other, here, target, occupant, reserved, candidates, closes):
+            continue  # it could not leave: it stays on ``cell`` (and holds it), try the next
+        return True
+    target[agent] = mine
+    reserved[mine] = agent
+    return False
+
+
+def shield(
+    distances: DistanceCache,
+    positions: np.ndarray,
+    goals: np.ndarray,
+    preference: np.ndarray | None,
+    priorities: np.ndarray,
+    *,
+    seed: int,
+    step: int,
+    agent_ids: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One PIBT step on grid cells: ``(actions (N,), first (N,))``, a conflict-free joint move.
+
+    ``preference (N, 5)`` orders each agent's candidates (``None``: distance alone); ``priorities (N,)``
+    the order of deciding. ``first`` is each agent's most preferred action (what it got when nothing
+    was in its way).
+    """
+    positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
+    n = len(positions)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
+    graph = distances.graph
+    here = graph.index[positions[:, 0], positions[:, 1]]
+    candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
+    with deep_recursion(n):
+        target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
+    delta = graph.cells[np.asarray(target)] - positions
+    firsts = np.array([row[0] for row in candidates], dtype=np.int64)
+    first_delta = graph.cells[firsts] - positions
+    actions = np.array([_ACTION_OF_DELTA[(int(r), int(c))] for r, c in delta], dtype=np.int64)
+    first = np.array([_ACTION_OF_DELTA[(int(r), int(c))] for r, c in first_delta], dtype=np.int64)
+    return actions, first
+
+
+def own_priorities(rule: str, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, values: np.ndarray,
+                   counters: np.ndarray, waits: np.ndarray) -> np.ndarray:
+    """Each agent's priority for the shield, from what the agent itself knows (``rule``):
+
+    - ``"distance"`` (the default): the BFS distance to the goal plus the steps in a row the agent did
+      not get its first choice (``waits``), so that a blocked agent eventually outranks whoever blocks it;
+    - ``"value"``: the negated value (the critic knows who is in trouble) plus the same waits;
+    - ``"pibt"``: PIBT's own, the steps since the agent was last on its goal (``counters``).
+    The shield adds each agent's keyed fraction, so that no two priorities are equal.
+    """
+    if rule == "pibt":
+        return np.asarray(counters, dtype=np.float64)
+    if rule == "distance":
+        base = distances.distances(np.asarray(goals, dtype=np.int64), np.asarray(cells, dtype=np.int64)).astype(np.float64)
+    else:
+        base = -np.asarray(values, dtype=np.float64)
+    return base + np.asarray(waits, dtype=np.float64)
+
+
+def next_counters(counters: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
+    """Steps since last on the goal: zero on it, one more off it."""
+    return np.where(on_goal, 0.0, np.asarray(counters, dtype=np.float64) + 1.0)
+
+
+def next_waits(waits: np.ndarray, outcome: np.ndarray) -> np.ndarray:
+    """One more for each agent that did not get its first choice this step, zero for the others."""
+    return np.where(np.asarray(outcome) != NO_CONFLICT, np.asarray(waits, dtype=np.float64) + 1.0, 0.0)
+
+
+def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, policies: np.ndarray, proposed: np.ndarray,
+                       priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The collision shield of a team: ``(actions, outcome)`` (``tie_breaking``'s outcome codes).
+
+    Candidates in the order of each agent's policy, its drawn proposal first (the argmax when greedy);
+    ``priorities`` are the agents' own (``own_priorities``), to which each agent's keyed fraction is added.
+    """
+    n = len(cells)
+    preference = np.array(policies, dtype=np.float64, copy=True)
+    preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = 2.0
+    order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, agent_ids)
+    actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=agent_ids)
+    outcome = np.full(n, NO_CONFLICT, dtype=np.int64)
+    changed = actions != first
+    outcome[changed & (first == STAY)] = PUSHED
+    outcome[changed & (first != STAY) & (actions == STAY)] = LOST_STAYED
+    outcome[changed & (first != STAY) & (actions != STAY)] = LOST_ALTERNATIVE
+    return actions, outcome
+
+
+def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True) -> tuple[np.ndarray, bool]:
+    """Plain PIBT (candidates by distance) from ``starts``: ``(T + 1, N)`` compact ids and whether all ended on goal.
+
+    Stops at the first step where every agent is on its goal, or after ``max_steps`` steps.
+    """
+    graph = distances.graph
+    starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    n = len(starts)
+    goal_ids = graph.index[goals[:, 0], goals[:, 1]]
+    ranking = CandidateOrder(distances, goals, seed)
+    fraction = priority_fractions(seed, np.arange(n))
+    priority = fraction.copy()
+    position = graph.index[starts[:, 0], starts[:, 1]]
+    history = [position]
+    with deep_recursion(n):
+        solved = bool((position == goal_ids).all())
+        step = 0
+        while not solved and step < max_steps:
+            priority = next_priorities(priority, position == goal_ids, fraction)
+            candidates, occupant = ranking.rank(position, step)
+            target = joint_move(position.tolist(), decision_order(priority), candidates, occupant, [-1] * n, rotations)
+            position = np.array(target, dtype=np.int64)
+            history.append(position)
+            step += 1
+            solved = bool((position == goal_ids).all())
+    return np.stack(history), solved
+
+
+def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
+    """The PIBT baseline as a reference planner of ``scrimp-eval``: ``(paths (T + 1, N, 2), solved)``.
+
+    The same rules as the shield (no rotations), candidates by distance to the goal alone.
+    """
+    distances = DistanceCache(instance.grid)
+    ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False)
+    return distances.graph.cells[ids], solved

@@ -1,0 +1,167 @@
+"""The one PIBT (scrimp_runtime.planning.pibt): the collision shield of Planner, the baseline, the expert's fallback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scrimp_runtime import DistanceCache, GridMap, Planner, random_instance
+from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.planning.pibt import run_pibt, shield, solve_reference
+from scrimp_runtime.world.rules import STAY, check_joint_move, rotation_cycles
+
+
+@st.composite
+def dense_states(draw):
+    """A random instance (up to one agent per two free cells), random policies and priorities."""
+    seed = draw(st.integers(0, 10_000))
+    size = draw(st.integers(3, 12))
+    density = draw(st.sampled_from([0.0, 0.15, 0.3, 0.45]))
+    agents = draw(st.integers(1, 60))
+    try:
+        instance = random_instance(seed, agents, size, density)
+    except ScrimpError:
+        instance = random_instance(seed, 2, 6, 0.0)
+    rng = np.random.default_rng(seed)
+    n = instance.num_agents
+    preference = rng.dirichlet(np.ones(5), size=n)
+    frozen = rng.random(n) < draw(st.sampled_from([0.0, 0.2]))  # agents whose preference is all on "stay"
+    preference[frozen] = np.eye(5)[STAY]
+    priorities = rng.random(n) * draw(st.sampled_from([1.0, 20.0]))
+    ids = np.sort(rng.choice(10_000, n, replace=False))
+    return instance, preference, priorities, ids, frozen, seed
+
+
+@settings(max_examples=150, deadline=None)
+@given(dense_states(), st.booleans())
+def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by_distance):
+    instance, preference, priorities, ids, frozen, seed = state
+    distances = DistanceCache(instance.grid)
+    actions, first = shield(distances, instance.starts, instance.goals, None if by_distance else preference, priorities,
+                            seed=seed, step=3, agent_ids=ids)
+    report = check_joint_move(instance.grid, instance.starts, actions)
+    assert report.conflict_free
+    assert not report.hit_obstacle.any()  # a move into an obstacle is never a candidate
+    assert not rotation_cycles(instance.grid, instance.starts, actions).any()
+    if not by_distance:
+        assert np.all(actions[frozen] == STAY)  # all on "stay": never pushed
+        assert np.all(first[~frozen] == np.argmax(np.where(_usable(instance, preference), preference, -1), axis=1)[~frozen])
+    # the highest-priority agent gets its first choice when no agent stands there now (nobody outranks it)
+    from scrimp_runtime.world.rules import ACTION_DELTAS
+
+    top = int(np.argmax(priorities))
+    wanted = instance.starts[top] + ACTION_DELTAS[first[top]]
+    if first[top] == STAY or not np.any(np.all(instance.starts == wanted, axis=1)):
+        assert actions[top] == first[top]
+
+
+def _usable(instance, preference):
+    """Actions that stay on the map and off obstacles (stay always)."""
+    from scrimp_runtime.world.rules import ACTION_DELTAS
+
+    targets = instance.starts[:, None, :] + ACTION_DELTAS[None, :, :]
+    return ~instance.grid.blocked_near(targets) & (preference > 0)
+
+
+def test_an_agent_resting_on_its_goal_is_pushed_aside_for_a_higher_priority_one():
+    grid = GridMap.from_text("###.###\n.......\n")
+    starts = np.array([[1, 2], [1, 3]])
+    goals = np.array([[1, 6], [1, 3]])  # agent 1 rests on its goal, right in agent 0's corridor
+    preference = np.array([[0.01, 0.01, 0.01, 0.01, 0.96], [0.96, 0.01, 0.01, 0.01, 0.01]])  # 0 wants right, 1 wants to stay
+    actions, first = shield(DistanceCache(grid), starts, goals, preference, np.array([5.0, 0.3]), seed=0, step=0)
+    assert first.tolist() == [4, 0]
+    assert actions[0] == 4 and actions[1] != STAY  # pushed: up into the niche or right along the corridor
+    # the same proposals with the resting agent first in priority: it keeps its cell, the other waits
+    actions, _ = shield(DistanceCache(grid), starts, goals, preference, np.array([0.3, 5.0]), seed=0, step=0)
+    assert actions.tolist() == [STAY, STAY]
+
+
+# ---------------------------------------------------------------------------- liveness with the bundled model
+CORRIDOR = ("###.###\n.......\n", [(1, 0), (1, 3)], [(1, 6), (1, 3)])  # one agent rests on its goal in the corridor
+CORRIDOR_TWO = ("###.#.###\n.........\n", [(1, 0), (1, 3), (1, 5)], [(1, 8), (1, 3), (1, 5)])  # two rest in it
+GAP = ("...#...\n.......\n...#...\n", [(0, 0), (1, 0), (2, 0), (0, 6), (1, 6), (2, 6)], [(0, 6), (1, 6), (2, 6), (0, 0), (1, 0), (2, 0)])
+
+
+def _solved(case, tie_break, seed):
+    text, starts, goals = case
+    result = Planner(GridMap.from_text(text), seed=seed, tie_break=tie_break, greedy=True).solve(np.array(starts), np.array(goals), max_steps=64)
+    return result.metrics.solved
+
+
+@pytest.mark.parametrize("case", [CORRIDOR, CORRIDOR_TWO, GAP], ids=["resting-in-corridor", "two-resting", "opposite-flows-through-gap"])
+def test_the_shield_solves_what_value_tie_breaking_deadlocks_on(case):
+    seeds = range(6)
+    assert all(_solved(case, "pibt", seed) for seed in seeds)
+    assert not all(_solved(case, "value", seed) for seed in seeds)  # the instance really is a trap for the paper's mode
+
+
+def test_planner_reports_how_the_shield_settled_each_agent():
+    text, starts, goals = CORRIDOR_TWO
+    planner = Planner(GridMap.from_text(text), seed=0, tie_break="pibt", greedy=True)
+    cells = [tuple(c) for c in starts]
+    seen = set()
+    for _ in range(8):
+        decisions = planner.step({k: (cells[k], goals[k]) for k in range(3)})
+        for d in decisions.values():
+            seen.add(d.conflict)
+            if d.conflict == "lost: stayed":
+                assert d.action == STAY
+            elif d.conflict in ("pushed aside", "lost: took an alternative"):
+                assert d.action != STAY
+            elif d.conflict == "none":  # it got its first choice: the most probable action (greedy)
+                assert d.action == int(np.argmax(d.probabilities)) or d.action == STAY
+        cells = [decisions[k].next_cell for k in range(3)]
+    assert seen - {"none"} and seen <= {"none", "pushed aside", "lost: took an alternative", "lost: stayed"}
+
+
+def test_shield_decisions_are_keyed_the_same_in_another_process():
+    code = (
+        "import json, numpy as np\n"
+        "from scrimp_runtime import Planner, random_instance\n"
+        "i = random_instance(5, 40, 14, 0.3)\n"
+        "r = Planner(i.grid, seed=9, tie_break='pibt').solve(i.starts, i.goals, max_steps=40)\n"
+        "print(json.dumps(r.actions.tolist()))\n"
+    )
+    there = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    instance = random_instance(5, 40, 14, 0.3)
+    here = Planner(instance.grid, seed=9, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=40).actions.tolist()
+    assert here == there and len(here) > 5
+    other_seed = Planner(instance.grid, seed=10, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=40).actions.tolist()
+    assert other_seed != here
+
+
+def test_planner_refuses_unknown_modes():
+    grid = GridMap.builtin("empty-10")
+    with pytest.raises(ScrimpError, match="tie_break must be one of pibt, value, random, stop"):
+        Planner(grid, tie_break="shield")
+    with pytest.raises(ScrimpError, match="shield_priority"):
+        Planner(grid, tie_break="pibt", shield_priority="age")
+
+
+# ---------------------------------------------------------------------------- the baseline and the expert
+def test_the_baseline_solves_a_crowded_instance_and_its_paths_follow_the_rules():
+    instance = random_instance(4, 64, 20, 0.15)
+    paths, solved = solve_reference(instance, 256)
+    assert solved and np.array_equal(paths[0], instance.starts) and np.array_equal(paths[-1], instance.goals)
+    for before, after in zip(paths[:-1], paths[1:]):
+        step = after - before
+        assert np.all(np.abs(step).sum(axis=1) <= 1)
+        assert len({tuple(c) for c in after.tolist()}) == len(after)  # no vertex conflict
+        swapped = {(tuple(a), tuple(b)) for a, b in zip(before.tolist(), after.tolist()) if a != b}
+        assert not any((b, a) in swapped for a, b in swapped)  # no swap
+
+
+def test_the_expert_falls_back_to_this_pibt():
+    from training.expert import ExpertConfig, plan
+
+    instance = random_instance(11, 48, 20, 0.3)
+    result = plan(instance.grid, instance.starts, instance.goals, ExpertConfig(solver="pibt", seed=4, max_steps=100))
+    distances = DistanceCache(instance.grid)
+    ids, solved = run_pibt(distances, instance.starts, instance.goals, 100, seed=4)
+    assert np.array_equal(result.paths, distances.graph.cells[ids]) and result.solved == solved
