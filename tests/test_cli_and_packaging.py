@@ -100,3 +100,20 @@ def test_bench_training_reports_rates_and_shares():
     assert set(case["rollout_share"]) == {"world", "observations", "blocking", "tie_breaking", "forward"}
     assert all(0 <= share <= 1 for share in case["rollout_share"].values())
     assert case["dominant_rollout_part"] in case["rollout_share"]
+
+
+def test_quality_families_builds_mazes_of_one_cell_corridors():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("quality_families", ROOT / "benchmarks" / "quality_families.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for seed in range(3):
+        grid = module.maze(21, seed, loops=0.0)
+        free = ~grid.obstacles
+        assert grid.shape == (19, 19) and len(np.unique(grid.components()[free])) == 1  # one connected maze
+        blocks = free[:-1, :-1] & free[1:, :-1] & free[:-1, 1:] & free[1:, 1:]
+        assert not blocks.any()  # no 2x2 open area: every corridor is one cell wide
+        looped = module.maze(21, seed, loops=0.3)
+        assert looped.num_free > grid.num_free and np.all(looped.obstacles <= grid.obstacles)  # walls only removed
+    assert module.maze(21, 5, 0.15) == module.maze(21, 5, 0.15)

@@ -2,7 +2,7 @@
 
 Three users share it:
 - the collision shield of ``Planner`` (``tie_break="pibt"``), in the manner of CS-PIBT (Veerapaneni et
-  al., ICAPS 2024): each agent's candidate cells are ordered by its SCRIMP policy;
+  al., ICAPS 2024): each agent's candidate cells are ordered by its SCRIMP policy (``settle_with_shield``);
 - the non-learned PIBT baseline (``scrimp-eval --reference pibt``): candidates by distance alone;
 - the centralized expert's fallback (``training.expert``), also by distance.
 
@@ -239,17 +239,23 @@ def next_waits(waits: np.ndarray, outcome: np.ndarray) -> np.ndarray:
 
 
 def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, policies: np.ndarray, proposed: np.ndarray,
-                       priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The collision shield of a team: ``(actions, outcome)`` (``tie_breaking``'s outcome codes).
 
-    Candidates in the order of each agent's policy, its drawn proposal first (the argmax when greedy);
-    ``priorities`` are the agents' own (``own_priorities``), to which each agent's keyed fraction is added.
+    Each agent's candidates: its drawn proposal first, then its other actions in a keyed order sampled
+    from its policy without replacement (Gumbel top-k keyed by ``(seed, agent id, step)``), or, with
+    ``sampled=False`` (greedy), in order of probability. ``priorities`` are the agents' own
+    (``own_priorities``), to which each agent's keyed fraction is added.
     """
     n = len(cells)
+    ids = np.asarray(agent_ids, dtype=np.int64)
     preference = np.array(policies, dtype=np.float64, copy=True)
-    preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = 2.0
-    order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, agent_ids)
-    actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=agent_ids)
+    if sampled:  # p * exp(Gumbel noise): sorting by it samples without replacement (zeros stay zero)
+        u = np.clip(keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step, 1), 1e-300, 1.0 - 1e-16)
+        preference = preference * np.exp(-np.log(-np.log(u)))
+    preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
+    order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
+    actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=ids)
     outcome = np.full(n, NO_CONFLICT, dtype=np.int64)
     changed = actions != first
     outcome[changed & (first == STAY)] = PUSHED

@@ -319,7 +319,8 @@ class Planner:
     def _shield(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
         """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
-        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step, agent_ids=ids)
+        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
+                                              agent_ids=ids, sampled=not self.greedy)
         return TieBreakResult(actions, outcome, rounds=int((outcome != 0).any()), evaluations=0, callback_calls=0)
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
