@@ -30,9 +30,23 @@ from .sim import FleetSim, SimReport
 def _stop(text: str) -> Stop:
     try:
         vehicle, start, duration = text.split(":")
-        return Stop(int(vehicle), float(start), float(duration))
+        stop = Stop(int(vehicle), float(start), float(duration))
     except ValueError as error:
         raise argparse.ArgumentTypeError(f"expected VEHICLE:START:DURATION (for example 3:20:15), got {text!r} ({error})") from None
+    if stop.vehicle < 0:
+        raise argparse.ArgumentTypeError(f"the vehicle of --stop must be >= 0, got {text!r}")
+    return stop
+
+
+def _attach_dash_values(argv: list[str]) -> list[str]:
+    """``--stop -1:1:1`` -> ``--stop=-1:1:1``: argparse would read a value that starts with '-' as an option."""
+    out = []
+    for arg in argv:
+        if out and out[-1] == "--stop" and arg.startswith("-") and ":" in arg:
+            out[-1] = f"--stop={arg}"
+        else:
+            out.append(arg)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -189,7 +203,7 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_attach_dash_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return args.run(args)
     except ScrimpError as error:

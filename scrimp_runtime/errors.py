@@ -33,8 +33,12 @@ def integer_array(value: object, what: str, error: type[ScrimpError] = ScrimpErr
     """
     import numpy as np
 
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in np.ravel(np.asarray(value, dtype=object))):
+        raise error(f"{what} must be integers, got booleans")
     array = np.asarray(value)
     if array.dtype.kind in "iu":
+        if array.size and (array.max() > np.iinfo(np.int64).max if array.dtype.kind == "u" else False):
+            raise error(f"{what} must be integers below 2**63, got {array.max()}")
         return array.astype(np.int64, copy=False)
     if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):
         return array.astype(np.int64)

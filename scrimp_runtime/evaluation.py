@@ -62,9 +62,12 @@ class Case:
 def parse_case(text: str) -> Case:
     try:
         agents, side, density = text.split("/")
-        return Case(int(agents), int(side), float(density))
+        case = Case(int(agents), int(side), float(density))
     except ValueError:
         raise ScrimpError(f"a case is AGENTS/SIDE/DENSITY, for example 8/10/0.3; got {text!r}") from None
+    if case.agents < 1 or case.side < 2 or not 0.0 <= case.density < 1.0:  # (nan fails the range check too)
+        raise ScrimpError(f"case {text!r}: agents must be >= 1, the side >= 2 and the density in [0, 1)")
+    return case
 
 
 def paper_cases() -> list[Case]:
@@ -255,6 +258,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _team_sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(a) for a in text.split(",")]
+    except ValueError:
+        raise ScrimpError(f"--agents is a comma-separated list of team sizes, for example 16,32; got {text!r}") from None
+    if any(n < 1 for n in sizes):
+        raise ScrimpError(f"--agents: team sizes must be >= 1, got {text!r}")
+    return sizes
+
+
 def _references(args) -> tuple[str, ...]:
     chosen = ([] if args.no_baseline else ["pibt"]) + [name for name in args.reference if name != "pibt" or args.no_baseline]
     return tuple(dict.fromkeys(chosen))
@@ -276,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ScrimpError("--scen needs --map and --agents")
             grid = load_map(args.map)
             for scen in args.scen:
-                for n in (int(a) for a in args.agents.split(",")):
+                for n in _team_sizes(args.agents):
                     starts, goals = load_scenario(scen, n, grid)
                     label = f"{Path(scen).stem} / {n} agents"
                     cases.append((Case(n, max(grid.shape), float(grid.obstacles.mean()), label), [Instance(grid, starts, goals, name=label)]))

@@ -56,9 +56,21 @@ def test_cli_errors(capsys):
     assert "nothing to evaluate" in capsys.readouterr().err
     assert main(["--scen", "x.scen"]) == 2
     assert "--scen needs --map" in capsys.readouterr().err
+    for case in ("8/10/nan", "8/10/1.5", "0/10/0.1", "8/1/0.1", "8/10"):
+        assert main(["--case", case, "--episodes", "1"]) == 2
+        assert "case" in capsys.readouterr().err
     assert main(["--case", "4/8/0.0", "--episodes", "1", "--reference", "no-such-planner", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "no reference planner 'no-such-planner' is installed" in err and "expert" in err  # lists what is
+
+
+def test_bad_team_sizes_with_scenario_files_are_refused(tmp_path, capsys):
+    from scrimp_runtime import random_instance
+
+    random_instance(1, 4, 8, 0.1).save(tmp_path / "case")
+    for agents, message in (("x", "comma-separated list of team sizes"), ("4,0", "team sizes must be >= 1")):
+        assert main(["--map", str(tmp_path / "case.map"), "--scen", str(tmp_path / "case.scen"), "--agents", agents]) == 2
+        assert message in capsys.readouterr().err
 
 
 def test_the_expert_is_found_through_its_entry_point():

@@ -261,9 +261,20 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
         (["--max-speed", "0"], "max_speed"),
         (["--render", "out.mp4"], ".gif or .png"),
         (["--planner", "zenoh", "--greedy"], "drop --greedy"),
+        (["--stop", "-1:1:1"], "Stop.vehicle must be a vehicle index >= 0"),
+        (["--seed", str(2**64)], "seed must be an integer in 0..2**64-1"),
+        (["--model", "~/no-such-model"], "a model package is a folder"),
+        (["--map", "broken.map"], "not a text map file"),
     ],
 )
-def test_cli_bad_input_is_a_clear_error(argv, message, capsys):
+def test_cli_bad_input_is_a_clear_error(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "broken.map").write_bytes(b"type octile\nheight 1\nwidth 2\nmap\n\xff.\n")
+    if argv[0] == "--stop":
+        with pytest.raises(SystemExit) as raised:
+            main(["run", *argv])
+        assert raised.value.code == 2 and message in capsys.readouterr().err
+        return
     assert main(["run", *argv]) == 2
     assert message in capsys.readouterr().err
 

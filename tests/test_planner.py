@@ -94,6 +94,50 @@ def test_loader_refuses_a_graph_whose_metadata_disagrees(package, tmp_path):
         load_model(tmp_path / "nothing")
 
 
+@pytest.mark.parametrize(
+    "content, message",
+    [(b"\xff\xfe\x00 not text", "cannot read the manifest"), (b"[1, 2]", "must be a JSON object"), (None, "must be a JSON object")],
+)
+def test_loader_refuses_a_broken_manifest(package, tmp_path, content, message):
+    copy = tmp_path / "m"
+    shutil.copytree(package, copy)
+    if content is None:  # "metadata" that is not an object
+        manifest = json.loads((copy / "model.json").read_text())
+        manifest["metadata"] = "x"
+        content = json.dumps(manifest).encode()
+    (copy / "model.json").write_bytes(content)
+    with pytest.raises(ModelError, match=message):
+        load_model(copy)
+
+
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("scrimp.agent_index_table", "400", "agent_index_table 400 is smaller than the comm graph's table"),
+        ("scrimp.agent_index_table", "0", "agent_index_table 0 must be >= 1"),
+        ("scrimp.agent_index_table", "2000", "do not run with the manifest's sizes"),
+        ("scrimp.lstm_size", "32", "do not run with the manifest's sizes"),
+        ("scrimp.message_size", "16", "do not run with the manifest's sizes"),
+        ("scrimp.feature_size", "7", "output feat has shape"),
+    ],
+)
+def test_loader_checks_every_size_against_the_graphs(package, tmp_path, key, value, message):
+    """The manifest and the graphs' metadata both lie about a size: running the graphs at load finds out."""
+    copy = tmp_path / "m"
+    shutil.copytree(package, copy)
+    manifest = json.loads((copy / "model.json").read_text())
+    manifest["metadata"][key] = value
+    (copy / "model.json").write_text(json.dumps(manifest))
+    for name in ("encoder", "comm", "heads"):
+        graph = onnx.load(str(copy / f"{name}.onnx"))
+        for prop in graph.metadata_props:
+            if prop.key == key:
+                prop.value = value
+        onnx.save(graph, str(copy / f"{name}.onnx"))
+    with pytest.raises(ModelError, match=message):
+        load_model(copy)
+
+
 def test_step_returns_a_decision_per_agent(model):
     instance = random_instance(1, 12, 12, 0.2)
     planner = Planner(instance.grid, model, seed=3)
@@ -166,8 +210,14 @@ def test_join_leave_and_goal_change(model):
 @pytest.mark.parametrize(
     "bad, message",
     [
-        ({-1: ((0, 0), (1, 1))}, "ids must be non-negative integers"),
-        ({"a": ((0, 0), (1, 1))}, "ids must be non-negative integers"),
+        ({-1: ((0, 0), (1, 1))}, "ids must be integers in 0..2"),
+        ({"a": ((0, 0), (1, 1))}, "ids must be integers in 0..2"),
+        ({2**63: ((0, 0), (1, 1))}, "ids must be integers in 0..2"),
+        ({np.uint64(2**64 - 1): ((0, 0), (1, 1))}, "ids must be integers in 0..2"),
+        ({True: ((0, 0), (1, 1))}, "ids must be integers in 0..2"),
+        ({0: (("1", "2"), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
+        ({0: ((True, False), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
+        ({0: ((1, 0), (True, 1))}, "agent 0: goal must be a (row, col) pair"),
         ({0: ((0, 0), (1, 1)), 1: ((0, 0), (2, 2))}, "agents 0 and 1: both report cell"),
         ({0: ((10, 0), (1, 1))}, "agent 0: cell (10, 0) is outside"),
         ({3: ((0, 0), (0, 2))}, "agent 3: goal (0, 2) is on an obstacle"),
@@ -190,6 +240,38 @@ def test_bad_input_is_refused_and_changes_nothing(model, bad, message):
     assert np.array_equal(planner.ids, snapshot[0]) and np.array_equal(planner.h, snapshot[1])
     assert np.array_equal(planner.messages, snapshot[2]) and planner.step_count == snapshot[3]
     assert np.array_equal(planner.last_actions, snapshot[4])
+
+
+@pytest.mark.parametrize(
+    "starts, goals, max_steps, message",
+    [
+        ([[0.5, 0.9]], [[1, 1]], 10, "starts must be integers"),
+        ([[float("nan"), 0]], [[1, 1]], 10, "starts must be integers"),
+        ([["a", "b"]], [[1, 1]], 10, "starts must be integers"),
+        ([[0, 0]], [[True, 1]], 10, "goals must be integers"),
+        ([[0, 0]], [[1, 1]], 2.5, "max_steps must be a non-negative integer"),
+        ([[0, 0]], [[1, 1]], -1, "max_steps must be a non-negative integer"),
+        ([[0, 0]], [[1, 1]], True, "max_steps must be a non-negative integer"),
+        ([[0, 0, 0]], [[1, 1, 1]], 10, "must be \\(N, 2\\) arrays"),
+    ],
+)
+def test_solve_refuses_what_it_would_truncate(model, starts, goals, max_steps, message):
+    planner = Planner(GridMap.builtin("empty-10"), model, seed=0)
+    with pytest.raises(PlannerInputError, match=message):
+        planner.solve(starts, goals, max_steps=max_steps)
+    assert planner.solve([[0, 0]], [[1.0, 1.0]], max_steps=3).paths.shape == (4, 1, 2)  # integral floats are fine
+
+
+def test_seeds_are_64_bit_words_and_model_paths_expand_home(model, package, monkeypatch, tmp_path):
+    grid = GridMap.builtin("empty-10")
+    for seed in (-1, 2**64, True, 1.5):
+        with pytest.raises(ScrimpError, match="seed must be an integer in 0..2"):
+            Planner(grid, model, seed=seed)
+    Planner(grid, model, seed=2**64 - 1)
+    home = tmp_path / "home"
+    shutil.copytree(package, home / "models" / "m")
+    monkeypatch.setenv("HOME", str(home))
+    assert Planner(grid, "~/models/m", seed=0).model.info.path == home / "models" / "m"
 
 
 def test_planner_configuration_errors(model):

@@ -344,8 +344,12 @@ def test_unreadable_scen_names_file(tmp_path):
     with pytest.raises(MapFormatError) as info:
         load_scenario(missing, 1)
     assert f"{missing}: cannot read scenario file" in str(info.value)
+    with pytest.raises(MapFormatError, match="missing.scen: cannot read scenario file: No such file"):
+        load_instance(missing, 1)  # a missing file says so (not "no scenario lines")
+    empty = tmp_path / "empty.scen"
+    empty.write_text("version 1\n")
     with pytest.raises(MapFormatError, match="no scenario lines"):
-        load_instance(missing, 1)
+        load_instance(empty, 1)
 
 
 # -------------------------------------------------------------------- invalid instances
@@ -378,3 +382,29 @@ def test_invalid_instance_names_agent(starts, goals, message):
     with pytest.raises(InstanceError) as info:
         Instance(GRID, np.array(starts), np.array(goals))
     assert message in str(info.value)
+
+
+def test_binary_map_and_scenario_files_are_one_clear_error(tmp_path):
+    from scrimp_runtime import GridMap, load_instance, load_scenario
+    from scrimp_runtime.errors import MapFormatError
+
+    bad_map = tmp_path / "bad.map"
+    bad_map.write_bytes(b"type octile\nheight 2\nwidth 2\nmap\n\xff\xfe\n..\n")
+    bad_scen = tmp_path / "bad.scen"
+    bad_scen.write_bytes("version 1\n0\tbad.map\t2\t2\t0\t0\t1\t1\t1\n".encode() + "caf\u00e9".encode("latin-1"))
+    with pytest.raises(MapFormatError, match="bad.map: not a text map file"):
+        GridMap.from_movingai(bad_map)
+    with pytest.raises(MapFormatError, match="bad.scen: not a text scenario file"):
+        load_scenario(bad_scen, 1)
+    with pytest.raises(MapFormatError, match="nothere.scen: cannot read scenario file: No such file"):
+        load_instance(tmp_path / "nothere.scen", 1)
+
+
+def test_map_and_scenario_paths_expand_home(tmp_path, monkeypatch):
+    from scrimp_runtime import load_instance, load_map, random_instance
+
+    instance = random_instance(2, 3, 8, 0.1)
+    instance.save(tmp_path / "case")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert load_map("~/case.map") == instance.grid
+    assert load_instance("~/case.scen", 3) == instance

@@ -290,6 +290,16 @@ def test_agent_command_line_refuses_bad_input(capsys):
     assert "agent id" in capsys.readouterr().err
 
 
+def test_scrimp_fleet_launch_refuses_an_empty_or_negative_team_at_once(capsys):
+    from scrimp_runtime.fleet.cli import fleet_main
+
+    for agents in ("0", "-2"):
+        started = time.monotonic()
+        assert fleet_main(["launch", "--agents", agents, "--timeout", "60"]) == 2
+        assert time.monotonic() - started < 5  # no waiting for a fleet that will never come
+        assert f"--agents must be at least 1, got {agents}" in capsys.readouterr().err
+
+
 def test_the_collision_check_of_the_fault_tests_sees_collisions():
     clean = np.array([[[0, 0], [0, 2]], [[0, 1], [0, 3]], [[1, 1], [0, 2]]])  # a follow and moves apart
     assert collisions(clean) == {"vertex": 0, "swap": 0}

@@ -164,6 +164,9 @@ def fleet_main(argv: list[str] | None = None) -> int:
         from ..world.grid import load_map
         from ..world.scenario import load_instance, random_instance_on
 
+        if args.agents < 1:
+            raise ScrimpError(f"--agents must be at least 1, got {args.agents}")
+
         if args.scen:
             instance = load_instance(args.scen, args.agents, map_path=args.map if args.map.endswith(".map") else None)
         else:

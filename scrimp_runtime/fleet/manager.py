@@ -301,6 +301,8 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
     import json
 
     agents = list(range(len(starts)))
+    if not agents:
+        raise ScrimpError("launch needs at least one agent")
     if tie_break is not None:
         agent_args = list(agent_args or []) + ["--tie-break", tie_break]
     began = time.monotonic()

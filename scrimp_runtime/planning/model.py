@@ -67,7 +67,7 @@ class Model:
     def __init__(self, path: str | os.PathLike, threads: int = 1) -> None:
         import onnxruntime as ort  # the runtime's only heavy dependency, loaded when a model is
 
-        self.info = _check_manifest(Path(path))
+        self.info = _check_manifest(Path(path).expanduser())
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -80,6 +80,44 @@ class Model:
                 raise ModelError(f"{file}: onnxruntime cannot load it: {error}") from None
             _check_graph(file, name, spec, session, self.info)
             self.sessions[name] = session
+        self._check_sizes()
+
+    def _check_sizes(self) -> None:
+        """Run the three graphs once on one agent: every size of the manifest must fit the graphs.
+
+        Catches a manifest whose LSTM, message, feature or agent-index sizes disagree with the graphs
+        at load, instead of as an onnxruntime error (or, for the index table, silently other decisions)
+        at the first step.
+        """
+        info = self.info
+        obs = np.zeros((1, NUM_CHANNELS, info.fov, info.fov), np.float32)
+        vec = np.zeros((1, VECTOR_SIZE), np.float32)
+        h = np.zeros((1, info.lstm_size), np.float32)
+        expected = {"feat": (1, info.feature_size), "h_next": (1, info.lstm_size), "c_next": (1, info.lstm_size), "fused": (1, info.message_size),
+                    "logits": (1, 5), "message": (1, info.message_size)}
+        import onnxruntime as ort
+
+        quiet = ort.RunOptions()
+        quiet.log_severity_level = 4  # a failing probe is reported as a ModelError, not also printed by onnxruntime
+        run = {name: (lambda feeds, s=session: s.run(None, feeds, quiet)) for name, session in self.sessions.items()}
+        try:
+            feat, h_next, c_next = run["encoder"]({"obs": obs, "vec": vec, "h": h, "c": h})
+            (fused,) = run["comm"]({"messages": np.zeros((1, info.message_size), np.float32),
+                                    "agent_index": np.array([info.agent_index_table - 1], np.int64), "mask": np.ones((1, 1), bool)})
+            logits, _, _, _, message = run["heads"]({"feat": feat, "h_next": h_next, "fused": fused})
+        except Exception as error:  # onnxruntime's own exception types
+            raise ModelError(f"{info.path}: the graphs do not run with the manifest's sizes {_sizes(info)}: {str(error).splitlines()[0]}") from None
+        for name, array in (("feat", feat), ("h_next", h_next), ("c_next", c_next), ("fused", fused), ("logits", logits), ("message", message)):
+            if tuple(array.shape) != expected[name]:
+                raise ModelError(f"{info.path}: output {name} has shape {tuple(array.shape)}, the manifest's sizes {_sizes(info)} say {expected[name]}")
+        # the index table must be the graph's own: index agent_index_table must be out of its range
+        feeds = {"messages": np.zeros((1, info.message_size), np.float32), "agent_index": np.array([info.agent_index_table], np.int64),
+                 "mask": np.ones((1, 1), bool)}
+        try:
+            run["comm"](feeds)
+        except Exception:
+            return
+        raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")
 
     def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
         return self.sessions["encoder"].run(None, {"obs": obs, "vec": vec, "h": h, "c": c})
@@ -104,14 +142,20 @@ def load_model(path: str | os.PathLike | None = None, threads: int = 1) -> Model
     return Model(path, threads)
 
 
+def _sizes(info: ModelInfo) -> str:
+    return f"(lstm_size {info.lstm_size}, message_size {info.message_size}, feature_size {info.feature_size}, agent_index_table {info.agent_index_table})"
+
+
 def _check_manifest(path: Path) -> ModelInfo:
     manifest_path = path / "model.json"
     if not path.is_dir():
         raise ModelError(f"{path}: a model package is a folder with model.json and three .onnx graphs")
     try:
-        manifest = json.loads(manifest_path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
+        manifest = json.loads(manifest_path.read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ModelError(f"{manifest_path}: cannot read the manifest: {error}") from None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("metadata", {}), dict):
+        raise ModelError(f"{manifest_path}: the manifest must be a JSON object whose 'metadata' is an object")
     version = manifest.get("format_version")
     if version != MODEL_FORMAT_VERSION:
         raise ModelError(f"{manifest_path}: model format version {version!r}, this runtime reads version {MODEL_FORMAT_VERSION}")
@@ -129,6 +173,11 @@ def _check_manifest(path: Path) -> ModelInfo:
         raise ModelError(f"{manifest_path}: metadata incomplete or malformed ({error})") from None
     if sizes["fov"] < 3 or sizes["fov"] % 2 == 0:
         raise ModelError(f"{manifest_path}: FOV {sizes['fov']} is not an odd integer >= 3")
+    for key in ("lstm_size", "message_size", "feature_size", "agent_index_table"):
+        if sizes[key] < 1:
+            raise ModelError(f"{manifest_path}: {key} {sizes[key]} must be >= 1")
+    if not isinstance(network, dict) or not isinstance(training, dict):
+        raise ModelError(f"{manifest_path}: scrimp.network and scrimp.training must be JSON objects")
     return ModelInfo(path=path, network=network, training=training, **sizes)
 
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..world.distance import DistanceCache
 from ..world.episodic_buffer import EpisodicBuffer
-from ..errors import ScrimpError
+from ..errors import ScrimpError, integer_array
 from ..world.grid import GridMap
 from ..world.keyed_random import Stream, keyed_uniforms
 from ..world.metrics import EpisodeMetrics, EpisodeRecorder
@@ -46,6 +46,9 @@ from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, TieBreakResult, draw_a
 
 SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
+
+
+MAX_AGENT_ID = 2**63 - 1  # ids are int64 inside
 
 
 class PlannerInputError(ScrimpError):
@@ -144,8 +147,8 @@ class Planner:
             raise ScrimpError(f"shield_priority must be one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
         if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
             raise ScrimpError(f"comm_radius must be None (global) or a positive number of cells, got {comm_radius!r}")
-        if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, bool)):
-            raise ScrimpError(f"seed must be an integer or None, got {seed!r}")
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, (bool, np.bool_)) or not 0 <= int(seed) < 2**64):
+            raise ScrimpError(f"seed must be an integer in 0..2**64-1 or None, got {seed!r} (keyed draws use it as one 64-bit word)")
         self.grid = grid
         self.model = model if isinstance(model, Model) else load_model(model, threads)
         self.fov = self.model.info.fov
@@ -325,8 +328,10 @@ class Planner:
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
         """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""
-        starts = np.asarray(starts)
-        goals = np.asarray(goals)
+        if isinstance(max_steps, (bool, np.bool_)) or not isinstance(max_steps, (int, np.integer)) or max_steps < 0:
+            raise PlannerInputError(f"max_steps must be a non-negative integer, got {max_steps!r}")
+        starts = integer_array(starts, "starts", PlannerInputError)
+        goals = integer_array(goals, "goals", PlannerInputError)
         if starts.ndim != 2 or starts.shape[1:] != (2,) or goals.shape != starts.shape:
             raise PlannerInputError(f"starts and goals must be (N, 2) arrays of the same shape, got {starts.shape} and {goals.shape}")
         self.reset()
@@ -366,8 +371,8 @@ class Planner:
             raise PlannerInputError(f"observations must map agent id -> (cell, goal), got {type(observations).__name__}")
         ids, cells, goals = [], [], []
         for agent, item in observations.items():
-            if not isinstance(agent, (int, np.integer)) or isinstance(agent, bool) or agent < 0:
-                raise PlannerInputError(f"agent {agent!r}: ids must be non-negative integers")
+            if not isinstance(agent, (int, np.integer)) or isinstance(agent, (bool, np.bool_)) or not 0 <= int(agent) <= MAX_AGENT_ID:
+                raise PlannerInputError(f"agent {agent!r}: ids must be integers in 0..2**63-1")
             if isinstance(item, AgentObservation):
                 cell, goal = item.cell, item.goal
             elif isinstance(item, (tuple, list)) and len(item) == 2:
@@ -401,10 +406,10 @@ class Planner:
 
     def _cell(self, agent, field: str, value) -> tuple[int, int]:
         try:
-            array = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
+            array = integer_array(value, "cell", PlannerInputError)
+        except (PlannerInputError, TypeError, ValueError, OverflowError):  # strings, booleans, fractions, NaN, ragged
             raise PlannerInputError(f"agent {agent}: {field} must be a (row, col) pair of integers, got {value!r}") from None
-        if array.shape != (2,) or not np.all(np.isfinite(array)) or not np.all(array == np.round(array)):
+        if array.shape != (2,):
             raise PlannerInputError(f"agent {agent}: {field} must be a (row, col) pair of integers, got {value!r}")
         row, col = int(array[0]), int(array[1])
         if not (0 <= row < self.grid.height and 0 <= col < self.grid.width):

@@ -137,11 +137,8 @@ class GridMap:
     @classmethod
     def from_movingai(cls, path: str | os.PathLike) -> GridMap:
         """Read a MovingAI ``.map`` file (``type``, ``height``, ``width``, ``map`` header, then the rows)."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as error:
-            raise MapFormatError(f"{path}: cannot read map file: {error.strerror or error}") from error
+        path = Path(path).expanduser()
+        text = read_text_file(path, "map file")
         return cls.parse_movingai(text, source=str(path), name=path.stem)
 
     @classmethod
@@ -207,11 +204,23 @@ def builtin_map_names() -> list[str]:
     return sorted(entry.name[: -len(".map")] for entry in folder.iterdir() if entry.name.endswith(".map"))
 
 
+def read_text_file(path: Path, what: str) -> str:
+    """The text of a map or scenario file; a missing, unreadable or non-text file is a ``MapFormatError``."""
+    try:
+        data = Path(path).expanduser().read_bytes()
+    except OSError as error:
+        raise MapFormatError(f"{path}: cannot read {what}: {error.strerror or error}") from error
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise MapFormatError(f"{path}: not a text {what} (byte {error.start} is not UTF-8)") from None
+
+
 def load_map(spec: str | os.PathLike | GridMap) -> GridMap:
-    """A map from a built-in name, a ``.map`` file path, or a ``GridMap`` (returned as it is)."""
+    """A map from a built-in name, a ``.map`` file path (``~`` expanded), or a ``GridMap`` (returned as it is)."""
     if isinstance(spec, GridMap):
         return spec
-    path = Path(spec)
+    path = Path(spec).expanduser()
     if path.suffix == ".map" or path.exists():
         return GridMap.from_movingai(path)
     return GridMap.builtin(str(spec))

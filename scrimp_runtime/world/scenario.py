@@ -19,7 +19,7 @@ import numpy as np
 
 from .distance import DistanceCache
 from ..errors import InstanceError, MapFormatError, ScrimpError, integer_array
-from .grid import GridMap, _write_atomically, connected_components
+from .grid import GridMap, _write_atomically, connected_components, read_text_file
 from .keyed_random import Stream, keyed_uniform
 
 # The paper's training distribution.
@@ -115,13 +115,10 @@ def load_scenario(path: str | os.PathLike, num_agents: int, grid: GridMap | None
     With ``grid`` (or the map the scenario names, found beside the file) every start and goal is
     checked against the map; without either, only against the width and height the file gives.
     """
-    path = Path(path)
+    path = Path(path).expanduser()
     if not isinstance(num_agents, (int, np.integer)) or isinstance(num_agents, bool) or num_agents < 1:
         raise ScrimpError(f"num_agents must be a positive integer, got {num_agents!r}")
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as error:
-        raise MapFormatError(f"{path}: cannot read scenario file: {error.strerror or error}") from error
+    lines = read_text_file(path, "scenario file").splitlines()
     if not lines or not lines[0].strip().lower().startswith("version"):
         raise MapFormatError(f"{path}:1: expected a 'version 1' header, got {lines[0] if lines else ''!r}")
     version = lines[0].split()
@@ -177,11 +174,11 @@ def load_scenario(path: str | os.PathLike, num_agents: int, grid: GridMap | None
 
 def load_instance(scen_path: str | os.PathLike, num_agents: int, map_path: str | os.PathLike | None = None) -> Instance:
     """A MovingAI scenario with its map: ``map_path``, or the map the scenario names, beside it."""
-    scen_path = Path(scen_path)
+    scen_path = Path(scen_path).expanduser()
     if map_path is None:
         try:
-            first = next(line for line in scen_path.read_text().splitlines()[1:] if line.strip())
-        except (OSError, StopIteration):
+            first = next(line for line in read_text_file(scen_path, "scenario file").splitlines()[1:] if line.strip())
+        except StopIteration:
             raise MapFormatError(f"{scen_path}: no scenario lines to find the map name in") from None
         parts = first.split("\t") if "\t" in first else first.split()
         if len(parts) < 2:
