@@ -256,6 +256,49 @@ def test_rogue_and_malformed_traffic_and_duplicate_ids_are_dropped_and_counted()
         assert drops.get(reason, 0) > 0, (reason, drops)
 
 
+def test_a_non_member_and_a_silent_member_do_not_stop_the_fleet():
+    """A State from an id with no liveliness token, 500 steps ahead, moves nobody; a member's jump alone
+    does not either; a token held for an agent that never speaks costs a few phases, not every phase."""
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 4, seed=6)
+    with LocalFleet("hostile", "empty-10", grid, instance.starts, seed=6, agent_args=FAST) as local:
+        for agent in range(4):
+            local.spawn(agent)
+        local.manager.wait_for(set(range(4)), timeout=60)
+        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(4)})
+        time.sleep(0.3)
+        session, codec, base = local.session, local.manager.codec, keys("hostile")["agent"]
+        ghost = session.liveliness().declare_token(f"{keys('hostile')['alive']}/77/fakezid")  # a member that never speaks
+        local.manager.start()
+        wait_for_step(local, 2)
+        now = max(local.manager.states)
+        for sender in (99, 1):  # a non-member, then one member's key, both far ahead
+            session.put(f"{base}/{sender}/state", codec.state(State(sender, now + 500, (0, 0), (9, 9), 0, np.zeros(codec.message_size, np.float32))))
+        def step_of_agent_0():  # the manager also recorded the forged states: go by an honest agent
+            with local.manager.lock:
+                return max(t for t in local.manager.states if 0 in local.manager.states[t])
+
+        deadline = time.monotonic() + 30
+        while step_of_agent_0() < now + 6:  # the three silent phases are behind us
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        began, start_step = time.monotonic(), step_of_agent_0()
+        while step_of_agent_0() < start_step + 10:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        ten_steps = time.monotonic() - began
+        done = local.manager.wait_until_on_goal(set(range(4)), max_steps=200, timeout=60)
+        last_honest = step_of_agent_0()
+        local.manager.stop()
+        ghost.undeclare()
+        trajectory = local.manager.trajectory(list(range(4)), instance.starts)
+        reports = reports_of(local)
+    assert done is not None and last_honest < now + 400  # solved, and nobody jumped 500 steps ahead
+    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
+    assert ten_steps < 10 * 0.5  # not a phase deadline (0.5 s) per step for the silent member
+    assert sum(r["drops"].get("non-member", 0) for r in reports.values()) >= 3
+
+
 @pytest.mark.parametrize("tie_break", ["value", "pibt"])
 def test_scrimp_fleet_launch_solves_an_instance_like_planner(tie_break):
     grid = GridMap.builtin("empty-10")

@@ -26,7 +26,10 @@ liveliness token is gone: killed, or frozen past its lease) keeps those cells bl
 are held (every member would wait for the one ahead). An agent that falls behind (it sees states of
 later steps) or joins a running fleet skips to the fleet's step and stays for one step before it moves.
 
-Membership is the set of liveliness tokens ``scrimp/<fleet>/alive/<id>/<zid>``. An id already taken
+Membership is the set of liveliness tokens ``scrimp/<fleet>/alive/<id>/<zid>``: messages from ids
+without a token are dropped ("non-member"). A member that lets ``SILENT_PHASES`` phases in a row pass
+without a message is no longer waited for (its cells stay blocked) until it speaks again, and an agent
+skips ahead only to the lower median of its members' latest steps, so one sender cannot move it. An id already taken
 is refused at start; of two agents that claimed one id at the same moment, the one with the larger
 session id leaves. Messages are checked by ``protocol.Codec``; bad ones are dropped and counted.
 """
@@ -70,6 +73,7 @@ from ..world.rewards import extrinsic_rewards
 from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
 MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
+SILENT_PHASES = 3  # a member that let this many phases in a row pass without a message is no longer waited for
 GHOST_BASE = 1 << 30
 LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)  # ids of blocked cells in the team arrays (after every real id)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
@@ -149,7 +153,7 @@ class Inbox:
         self.drops: Counter = Counter()
         self.received = 0
         self.bytes = 0
-        self.max_step_seen = -1
+        self.latest: dict[int, int] = {}  # agent -> the latest step of its states
         self.goal: GoalAssignment | None = None
         self.control: Control | None = None
         self.tick = -1  # the latest step a paced fleet's manager let begin
@@ -169,7 +173,7 @@ class Inbox:
                 return
             slot[message.agent] = message
             if kind == KIND_STATE:
-                self.max_step_seen = max(self.max_step_seen, message.step)
+                self.latest[message.agent] = max(self.latest.get(message.agent, -1), message.step)
             self.condition.notify_all()
 
     def gather(self, kind: int, step: int, agents: set[int], deadline: float, live: callable) -> dict[int, object]:
@@ -182,6 +186,12 @@ class Inbox:
                 if not waiting or remaining <= 0:
                     return {a: slot[a] for a in agents if slot.get(a) is not None}
                 self.condition.wait(min(remaining, 0.05))
+
+    def fleet_step(self, agents: set[int]) -> int:
+        """The step the fleet is at by its members' states: the lower median, so one sender cannot move it (-1: none)."""
+        with self.condition:
+            steps = sorted(self.latest[a] for a in agents if a in self.latest)
+        return steps[(len(steps) - 1) // 2] if steps else -1
 
     def forget_before(self, step: int) -> None:
         with self.condition:
@@ -232,6 +242,7 @@ class Agent:
         self.goal = None if config.goal is None else self._checked_cell(config.goal, "goal")
         self.inbox = Inbox()
         self.members: dict[int, set[str]] = defaultdict(set)  # live id -> session ids of its tokens
+        self.silent: Counter = Counter()  # member -> phases in a row it was waited for in vain
         self.blocked: dict[int, set[tuple[int, int]]] = {}  # peer -> cells it may occupy (last state, last commit)
         self.held: Counter = Counter()
         self.bytes_sent = 0
@@ -295,6 +306,10 @@ class Agent:
             return
         if agent == self.id:
             return  # our own messages come back to us
+        if not self._live(agent):
+            self.inbox.drops["non-member"] += 1  # only the fleet's members (liveliness tokens) count
+            return
+        self.silent[agent] = 0  # it speaks: wait for it again
         current = self.steps_done
         if message.step < current - 1:
             self.inbox.drops["stale"] += 1
@@ -341,6 +356,16 @@ class Agent:
                 if not self.members[agent]:
                     del self.members[agent]
             self.inbox.condition.notify_all()
+
+    def _fleet_step(self) -> int:
+        return self.inbox.fleet_step({a for a in self.members if a != self.id})
+
+    def _gather(self, kind: int, step: int, agents: set[int], deadline: float) -> dict:
+        """``Inbox.gather``, counting who let the phase pass in silence (``SILENT_PHASES``)."""
+        heard = self.inbox.gather(kind, step, agents, deadline, self._live)
+        for agent in agents:
+            self.silent[agent] = 0 if agent in heard else self.silent[agent] + 1
+        return heard
 
     def _live(self, agent: int) -> bool:
         return agent in self.members
@@ -421,8 +446,9 @@ class Agent:
                 if self.inbox.goal is not None and (self.goal is None or self.inbox.goal.goal != self.goal):
                     self.goal = self._checked_cell(self.inbox.goal.goal, "goal")
                 started = self.inbox.control is not None and self.inbox.control.command == CONTROL_START
-                if self.goal is not None and (started or self.inbox.max_step_seen >= 0):
-                    return max(0, self.inbox.max_step_seen)
+                running = self.inbox.latest and self._fleet_step() >= 0
+                if self.goal is not None and (started or running):
+                    return max(0, self._fleet_step())
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise ScrimpError(f"agent {self.id}: no goal and start within {self.config.start_timeout:g} s")
@@ -436,8 +462,9 @@ class Agent:
         joining = step > 0
         while not self._stop.is_set() and (self.config.max_steps is None or step < self.config.max_steps):
             began = time.monotonic()
-            if self.inbox.max_step_seen > step + 1:  # fell behind the fleet: skip ahead and warm up
-                step, joining = self.inbox.max_step_seen, True
+            ahead = self._fleet_step()
+            if ahead > step + 1:  # fell behind the fleet: skip ahead and warm up
+                step, joining = ahead, True
             self.steps_done = step
             self._take_new_goal()
             self._step(step, publishers, joining)
@@ -478,12 +505,13 @@ class Agent:
         self._put(publishers["state"], self._state_payload(step, joining))
         if self.config.paced and not self._wait_for_tick(step):
             return
-        peers = {a for a in self.members if a != self.id}
-        states = self.inbox.gather(KIND_STATE, step, peers, time.monotonic() + timeout, self._live)
+        members = {a for a in self.members if a != self.id}
+        peers = {a for a in members if self.silent[a] < SILENT_PHASES}  # the silent ones count as missing
+        states = self._gather(KIND_STATE, step, peers, time.monotonic() + timeout)
         complete = set(states) == peers and not self._stop.is_set()
         for agent in set(self.blocked) & set(states):
             del self.blocked[agent]
-        missing = {a: self.blocked.get(a, set()) for a in peers - set(states)}
+        missing = {a: self.blocked.get(a, set()) for a in members - set(states)}
 
         team = self._team(states, missing)
         if team is None:  # inconsistent reports (two agents in one cell): nothing is safe but staying
@@ -504,7 +532,7 @@ class Agent:
             ),
         )
         real = [int(a) for a in ids if a < GHOST_BASE and a != self.id]
-        proposals = self.inbox.gather(KIND_PROPOSAL, step, set(real), time.monotonic() + timeout, self._live)
+        proposals = self._gather(KIND_PROPOSAL, step, set(real), time.monotonic() + timeout)
         complete &= set(proposals) == set(real)
 
         settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step, priority)
@@ -518,7 +546,7 @@ class Agent:
             target = self.cell
             self.held["rotation"] += 1
         self._put(publishers["commit"], self.codec.commit(Commit(self.id, step, target)))
-        commits = self.inbox.gather(KIND_COMMIT, step, set(real), time.monotonic() + timeout, self._live)
+        commits = self._gather(KIND_COMMIT, step, set(real), time.monotonic() + timeout)
         for agent, commit in commits.items():
             self.blocked[agent] = {states[agent].cell, commit.target} if agent in states else {commit.target}
         for agent in set(states) - set(commits):  # it may have entered any neighbouring cell
