@@ -18,6 +18,8 @@ from scrimp_runtime.fleet.agent import Agent, AgentConfig, ZenohOptions  # noqa:
 from scrimp_runtime.fleet.manager import LocalFleet, collisions, free_port, launch  # noqa: E402
 from scrimp_runtime.fleet.protocol import (  # noqa: E402
     CONTROL_START,
+    CONTROL_STOP,
+    FLAG_ON_GOAL,
     HEADER,
     Codec,
     Commit,
@@ -297,6 +299,36 @@ def test_a_non_member_and_a_silent_member_do_not_stop_the_fleet():
     assert collisions(trajectory) == {"vertex": 0, "swap": 0}
     assert ten_steps < 10 * 0.5  # not a phase deadline (0.5 s) per step for the silent member
     assert sum(r["drops"].get("non-member", 0) for r in reports.values()) >= 3
+
+
+def test_a_forged_goal_and_a_forged_stop_do_not_fool_the_manager():
+    """The manager judges by the goals it assigned, and notices at once a stop it did not send."""
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 3, seed=8)
+    with LocalFleet("forged", "empty-10", grid, instance.starts, seed=8, agent_args=FAST) as local:
+        for agent in range(3):
+            local.spawn(agent)
+        local.manager.wait_for(set(range(3)), timeout=60)
+        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(3)})
+        time.sleep(0.3)
+        session, codec, base = local.session, local.manager.codec, keys("forged")["agent"]
+        forged_goal = tuple(int(v) for v in instance.starts[1])  # agent 1 is told to stay where it is
+        session.put(f"{base}/1/goal", codec.goal(GoalAssignment(1, 10**6, forged_goal)))
+        time.sleep(0.3)
+        local.manager.start()
+        assert local.manager.wait_until_on_goal(set(range(3)), max_steps=40, timeout=30) is None  # not "solved"
+        with local.manager.lock:
+            last = max(local.manager.latest.values())
+            reported = local.manager.states[last].get(1)
+        assert reported is not None and reported.goal == forged_goal and reported.flags & FLAG_ON_GOAL  # agent 1 believed it
+        other = zenoh.open(ZenohOptions(connect=(local.endpoint,)).config())
+        try:
+            other.put(keys("forged")["control"], codec.control(Control(0, 0, CONTROL_STOP)))
+            started = time.monotonic()
+            assert local.manager.wait_until_on_goal(set(range(3)), max_steps=10**6, timeout=30) is None
+            assert time.monotonic() - started < 3 and local.manager.stopped_by_another  # noticed at once
+        finally:
+            other.close()
 
 
 @pytest.mark.parametrize("tie_break", ["value", "pibt"])

@@ -181,6 +181,8 @@ def fleet_main(argv: list[str] | None = None) -> int:
         print(json.dumps(result.to_json(), indent=2))
     else:
         verdict = f"solved in {result.makespan} steps" if result.solved else f"not solved: {result.on_goal} of {result.agents} on goal after {result.steps} steps"
+        if result.stopped_by_another:
+            verdict += " (somebody else stopped the fleet)"
         print(f"scrimp-fleet: {result.agents} agents on {args.map}, seed {args.seed}: {verdict}; collisions {result.collisions}; "
               f"{1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall")
     return 0 if result.solved and not any(result.collisions.values()) else 1

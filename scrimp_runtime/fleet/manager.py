@@ -28,7 +28,7 @@ import numpy as np
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
-from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, FLAG_ON_GOAL, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
+from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from ..world.grid import GridMap
 from ..world.metrics import EpisodeRecorder
 from ..planning.model import load_model
@@ -50,7 +50,11 @@ class FleetManager:
         self.bytes = 0
         self.sequence = 0
         self.goals: dict[int, GoalAssignment] = {}
+        self.latest: dict[int, int] = {}  # member -> the latest step it reported
+        self.stopping = False  # we said stop
+        self.stopped_by_another = False  # somebody else said stop on the fleet's control key
         self._subscribers = [
+            session.declare_subscriber(self.keys["control"], self._on_control),
             session.declare_queryable(f"{self.keys['agent']}/*/goal", self._on_goal_query),
             session.declare_subscriber(f"{self.keys['agent']}/*/state", self._on_state),
             session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_alive, history=True),
@@ -64,14 +68,25 @@ class FleetManager:
         except ProtocolError:
             self.drops += 1
             return
-        if not isinstance(message, State):
+        if not isinstance(message, State) or message.agent not in self.live:  # only members' reports count
             self.drops += 1
             return
         with self.lock:
+            self.latest[message.agent] = max(self.latest.get(message.agent, -1), message.step)
             self.bytes += len(payload)
             self.states[message.step].setdefault(message.agent, message)
             self.first_seen.setdefault(message.step, time.monotonic())
             self.lock.notify_all()
+
+    def _on_control(self, sample) -> None:
+        try:
+            message = self.codec.decode(sample.payload.to_bytes())
+        except ProtocolError:
+            return
+        if isinstance(message, Control) and message.command == CONTROL_STOP and not self.stopping:
+            with self.lock:
+                self.stopped_by_another = True
+                self.lock.notify_all()
 
     def _on_alive(self, sample) -> None:
         import zenoh
@@ -109,6 +124,7 @@ class FleetManager:
         self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_START)))
 
     def stop(self) -> None:
+        self.stopping = True
         self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_STOP)))
 
     def tick(self, step: int) -> None:
@@ -124,15 +140,20 @@ class FleetManager:
             return {a: s for a, s in self.states.get(step, {}).items() if a in agents}
 
     def wait_until_on_goal(self, agents: set[int], max_steps: int, timeout: float) -> int | None:
-        """The first step at which every agent reported being on its goal; None at the limits."""
+        """The first step at which every agent reported standing on the goal this manager assigned it
+        (not the goal it says it has); None at the limits, or at once when somebody else stopped the fleet.
+
+        The step limit counts by the slowest agent's reports, so a report far ahead from one sender does
+        not end the wait.
+        """
         deadline = time.monotonic() + timeout
         with self.lock:
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline and not self.stopped_by_another:
                 for step in sorted(self.states):
                     reports = self.states[step]
-                    if agents <= set(reports) and all(reports[a].flags & FLAG_ON_GOAL for a in agents):
+                    if agents <= set(reports) and all(a in self.goals and reports[a].cell == self.goals[a].goal for a in agents):
                         return step
-                if self.states and max(self.states) >= max_steps:
+                if agents <= set(self.latest) and min(self.latest[a] for a in agents) >= max_steps:
                     return None
                 self.lock.wait(0.1)
         return None
@@ -186,6 +207,7 @@ class LaunchResult:
     seconds_per_step: float
     agent_reports: list = field(default_factory=list)
     step_times: list = field(default_factory=list)  # when the manager first heard of each step (monotonic s)
+    stopped_by_another: bool = False  # a stop on the control key that the launcher did not send
 
     def to_json(self) -> dict:
         return {k: v for k, v in vars(self).items() if k != "step_times"}
@@ -344,4 +366,5 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
         seconds_per_step=round(stepped / max(1, steps), 4),
         agent_reports=reports,
         step_times=step_times,
+        stopped_by_another=local.manager.stopped_by_another,
     )
