@@ -186,7 +186,7 @@ def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
         local.spawn(2, start=dead_cell)  # restarted where its robot stands: it rejoins
         rejoin_from = max(local.manager.states)
         local.manager.assign({k: tuple(int(v) for v in instance.goals[(k + 1) % 6]) for k in range(6)})  # new goals mid-run
-        wait_for_step(local, rejoin_from + 15, timeout=60)
+        wait_for_step(local, rejoin_from + 40, timeout=60)  # a new process needs about a second to start (~20 steps here)
         local.manager.stop()
         trajectory = local.manager.trajectory(list(range(6)), instance.starts)
         reports = reports_of(local)
@@ -197,8 +197,8 @@ def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
     between = trajectory[killed_at + 1 : rejoin_from]
     assert not any(tuple(c) == dead_cell for c in between[:, others].reshape(-1, 2).tolist())  # nobody drove into the dead robot
     with local.manager.lock:
-        assert any(2 in local.manager.states.get(t, {}) for t in range(rejoin_from + 1, rejoin_from + 15))  # it rejoined
-        assert any(1 in local.manager.states.get(t, {}) for t in range(resumed_at + 1, rejoin_from + 15))  # so did the frozen one
+        assert any(2 in local.manager.states.get(t, {}) for t in range(rejoin_from + 1, rejoin_from + 40))  # it rejoined
+        assert any(1 in local.manager.states.get(t, {}) for t in range(resumed_at + 1, rejoin_from + 40))  # so did the frozen one
     assert set(reports) >= {0, 1, 3, 4, 5} and all(local.processes[k].returncode == 0 for k in (0, 1, 3, 4, 5))
 
 
