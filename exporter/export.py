@@ -3,7 +3,7 @@
     scrimp-export runs/compact/checkpoint.pt models/compact
     scrimp-export --random --preset compact models/random-compact   # an untrained model, for tests
 
-The package is a folder with the three graphs of the model contract (DESIGN.md section 3), each with a
+The package is a folder with the three graphs of the model contract (docs/architecture.md), each with a
 dynamic agent axis ``N`` and the package metadata in its ``metadata_props``, and ``model.json``:
 
 - ``encoder.onnx``: ``obs (N,8,F,F), vec (N,7), h (N,H), c (N,H) -> feat (N,D), h_next, c_next``

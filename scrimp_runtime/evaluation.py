@@ -6,7 +6,7 @@
 
 Every case is ``agents/side/density``; its instances are ``random_instance(seed + i, ...)`` with a
 seed derived from the case, so a set regenerates bit-identically (``--write-instances DIR`` writes
-them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard deviations (PAPER.md),
+them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard deviations (docs/method.md),
 ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
 paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
 planner on the same instances as a reference row (``--reference NAME`` any installed reference

@@ -117,3 +117,14 @@ def test_quality_families_builds_mazes_of_one_cell_corridors():
         looped = module.maze(21, seed, loops=0.3)
         assert looped.num_free > grid.num_free and np.all(looped.obstacles <= grid.obstacles)  # walls only removed
     assert module.maze(21, 5, 0.15) == module.maze(21, 5, 0.15)
+
+
+def test_the_repository_explains_itself():
+    """No file points readers to notes outside the repository; the docs it points to exist."""
+    outside = ("PAPER" + ".md", "DESIGN" + ".md")
+    files = [p for p in ROOT.rglob("*") if p.suffix in (".py", ".md", ".toml", ".sh") and ".venv" not in p.parts and p.is_file()]
+    for path in files:
+        text = path.read_text(errors="replace")
+        assert not any(name in text for name in outside), path
+    for page in ("docs/architecture.md", "docs/method.md"):
+        assert (ROOT / page).is_file()

@@ -12,7 +12,7 @@ torch.manual_seed(0)
 
 
 def test_paper_preset_has_the_authors_size():
-    # PAPER.md: "parameter count about 8.9 M"
+    # docs/method.md: "about 8.9 M parameters"
     assert 8.8e6 < count_parameters(SCRIMPNet(PRESETS["paper"])) < 9.0e6
 
 

@@ -1,6 +1,6 @@
 """SCRIMPNet: observation encoder with LSTM, transformer communication with GRU gating, heads.
 
-Three modules with the boundaries of the ONNX contract (DESIGN.md section 3), so the exporter can
+Three modules with the boundaries of the ONNX contract (docs/architecture.md), so the exporter can
 export each as it is:
 
 =========  ==========================================  ===============================================
@@ -13,7 +13,7 @@ heads      feat, h_next, fused                         logits (N,5), value_ex (N
 =========  ==========================================  ===============================================
 
 ``comm`` also takes a leading world axis, ``(E, N, M)``, so that training attends within each world
-only. Sizes follow PAPER.md ("paper" preset, about 8.9 M parameters); the "compact" preset keeps the
+only. Sizes follow the paper (docs/method.md) ("paper" preset, about 8.9 M parameters); the "compact" preset keeps the
 architecture and shrinks the widths for a 2-core CPU.
 """
 

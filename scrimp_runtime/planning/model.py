@@ -1,4 +1,4 @@
-"""The model contract: what the exporter writes and the runtime loads (DESIGN.md section 3).
+"""The model contract: what the exporter writes and the runtime loads (docs/architecture.md).
 
 A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx`` and ``model.json``.
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
