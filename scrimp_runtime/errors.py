@@ -37,7 +37,7 @@ def integer_array(value: object, what: str, error: type[ScrimpError] = ScrimpErr
         raise error(f"{what} must be integers, got booleans")
     array = np.asarray(value)
     if array.dtype.kind in "iu":
-        if array.size and (array.max() > np.iinfo(np.int64).max if array.dtype.kind == "u" else False):
+        if array.dtype.kind == "u" and array.size and array.max() > np.iinfo(np.int64).max:
             raise error(f"{what} must be integers below 2**63, got {array.max()}")
         return array.astype(np.int64, copy=False)
     if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):

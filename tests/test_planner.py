@@ -58,6 +58,16 @@ def test_package_graphs_pass_the_checker_and_carry_metadata(package):
         assert props["scrimp.graph"] == name and props["scrimp.fov"] == "3" and props["scrimp.action_order"] == "stay,up,down,left,right"
 
 
+def edited_copy(package, tmp_path, edit):
+    """A copy of the package whose manifest ``edit(manifest)`` changed in place."""
+    copy = tmp_path / "m"
+    shutil.copytree(package, copy)
+    manifest = json.loads((copy / "model.json").read_text())
+    edit(manifest)
+    (copy / "model.json").write_text(json.dumps(manifest))
+    return copy
+
+
 @pytest.mark.parametrize(
     "field, value, message",
     [
@@ -68,14 +78,13 @@ def test_package_graphs_pass_the_checker_and_carry_metadata(package):
     ],
 )
 def test_loader_refuses_what_it_cannot_run(package, tmp_path, field, value, message):
-    copy = tmp_path / "m"
-    shutil.copytree(package, copy)
-    manifest = json.loads((copy / "model.json").read_text())
-    if field == "format_version":
-        manifest["format_version"] = value
-    else:
-        manifest["metadata"][field] = value
-    (copy / "model.json").write_text(json.dumps(manifest))
+    def edit(manifest):
+        if field == "format_version":
+            manifest["format_version"] = value
+        else:
+            manifest["metadata"][field] = value
+
+    copy = edited_copy(package, tmp_path, edit)
     with pytest.raises(ModelError, match=message):
         load_model(copy)
 
@@ -99,13 +108,9 @@ def test_loader_refuses_a_graph_whose_metadata_disagrees(package, tmp_path):
     [(b"\xff\xfe\x00 not text", "cannot read the manifest"), (b"[1, 2]", "must be a JSON object"), (None, "must be a JSON object")],
 )
 def test_loader_refuses_a_broken_manifest(package, tmp_path, content, message):
-    copy = tmp_path / "m"
-    shutil.copytree(package, copy)
-    if content is None:  # "metadata" that is not an object
-        manifest = json.loads((copy / "model.json").read_text())
-        manifest["metadata"] = "x"
-        content = json.dumps(manifest).encode()
-    (copy / "model.json").write_bytes(content)
+    copy = edited_copy(package, tmp_path, lambda manifest: manifest.__setitem__("metadata", "x"))  # not an object
+    if content is not None:
+        (copy / "model.json").write_bytes(content)
     with pytest.raises(ModelError, match=message):
         load_model(copy)
 
@@ -123,11 +128,7 @@ def test_loader_refuses_a_broken_manifest(package, tmp_path, content, message):
 )
 def test_loader_checks_every_size_against_the_graphs(package, tmp_path, key, value, message):
     """The manifest and the graphs' metadata both lie about a size: running the graphs at load finds out."""
-    copy = tmp_path / "m"
-    shutil.copytree(package, copy)
-    manifest = json.loads((copy / "model.json").read_text())
-    manifest["metadata"][key] = value
-    (copy / "model.json").write_text(json.dumps(manifest))
+    copy = edited_copy(package, tmp_path, lambda manifest: manifest["metadata"].__setitem__(key, value))
     for name in ("encoder", "comm", "heads"):
         graph = onnx.load(str(copy / f"{name}.onnx"))
         for prop in graph.metadata_props:

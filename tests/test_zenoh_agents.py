@@ -148,6 +148,15 @@ def last_cell(local: LocalFleet, agent: int) -> tuple[int, int]:
     raise AssertionError(f"agent {agent} never reported")
 
 
+def spawn_and_assign(local: LocalFleet, instance, agents: int) -> None:
+    """Start ``agents`` agent processes, wait for all of them, and give each its goal of ``instance``."""
+    for agent in range(agents):
+        local.spawn(agent)
+    local.manager.wait_for(set(range(agents)), timeout=60)
+    local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(agents)})
+    time.sleep(0.3)  # the goals reach every agent before the start
+
+
 def reports_of(local: LocalFleet) -> dict[int, dict]:
     out = {}
     for agent, process in local.processes.items():
@@ -264,11 +273,7 @@ def test_a_non_member_and_a_silent_member_do_not_stop_the_fleet():
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 4, seed=6)
     with LocalFleet("hostile", "empty-10", grid, instance.starts, seed=6, agent_args=FAST) as local:
-        for agent in range(4):
-            local.spawn(agent)
-        local.manager.wait_for(set(range(4)), timeout=60)
-        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(4)})
-        time.sleep(0.3)
+        spawn_and_assign(local, instance, 4)
         session, codec, base = local.session, local.manager.codec, keys("hostile")["agent"]
         ghost = session.liveliness().declare_token(f"{keys('hostile')['alive']}/77/fakezid")  # a member that never speaks
         local.manager.start()
@@ -306,11 +311,7 @@ def test_a_forged_goal_and_a_forged_stop_do_not_fool_the_manager():
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 3, seed=8)
     with LocalFleet("forged", "empty-10", grid, instance.starts, seed=8, agent_args=FAST) as local:
-        for agent in range(3):
-            local.spawn(agent)
-        local.manager.wait_for(set(range(3)), timeout=60)
-        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(3)})
-        time.sleep(0.3)
+        spawn_and_assign(local, instance, 3)
         session, codec, base = local.session, local.manager.codec, keys("forged")["agent"]
         forged_goal = tuple(int(v) for v in instance.starts[1])  # agent 1 is told to stay where it is
         session.put(f"{base}/1/goal", codec.goal(GoalAssignment(1, 10**6, forged_goal)))
@@ -389,11 +390,7 @@ def test_lost_and_late_messages_make_agents_wait_never_collide():
     instance = random_instance_on(grid, 6, seed=8)
     lossy = FAST + ["--phase-timeout", "0.2", "--follow-timeout", "0.2", "--drop-outgoing", "0.05", "--delay-outgoing", "0.05", "--delay-seconds", "0.4"]
     with LocalFleet("lossy", "empty-10", grid, instance.starts, seed=8, agent_args=lossy) as local:
-        for agent in range(6):
-            local.spawn(agent)
-        local.manager.wait_for(set(range(6)), timeout=60)
-        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(6)})
-        time.sleep(0.3)
+        spawn_and_assign(local, instance, 6)
         local.manager.start()
         wait_for_step(local, 30, timeout=90)
         local.manager.stop()

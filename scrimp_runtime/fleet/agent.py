@@ -74,8 +74,8 @@ from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
 MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
 SILENT_PHASES = 3  # a member that let this many phases in a row pass without a message is no longer waited for
-GHOST_BASE = 1 << 30
-LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)  # ids of blocked cells in the team arrays (after every real id)
+GHOST_BASE = 1 << 30  # ids of blocked cells in the team arrays (after every real id)
+LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
 
 

@@ -40,7 +40,8 @@ from .tie_breaking import LOST_ALTERNATIVE, LOST_STAYED, NO_CONFLICT, PUSHED
 SHIELD_PRIORITIES = ("distance", "value", "pibt")
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 
-_ACTION_OF_DELTA = {(int(d[0]), int(d[1])): a for a, d in enumerate(ACTION_DELTAS)}
+_ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
+_ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
 
 
 class CandidateOrder:
@@ -201,12 +202,14 @@ def shield(
     candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
     with deep_recursion(n):
         target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
-    delta = graph.cells[np.asarray(target)] - positions
     firsts = np.array([row[0] for row in candidates], dtype=np.int64)
-    first_delta = graph.cells[firsts] - positions
-    actions = np.array([_ACTION_OF_DELTA[(int(r), int(c))] for r, c in delta], dtype=np.int64)
-    first = np.array([_ACTION_OF_DELTA[(int(r), int(c))] for r, c in first_delta], dtype=np.int64)
-    return actions, first
+    return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
+
+
+def _actions_into(targets: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """The action that takes each agent from ``positions`` to the neighbouring (or same) cell ``targets``."""
+    delta = targets - positions + 1
+    return _ACTION_OF_DELTA[delta[:, 0], delta[:, 1]]
 
 
 def own_priorities(rule: str, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, values: np.ndarray,

@@ -42,7 +42,7 @@ from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
-from .tie_breaking import OUTCOME_NAMES, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
+from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
 
 SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
@@ -324,7 +324,7 @@ class Planner:
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
         actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
                                               agent_ids=ids, sampled=not self.greedy)
-        return TieBreakResult(actions, outcome, rounds=int((outcome != 0).any()), evaluations=0, callback_calls=0)
+        return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
         """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""
