@@ -214,7 +214,7 @@ def test_killed_frozen_and_restarted_agents_never_cause_a_collision():
 def test_rogue_and_malformed_traffic_and_duplicate_ids_are_dropped_and_counted():
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 4, seed=5)
-    with LocalFleet("rogue", "empty-10", grid, instance.starts, seed=5, agent_args=FAST) as local:
+    with LocalFleet("rogue", "empty-10", grid, instance.starts, seed=5, agent_args=FAST, access_control=False) as local:
         for agent in range(4):
             local.spawn(agent)
         local.manager.wait_for(set(range(4)), timeout=60)
@@ -272,7 +272,7 @@ def test_a_non_member_and_a_silent_member_do_not_stop_the_fleet():
     does not either; a token held for an agent that never speaks costs a few phases, not every phase."""
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 4, seed=6)
-    with LocalFleet("hostile", "empty-10", grid, instance.starts, seed=6, agent_args=FAST) as local:
+    with LocalFleet("hostile", "empty-10", grid, instance.starts, seed=6, agent_args=FAST, access_control=False) as local:
         spawn_and_assign(local, instance, 4)
         session, codec, base = local.session, local.manager.codec, keys("hostile")["agent"]
         ghost = session.liveliness().declare_token(f"{keys('hostile')['alive']}/77/fakezid")  # a member that never speaks
@@ -310,7 +310,7 @@ def test_a_forged_goal_and_a_forged_stop_do_not_fool_the_manager():
     """The manager judges by the goals it assigned, and notices at once a stop it did not send."""
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 3, seed=8)
-    with LocalFleet("forged", "empty-10", grid, instance.starts, seed=8, agent_args=FAST) as local:
+    with LocalFleet("forged", "empty-10", grid, instance.starts, seed=8, agent_args=FAST, access_control=False) as local:
         spawn_and_assign(local, instance, 3)
         session, codec, base = local.session, local.manager.codec, keys("forged")["agent"]
         forged_goal = tuple(int(v) for v in instance.starts[1])  # agent 1 is told to stay where it is
@@ -322,7 +322,7 @@ def test_a_forged_goal_and_a_forged_stop_do_not_fool_the_manager():
             last = max(local.manager.latest.values())
             reported = local.manager.states[last].get(1)
         assert reported is not None and reported.goal == forged_goal and reported.flags & FLAG_ON_GOAL  # agent 1 believed it
-        other = zenoh.open(ZenohOptions(connect=(local.endpoint,)).config())
+        other = zenoh.open(local.options().config())
         try:
             other.put(keys("forged")["control"], codec.control(Control(0, 0, CONTROL_STOP)))
             started = time.monotonic()

@@ -3,6 +3,7 @@
     scrimp-router --listen tcp/127.0.0.1:7447
     scrimp-agent --fleet demo --id 3 --start 4,10 --connect tcp/127.0.0.1:7447     # waits for a goal and a start
     scrimp-fleet launch --agents 16 --map warehouse --seed 0                        # router + 16 agents, to completion
+    scrimp-fleet credentials --fleet demo --agents 16 --out ~/.scrimp/demo          # Zenoh authentication and access control
 """
 
 from __future__ import annotations
@@ -154,12 +155,36 @@ def fleet_parser() -> argparse.ArgumentParser:
     launch.add_argument("--max-steps", type=int, default=256, help="step limit (default 256)")
     launch.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds (default 600)")
     launch.add_argument("--json", action="store_true", help="print the result as JSON")
+    launch.add_argument("--open", action="store_true", help="run the router without authentication and access control (default: generated credentials)")
+    credentials = commands.add_parser(
+        "credentials", help="write a fleet's Zenoh credentials and access-control rules into a folder, for a fleet run by hand",
+        description="Generate one user and password per agent, one for the manager and one for the router, and write the Zenoh "
+                    "configuration files that let only them into the fleet's key space, each agent publishing only under its own id "
+                    "(router.json5, manager.json5, agent-<id>.json5, credentials.txt; readable by their owner only).")
+    credentials.add_argument("--fleet", required=True, help="fleet name")
+    credentials.add_argument("--agents", type=int, required=True, help="agent ids 0..N-1 get credentials")
+    credentials.add_argument("--out", required=True, metavar="FOLDER", help="where to write the files (created, mode 0700)")
     return parser
+
+
+def _write_credentials(args) -> int:
+    from .access import FleetCredentials
+
+    if args.agents < 1:
+        raise ScrimpError(f"--agents must be at least 1, got {args.agents}")
+    files = FleetCredentials.generate(args.fleet, range(args.agents)).write(args.out)
+    print(f"scrimp-fleet: credentials of fleet {args.fleet!r} for agents 0..{args.agents - 1} in {files.folder}\n"
+          f"  router:  scrimp-router --zenoh-config {files.router}\n"
+          f"  agent k: scrimp-agent --fleet {args.fleet} --id k ... --zenoh-config {files.folder}/agent-k.json5\n"
+          f"  manager: a Zenoh session opened with {files.manager}")
+    return 0
 
 
 def fleet_main(argv: list[str] | None = None) -> int:
     args = fleet_parser().parse_args(argv)
     try:
+        if args.command == "credentials":
+            return _write_credentials(args)
         from .manager import launch
         from ..world.grid import load_map
         from ..world.scenario import load_instance, random_instance_on
@@ -173,7 +198,8 @@ def fleet_main(argv: list[str] | None = None) -> int:
             instance = random_instance_on(load_map(args.map), args.agents, args.seed)
         map_spec = args.map if not args.scen or args.map.endswith(".map") else args.map
         result = launch(instance.grid, map_spec, instance.starts, instance.goals, fleet=args.fleet, seed=args.seed, model=args.model,
-                        max_steps=args.max_steps, timeout=args.timeout, port=args.port, tie_break=args.tie_break)
+                        max_steps=args.max_steps, timeout=args.timeout, port=args.port, tie_break=args.tie_break,
+                        access_control=not args.open)
     except ScrimpError as error:
         print(f"scrimp-fleet: error: {error}", file=sys.stderr)
         return 2

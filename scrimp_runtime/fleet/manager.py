@@ -8,7 +8,8 @@ of the agents, that no two agents ever shared a cell or swapped cells.
 
 ``launch`` runs a whole fleet on this machine: a router process (``scrimp-router``), one process per
 agent (``scrimp-agent``), goals from an instance, until every agent is on its goal or the step limit;
-then it stops everything and reports.
+then it stops everything and reports. The router admits only the fleet's own sessions, each agent
+publishing only under its own id (``access``: generated credentials and access-control rules).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import defaultdict
@@ -25,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .access import FleetCredentials
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
@@ -238,29 +241,49 @@ def agent_command(fleet: str, agent: int, start, endpoint: str, *, map_spec: str
     return command + list(extra or [])
 
 
-def router_command(endpoint: str) -> list[str]:
-    return [sys.executable, "-m", "scrimp_runtime.fleet.cli", "router", "--listen", endpoint]
+def router_command(endpoint: str, config_file: str | os.PathLike | None = None) -> list[str]:
+    command = [sys.executable, "-m", "scrimp_runtime.fleet.cli", "router", "--listen", endpoint]
+    return command + (["--zenoh-config", str(config_file)] if config_file else [])
 
 
 class LocalFleet:
-    """A router and agent processes on this machine, stopped and reaped on ``close`` (a ``with`` block)."""
+    """A router and agent processes on this machine, stopped and reaped on ``close`` (a ``with`` block).
+
+    With ``access_control`` (the default) the router admits only sessions with the fleet's generated
+    credentials and lets each agent publish only under its own id (``access.FleetCredentials``); the
+    credentials are for the ids ``agent_ids`` (default: one per start) and live in a private temporary
+    folder removed on ``close``. ``access_control=False`` runs an open router (tests of the agents' own
+    defences against traffic the router would refuse).
+    """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
-                 port: int | None = None, agent_args: list[str] | None = None) -> None:
+                 port: int | None = None, agent_args: list[str] | None = None, access_control: bool = True,
+                 agent_ids=None) -> None:
         self.fleet, self.map_spec, self.grid, self.seed, self.model = fleet, map_spec, grid, seed, model
         self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"
         self.agent_args = agent_args or []
         self.starts = np.asarray(starts, dtype=np.int64)
         self.processes: dict[int, subprocess.Popen] = {}
-        self.router = subprocess.Popen(router_command(self.endpoint), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                       preexec_fn=_die_with_parent)
+        self.credentials, self.files, self._folder = None, None, None
+        if access_control:
+            self.credentials = FleetCredentials.generate(fleet, range(len(self.starts)) if agent_ids is None else agent_ids)
+            self._folder = tempfile.TemporaryDirectory(prefix=f"scrimp-{fleet}-")
+            self.files = self.credentials.write(self._folder.name)
+        self.router = subprocess.Popen(router_command(self.endpoint, self.files and self.files.router), stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.PIPE, preexec_fn=_die_with_parent)
         try:
             self.session = self._connect(timeout=30.0)
             self.manager = FleetManager(self.session, fleet, grid, model)
         except BaseException:
             self.router.kill()
             self.router.wait()
+            if self._folder is not None:
+                self._folder.cleanup()
             raise
+
+    def options(self, config_file=None) -> ZenohOptions:
+        """Zenoh options of a client of this fleet's router (with ``config_file``'s credentials, if any)."""
+        return ZenohOptions(connect=(self.endpoint,), config_file=None if config_file is None else str(config_file))
 
     def _connect(self, timeout: float):
         """A client session to the router, once it listens (it may take a while on a busy machine)."""
@@ -271,7 +294,7 @@ class LocalFleet:
             if self.router.poll() is not None:
                 raise ScrimpError(f"scrimp-router did not start on {self.endpoint}: {self.router.stderr.read().decode()[-500:]}")
             try:
-                return zenoh.open(ZenohOptions(connect=(self.endpoint,)).config())
+                return zenoh.open(self.options(self.files and self.files.manager).config())
             except zenoh.ZError:
                 if time.monotonic() > deadline:
                     self.router.kill()
@@ -280,8 +303,9 @@ class LocalFleet:
 
     def spawn(self, agent: int, start=None, extra: list[str] | None = None) -> subprocess.Popen:
         start = self.starts[agent] if start is None else start
+        secured = ["--zenoh-config", str(self.files.agent(agent))] if self.files is not None else []
         command = agent_command(self.fleet, agent, start, self.endpoint, map_spec=self.map_spec, seed=self.seed, model=self.model,
-                                extra=self.agent_args + list(extra or []))
+                                extra=secured + self.agent_args + list(extra or []))
         env = dict(os.environ, OMP_NUM_THREADS="1")
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, preexec_fn=_die_with_parent)
         self.processes[agent] = process
@@ -308,6 +332,8 @@ class LocalFleet:
         except subprocess.TimeoutExpired:
             self.router.kill()
             self.router.wait()
+        if self._folder is not None:
+            self._folder.cleanup()
 
     def __enter__(self) -> LocalFleet:
         return self
@@ -318,7 +344,7 @@ class LocalFleet:
 
 def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, *, fleet: str = "launch", seed: int = 0,
            model: str | None = None, max_steps: int = 256, timeout: float = 600.0, port: int | None = None,
-           agent_args: list[str] | None = None, progress=None, tie_break: str | None = None) -> LaunchResult:
+           agent_args: list[str] | None = None, progress=None, tie_break: str | None = None, access_control: bool = True) -> LaunchResult:
     """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report."""
     import json
 
@@ -328,7 +354,8 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
     if tie_break is not None:
         agent_args = list(agent_args or []) + ["--tie-break", tie_break]
     began = time.monotonic()
-    with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args) as local:
+    with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args,
+                    access_control=access_control) as local:
         for agent in agents:
             local.spawn(agent)
         local.manager.wait_for(set(agents), timeout=120.0)
