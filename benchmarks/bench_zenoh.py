@@ -8,6 +8,10 @@ per agent per step, and the CPU time one agent process spends per step (all its 
 Zenoh runtime, decoding, inference, settling). The reference measured in the same run is ``Planner.step`` for the same 16 agents
 in one process (one onnxruntime thread), so the ratio says what distribution costs.
 
+A second run of the same instance injects faults into every agent's outgoing messages (``--loss``
+dropped, ``--delay`` sent late by up to ``--delay-seconds``) and is compared with the clean run: steps
+to solve and seconds per step, with the requests and resends that recovered the lost messages.
+
     python benchmarks/bench_zenoh.py --json
 """
 
@@ -37,26 +41,16 @@ def planner_reference(grid: GridMap, instance, seed: int, steps: int) -> list[fl
     return times
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--agents", type=int, default=16)
-    parser.add_argument("--seed", type=int, default=1, help="warehouse instance and fleet seed (default 1)")
-    parser.add_argument("--steps", type=int, default=60, help="step limit (default 60)")
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    grid = GridMap.builtin("warehouse")
-    instance = random_instance_on(grid, args.agents, args.seed)
-    result = launch(grid, "warehouse", instance.starts, instance.goals, fleet="bench", seed=args.seed, max_steps=args.steps, timeout=600)
+def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str) -> dict:
+    result = launch(grid, "warehouse", instance.starts, instance.goals, fleet=fleet, seed=seed, max_steps=steps, timeout=900, agent_args=agent_args)
     reports = [r for r in result.agent_reports if "steps" in r]
-    steps = max(1, result.steps)
-    reference = planner_reference(grid, instance, args.seed, steps)
-    intervals = np.diff(sorted(result.step_times))[: steps] if len(result.step_times) > 1 else np.array([np.nan])
-    out = {
-        "benchmark": "zenoh fleet, one process per agent, router on 127.0.0.1",
-        "agents": args.agents,
+    intervals = np.diff(sorted(result.step_times))[: max(1, result.steps)] if len(result.step_times) > 1 else np.array([np.nan])
+    return {
         "steps": result.steps,
         "solved": result.solved,
+        "makespan": result.makespan,
         "collisions": result.collisions,
+        "seconds_per_step": result.seconds_per_step,
         "step_interval_ms": {"median": round(1000 * float(np.median(intervals)), 2), "p95": round(1000 * float(np.percentile(intervals, 95)), 2)},
         "agent_step_ms": {
             "median_of_medians": round(float(np.median([r["median_step_ms"] for r in reports])), 2),
@@ -67,10 +61,46 @@ def main(argv: list[str] | None = None) -> int:
             "sent": round(float(np.mean([r["bytes_sent"] / max(1, r["steps"]) for r in reports])), 1),
             "received": round(float(np.mean([r["bytes_received"] / max(1, r["steps"]) for r in reports])), 1),
         },
+        "injected": {k: sum(r["injected"].get(k, 0) for r in reports) for k in ("dropped", "delayed")},
+        "requests_sent": sum(r.get("asked", 0) for r in reports),
+        "messages_resent": sum(r.get("resent", 0) for r in reports),
+        "held": {k: sum(r["held"].get(k, 0) for r in reports) for k in sorted({k for r in reports for k in r["held"]})},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=1, help="warehouse instance and fleet seed (default 1)")
+    parser.add_argument("--steps", type=int, default=256, help="step limit (default 256)")
+    parser.add_argument("--loss", type=float, default=0.05, help="lossy run: each outgoing message dropped with this probability (default 0.05; 0 = no lossy run)")
+    parser.add_argument("--delay", type=float, default=0.05, help="lossy run: each outgoing message sent late with this probability (default 0.05)")
+    parser.add_argument("--delay-seconds", type=float, default=0.5, help="lossy run: how late a late message may be (default 0.5 s)")
+    parser.add_argument("--ask-after", type=float, help="the agents' --ask-after (default: theirs)")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    grid = GridMap.builtin("warehouse")
+    instance = random_instance_on(grid, args.agents, args.seed)
+    common = [] if args.ask_after is None else ["--ask-after", str(args.ask_after)]
+    clean = fleet_run(grid, instance, args.seed, args.steps, common, "bench")
+    reference = planner_reference(grid, instance, args.seed, max(1, clean["steps"]))
+    out = {
+        "benchmark": "zenoh fleet, one process per agent, router on 127.0.0.1",
+        "agents": args.agents,
+        "clean": clean,
         "reference_planner_step_ms": {"median": round(1000 * float(np.median(reference)), 2)},
-        "ratio_fleet_to_planner": round(float(np.median(intervals)) / float(np.median(reference)), 2),
+        "ratio_fleet_to_planner": round(clean["step_interval_ms"]["median"] / (1000 * float(np.median(reference))), 2),
         "target_median_ms": 50.0,
     }
+    if args.loss > 0 or args.delay > 0:
+        faults = ["--drop-outgoing", str(args.loss), "--delay-outgoing", str(args.delay), "--delay-seconds", str(args.delay_seconds)]
+        lossy = fleet_run(grid, instance, args.seed, args.steps, common + faults, "benchlossy")
+        out["lossy"] = {"drop": args.loss, "delay": args.delay, "delay_seconds": args.delay_seconds} | lossy
+        out["lossy_vs_clean"] = {
+            "steps": round(lossy["steps"] / max(1, clean["steps"]), 3),
+            "seconds_per_step": round(lossy["seconds_per_step"] / clean["seconds_per_step"], 3),
+            "targets": {"steps": 1.5, "seconds_per_step": 2.0},
+        }
     print(json.dumps(out, indent=2 if args.json else None))
     return 0
 

@@ -44,7 +44,7 @@ def test_credentials_are_random_private_and_the_rules_name_each_agent(tmp_path):
     assert stat.S_IMODE(files.folder.stat().st_mode) == 0o700
     assert files.dictionary.read_text().splitlines()[2] == f"scrimp-yard-agent-0:{first.agents[0][1]}"
     rules = {r["id"]: r for r in first.access_control()["rules"]}
-    assert rules["agent-1-publish"]["key_exprs"] == [f"scrimp/yard/agent/1/{leaf}" for leaf in ("state", "proposal", "commit")]
+    assert rules["agent-1-publish"]["key_exprs"] == [f"scrimp/yard/agent/1/{leaf}" for leaf in ("state", "proposal", "commit")] + ["scrimp/yard/request/*/1"]
     assert first.access_control()["default_permission"] == "deny"
     with pytest.raises(ScrimpError, match="has no credentials"):
         files.agent(7)

@@ -26,7 +26,10 @@ from scrimp_runtime.fleet.protocol import (  # noqa: E402
     Control,
     GoalAssignment,
     Proposal,
+    KIND_PROPOSAL,
+    KIND_STATE,
     ProtocolError,
+    Request,
     State,
     keys,
 )
@@ -41,7 +44,8 @@ def test_every_message_round_trips():
     proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.arange(4, dtype=np.float32),
                         -np.arange(4, dtype=np.float32), np.ones(3, np.float32), np.array([[1, 2], [1, 3]]), priority=12.625)
     for message, encode in ((state, CODEC.state), (proposal, CODEC.proposal), (Commit(3, 7, (1, 3)), CODEC.commit),
-                            (GoalAssignment(3, 2, (5, 5)), CODEC.goal), (Control(0, 0, CONTROL_START), CODEC.control)):
+                            (GoalAssignment(3, 2, (5, 5)), CODEC.goal), (Control(0, 0, CONTROL_START), CODEC.control),
+                            (Request(3, 7, KIND_PROPOSAL, 5, lost=True), CODEC.request)):
         decoded = CODEC.decode(encode(message), key_agent=message.agent)
         for name, value in vars(message).items():
             assert np.array_equal(np.asarray(getattr(decoded, name)), np.asarray(value)), name
@@ -385,22 +389,65 @@ def test_the_collision_check_of_the_fault_tests_sees_collisions():
     assert collisions(swap) == {"vertex": 0, "swap": 1}
 
 
-def test_lost_and_late_messages_make_agents_wait_never_collide():
+def test_lost_and_late_messages_are_asked_for_again_and_cost_few_steps():
+    """5% of every agent's messages lost and 5% late (up to 0.4 s): the agents ask for what they miss and
+    get it again within the phase, so the fleet solves in at most 1.5x the steps of Planner, with no
+    collision; with asking switched off (``--ask-after 0``) the same faults make them wait and hold."""
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 6, seed=8)
-    lossy = FAST + ["--phase-timeout", "0.2", "--follow-timeout", "0.2", "--drop-outgoing", "0.05", "--delay-outgoing", "0.05", "--delay-seconds", "0.4"]
-    with LocalFleet("lossy", "empty-10", grid, instance.starts, seed=8, agent_args=lossy) as local:
-        spawn_and_assign(local, instance, 6)
-        local.manager.start()
-        wait_for_step(local, 30, timeout=90)
-        local.manager.stop()
-        trajectory = local.manager.trajectory(list(range(6)), instance.starts)
-        reports = reports_of(local)
-    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
-    injected = sum(sum(r["injected"].values()) for r in reports.values())
-    held = sum(sum(r["held"].values()) for r in reports.values())
-    moves = sum(r["moves"] for r in reports.values())
-    assert injected > 0 and held > 0 and moves > 6  # faults happened, agents waited, and still made progress
+    clean = Planner(grid, seed=8).solve(instance.starts, instance.goals, max_steps=100).metrics.episode_length
+    faults = ["--phase-timeout", "0.3", "--follow-timeout", "0.3", "--drop-outgoing", "0.05", "--delay-outgoing", "0.05", "--delay-seconds", "0.4"]
+    outcomes = {}
+    for name, extra in (("asking", []), ("silent", ["--ask-after", "0"])):
+        with LocalFleet(f"lossy{name}", "empty-10", grid, instance.starts, seed=8, agent_args=FAST + faults + extra) as local:
+            spawn_and_assign(local, instance, 6)
+            local.manager.start()
+            done = local.manager.wait_until_on_goal(set(range(6)), max_steps=int(1.5 * clean), timeout=90)
+            local.manager.stop()
+            trajectory = local.manager.trajectory(list(range(6)), instance.starts)
+            reports = reports_of(local)
+        assert collisions(trajectory) == {"vertex": 0, "swap": 0}
+        total = lambda field: sum(sum(r[field].values()) if isinstance(r[field], dict) else r[field] for r in reports.values())  # noqa: E731
+        outcomes[name] = {"done": done, "injected": total("injected"), "held": total("held"), "asked": total("asked"), "resent": total("resent")}
+    asking, silent = outcomes["asking"], outcomes["silent"]
+    assert asking["injected"] > 0 and asking["asked"] > 0 and asking["resent"] > 0, outcomes
+    assert asking["done"] is not None and asking["done"] <= 1.5 * clean, outcomes
+    assert silent["asked"] == 0 and silent["held"] > asking["held"], outcomes  # the same faults, nobody asking: agents hold
+
+
+def test_requests_are_answered_only_by_the_named_agent_and_only_with_what_it_sent():
+    from scrimp_runtime.fleet.agent import Agent, AgentConfig
+
+    agent = Agent(AgentConfig(agent_id=2, start=(0, 0), map="empty-10", fleet="test"))
+    sent = []
+
+    class Publisher:
+        def put(self, payload):
+            sent.append(payload)
+
+    agent._publishers = {"state": Publisher(), "proposal": Publisher(), "commit": Publisher()}
+    agent.members[5].add("zid5")
+    codec = agent.codec
+
+    class Sample:
+        def __init__(self, key, payload):
+            self.key_expr, self.payload = key, type("P", (), {"to_bytes": lambda _self: payload})()
+
+    request_key = f"{keys('test')['request']}/2/5"
+    agent._on_request(Sample(request_key, codec.request(Request(5, 3, KIND_STATE, 2, lost=True))))
+    assert sent == []  # nothing of step 3 sent yet: nothing to send again
+    agent._send(KIND_STATE, 3, b"state of step 3")
+    agent._on_request(Sample(request_key, codec.request(Request(5, 3, KIND_STATE, 2, lost=True))))
+    assert sent == [b"state of step 3", b"state of step 3"]
+    agent._on_request(Sample(request_key, codec.request(Request(5, 3, KIND_STATE, 2, lost=True))))
+    assert len(sent) == 2  # asked again at once: the resend is on its way
+    agent._on_request(Sample(f"{keys('test')['request']}/2/6", codec.request(Request(6, 3, KIND_STATE, 2, lost=True))))
+    agent._on_request(Sample(request_key, codec.request(Request(5, 3, KIND_STATE, 4, lost=True))))  # for somebody else
+    agent._on_request(Sample(f"{keys('test')['request']}/2/7", codec.request(Request(5, 3, KIND_STATE, 2, lost=True))))  # 5's request on 7's key
+    agent._on_request(Sample(f"{keys('test')['request']}/2/x", b"junk"))
+    assert len(sent) == 2
+    assert agent.inbox.drops["non-member"] == 1 and agent.inbox.drops["malformed"] == 1
+    assert agent.inbox.drops["foreign"] == 1 and agent.inbox.drops["bad key"] == 1
 
 
 @pytest.mark.parametrize("priority", [float("nan"), float("inf"), -float("inf")])

@@ -9,7 +9,7 @@ router, and writes the Zenoh configuration files that enforce them:
   valid credentials is refused at the handshake) and applies access-control rules with the default
   ``deny``;
 - agent ``k`` may publish only its own state, proposal and commit (``scrimp/<fleet>/agent/<k>/state``,
-  ``.../proposal``, ``.../commit``), hold only its own liveliness token (``scrimp/<fleet>/alive/<k>/*``)
+  ``.../proposal``, ``.../commit``) and its own requests for lost messages (``scrimp/<fleet>/request/*/<k>``), hold only its own liveliness token (``scrimp/<fleet>/alive/<k>/*``)
   and ask only for its own goal (a query on ``scrimp/<fleet>/agent/<k>/goal``);
 - the manager may publish goals (``scrimp/<fleet>/agent/*/goal``) and the control key, and answer goal
   queries;
@@ -83,7 +83,7 @@ class FleetCredentials:
         for a, (username, _) in self.agents.items():
             rules += [
                 {"id": f"agent-{a}-publish", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                 "key_exprs": [f"{agent}/{a}/{leaf}" for leaf in AGENT_LEAVES]},
+                 "key_exprs": [*(f"{agent}/{a}/{leaf}" for leaf in AGENT_LEAVES), f"{k['request']}/*/{a}"]},
                 {"id": f"agent-{a}-token", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
                  "key_exprs": [f"{k['alive']}/{a}/*"]},
                 {"id": f"agent-{a}-ask", "permission": "allow", "flows": ["ingress"], "messages": ["query"], "key_exprs": [f"{agent}/{a}/goal"]},

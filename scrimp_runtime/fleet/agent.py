@@ -26,6 +26,13 @@ liveliness token is gone: killed, or frozen past its lease) keeps those cells bl
 are held (every member would wait for the one ahead). An agent that falls behind (it sees states of
 later steps) or joins a running fleet skips to the fleet's step and stays for one step before it moves.
 
+Lost or late messages are asked for again within the phase: an agent that waits for a member's
+message asks that member for it (a ``Request`` on ``scrimp/<fleet>/request/<id>/<asker>``) at once when
+it already has a later message of that member (so this one was lost), and otherwise after
+``ask_after`` and then after twice as long each time; the member publishes the same bytes again if it
+sent them (it keeps this step's and the last step's messages). One resend reaches everybody who missed
+the message, so a lost message costs about a round trip instead of the phase deadline.
+
 Membership is the set of liveliness tokens ``scrimp/<fleet>/alive/<id>/<zid>``: messages from ids
 without a token are dropped ("non-member"). A member that lets ``SILENT_PHASES`` phases in a row pass
 without a message is no longer waited for (its cells stay blocked) until it speaks again, and an agent
@@ -55,12 +62,14 @@ from .protocol import (
     KIND_COMMIT,
     KIND_PROPOSAL,
     KIND_STATE,
+    STEP_KINDS,
     Codec,
     Commit,
     Control,
     GoalAssignment,
     Proposal,
     ProtocolError,
+    Request,
     State,
     agent_of_key,
     keys,
@@ -77,6 +86,7 @@ SILENT_PHASES = 3  # a member that let this many phases in a row pass without a 
 GHOST_BASE = 1 << 30  # ids of blocked cells in the team arrays (after every real id)
 LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
+_LEAF_OF_KIND = {KIND_STATE: "state", KIND_PROPOSAL: "proposal", KIND_COMMIT: "commit"}
 
 
 @dataclass
@@ -117,6 +127,7 @@ class AgentConfig:
     tie_break: str = DEFAULT_TIE_BREAK  # how the team's proposals are settled (all agents of a fleet must share it)
     goal: tuple[int, int] | None = None  # None: wait for the manager's assignment
     phase_timeout: float = 2.0  # s to wait for the members' messages of one phase
+    ask_after: float = 0.02  # s a phase waits before it asks the members it misses to publish again (0: never ask)
     follow_timeout: float = 2.0  # s to wait for the agent ahead to leave
     start_timeout: float = 60.0  # s to wait for a goal and a start (or a running fleet to join)
     max_steps: int | None = None
@@ -132,6 +143,8 @@ class AgentConfig:
     def __post_init__(self) -> None:
         if isinstance(self.agent_id, bool) or not isinstance(self.agent_id, int) or not 0 <= self.agent_id < GHOST_BASE:
             raise ScrimpError(f"agent id must be an integer in 0..{GHOST_BASE - 1}, got {self.agent_id!r}")
+        if not self.ask_after >= 0:
+            raise ScrimpError(f"ask_after must be >= 0 s (0: never ask), got {self.ask_after!r}")
         for name in ("phase_timeout", "follow_timeout", "start_timeout"):
             if not getattr(self, name) > 0:
                 raise ScrimpError(f"{name} must be > 0 s, got {getattr(self, name)!r}")
@@ -176,15 +189,19 @@ class Inbox:
                 self.latest[message.agent] = max(self.latest.get(message.agent, -1), message.step)
             self.condition.notify_all()
 
-    def gather(self, kind: int, step: int, agents: set[int], deadline: float, live: callable) -> dict[int, object]:
-        """Wait until every agent of ``agents`` still live has a message of ``kind`` for ``step``."""
+    def gather(self, kind: int, step: int, agents: set[int], deadline: float, live: callable, known_lost=frozenset()) -> tuple[dict[int, object], set[int]]:
+        """Wait until every agent of ``agents`` still live has a message of ``kind`` for ``step``, or
+        until one we wait for, not in ``known_lost``, is seen to have lost it: a later message of that
+        agent is in (it sends its messages in order). Returns (what was heard, who lost theirs)."""
+        later = [(k, step) for k in STEP_KINDS if k > kind] + [(KIND_STATE, step + 1)]
         with self.condition:
             while True:
                 slot = self.messages.get((kind, step), {})
                 waiting = {a for a in agents if a not in slot and live(a)}
+                lost = {a for a in waiting - set(known_lost) if any(a in self.messages.get(key, ()) for key in later)}
                 remaining = deadline - time.monotonic()
-                if not waiting or remaining <= 0:
-                    return {a: slot[a] for a in agents if slot.get(a) is not None}
+                if not waiting or lost or remaining <= 0:
+                    return {a: slot[a] for a in agents if slot.get(a) is not None}, lost
                 self.condition.wait(min(remaining, 0.05))
 
     def fleet_step(self, agents: set[int]) -> int:
@@ -225,6 +242,8 @@ class AgentReport:
     bytes_sent: int
     step_seconds: list[float]
     cpu_seconds: float  # CPU time of the process while it stepped (all its threads)
+    asked: int = 0  # requests it sent for messages it missed
+    resent: int = 0  # messages it published again because somebody asked
 
 
 class Agent:
@@ -252,6 +271,12 @@ class Agent:
         self._stop = threading.Event()
         self._faults = np.random.default_rng([config.seed, config.agent_id, 0xFA17])
         self.injected: Counter = Counter()
+        self._send_lock = threading.Lock()  # the step loop and Zenoh's callback thread (answers to requests) both send
+        self._publishers: dict = {}
+        self.outbox: dict[tuple[int, int], tuple[bytes, float]] = {}  # (kind, step) -> what we sent and when (this step's and the last)
+        self._resent: dict[tuple[int, int], float] = {}  # (kind, step) -> when we last published it again
+        self.resent = 0
+        self.asked = 0
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -320,6 +345,41 @@ class Agent:
         kind = {State: KIND_STATE, Proposal: KIND_PROPOSAL, Commit: KIND_COMMIT}[type(message)]
         self.inbox.put(kind, message)
 
+    def _on_request(self, sample) -> None:
+        """A member asks us (``scrimp/<fleet>/request/<our id>/<asker>``) for a message it misses."""
+        parsed = agent_of_key(str(sample.key_expr), self.keys["request"])
+        asker = int(parsed[1]) if parsed is not None and parsed[0] == self.id and parsed[1].isdigit() and len(parsed[1]) <= 9 else None
+        if asker is None:
+            self.inbox.drops["bad key"] += 1
+            return
+        try:
+            message = self.codec.decode(sample.payload.to_bytes(), key_agent=asker)
+        except ProtocolError as error:
+            self.inbox.drops[error.reason] += 1
+            return
+        if not isinstance(message, Request) or message.wanted != self.id:
+            self.inbox.drops["malformed"] += 1
+            return
+        if not self._live(asker):
+            self.inbox.drops["non-member"] += 1
+            return
+        self._answer(message.kind, message.step, message.lost)
+
+    def _answer(self, kind: int, step: int, lost: bool) -> None:
+        """Publish our ``kind`` message of ``step`` again, if we sent one and it may be lost: the asker
+        says so (it has our later messages), or it has been on its way for ``ask_after``. One resend
+        reaches everybody who missed it, so the next waits a quarter of ``ask_after`` at least."""
+        with self._send_lock:
+            payload, sent = self.outbox.get((kind, step), (None, 0.0))
+            now = time.monotonic()
+            if payload is None or now - self._resent.get((kind, step), -1.0) < self.config.ask_after / 4:
+                return
+            if not lost and now - max(sent, self._resent.get((kind, step), -1.0)) < self.config.ask_after:
+                return  # sent (or sent again) so recently that it is probably still on its way
+            self._resent[(kind, step)] = now
+            self.resent += 1
+        self._put(self._publishers[_LEAF_OF_KIND[kind]], payload)
+
     def _on_control(self, sample) -> None:
         try:
             message = self.codec.decode(sample.payload.to_bytes())
@@ -360,29 +420,75 @@ class Agent:
     def _fleet_step(self) -> int:
         return self.inbox.fleet_step({a for a in self.members if a != self.id})
 
-    def _gather(self, kind: int, step: int, agents: set[int], deadline: float) -> dict:
-        """``Inbox.gather``, counting who let the phase pass in silence (``SILENT_PHASES``)."""
-        heard = self.inbox.gather(kind, step, agents, deadline, self._live)
-        for agent in agents:
-            self.silent[agent] = 0 if agent in heard else self.silent[agent] + 1
+    def _gather(self, kind: int, step: int, agents: set[int], deadline: float, count_silence: bool = True) -> dict:
+        """``Inbox.gather``, asking the members we miss to publish again (a lost or late message costs a
+        round trip, not the phase deadline): at once for one whose later message is in, and otherwise
+        after ``ask_after``, then after twice as long each time (up to 8x); and counting who let the
+        phase pass in silence (``SILENT_PHASES``)."""
+        wait = self.config.ask_after
+        ask = time.monotonic() + wait if wait else deadline
+        known_lost: set[int] = set()
+        while True:
+            heard, lost = self.inbox.gather(kind, step, agents, min(deadline, ask), self._live, known_lost)
+            now = time.monotonic()
+            if now >= deadline or self._stop.is_set():
+                break
+            if lost and wait:  # their later messages are in: this one was lost, ask for it now (and once only so)
+                self._ask(kind, step, lost, lost=True)
+                known_lost |= lost
+                continue
+            missing = {a for a in agents if a not in heard and self._live(a)}
+            if not missing:
+                break
+            if lost:
+                known_lost |= lost  # asking is off: just wait
+            elif now >= ask:
+                self._ask(kind, step, missing)
+                wait = min(2 * wait, 8 * self.config.ask_after)
+                ask = now + wait
+        if count_silence:
+            for agent in agents:
+                self.silent[agent] = 0 if agent in heard else self.silent[agent] + 1
         return heard
+
+    def _ask(self, kind: int, step: int, agents: set[int], lost: bool = False) -> None:
+        """Ask each of ``agents`` for its ``kind`` message of ``step`` (on its own request key)."""
+        for agent in sorted(agents):
+            publisher = self._publishers.get(("request", agent))
+            if publisher is None:
+                publisher = self._session.declare_publisher(f"{self.keys['request']}/{agent}/{self.id}", allowed_destination=self._remote)
+                self._publishers[("request", agent)] = publisher
+            self.asked += 1
+            self._put(publisher, self.codec.request(Request(self.id, step, kind, agent, lost)))
+
+    def _send(self, kind: int, step: int, payload: bytes) -> None:
+        """Publish a message of our step and keep it (this step's and the last one's) for whoever asks again."""
+        with self._send_lock:
+            self.outbox[(kind, step)] = (payload, time.monotonic())
+            for key in [k for k in self.outbox if k[1] < step - 1]:
+                del self.outbox[key]
+        self._put(self._publishers[_LEAF_OF_KIND[kind]], payload)
 
     def _live(self, agent: int) -> bool:
         return agent in self.members
 
     def _put(self, publisher, payload: bytes) -> None:
         config = self.config
-        if config.drop_probability and self._faults.random() < config.drop_probability:
-            self.injected["dropped"] += 1
-            return
-        if config.delay_probability and self._faults.random() < config.delay_probability:
-            self.injected["delayed"] += 1
-            timer = threading.Timer(self._faults.uniform(0, config.delay_seconds), publisher.put, args=(payload,))
+        with self._send_lock:
+            if config.drop_probability and self._faults.random() < config.drop_probability:
+                self.injected["dropped"] += 1
+                return
+            self.bytes_sent += len(payload)
+            delay = None
+            if config.delay_probability and self._faults.random() < config.delay_probability:
+                self.injected["delayed"] += 1
+                delay = self._faults.uniform(0, config.delay_seconds)
+        if delay is not None:
+            timer = threading.Timer(delay, publisher.put, args=(payload,))
             timer.daemon = True
             timer.start()
         else:
             publisher.put(payload)
-        self.bytes_sent += len(payload)
 
     # ------------------------------------------------------------------ the run
     def run(self, session=None) -> AgentReport:
@@ -408,6 +514,7 @@ class Agent:
                 session.declare_subscriber(self.keys["agents_all"], self._on_sample),
                 session.declare_subscriber(self.keys["control"], self._on_control),
                 session.liveliness().declare_subscriber(self.keys["alive_all"], self._on_liveliness, history=True),
+                session.declare_subscriber(f"{self.keys['request']}/{self.id}/*", self._on_request),
             ]
             base = f"{self.keys['agent']}/{self.id}"
             for reply in session.get(f"{base}/goal", timeout=1.0):  # the manager's current goal for us, if any
@@ -419,13 +526,14 @@ class Agent:
                 leaf: session.declare_publisher(f"{base}/{leaf}", congestion_control=block, allowed_destination=remote)
                 for leaf in ("state", "proposal", "commit")
             }
+            self._session, self._remote, self._publishers = session, remote, publishers
             cpu_began = time.process_time()
             try:
                 self._loop(publishers)
                 self.cpu_seconds = time.process_time() - cpu_began
                 time.sleep(LINGER)  # our last messages reach the others before our token disappears
             finally:
-                for item in [*subscribers, *publishers.values(), token]:
+                for item in [*subscribers, *self._publishers.values(), token]:
                     item.undeclare()
             if self.duplicate is not None:
                 raise DuplicateAgentError(f"agent id {self.id} was claimed at the same time by session {self.duplicate}; leaving")
@@ -435,7 +543,7 @@ class Agent:
         return AgentReport(
             self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
             self.held, self.injected, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
-            getattr(self, "cpu_seconds", 0.0),
+            getattr(self, "cpu_seconds", 0.0), self.asked, self.resent,
         )
 
     def _wait_to_start(self) -> int | None:
@@ -477,7 +585,7 @@ class Agent:
             if self.config.step_period > spent:
                 self._stop.wait(self.config.step_period - spent)
         # the last state, so that followers and the manager see where we ended
-        self._put(publishers["state"], self._state_payload(step, joining=False))
+        self._send(KIND_STATE, step, self._state_payload(step, joining=False))
 
     def _take_new_goal(self) -> None:
         assignment = self.inbox.goal
@@ -502,7 +610,7 @@ class Agent:
 
     def _step(self, step: int, publishers, joining: bool) -> None:
         timeout = self.config.phase_timeout
-        self._put(publishers["state"], self._state_payload(step, joining))
+        self._send(KIND_STATE, step, self._state_payload(step, joining))
         if self.config.paced and not self._wait_for_tick(step):
             return
         members = {a for a in self.members if a != self.id}
@@ -524,8 +632,8 @@ class Agent:
         self.counter = next_counters(self.counter, np.array([self.cell == self.goal]))
         priority = float(self.planner.own_priorities(cells[me : me + 1], goals[me : me + 1], forward.values, self.counter, self.waits)[0])
         buffer_cells = self.buffer.positions[0, : self.buffer.sizes[0]].astype(np.int64)
-        self._put(
-            publishers["proposal"],
+        self._send(
+            KIND_PROPOSAL, step,
             self.codec.proposal(
                 Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells,
                          priority)
@@ -545,7 +653,7 @@ class Agent:
         elif target != self.cell and rotation_cycles(self.grid, cells, settled.actions)[me]:
             target = self.cell
             self.held["rotation"] += 1
-        self._put(publishers["commit"], self.codec.commit(Commit(self.id, step, target)))
+        self._send(KIND_COMMIT, step, self.codec.commit(Commit(self.id, step, target)))
         commits = self._gather(KIND_COMMIT, step, set(real), time.monotonic() + timeout)
         for agent, commit in commits.items():
             self.blocked[agent] = {states[agent].cell, commit.target} if agent in states else {commit.target}
@@ -626,7 +734,7 @@ class Agent:
             return False
         # wait for the leader's next state: it shows where the leader went
         deadline = time.monotonic() + self.config.follow_timeout
-        seen = self.inbox.gather(KIND_STATE, step + 1, {leader}, deadline, self._live)
+        seen = self._gather(KIND_STATE, step + 1, {leader}, deadline, count_silence=False)
         if leader in seen and seen[leader].cell != target:
             return True
         self.held["leader did not leave"] += 1

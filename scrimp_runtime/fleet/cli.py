@@ -65,6 +65,9 @@ def agent_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="the fleet's seed (all agents of a fleet share it)")
     _tie_break_argument(parser, "all agents of a fleet share it")
     parser.add_argument("--phase-timeout", type=float, default=2.0, help="seconds to wait for the others in each phase (default 2)")
+    parser.add_argument("--ask-after", type=float, default=0.02,
+                        help="seconds a phase waits before asking the members it misses to publish again (at once when it has their later "
+                             "messages; then twice as long each time; 0 = never ask; default 0.02)")
     parser.add_argument("--follow-timeout", type=float, default=2.0, help="seconds to wait for the agent ahead to leave (default 2)")
     parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps")
@@ -86,7 +89,7 @@ def agent_main(argv: list[str] | None = None) -> int:
 
         config = AgentConfig(
             agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
-            tie_break=args.tie_break,
+            tie_break=args.tie_break, ask_after=args.ask_after,
             phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
             max_steps=args.max_steps, step_period=args.step_period, paced=args.paced, zenoh=_options(args),
             drop_probability=args.drop_outgoing, delay_probability=args.delay_outgoing, delay_seconds=args.delay_seconds,
@@ -101,7 +104,7 @@ def agent_main(argv: list[str] | None = None) -> int:
     summary = {
         "agent_id": report.agent_id, "steps": report.steps, "moves": report.moves, "on_goal": report.on_goal, "cell": list(report.cell),
         "held": dict(report.held), "injected": dict(report.injected), "drops": dict(report.drops), "received": report.received,
-        "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent,
+        "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent, "asked": report.asked, "resent": report.resent,
         "median_step_ms": round(1000 * float(np.median(report.step_seconds)), 3) if report.step_seconds else None,
         "cpu_ms_per_step": round(1000 * report.cpu_seconds / max(1, report.steps), 3),
         "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,

@@ -8,6 +8,7 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 | ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, the message of the previous step |
 | ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, value, shield priority, policy, recurrent state, fused message, episodic buffer |
 | ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
+| ``scrimp/<fleet>/request/<id>/<asker>`` | agent ``<asker>``, when a phase waits for ``<id>`` | ``Request``: the kind and step of ``<id>``'s message it misses; ``<id>`` publishes it again |
 | ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
 | ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start, stop, or (paced fleets) the step that may begin |
 
@@ -29,11 +30,12 @@ import numpy as np
 
 from ..errors import ScrimpError
 
-VERSION = 2  # 2: the proposal carries the agent's priority for the collision shield
+VERSION = 3  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
 HEADER = struct.Struct("<2sBBIIi")
-KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL = 1, 2, 3, 4, 5
+KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL, KIND_REQUEST = 1, 2, 3, 4, 5, 6
+STEP_KINDS = (KIND_STATE, KIND_PROPOSAL, KIND_COMMIT)  # the messages of a step's three phases, in order
 FLAG_JOINING, FLAG_ON_GOAL = 1, 2
 CONTROL_START, CONTROL_STOP, CONTROL_TICK = 1, 2, 3
 _STATE = struct.Struct("<hhhhB")
@@ -42,6 +44,7 @@ _CELL = struct.Struct("<hh")
 _GOAL = struct.Struct("<hhI")
 _CONTROL = struct.Struct("<B")
 _COUNT = struct.Struct("<H")
+_REQUEST = struct.Struct("<BIB")
 
 
 class ProtocolError(ScrimpError):
@@ -69,6 +72,7 @@ def keys(fleet: str) -> dict[str, str]:
         "agent": f"{base}/agent",
         "control": f"{base}/control",
         "agents_all": f"{base}/agent/*/*",
+        "request": f"{base}/request",
         "alive_all": f"{base}/alive/**",
     }
 
@@ -102,6 +106,18 @@ class Commit:
     agent: int
     step: int
     target: tuple[int, int]
+
+
+@dataclass
+class Request:
+    """Agent ``agent`` waits for the ``kind`` message of ``step`` from agent ``wanted``, which
+    publishes it again (the same bytes) if it has sent it."""
+
+    agent: int
+    step: int
+    kind: int  # KIND_STATE, KIND_PROPOSAL or KIND_COMMIT
+    wanted: int
+    lost: bool = False  # the asker has a later message of ``wanted``: this one was lost, not slow
 
 
 @dataclass
@@ -159,6 +175,11 @@ class Codec:
     def control(self, message: Control) -> bytes:
         return self._header(KIND_CONTROL, 0, message.step) + _CONTROL.pack(message.command)
 
+    def request(self, message: Request) -> bytes:
+        if message.kind not in STEP_KINDS:
+            raise ScrimpError(f"a request is for a state, proposal or commit, got kind {message.kind}")
+        return self._header(KIND_REQUEST, message.agent, message.step) + _REQUEST.pack(message.kind, message.wanted, int(message.lost))
+
     # ------------------------------------------------------------------ decoding
     def decode(self, payload: bytes, key_agent: int | None = None):
         """The message in ``payload``, checked; ``key_agent`` is the agent id of the key it came on."""
@@ -193,6 +214,12 @@ class Codec:
             if command not in (CONTROL_START, CONTROL_STOP, CONTROL_TICK):
                 raise ProtocolError("malformed", f"unknown control command {command}")
             return Control(agent, step, command)
+        if kind == KIND_REQUEST:
+            _expect(body, _REQUEST.size)
+            wanted_kind, wanted, lost = _REQUEST.unpack_from(body)
+            if wanted_kind not in STEP_KINDS or lost > 1:
+                raise ProtocolError("malformed", f"request for kind {wanted_kind} (lost flag {lost})")
+            return Request(agent, step, int(wanted_kind), int(wanted), bool(lost))
         raise ProtocolError("malformed", f"unknown kind {kind}")
 
     def _decode_state(self, agent: int, step: int, body: memoryview) -> State:
