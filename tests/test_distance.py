@@ -208,6 +208,38 @@ def test_max_fields_must_be_positive():
     grid = GridMap.from_text("...")
     with pytest.raises(ValueError):
         DistanceCache(grid, max_fields=0)
+    for bad in (0, -5, 2.5, True, "1GB"):
+        with pytest.raises(ScrimpError, match="max_bytes"):
+            DistanceCache(grid, max_bytes=bad)
+
+
+def test_the_memory_bound_holds_through_lifelong_goal_changes():
+    """Bounded by bytes: ever new goals (a lifelong run) never make the store hold more than the bound,
+    the values stay exact, and one request larger than the bound is still served."""
+    rng = np.random.default_rng(5)
+    obstacles = random_map(rng, 20, 20, 0.2)
+    grid = GridMap(obstacles)
+    probe = DistanceCache(grid, padding=2)
+    probe.slots(free_cells(obstacles)[:1])
+    bound = 6 * probe.field_bytes + probe.field_bytes // 2  # room for six fields and a half
+    cache = DistanceCache(grid, padding=2, max_bytes=bound)
+    assert cache.max_fields == 6
+    free = free_cells(obstacles)
+    for _ in range(40):
+        goals = free[rng.choice(len(free), size=3, replace=False)]
+        slots = cache.slots(goals)
+        assert cache.nbytes <= bound and len(cache) <= 6
+        for goal, slot in zip(goals, slots):
+            np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
+    many = free[:9]
+    slots = cache.slots(many)  # nine goals at once: served past the bound
+    for goal, slot in zip(many, slots):
+        np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
+    cache.slots(free[20:22])  # the next small request is back under it
+    assert cache.nbytes > bound  # the room stays allocated ...
+    cache.clear()
+    assert cache.nbytes == 0 and len(cache) == 0  # ... until the cache is cleared
+    np.testing.assert_array_equal(cache.field(tuple(free[3])), ref_field(obstacles, free[3]))
 
 
 @pytest.mark.parametrize("goal", [(1, 1), (0, 2), (-1, 0), (0, -1), (3, 0), (0, 3), (100, 100)])

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scrimp_runtime.errors import MapFormatError, ScrimpError
 from scrimp_runtime.world.grid import GridMap, builtin_map_names, connected_components, load_map
@@ -330,3 +332,43 @@ def test_unreadable_map_path_names_file(tmp_path):
 def test_map_format_error_is_a_scrimp_error_and_value_error():
     assert issubclass(MapFormatError, ScrimpError)
     assert issubclass(ScrimpError, ValueError)
+
+
+def _flood_fill_labels(obstacles: np.ndarray) -> np.ndarray:
+    """Plain-Python BFS labelling, regions numbered in row-major order of their first cell."""
+    height, width = obstacles.shape
+    labels = np.full((height, width), -1, dtype=np.int64)
+    count = 0
+    for row in range(height):
+        for col in range(width):
+            if obstacles[row, col] or labels[row, col] >= 0:
+                continue
+            labels[row, col] = count
+            queue = deque([(row, col)])
+            while queue:
+                r, c = queue.popleft()
+                for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                    if 0 <= nr < height and 0 <= nc < width and not obstacles[nr, nc] and labels[nr, nc] < 0:
+                        labels[nr, nc] = count
+                        queue.append((nr, nc))
+            count += 1
+    return labels
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 14), st.integers(1, 14), st.floats(0.0, 0.7), st.integers(0, 2**32 - 1))
+def test_connected_components_match_a_flood_fill(height, width, density, seed):
+    obstacles = np.random.default_rng(seed).random((height, width)) < density
+    assert np.array_equal(connected_components(obstacles), _flood_fill_labels(obstacles))
+
+
+def test_components_of_a_long_serpentine_are_one_region_and_cached():
+    size = 257
+    obstacles = np.zeros((size, size), dtype=bool)
+    for row in range(1, size, 2):  # one-cell corridors joined at alternating ends: one path of ~33k cells
+        obstacles[row, :] = True
+        obstacles[row, size - 1 if (row // 2) % 2 == 0 else 0] = False
+    grid = GridMap(obstacles)
+    labels = grid.components()
+    assert set(np.unique(labels).tolist()) == {-1, 0}
+    assert grid.components() is labels and not labels.flags.writeable

@@ -138,6 +138,7 @@ class Planner:
         naive_tie_break: bool = False,
         rewards: RewardConfig | None = None,
         threads: int = 1,
+        distance_cache_bytes: int | None = None,
     ) -> None:
         if not isinstance(grid, GridMap):
             raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
@@ -159,7 +160,7 @@ class Planner:
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
         self.rewards = rewards or RewardConfig()
-        self.distances = DistanceCache(grid, padding=self.fov // 2 + 1)
+        self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes)
         self._components = grid.components()
         training = self.model.info.training
         steps = training.get("state", {}).get("world_steps", 0)

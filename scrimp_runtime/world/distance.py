@@ -18,6 +18,9 @@ from .grid import GridMap
 UNREACHABLE = np.int32(np.iinfo(np.int32).max)
 """Distance value of obstacle cells and of cells from which the goal cannot be reached."""
 
+DEFAULT_MAX_BYTES = 1 << 30
+"""Default memory bound of a ``DistanceCache`` (1 GiB: about 250 fields of a 1024x1024 map, 4,000 of a 256x256 one)."""
+
 # Moves in action order (up, down, left, right); the stay action is not a move.
 _MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
 
@@ -51,45 +54,54 @@ class FreeCellGraph:
         return self._adjacency
 
 
-def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32) -> np.ndarray:
+def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: np.ndarray | None = None) -> np.ndarray:
     """BFS distance fields over the free cells of a bordered grid, one per source cell.
 
     ``blocked`` is an ``(H, W)`` bool grid whose outermost ring is blocked (a padded map), ``sources``
     ``(G,)`` flat indices of free cells. Returns ``(G, H, W)`` int32 with ``UNREACHABLE`` on blocked and
-    cut-off cells. Frontier-based and vectorized over all sources of a chunk: each BFS layer expands the
-    frontiers of ``chunk`` searches in one step, neighbours are fixed flat offsets (the blocked ring
-    keeps them in range), and duplicates within a layer are removed without sorting by letting every
-    candidate write its position and keeping the ones that read their own back. Chunks keep the working
-    set in cache (measured: 32 is about 2.5x faster than all 1024 goals of a 256x256 map at once).
+    cut-off cells (written into ``out`` when given). Frontier-based and vectorized over all sources of a
+    chunk: each BFS layer expands the frontiers of ``chunk`` searches in one step, neighbours are fixed
+    flat offsets (the blocked ring keeps them in range), a cell is new when its distance is still
+    unset, and duplicates within a layer are removed without sorting by letting every candidate write
+    its position into a scratch array and keeping the ones that read their own back. The distances are
+    written straight into the output; the only scratch is that int32 array, one per chunk.
+
+    ``chunk`` trades the per-layer overhead, which dominates on corridor maps where frontiers are small
+    and layers many, against the working set (measured: 32 is about 2.5x faster than all 1024 goals of
+    a 256x256 map at once; on a 1024x1024 map with 15% obstacles about 70-90 ms per field).
     """
     height, width = blocked.shape
     cells = height * width
+    sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+    if out is None:
+        out = np.empty((len(sources), height, width), dtype=np.int32)
     offsets = np.array([-width, width, -1, 1], dtype=np.int64)
     flat_blocked = blocked.ravel()
-    out = np.empty((len(sources), height, width), dtype=np.int32)
-    for first in range(0, len(sources), chunk):
-        batch = np.asarray(sources[first : first + chunk], dtype=np.int64)
+
+    def run(first: int) -> None:
+        batch = sources[first : first + chunk]
         count = len(batch)
-        seen = np.tile(flat_blocked, count)
-        dist = np.full(count * cells, UNREACHABLE, dtype=np.int32)
-        owner = np.empty(count * cells, dtype=np.int64)
+        dist = out[first : first + count].reshape(-1)  # a view: distances land in the output
+        dist[:] = np.tile(np.where(flat_blocked, np.int32(-1), UNREACHABLE), count)  # -1: blocked, never new
+        owner = np.empty(count * cells, dtype=np.int32)
         frontier = np.arange(count, dtype=np.int64) * cells + batch
         dist[frontier] = 0
-        seen[frontier] = True
         layer = 0
         while len(frontier):
             layer += 1
             candidates = np.add.outer(frontier, offsets).ravel()
-            candidates = candidates[~seen[candidates]]
+            candidates = candidates[dist[candidates] == UNREACHABLE]
             if not len(candidates):
                 break
-            position = np.arange(len(candidates))
+            position = np.arange(len(candidates), dtype=np.int32)
             owner[candidates] = position
             candidates = candidates[owner[candidates] == position]
-            seen[candidates] = True
             dist[candidates] = layer
             frontier = candidates
-        out[first : first + count] = dist.reshape(count, height, width)
+        dist[dist < 0] = UNREACHABLE
+
+    for first in range(0, len(sources), chunk):
+        run(first)
     return out
 
 
@@ -102,16 +114,22 @@ class DistanceCache:
     border of ``padding`` ``UNREACHABLE`` cells on every side (``padded``), so that windows around any
     cell of the map can be gathered without bounds checks; ``fields`` is the unpadded view.
 
-    The store grows as needed; when it would exceed ``max_fields``, fields not asked for in the current
-    request are dropped first (``max_fields`` bounds memory in lifelong runs with ever new goals).
+    The store grows as needed, up to ``max_bytes`` (default ``DEFAULT_MAX_BYTES``, 1 GiB) and
+    ``max_fields``: when a request would go past either, the fields it does not ask for are dropped
+    first, so lifelong runs with ever new goals stay within the bound. The goals of one request are
+    always served, even when their fields alone are more than the bound (``nbytes`` says what is held).
     """
 
-    def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6) -> None:
-        if max_fields < 1:
-            raise ScrimpError(f"max_fields must be >= 1, got {max_fields}")
+    def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6, max_bytes: int | None = None) -> None:
+        if isinstance(max_fields, bool) or not isinstance(max_fields, (int, np.integer)) or max_fields < 1:
+            raise ScrimpError(f"max_fields must be an integer >= 1, got {max_fields!r}")
+        max_bytes = DEFAULT_MAX_BYTES if max_bytes is None else max_bytes
+        if isinstance(max_bytes, bool) or not isinstance(max_bytes, (int, np.integer)) or max_bytes < 1:
+            raise ScrimpError(f"max_bytes must be a positive integer (bytes), got {max_bytes!r}")
+        self.max_bytes = int(max_bytes)
         if padding < 1:
             raise ScrimpError(f"padding must be >= 1 (the BFS needs a blocked border), got {padding}")
-        self.max_fields = max_fields
+        self._max_fields = int(max_fields)
         self.padding = padding
         self._bind(grid)
         self.padded = np.empty((0, grid.height + 2 * padding, grid.width + 2 * padding), dtype=np.int32)
@@ -126,6 +144,21 @@ class DistanceCache:
 
     def __len__(self) -> int:
         return self._size
+
+    @property
+    def field_bytes(self) -> int:
+        """Bytes of one stored (padded) field."""
+        return int(np.prod(self.padded.shape[1:])) * self.padded.itemsize
+
+    @property
+    def max_fields(self) -> int:
+        """How many fields the bounds allow (``max_fields`` and ``max_bytes``, whichever is fewer)."""
+        return max(1, min(self._max_fields, self.max_bytes // self.field_bytes))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the store holds now (stored fields and the room allocated for more)."""
+        return int(self.padded.nbytes)
 
     @property
     def graph(self) -> FreeCellGraph:
@@ -187,9 +220,11 @@ class DistanceCache:
         self.fields[:] = old
 
     def clear(self) -> None:
+        """Forget every field and give back their memory."""
         self._slot_map.fill(-1)
         self._size = 0
         self._heuristics.clear()
+        self.padded = self.padded[:0].copy()
 
     def rebase(self, grid: GridMap, changed: np.ndarray) -> None:
         """Move to ``grid``, which differs from the current map only inside the bool mask ``changed``.
@@ -212,12 +247,13 @@ class DistanceCache:
         start = self._size
         needed = start + len(missing)
         if needed > len(self.padded):
-            grown = np.full((max(needed, 2 * len(self.padded)), *self.padded.shape[1:]), UNREACHABLE, dtype=np.int32)
+            room = max(needed, min(2 * len(self.padded), self.max_fields))  # doubling, but never past the bound for nothing
+            grown = np.full((room, *self.padded.shape[1:]), UNREACHABLE, dtype=np.int32)
             grown[:start] = self.padded[:start]
             self.padded = grown
         padded_width = self.padded.shape[2]
         sources = (missing // width + p) * padded_width + missing % width + p
-        self.padded[start:needed] = bfs_fields(self.grid.padded(p), sources)
+        bfs_fields(self.grid.padded(p), sources, out=self.padded[start:needed])
         self._slot_map[missing] = np.arange(start, needed)
         self._size = needed
         self.computed += len(missing)

@@ -46,6 +46,7 @@ class GridMap:
         padded.setflags(write=False)
         object.__setattr__(self, "_padded", padded)
         object.__setattr__(self, "_padded_by", {1: padded})
+        object.__setattr__(self, "_components", None)
 
     # ---------------------------------------------------------------- basic queries
     @property
@@ -96,8 +97,13 @@ class GridMap:
         return grid
 
     def components(self) -> np.ndarray:
-        """Label the 4-connected free regions: ``(H, W)`` int array, -1 on obstacles, 0.. on free cells."""
-        return connected_components(self.obstacles)
+        """Label the 4-connected free regions: ``(H, W)`` int array, -1 on obstacles, 0.. on free cells
+        (computed once per map; read-only)."""
+        if self._components is None:
+            labels = connected_components(self.obstacles)
+            labels.setflags(write=False)
+            object.__setattr__(self, "_components", labels)
+        return self._components
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, GridMap) and np.array_equal(self.obstacles, other.obstacles)
@@ -229,32 +235,39 @@ def load_map(spec: str | os.PathLike | GridMap) -> GridMap:
 def connected_components(obstacles: np.ndarray) -> np.ndarray:
     """4-connected labelling of the free cells of a bool obstacle grid (-1 on obstacles).
 
-    Label propagation by minimum over neighbours, vectorized, with pointer jumping so that long
-    corridors converge in O(log) sweeps rather than one sweep per cell of corridor.
+    Regions are numbered 0.. in the row-major order of their first cell. Union-find, vectorized over
+    all edges between free neighbours: every round hooks the larger root of each edge that still joins
+    two trees under the smaller one, then shortcuts every cell to its root by pointer doubling. The
+    number of rounds grows with the logarithm of the region sizes, not with corridor lengths (a
+    1024x1024 serpentine: well under a second).
     """
     height, width = obstacles.shape
-    free = ~obstacles
-    index = np.arange(height * width, dtype=np.int64).reshape(height, width)
-    labels = np.where(free, index, np.int64(height * width)).ravel()
-    big = np.int64(height * width)
-    flat_free = free.ravel()
-    while True:
-        grid = labels.reshape(height, width)
-        best = grid.copy()
-        # minimum over the 4 neighbours, only between free cells
-        np.minimum(best[1:, :], np.where(free[:-1, :], grid[:-1, :], big), out=best[1:, :])
-        np.minimum(best[:-1, :], np.where(free[1:, :], grid[1:, :], big), out=best[:-1, :])
-        np.minimum(best[:, 1:], np.where(free[:, :-1], grid[:, :-1], big), out=best[:, 1:])
-        np.minimum(best[:, :-1], np.where(free[:, 1:], grid[:, 1:], big), out=best[:, :-1])
-        new = np.where(flat_free, best.ravel(), big)
-        # pointer jumping: a cell takes the label of the cell its label points to
-        new = np.where(flat_free, np.minimum(new, new[np.minimum(new, big - 1)]), big)
-        if np.array_equal(new, labels):
-            break
-        labels = new
-    # renumber to 0..K-1 in order of first appearance
+    free = ~np.asarray(obstacles, dtype=bool)
+    flat_free = np.flatnonzero(free.ravel())
     out = np.full(height * width, -1, dtype=np.int64)
-    _, dense = np.unique(labels[flat_free], return_inverse=True)
+    if len(flat_free) == 0:
+        return out.reshape(height, width)
+    ids = np.full((height, width), -1, dtype=np.int64)
+    ids[free] = np.arange(len(flat_free))  # compact ids in row-major order
+    right = free[:, :-1] & free[:, 1:]
+    down = free[:-1, :] & free[1:, :]
+    u = np.concatenate([ids[:, :-1][right], ids[:-1, :][down]])
+    v = np.concatenate([ids[:, 1:][right], ids[1:, :][down]])
+    parent = np.arange(len(flat_free), dtype=np.int64)
+    while len(u):
+        root_u, root_v = parent[u], parent[v]
+        joins = root_u != root_v
+        if not joins.any():
+            break
+        u, v, root_u, root_v = u[joins], v[joins], root_u[joins], root_v[joins]
+        np.minimum.at(parent, np.maximum(root_u, root_v), np.minimum(root_u, root_v))
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    # every root is its region's smallest compact id, so this numbers regions by their first cell
+    _, dense = np.unique(parent, return_inverse=True)
     out[flat_free] = dense
     return out.reshape(height, width)
 

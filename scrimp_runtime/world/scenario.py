@@ -101,7 +101,7 @@ def validate_agents(grid: GridMap, starts: np.ndarray, goals: np.ndarray, what: 
             raise InstanceError(
                 f"{what}s {int(agents[0])} and {int(agents[1])}: two {name}s in cell {_cell(cells[agents[0]])}"
             )
-    labels = connected_components(grid.obstacles)
+    labels = grid.components()
     reachable = labels[starts[:, 0], starts[:, 1]] == labels[goals[:, 0], goals[:, 1]]
     if not reachable.all():
         agent = int(np.argmin(reachable))
@@ -242,7 +242,7 @@ def random_instance(
 
 def random_instance_on(grid: GridMap, num_agents: int, seed: int) -> Instance:
     """Random starts and goals (the same rules as ``random_instance``) on a given map."""
-    placed = _place_agents(grid.obstacles, num_agents, _KeyedStream(int(seed)))
+    placed = _place_agents(grid.obstacles, num_agents, _KeyedStream(int(seed)), labels=grid.components())
     if placed is None:
         raise InstanceError(f"cannot place {num_agents} agents with distinct starts and goals on {grid!r}")
     return Instance(grid, placed[0], placed[1], name=f"{grid.name or 'map'}/{num_agents}/seed{seed}", seed=int(seed))
@@ -261,9 +261,9 @@ def _draw_triangular(u: float, low: float, mode: float, high: float) -> float:
     return high - np.sqrt((1 - u) * (high - low) * (high - mode))
 
 
-def _place_agents(obstacles: np.ndarray, num_agents: int, stream: _KeyedStream) -> tuple[np.ndarray, np.ndarray] | None:
+def _place_agents(obstacles: np.ndarray, num_agents: int, stream: _KeyedStream, labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """Distinct starts in regions of >= 2 cells, and per agent a distinct goal in its start's region."""
-    labels = connected_components(obstacles)
+    labels = connected_components(obstacles) if labels is None else labels
     free = np.argwhere(labels >= 0)
     if len(free) == 0:
         return None
