@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scrimp_runtime.errors import InstanceError, MapFormatError, ScrimpError
-from scrimp_runtime.world.grid import GridMap
+from scrimp_runtime.world.grid import GridMap, connected_components
 from scrimp_runtime.world.scenario import Instance, load_instance, load_scenario, random_instance, random_instance_on
 
 # 5 rows x 6 columns; (row, col) (1, 1), (1, 2) and (3, 3) are blocked.
@@ -408,3 +410,42 @@ def test_map_and_scenario_paths_expand_home(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path))
     assert load_map("~/case.map") == instance.grid
     assert load_instance("~/case.scen", 3) == instance
+
+
+def _place_agents_by_filtering(obstacles, num_agents, stream):
+    """The placement rule written out plainly (the region filtered per agent): the reference."""
+    labels = connected_components(obstacles)
+    free = np.argwhere(labels >= 0)
+    region = labels[free[:, 0], free[:, 1]]
+    region_size = np.bincount(region)
+    candidates = free[region_size[region] >= 2]
+    if len(candidates) < num_agents:
+        return None
+    starts = candidates[np.argsort(stream.uniform(len(candidates)), kind="stable")[:num_agents]]
+    width = obstacles.shape[1]
+    taken = np.zeros(obstacles.size, dtype=bool)
+    goals = np.empty_like(starts)
+    draws = stream.uniform(num_agents)
+    for agent, (row, col) in enumerate(starts):
+        cells = free[region == labels[row, col]]
+        flat = cells[:, 0] * width + cells[:, 1]
+        allowed = cells[(flat != row * width + col) & ~taken[flat]]
+        if not len(allowed):
+            return None
+        goals[agent] = allowed[min(int(draws[agent] * len(allowed)), len(allowed) - 1)]
+        taken[goals[agent][0] * width + goals[agent][1]] = True
+    return starts, goals
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(2, 12), st.integers(2, 12), st.floats(0.0, 0.6), st.integers(1, 40), st.integers(0, 2**40))
+def test_agent_placement_is_the_plain_rule(height, width, density, agents, seed):
+    """Instances (and so every seeded evaluation set) are exactly those of the plain per-agent filter."""
+    from scrimp_runtime.world.scenario import _KeyedStream, _place_agents
+
+    obstacles = np.random.default_rng(seed).random((height, width)) < density
+    fast = _place_agents(obstacles, agents, _KeyedStream(seed))
+    plain = _place_agents_by_filtering(obstacles, agents, _KeyedStream(seed))
+    assert (fast is None) == (plain is None)
+    if fast is not None:
+        assert np.array_equal(fast[0], plain[0]) and np.array_equal(fast[1], plain[1])

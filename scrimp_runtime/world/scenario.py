@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import bisect
+
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -274,23 +276,33 @@ def _place_agents(obstacles: np.ndarray, num_agents: int, stream: _KeyedStream, 
         return None
     order = np.argsort(stream.uniform(len(candidates)), kind="stable")
     starts = candidates[order[:num_agents]]
-    width = obstacles.shape[1]
-    members: dict[int, np.ndarray] = {}
-    taken = np.zeros(obstacles.size, dtype=bool)
+    # Each agent's goal is the cell at its draw's fraction of the cells of its start's region that are
+    # neither its start nor an earlier agent's goal (in row-major order). Found by skipping over those
+    # few excluded positions in the region's cell list, not by filtering the region per agent.
+    order_in_region = np.argsort(region, kind="stable")  # free cells grouped by region, row-major within
+    first_of = np.concatenate([[0], np.cumsum(region_size)])
+    position = np.empty(len(free), dtype=np.int64)  # index of each free cell within its region
+    position[order_in_region] = np.arange(len(free)) - first_of[region[order_in_region]]
+    index_of = np.full(obstacles.shape, -1, dtype=np.int64)
+    index_of[free[:, 0], free[:, 1]] = np.arange(len(free))
+    taken: dict[int, list[int]] = {}  # region -> sorted positions of goals already given
     goals = np.empty_like(starts)
     draws = stream.uniform(num_agents)
     for agent, (row, col) in enumerate(starts):
         label = int(labels[row, col])
-        if label not in members:
-            members[label] = free[region == label]
-        cells = members[label]
-        flat = cells[:, 0] * width + cells[:, 1]
-        allowed = cells[(flat != row * width + col) & ~taken[flat]]
-        if not len(allowed):
+        excluded = taken.setdefault(label, [])
+        own = int(position[index_of[row, col]])
+        skip = excluded if own in excluded else sorted([*excluded, own])
+        allowed = int(region_size[label]) - len(skip)
+        if allowed <= 0:
             return None
-        goal = allowed[min(int(draws[agent] * len(allowed)), len(allowed) - 1)]
-        goals[agent] = goal
-        taken[goal[0] * width + goal[1]] = True
+        pick = min(int(draws[agent] * allowed), allowed - 1)
+        for excluded_position in skip:  # ascending: the pick-th cell not excluded
+            if excluded_position > pick:
+                break
+            pick += 1
+        goals[agent] = free[order_in_region[first_of[label] + pick]]
+        bisect.insort(excluded, pick)
     return starts.astype(np.int64), goals.astype(np.int64)
 
 
