@@ -1,15 +1,17 @@
-"""Success rate by settling mode on map families with corridors: maze-like maps and the warehouse, dense.
+"""Success rate by settling mode on map families with corridors and on held-back generated maps.
 
-    python benchmarks/quality_families.py --json --episodes 20 --workers 2
+    python benchmarks/quality_families.py --json --episodes 20 --workers 2 [--sets corridors,heldout]
 
-Maze-like maps: a random depth-first maze of one-cell corridors on a 21x21 grid (walls between the
-cells of a 10x10 lattice), with ``--loops`` of its inner walls knocked out so that corridors meet in
-cycles, as in MovingAI's maze maps; starts and goals from ``random_instance_on``. The warehouse is the
-built-in one (one-cell aisles between shelf blocks). For every instance: SCRIMP with the PIBT shield and
-with value-based tie-breaking (the bundled model unless ``--model``, sampled actions, planner seed 0),
-the PIBT baseline (moves ordered by distance alone, the same shield rules) and, with ``--expert``, the
-centralized expert (ECBS/CBS with a 5 s limit, then PIBT). Prints SR (%) and the mean episode length of
-solved episodes per family and method; every row of one run uses the same instances.
+``corridors``: maze-like maps of 19x19 (``scrimp_runtime.world.families``: a depth-first maze of
+one-cell corridors with 15% of its inner walls knocked out, a new maze per instance) with 12 and 24
+agents, and the built-in warehouse (one-cell aisles) with 48 and 96. ``heldout``: 64 agents on 32x32
+maps of each generated family (maze, rooms with doors, warehouse aisles, city blocks), from seeds below
+2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
+For every instance: SCRIMP with the PIBT shield and with value-based tie-breaking (the bundled model
+unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
+alone, the same shield rules) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+limit, then PIBT). Prints SR (%) and the mean episode length of solved episodes per family and method;
+every row of one run uses the same instances.
 """
 
 from __future__ import annotations
@@ -24,44 +26,25 @@ import numpy as np
 
 from scrimp_runtime import GridMap, Planner, load_model, random_instance_on
 from scrimp_runtime.evaluation import load_reference
+from scrimp_runtime.world.families import FAMILIES, family_map
 
 MAX_STEPS = 256
+SETS = ("corridors", "heldout")
 
 
-def maze(side: int, seed: int, loops: float) -> GridMap:
-    """A depth-first maze with one-cell corridors on a ``side x side`` grid (odd side), ``loops`` of its walls removed."""
-    rng = np.random.default_rng(seed)
-    n = side // 2
-    blocked = np.ones((2 * n + 1, 2 * n + 1), dtype=bool)
-    seen = np.zeros((n, n), dtype=bool)
-    stack = [(0, 0)]
-    seen[0, 0] = True
-    blocked[1, 1] = False
-    while stack:
-        r, c = stack[-1]
-        options = [(r + dr, c + dc) for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))
-                   if 0 <= r + dr < n and 0 <= c + dc < n and not seen[r + dr, c + dc]]
-        if not options:
-            stack.pop()
-            continue
-        nr, nc = options[rng.integers(len(options))]
-        blocked[2 * nr + 1, 2 * nc + 1] = False
-        blocked[r + nr + 1, c + nc + 1] = False  # the wall between the two lattice cells
-        seen[nr, nc] = True
-        stack.append((nr, nc))
-    inner = [tuple(w) for w in np.argwhere(blocked[1:-1, 1:-1]) + 1 if (w[0] % 2) != (w[1] % 2)]
-    for k in rng.choice(len(inner), int(loops * len(inner)), replace=False):
-        blocked[inner[k]] = False
-    return GridMap(blocked[1:-1, 1:-1].copy(), name=f"maze-{side}-{seed}")
-
-
-def families(episodes: int, seed: int, loops: float) -> list[tuple[str, object]]:
-    warehouse = GridMap.builtin("warehouse")
+def families(episodes: int, seed: int, sets=SETS) -> list[tuple[str, object]]:
     out = []
-    for agents in (12, 24):
-        out += [(f"maze 19x19 / {agents} agents", random_instance_on(maze(21, seed * 1000 + s, loops), agents, seed * 1000 + s)) for s in range(episodes)]
-    for agents in (48, 96):
-        out += [(f"warehouse / {agents} agents", random_instance_on(warehouse, agents, seed * 1000 + 500 + s)) for s in range(episodes)]
+    if "corridors" in sets:
+        warehouse = GridMap.builtin("warehouse")
+        for agents in (12, 24):
+            out += [(f"maze 19x19 / {agents} agents", random_instance_on(family_map("maze", 19, seed * 1000 + s), agents, seed * 1000 + s))
+                    for s in range(episodes)]
+        for agents in (48, 96):
+            out += [(f"warehouse / {agents} agents", random_instance_on(warehouse, agents, seed * 1000 + 500 + s)) for s in range(episodes)]
+    if "heldout" in sets:
+        for name in FAMILIES:
+            out += [(f"held-out {name} 32x32 / 64 agents", random_instance_on(family_map(name, 32, seed * 1000 + s), 64, seed * 1000 + s))
+                    for s in range(episodes)]
     return out
 
 
@@ -86,14 +69,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=20, help="instances per family and team size")
     parser.add_argument("--seed", type=int, default=0, help="seed of the maps and instances")
-    parser.add_argument("--loops", type=float, default=0.15, help="share of a maze's inner walls removed (default 0.15)")
+    parser.add_argument("--sets", default=",".join(SETS), help=f"which instance sets, comma-separated: {', '.join(SETS)} (default both)")
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert (slow on the dense cases)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    sets = tuple(args.sets.split(","))
+    if not set(sets) <= set(SETS):
+        parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
     methods = ["SCRIMP pibt", "SCRIMP value", "pibt"] + (["expert"] if args.expert else [])
-    tasks = [(family, method, instance) for method in methods for family, instance in families(args.episodes, args.seed, args.loops)]
+    tasks = [(family, method, instance) for method in methods for family, instance in families(args.episodes, args.seed, sets)]
     began = time.perf_counter()
     results: dict[tuple[str, str], list] = {}
     with ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model,)) as pool:
@@ -106,7 +92,7 @@ def main() -> int:
         solved = [steps for ok, steps in runs if ok]
         rows.append({"family": family, "method": method, "episodes": len(runs), "SR": round(100 * len(solved) / len(runs), 1),
                      "EL_solved": round(float(np.mean(solved)), 2) if solved else None})
-    report = {"benchmark": "quality_families", "seed": args.seed, "loops": args.loops, "max_steps": MAX_STEPS,
+    report = {"benchmark": "quality_families", "seed": args.seed, "sets": list(sets), "model": args.model or "bundled", "max_steps": MAX_STEPS,
               "wall_s": round(time.perf_counter() - began, 1), "rows": rows}
     if args.json:
         print(json.dumps(report, indent=2))

@@ -102,21 +102,21 @@ def test_bench_training_reports_rates_and_shares():
     assert case["dominant_rollout_part"] in case["rollout_share"]
 
 
-def test_quality_families_builds_mazes_of_one_cell_corridors():
+def test_quality_families_sets_hold_the_families_they_name():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("quality_families", ROOT / "benchmarks" / "quality_families.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    for seed in range(3):
-        grid = module.maze(21, seed, loops=0.0)
-        free = ~grid.obstacles
-        assert grid.shape == (19, 19) and len(np.unique(grid.components()[free])) == 1  # one connected maze
-        blocks = free[:-1, :-1] & free[1:, :-1] & free[:-1, 1:] & free[1:, 1:]
-        assert not blocks.any()  # no 2x2 open area: every corridor is one cell wide
-        looped = module.maze(21, seed, loops=0.3)
-        assert looped.num_free > grid.num_free and np.all(looped.obstacles <= grid.obstacles)  # walls only removed
-    assert module.maze(21, 5, 0.15) == module.maze(21, 5, 0.15)
+    tasks = module.families(2, 0)
+    names = [name for name, _ in tasks]
+    assert len(tasks) == 2 * 8 and names.count("held-out rooms 32x32 / 64 agents") == 2
+    for name, instance in tasks:
+        if name.startswith("held-out"):
+            assert instance.grid.shape == (32, 32) and instance.num_agents == 64 and instance.grid.name.split("-")[0] in name
+        if name.startswith("maze"):
+            assert instance.grid.shape == (19, 19)
+    assert [name for name, _ in module.families(1, 0, ("heldout",))] == [f"held-out {f} 32x32 / 64 agents" for f in module.FAMILIES]
 
 
 def test_the_repository_explains_itself():

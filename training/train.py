@@ -69,6 +69,8 @@ class TrainConfig:
     density: float = field(default=-1.0, metadata={"help": "obstacle density; < 0 = the paper's triangular distribution"})
     map: str = field(default="", metadata={"help": "a built-in map name or .map path mixed into the world distribution ('' = none)"})
     map_probability: float = field(default=1.0, metadata={"help": "share of episodes on `map` (1 = only that map)"})
+    families: str = field(default="", metadata={"help": "generated map families mixed in, comma-separated (maze, rooms, warehouse, city; '' = none)"})
+    family_probability: float = field(default=0.0, metadata={"help": "share of the episodes not on `map` that are on a new map of one of `families`"})
     fov: int = field(default=3, metadata={"help": "field of view (odd, >= 3)"})
     max_episode_steps: int = field(default=256, metadata={"help": "episode limit"})
     rollout_steps: int = field(default=128, metadata={"help": "steps per world per PPO iteration"})
@@ -129,6 +131,8 @@ class TrainConfig:
             density=None if self.density < 0 else self.density,
             map=self.map or None,
             map_probability=self.map_probability,
+            families=tuple(f for f in self.families.split(",") if f),
+            family_probability=self.family_probability,
             fov=self.fov,
             max_steps=self.max_episode_steps,
             intrinsic_rewards=intrinsic,

@@ -25,6 +25,7 @@ import numpy as np
 
 from ..world.distance import DistanceCache
 from ..world.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
+from ..world.families import FAMILIES, TRAINING_SEED_BIT, family_map
 from ..errors import ScrimpError
 from ..world.grid import GridMap, load_map
 from ..world.keyed_random import Stream, keyed_hash, keyed_uniform, keyed_uniforms
@@ -44,6 +45,10 @@ class EnvConfig:
     ``map`` (a built-in name or a ``.map`` path) fixes the map and draws only starts and goals. With
     ``map_probability < 1`` an episode is on ``map`` with that probability and on a random world
     (``size``, ``density``) otherwise: a deployment map mixed into the paper's distribution.
+    ``families`` (names of ``world.families.FAMILIES``) mixes generated maps in: an episode not on
+    ``map`` is, with ``family_probability``, on a new map of one of them (side drawn from
+    ``family_sides``), generated from a seed with ``TRAINING_SEED_BIT`` set, so never one of an
+    evaluation set.
     """
 
     num_agents: int = PAPER_NUM_AGENTS
@@ -51,6 +56,9 @@ class EnvConfig:
     density: float | None = None
     map: str | None = None
     map_probability: float = 1.0
+    families: tuple[str, ...] = ()
+    family_probability: float = 0.0
+    family_sides: tuple[int, int] = (24, 32)
     fov: int = 3
     max_steps: int = 256
     intrinsic_rewards: bool = True  # the episodic buffer's bonus enters the observation and infos
@@ -72,12 +80,22 @@ class EnvConfig:
             raise ScrimpError(f"EnvConfig.map_probability must be in [0, 1], got {self.map_probability!r}")
         if self.map_probability < 1.0 and self.map is None:
             raise ScrimpError("EnvConfig.map_probability < 1 mixes a map into the random worlds: set map")
+        unknown = [f for f in self.families if f not in FAMILIES]
+        if unknown or not isinstance(self.families, tuple):
+            raise ScrimpError(f"EnvConfig.families must be a tuple of {', '.join(FAMILIES)}, got {self.families!r}")
+        if not 0.0 <= self.family_probability <= 1.0 or (self.family_probability > 0 and not self.families):
+            raise ScrimpError(f"EnvConfig.family_probability must be in [0, 1] and needs families, got {self.family_probability!r}")
+        low, high = self.family_sides
+        if not 9 <= low <= high:
+            raise ScrimpError(f"EnvConfig.family_sides must be (low, high) with 9 <= low <= high, got {self.family_sides!r}")
         if self.map is not None and self.map_probability == 1.0 and (self.size is not None or self.density is not None):
             raise ScrimpError("EnvConfig.map fixes the map: leave size and density at None")
 
     def tile_shape(self) -> tuple[int, int]:
         """The largest map this configuration can draw."""
         side = self.size if self.size is not None else max(PAPER_WORLD_SIDES)
+        if self.family_probability > 0:
+            side = max(side, self.family_sides[1])
         if self.map is None:
             return (side, side)
         height, width = load_map(self.map).shape
@@ -88,6 +106,14 @@ class EnvConfig:
     def draw_instance(self, seed: int) -> Instance:
         if self.map is not None and (self.map_probability == 1.0 or float(keyed_uniform(seed, 0x3A9)[0]) < self.map_probability):
             return random_instance_on(load_map(self.map), self.num_agents, seed)
+        if self.family_probability > 0:
+            u = keyed_uniforms(3, seed, 0xFA3)[0]
+            if u[0] < self.family_probability:
+                name = self.families[min(int(u[1] * len(self.families)), len(self.families) - 1)]
+                low, high = self.family_sides
+                side = low + min(int(u[2] * (high - low + 1)), high - low)
+                grid = family_map(name, side, TRAINING_SEED_BIT | (int(seed) & (TRAINING_SEED_BIT - 1)))
+                return random_instance_on(grid, self.num_agents, seed)
         return random_instance(seed, self.num_agents, self.size, self.density)
 
 
