@@ -209,3 +209,17 @@ def test_rollouts_can_run_with_the_collision_shield(tmp_path):
     assert result["state"]["world_steps"] > 0
     with pytest.raises(ScrimpError, match="tie_break must be one of pibt, value, random, stop"):
         tiny(tmp_path, "tie_break=shield")
+
+
+def test_the_log_says_which_expert_solved_each_demonstration(tmp_path):
+    config = tiny(tmp_path, "imitation_ratio=1", "expert_time_limit=0.5", "families=maze,city", "family_probability=1")
+    train(config, progress=False, max_iterations=1)
+    record = json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[-1])
+    solvers = record["expert_solvers"]
+    planned = sum(v for k, v in solvers.items() if k != "unsolved")
+    assert record["kind"] == "imitation" and planned == 2  # one plan per world
+    assert set(solvers) <= {"cbs", "ecbs", "lacam", "pibt", "unsolved"} and 0 <= solvers.get("unsolved", 0) <= planned
+    ppo = tiny(tmp_path / "ppo", "imitation_ratio=0", "dagger_states=2", "expert_time_limit=0.5")
+    train(ppo, progress=False, max_iterations=1)
+    record = json.loads((tmp_path / "ppo" / "run" / "log.jsonl").read_text().splitlines()[-1])
+    assert sum(v for k, v in record["dagger_solvers"].items() if k != "unsolved") == 2

@@ -31,6 +31,7 @@ import os
 import sys
 import time
 import tomllib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -453,10 +454,14 @@ def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarra
     return torch.stack(losses).mean() if losses else None
 
 
-def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int) -> np.ndarray:
-    """The expert's joint actions from a state, ``(T, N)``."""
+def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, solvers: Counter | None = None) -> np.ndarray:
+    """The expert's joint actions from a state, ``(T, N)``; ``solvers`` counts what produced each plan
+    ("ecbs", "cbs", "lacam", "pibt") and how many plans ended unsolved ("unsolved")."""
     expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality)
     result = plan(instance.grid, starts, goals, expert)
+    if solvers is not None:
+        solvers[result.solver] += 1
+        solvers["unsolved"] += int(not result.solved)
     return result.actions
 
 
@@ -464,7 +469,8 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits)."""
     num_worlds, n = env.num_worlds, config.num_agents
     env.reset(seed=seed)
-    plans = [expert_actions_for(instance, instance.starts, instance.goals, config, seed) for instance in env.instances]
+    solvers: Counter = Counter()
+    plans = [expert_actions_for(instance, instance.starts, instance.goals, config, seed, solvers) for instance in env.instances]
     length = max(1, max(len(p) for p in plans))
     steps = int(math.ceil(length / config.sequence_length) * config.sequence_length)
     demo = np.full((steps, num_worlds * n), -1, dtype=np.int64)
@@ -486,7 +492,8 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
             optimize(net, optimizer, config, config.imitation_coef * loss)
             total += float(loss.detach())
             count += 1
-    return {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n)}
+    return {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n),
+            "expert_solvers": dict(sorted(solvers.items()))}
 
 
 def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng) -> dict:
@@ -497,11 +504,12 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
     labels = np.full((steps, total), -1, dtype=np.int64)
     chunks = np.arange(0, steps, config.sequence_length)
     picked = []
+    solvers: Counter = Counter()
     for k in range(config.dagger_states):
         t = int(rng.integers(0, steps))
         e = int(rng.integers(0, num_worlds))
         rows = slice(e * n, (e + 1) * n)
-        plan_actions = expert_actions_for(rollout.instances[t][e], rollout.positions[t, rows], rollout.goals[t, rows], config, seed + k)
+        plan_actions = expert_actions_for(rollout.instances[t][e], rollout.positions[t, rows], rollout.goals[t, rows], config, seed + k, solvers)
         if len(plan_actions):
             labels[t, rows] = plan_actions[0]
             picked.append((int(chunks[chunks <= t].max()), e))
@@ -512,7 +520,7 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
     if loss is None:
         return {}
     optimize(net, optimizer, config, config.imitation_coef * loss)
-    return {"dagger": float(loss.detach())}
+    return {"dagger": float(loss.detach()), "dagger_solvers": dict(sorted(solvers.items()))}
 
 
 # ============================================================================================ evaluation
