@@ -223,3 +223,24 @@ def test_the_log_says_which_expert_solved_each_demonstration(tmp_path):
     train(ppo, progress=False, max_iterations=1)
     record = json.loads((tmp_path / "ppo" / "run" / "log.jsonl").read_text().splitlines()[-1])
     assert sum(v for k, v in record["dagger_solvers"].items() if k != "unsolved") == 2
+
+
+def test_expert_demonstrations_are_stored_and_replayed_across_runs(tmp_path):
+    from training.demonstrations import DemonstrationStore
+
+    store = tmp_path / "demos"
+    first = tiny(tmp_path / "a", "imitation_ratio=1", "expert_time_limit=0.5", f"demo_store={store}")
+    train(first, progress=False, max_iterations=2)
+    saved = DemonstrationStore(store).paths(3)
+    assert len(saved) == 4  # 2 iterations x 2 worlds, each plan kept
+    demo = DemonstrationStore(store).load(saved[0])
+    assert demo.actions.shape[1] == 3 and demo.solver in ("cbs", "ecbs", "lacam", "pibt")
+    (store / "0003-broken.npz").write_bytes(b"not a demonstration")
+    second = tiny(tmp_path / "b", "imitation_ratio=1", "expert_time_limit=0.5", f"demo_store={store}", "demo_replay=1", "seed=9")
+    train(second, progress=False, max_iterations=1)
+    record = json.loads((tmp_path / "b" / "run" / "log.jsonl").read_text().splitlines()[-1])
+    assert record["replayed"] == 2 and record["expert_solvers"] == {}  # cloned from the store, no expert call
+    assert record["demonstration_steps"] > 0
+    assert len(DemonstrationStore(store).paths(3)) == 5  # nothing new written; the broken file is still there, skipped
+    with pytest.raises(ScrimpError, match="demo_replay needs demo_store"):
+        tiny(tmp_path / "c", "demo_replay=0.5")

@@ -48,6 +48,7 @@ from scrimp_runtime.planning.pibt import DEFAULT_SHIELD_PRIORITY, next_counters,
 from scrimp_runtime.planning.planner import SETTLE_MODES
 from scrimp_runtime.planning.tie_breaking import draw_actions, resolve_conflicts
 
+from .demonstrations import DemonstrationStore
 from .expert import ExpertConfig, plan
 from .network import PRESETS, NetworkConfig, SCRIMPNet, network_config
 
@@ -96,6 +97,8 @@ class TrainConfig:
     imitation_ratio: float = field(default=0.1, metadata={"help": "probability that an iteration is behaviour cloning"})
     imitation_coef: float = field(default=1.0, metadata={"help": "weight of the cross-entropy on expert actions"})
     dagger_states: int = field(default=4, metadata={"help": "visited states relabelled by the expert per PPO iteration"})
+    demo_store: str = field(default="", metadata={"help": "folder keeping every expert demonstration across iterations and runs ('' = none; outside the repository)"})
+    demo_replay: float = field(default=0.0, metadata={"help": "share of imitation iterations that clone stored demonstrations instead of solving new instances"})
     expert_time_limit: float = field(default=2.0, metadata={"help": "seconds per expert plan before its fallback"})
     expert_suboptimality: float = field(default=1.5, metadata={"help": "ECBS bound w of the expert (1 = optimal CBS; the paper: ODrM* with inflation 2)"})
     # evaluation, logging, checkpoints
@@ -112,7 +115,9 @@ class TrainConfig:
             raise ScrimpError(f"TrainConfig.preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         if self.tie_break not in SETTLE_MODES:
             raise ScrimpError(f"TrainConfig.tie_break must be one of {', '.join(SETTLE_MODES)}, got {self.tie_break!r}")
-        for name in ("imitation_ratio",):
+        if self.demo_replay and not self.demo_store:
+            raise ScrimpError("TrainConfig.demo_replay needs demo_store (the folder to replay from)")
+        for name in ("imitation_ratio", "demo_replay"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ScrimpError(f"TrainConfig.{name} must be in [0, 1], got {getattr(self, name)!r}")
         for name in ("gamma", "gae_lambda"):
@@ -302,9 +307,11 @@ class Rollout:
     episodes: list
 
 
-def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int, intrinsic: bool, steps: int, actions_fn=None) -> Rollout:
-    """Run ``steps`` steps of every world. ``actions_fn(t)`` replaces the policy's actions (imitation)."""
-    observation, info = env.reset(seed=seed)
+def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int, intrinsic: bool, steps: int, actions_fn=None,
+            instances=None) -> Rollout:
+    """Run ``steps`` steps of every world (from ``instances`` when given, else drawn from ``seed``).
+    ``actions_fn(t)`` replaces the policy's actions (imitation)."""
+    observation, info = env.reset(seed=seed, instances=instances)
     agents.reset(np.arange(env.num_agents))
     total = env.num_agents
     buffers: dict[str, list] = {key: [] for key in Rollout.__dataclass_fields__ if key not in ("instances", "episodes")}
@@ -454,15 +461,20 @@ def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarra
     return torch.stack(losses).mean() if losses else None
 
 
-def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, solvers: Counter | None = None) -> np.ndarray:
-    """The expert's joint actions from a state, ``(T, N)``; ``solvers`` counts what produced each plan
-    ("ecbs", "cbs", "lacam", "pibt") and how many plans ended unsolved ("unsolved")."""
+def expert_plan(instance, starts, goals, config: TrainConfig, seed: int, solvers: Counter | None = None):
+    """The expert's plan from a state; ``solvers`` counts what produced each plan ("ecbs", "cbs",
+    "lacam", "pibt") and how many plans ended unsolved ("unsolved")."""
     expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality)
     result = plan(instance.grid, starts, goals, expert)
     if solvers is not None:
         solvers[result.solver] += 1
         solvers["unsolved"] += int(not result.solved)
-    return result.actions
+    return result
+
+
+def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, solvers: Counter | None = None) -> np.ndarray:
+    """The expert's joint actions from a state, ``(T, N)`` (see ``expert_plan``)."""
+    return expert_plan(instance, starts, goals, config, seed, solvers).actions
 
 
 def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng) -> dict:
@@ -470,7 +482,20 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     num_worlds, n = env.num_worlds, config.num_agents
     env.reset(seed=seed)
     solvers: Counter = Counter()
-    plans = [expert_actions_for(instance, instance.starts, instance.goals, config, seed, solvers) for instance in env.instances]
+    store = DemonstrationStore(config.demo_store) if config.demo_store else None
+    replayed = None
+    if store is not None and float(rng.random()) < config.demo_replay:
+        replayed = store.sample(num_worlds, n, rng, env.config.tile_shape())
+    if replayed is not None:  # clone stored demonstrations: no expert call
+        instances, plans = [d.instance for d in replayed], [d.actions for d in replayed]
+    else:
+        instances = list(env.instances)
+        plans = []
+        for instance in instances:
+            result = expert_plan(instance, instance.starts, instance.goals, config, seed, solvers)
+            plans.append(result.actions)
+            if store is not None:
+                store.add(instance, result.actions, result.solver, result.solved)
     length = max(1, max(len(p) for p in plans))
     steps = int(math.ceil(length / config.sequence_length) * config.sequence_length)
     demo = np.full((steps, num_worlds * n), -1, dtype=np.int64)
@@ -480,7 +505,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     def actions_fn(t: int, info) -> np.ndarray:
         return np.where(demo[t] >= 0, demo[t], STAY)
 
-    rollout = collect(env, agents, config, seed, intrinsic, steps, actions_fn)
+    rollout = collect(env, agents, config, seed, intrinsic, steps, actions_fn, instances=instances)
     # a world's demonstration ends where its plan ends (later steps belong to an autoreset episode)
     labels = demo.copy()
     total, count = 0.0, 0
@@ -492,8 +517,11 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
             optimize(net, optimizer, config, config.imitation_coef * loss)
             total += float(loss.detach())
             count += 1
-    return {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n),
-            "expert_solvers": dict(sorted(solvers.items()))}
+    record = {"imitation": total / max(1, count), "demonstration_steps": int((labels >= 0).sum() // n),
+              "expert_solvers": dict(sorted(solvers.items())), "replayed": 0 if replayed is None else len(replayed)}
+    if store is not None:
+        record["demo_store_skipped"] = store.skipped
+    return record
 
 
 def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng) -> dict:
