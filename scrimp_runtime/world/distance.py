@@ -62,13 +62,10 @@ def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: n
     cut-off cells (written into ``out`` when given). Frontier-based and vectorized over all sources of a
     chunk: each BFS layer expands the frontiers of ``chunk`` searches in one step, neighbours are fixed
     flat offsets (the blocked ring keeps them in range), a cell is new when its distance is still
-    unset, and duplicates within a layer are removed without sorting by letting every candidate write
-    its position into a scratch array and keeping the ones that read their own back. The distances are
-    written straight into the output; the only scratch is that int32 array, one per chunk.
-
-    ``chunk`` trades the per-layer overhead, which dominates on corridor maps where frontiers are small
-    and layers many, against the working set (measured: 32 is about 2.5x faster than all 1024 goals of
-    a 256x256 map at once; on a 1024x1024 map with 15% obstacles about 70-90 ms per field).
+    unset, and a layer's duplicates are removed by sorting it, which also keeps the next layer's
+    reads and writes in address order. The distances are written straight into the output: no
+    scratch beyond it. Measured on 2 cores: the same speed as a sort-free dedupe on 40x40 and 256x256
+    maps, 1.5x faster on 1024x1024 with chunks of 32 (about 65 ms per field at 15% obstacles).
     """
     height, width = blocked.shape
     cells = height * width
@@ -76,32 +73,28 @@ def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: n
     if out is None:
         out = np.empty((len(sources), height, width), dtype=np.int32)
     offsets = np.array([-width, width, -1, 1], dtype=np.int64)
-    flat_blocked = blocked.ravel()
-
-    def run(first: int) -> None:
+    unset = np.where(blocked.ravel(), np.int32(-1), UNREACHABLE)  # -1: blocked, never new
+    for first in range(0, len(sources), chunk):
         batch = sources[first : first + chunk]
         count = len(batch)
         dist = out[first : first + count].reshape(-1)  # a view: distances land in the output
-        dist[:] = np.tile(np.where(flat_blocked, np.int32(-1), UNREACHABLE), count)  # -1: blocked, never new
-        owner = np.empty(count * cells, dtype=np.int32)
+        dist.reshape(count, cells)[:] = unset  # broadcast: no tiled copy
         frontier = np.arange(count, dtype=np.int64) * cells + batch
         dist[frontier] = 0
         layer = 0
         while len(frontier):
             layer += 1
-            candidates = np.add.outer(frontier, offsets).ravel()
+            candidates = (frontier[:, None] + offsets).ravel()
             candidates = candidates[dist[candidates] == UNREACHABLE]
             if not len(candidates):
                 break
-            position = np.arange(len(candidates), dtype=np.int32)
-            owner[candidates] = position
-            candidates = candidates[owner[candidates] == position]
-            dist[candidates] = layer
-            frontier = candidates
+            candidates.sort()
+            fresh = np.empty(len(candidates), dtype=bool)
+            fresh[0] = True
+            np.not_equal(candidates[1:], candidates[:-1], out=fresh[1:])
+            frontier = candidates[fresh]
+            dist[frontier] = layer
         dist[dist < 0] = UNREACHABLE
-
-    for first in range(0, len(sources), chunk):
-        run(first)
     return out
 
 
@@ -248,7 +241,7 @@ class DistanceCache:
         needed = start + len(missing)
         if needed > len(self.padded):
             room = max(needed, min(2 * len(self.padded), self.max_fields))  # doubling, but never past the bound for nothing
-            grown = np.full((room, *self.padded.shape[1:]), UNREACHABLE, dtype=np.int32)
+            grown = np.empty((room, *self.padded.shape[1:]), dtype=np.int32)  # every slot is written whole before it is read
             grown[:start] = self.padded[:start]
             self.padded = grown
         padded_width = self.padded.shape[2]
