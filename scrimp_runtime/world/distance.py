@@ -65,7 +65,7 @@ def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: n
     unset, and a layer's duplicates are removed by sorting it, which also keeps the next layer's
     reads and writes in address order. The distances are written straight into the output: no
     scratch beyond it. Measured on 2 cores: the same speed as a sort-free dedupe on 40x40 and 256x256
-    maps, 1.5x faster on 1024x1024 with chunks of 32 (about 65 ms per field at 15% obstacles).
+    maps; on 1024x1024 at 15% obstacles 65-110 ms per field.
     """
     height, width = blocked.shape
     cells = height * width
