@@ -465,8 +465,9 @@ class Agent:
         """Publish a message of our step and keep it (this step's and the last one's) for whoever asks again."""
         with self._send_lock:
             self.outbox[(kind, step)] = (payload, time.monotonic())
-            for key in [k for k in self.outbox if k[1] < step - 1]:
-                del self.outbox[key]
+            for store in (self.outbox, self._resent):
+                for key in [k for k in store if k[1] < step - 1]:
+                    del store[key]
         self._put(self._publishers[_LEAF_OF_KIND[kind]], payload)
 
     def _live(self, agent: int) -> bool:
