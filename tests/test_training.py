@@ -244,3 +244,11 @@ def test_expert_demonstrations_are_stored_and_replayed_across_runs(tmp_path):
     assert len(DemonstrationStore(store).paths(3)) == 5  # nothing new written; the broken file is still there, skipped
     with pytest.raises(ScrimpError, match="demo_replay needs demo_store"):
         tiny(tmp_path / "c", "demo_replay=0.5")
+
+
+def test_a_resumed_run_takes_the_learning_rate_it_is_given(tmp_path):
+    train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "learning_rate=0.001"), progress=False, max_iterations=1)
+    resumed = train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "learning_rate=0.0002"), resume=True, progress=False, max_iterations=1)
+    saved = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert resumed["state"]["iteration"] == 2
+    assert all(group["lr"] == 0.0002 for group in saved["optimizer"]["param_groups"])

@@ -639,6 +639,12 @@ def load_checkpoint(path: Path, net, optimizer) -> dict:
     return payload["state"]
 
 
+def set_learning_rate(optimizer, learning_rate: float) -> None:
+    """The configured step size, also on a resumed run (the optimizer's saved state carries the old one)."""
+    for group in optimizer.param_groups:
+        group["lr"] = learning_rate
+
+
 # ============================================================================================ the loop
 def iteration_seed(seed: int, iteration: int) -> int:
     return int(keyed_hash(seed, 0x7A1, iteration)[0] >> np.uint64(2))
@@ -655,6 +661,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     state = {"iteration": 0, "world_steps": 0, "wall_seconds": 0.0}
     if resume and checkpoint.exists():
         state = load_checkpoint(checkpoint, net, optimizer)
+        set_learning_rate(optimizer, config.learning_rate)
     elif resume:
         raise ScrimpError(f"--resume: no checkpoint at {checkpoint}")
     elif config.init_weights:
