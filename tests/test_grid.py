@@ -334,32 +334,11 @@ def test_map_format_error_is_a_scrimp_error_and_value_error():
     assert issubclass(ScrimpError, ValueError)
 
 
-def _flood_fill_labels(obstacles: np.ndarray) -> np.ndarray:
-    """Plain-Python BFS labelling, regions numbered in row-major order of their first cell."""
-    height, width = obstacles.shape
-    labels = np.full((height, width), -1, dtype=np.int64)
-    count = 0
-    for row in range(height):
-        for col in range(width):
-            if obstacles[row, col] or labels[row, col] >= 0:
-                continue
-            labels[row, col] = count
-            queue = deque([(row, col)])
-            while queue:
-                r, c = queue.popleft()
-                for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
-                    if 0 <= nr < height and 0 <= nc < width and not obstacles[nr, nc] and labels[nr, nc] < 0:
-                        labels[nr, nc] = count
-                        queue.append((nr, nc))
-            count += 1
-    return labels
-
-
 @settings(max_examples=80, deadline=None)
 @given(st.integers(1, 14), st.integers(1, 14), st.floats(0.0, 0.7), st.integers(0, 2**32 - 1))
 def test_connected_components_match_a_flood_fill(height, width, density, seed):
     obstacles = np.random.default_rng(seed).random((height, width)) < density
-    assert np.array_equal(connected_components(obstacles), _flood_fill_labels(obstacles))
+    assert np.array_equal(connected_components(obstacles), bfs_components(obstacles))
 
 
 def test_components_of_a_long_serpentine_are_one_region_and_cached():

@@ -444,7 +444,7 @@ def test_agent_placement_is_the_plain_rule(height, width, density, agents, seed)
     from scrimp_runtime.world.scenario import _KeyedStream, _place_agents
 
     obstacles = np.random.default_rng(seed).random((height, width)) < density
-    fast = _place_agents(obstacles, agents, _KeyedStream(seed))
+    fast = _place_agents(GridMap(obstacles), agents, _KeyedStream(seed))
     plain = _place_agents_by_filtering(obstacles, agents, _KeyedStream(seed))
     assert (fast is None) == (plain is None)
     if fast is not None:

@@ -480,7 +480,6 @@ def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, 
 def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng) -> dict:
     """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits)."""
     num_worlds, n = env.num_worlds, config.num_agents
-    env.reset(seed=seed)
     solvers: Counter = Counter()
     store = DemonstrationStore(config.demo_store) if config.demo_store else None
     replayed = None
@@ -489,6 +488,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     if replayed is not None:  # clone stored demonstrations: no expert call
         instances, plans = [d.instance for d in replayed], [d.actions for d in replayed]
     else:
+        env.reset(seed=seed)  # draws the fresh instances (collect starts them again from the same seed)
         instances = list(env.instances)
         plans = []
         for instance in instances:

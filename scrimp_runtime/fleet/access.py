@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ScrimpError
-from .protocol import keys, validate_fleet_name
+from .protocol import keys, validate_agent_id, validate_fleet_name
 
 AGENT_LEAVES = ("state", "proposal", "commit")  # what an agent publishes under its own key
 
@@ -50,7 +50,7 @@ class FleetCredentials:
     def generate(cls, fleet: str, agent_ids) -> FleetCredentials:
         """Fresh random passwords (``secrets``, 128 bits each) for ``agent_ids`` of ``fleet``."""
         validate_fleet_name(fleet)
-        ids = sorted({_agent_id(a) for a in agent_ids})
+        ids = sorted({validate_agent_id(a) for a in agent_ids})
         if not ids:
             raise ScrimpError("FleetCredentials needs at least one agent id")
 
@@ -142,14 +142,6 @@ def _private(path: Path, text: str) -> None:
         path.chmod(0o600)
     except OSError as error:
         raise ScrimpError(f"cannot write {str(path)!r}: {error}") from None
-
-
-def _agent_id(value) -> int:
-    from .agent import GHOST_BASE
-
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < GHOST_BASE:
-        raise ScrimpError(f"agent id must be an integer in 0..{GHOST_BASE - 1}, got {value!r}")
-    return value
 
 
 def _ranges(ids: list[int]) -> str:

@@ -58,6 +58,7 @@ from .protocol import (
     CONTROL_STOP,
     CONTROL_TICK,
     FLAG_JOINING,
+    GHOST_BASE,
     FLAG_ON_GOAL,
     KIND_COMMIT,
     KIND_PROPOSAL,
@@ -73,6 +74,7 @@ from .protocol import (
     State,
     agent_of_key,
     keys,
+    validate_agent_id,
 )
 from ..world.grid import GridMap, load_map
 from ..world.keyed_random import Stream, keyed_uniforms
@@ -83,7 +85,6 @@ from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
 MAX_AGENTS_PER_STEP = 4096  # bounds what a flood of made-up ids can make an agent store
 SILENT_PHASES = 3  # a member that let this many phases in a row pass without a message is no longer waited for
-GHOST_BASE = 1 << 30  # ids of blocked cells in the team arrays (after every real id)
 LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
 _LEAF_OF_KIND = {KIND_STATE: "state", KIND_PROPOSAL: "proposal", KIND_COMMIT: "commit"}
@@ -141,8 +142,7 @@ class AgentConfig:
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
 
     def __post_init__(self) -> None:
-        if isinstance(self.agent_id, bool) or not isinstance(self.agent_id, int) or not 0 <= self.agent_id < GHOST_BASE:
-            raise ScrimpError(f"agent id must be an integer in 0..{GHOST_BASE - 1}, got {self.agent_id!r}")
+        validate_agent_id(self.agent_id)
         if not self.ask_after >= 0:
             raise ScrimpError(f"ask_after must be >= 0 s (0: never ask), got {self.ask_after!r}")
         for name in ("phase_timeout", "follow_timeout", "start_timeout"):

@@ -59,6 +59,15 @@ def fleet_tag(fleet: str) -> int:
     return zlib.crc32(fleet.encode()) & 0xFFFFFFFF
 
 
+GHOST_BASE = 1 << 30  # agent ids are below this; the agents' team arrays give blocked cells the ids from here on
+
+
+def validate_agent_id(agent_id) -> int:
+    if isinstance(agent_id, bool) or not isinstance(agent_id, int) or not 0 <= agent_id < GHOST_BASE:
+        raise ScrimpError(f"agent id must be an integer in 0..{GHOST_BASE - 1}, got {agent_id!r}")
+    return agent_id
+
+
 def validate_fleet_name(fleet: str) -> str:
     if not isinstance(fleet, str) or not fleet or not all(ch.isalnum() or ch in "-_" for ch in fleet):
         raise ScrimpError(f"fleet name must be non-empty letters, digits, '-' or '_', got {fleet!r}")

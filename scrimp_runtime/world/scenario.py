@@ -21,7 +21,7 @@ import numpy as np
 
 from .distance import DistanceCache
 from ..errors import InstanceError, MapFormatError, ScrimpError, integer_array
-from .grid import GridMap, _write_atomically, connected_components, read_text_file
+from .grid import GridMap, _write_atomically, read_text_file
 from .keyed_random import Stream, keyed_uniform
 
 # The paper's training distribution.
@@ -232,10 +232,9 @@ def random_instance(
     for _ in range(max_attempts):
         side = size if size is not None else _draw_side(stream.uniform(1)[0])
         rho = density if density is not None else _draw_triangular(stream.uniform(1)[0], *PAPER_DENSITY_TRIANGLE)
-        obstacles = (stream.uniform(side * side) < rho).reshape(side, side)
-        placed = _place_agents(obstacles, num_agents, stream)
+        grid = GridMap((stream.uniform(side * side) < rho).reshape(side, side), name=f"random-{side}-{rho:.3f}")
+        placed = _place_agents(grid, num_agents, stream)  # its regions, computed once, serve the Instance's check too
         if placed is not None:
-            grid = GridMap(obstacles, name=f"random-{side}-{rho:.3f}")
             return Instance(grid, placed[0], placed[1], name=f"random/{side}/{rho:.3f}/{num_agents}/seed{seed}", seed=int(seed))
     raise InstanceError(
         f"could not place {num_agents} agents after {max_attempts} draws (size={size}, density={density}): too many agents for the free space"
@@ -244,7 +243,7 @@ def random_instance(
 
 def random_instance_on(grid: GridMap, num_agents: int, seed: int) -> Instance:
     """Random starts and goals (the same rules as ``random_instance``) on a given map."""
-    placed = _place_agents(grid.obstacles, num_agents, _KeyedStream(int(seed)), labels=grid.components())
+    placed = _place_agents(grid, num_agents, _KeyedStream(int(seed)))
     if placed is None:
         raise InstanceError(f"cannot place {num_agents} agents with distinct starts and goals on {grid!r}")
     return Instance(grid, placed[0], placed[1], name=f"{grid.name or 'map'}/{num_agents}/seed{seed}", seed=int(seed))
@@ -263,9 +262,9 @@ def _draw_triangular(u: float, low: float, mode: float, high: float) -> float:
     return high - np.sqrt((1 - u) * (high - low) * (high - mode))
 
 
-def _place_agents(obstacles: np.ndarray, num_agents: int, stream: _KeyedStream, labels: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+def _place_agents(grid: GridMap, num_agents: int, stream: _KeyedStream) -> tuple[np.ndarray, np.ndarray] | None:
     """Distinct starts in regions of >= 2 cells, and per agent a distinct goal in its start's region."""
-    labels = connected_components(obstacles) if labels is None else labels
+    obstacles, labels = grid.obstacles, grid.components()
     free = np.argwhere(labels >= 0)
     if len(free) == 0:
         return None
