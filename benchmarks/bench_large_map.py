@@ -4,7 +4,7 @@ For each map (``--size`` square; a serpentine of one-cell corridors joined at al
 random obstacles at 15%) and each team size of ``--agents``: the seconds to place the instance, to
 build the ``Planner``, to the first decision (every goal's distance field is computed then) and of the
 second step (fields cached: the reference in the same run, so the ratio says what the fields cost),
-the distance cache's bytes against its bound, and, for lifelong use, the cache's bytes after
+the distance cache's bytes against its bound (and the searches it ran), for 1 and 2 threads, and, for lifelong use, the cache's bytes after
 ``--batches`` rounds of new goals for every agent (it must stay at or under the bound once one
 round's fields fit in it).
 
@@ -36,12 +36,12 @@ def random_map(size: int, density: float, seed: int) -> GridMap:
     return GridMap(np.random.default_rng(seed).random((size, size)) < density, name=f"random-{size}-{density:g}")
 
 
-def measure(grid: GridMap, agents: int, seed: int, batches: int, bound: int | None) -> dict:
+def measure(grid: GridMap, agents: int, seed: int, batches: int, bound: int | None, threads: int = 1) -> dict:
     began = time.perf_counter()
     instance = random_instance_on(grid, agents, seed)
     placed = time.perf_counter() - began
     began = time.perf_counter()
-    planner = Planner(grid, seed=seed, distance_cache_bytes=bound)
+    planner = Planner(grid, seed=seed, distance_cache_bytes=bound, threads=threads)
     built = time.perf_counter() - began
     goals = {k: tuple(int(v) for v in instance.goals[k]) for k in range(agents)}
     began = time.perf_counter()
@@ -51,11 +51,11 @@ def measure(grid: GridMap, agents: int, seed: int, batches: int, bound: int | No
     decisions = planner.step({k: (d.next_cell, goals[k]) for k, d in decisions.items()})
     second = time.perf_counter() - began
     out = {
-        "map": grid.name, "free_cells": grid.num_free, "agents": agents,
+        "map": grid.name, "free_cells": grid.num_free, "agents": agents, "threads": threads,
         "place_s": round(placed, 3), "planner_s": round(built, 3), "first_step_s": round(first, 3), "second_step_s": round(second, 4),
         "first_over_second": round(first / second, 1),
         "cache_mib": round(planner.distances.nbytes / 2**20, 1), "bound_mib": round(planner.distances.max_bytes / 2**20, 1),
-        "field_mib": round(planner.distances.field_bytes / 2**20, 2),
+        "field_mib": round(planner.distances.field_bytes / 2**20, 2), "searches": planner.distances.computed,
     }
     labels = grid.components()
     free = np.argwhere(labels >= 0)
@@ -87,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--maps", default="serpentine,random", help="serpentine, random or both")
     parser.add_argument("--batches", type=int, default=3, help="rounds of new goals after the first two steps")
     parser.add_argument("--bound-mib", type=float, help="the distance cache's bound (default: the Planner's)")
+    parser.add_argument("--threads", default="1,2", help="comma-separated thread counts of the Planner (distance searches and inference)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
@@ -96,8 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.maps.split(","):
         grid = maps[name]()
         for agents in (int(a) for a in args.agents.split(",")):
-            rows.append(measure(grid, agents, args.seed, args.batches, bound))
-            print(json.dumps(rows[-1]), flush=True) if not args.json else None
+            for threads in (int(t) for t in args.threads.split(",")):
+                rows.append(measure(grid, agents, args.seed, args.batches, bound, threads))
+                print(json.dumps(rows[-1]), flush=True) if not args.json else None
     out = {"benchmark": "large maps: time to the first decision and distance-cache memory", "size": args.size, "cases": rows,
            "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024}
     print(json.dumps(out, indent=2 if args.json else None))

@@ -128,3 +128,15 @@ def test_the_repository_explains_itself():
         assert not any(name in text for name in outside), path
     for page in ("docs/architecture.md", "docs/method.md"):
         assert (ROOT / page).is_file()
+
+
+def test_the_compiled_distance_searches_are_built_where_a_compiler_is():
+    """The install builds ``_bfs`` when a C compiler is there; it is optional, so a failed build would
+    otherwise pass unnoticed (and large maps would fall back to numpy's whole fields)."""
+    import shutil
+
+    from scrimp_runtime.world import distance
+
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler on this machine: the numpy forms are in use")
+    assert distance._bfs is not None, "the C extension was not built: reinstall (pip install -e .) and read its build log"

@@ -48,10 +48,15 @@ def free_cells(obstacles: np.ndarray) -> np.ndarray:
     return np.argwhere(~obstacles)
 
 
+def stored(cache: DistanceCache, slot) -> np.ndarray:
+    """Every cell's distance to the goal of ``slot``, read through ``at`` (independent of ``field``)."""
+    rows, cols = np.indices(cache.grid.shape)
+    return cache.at(slot, rows, cols)
+
+
 def field_of(cache: DistanceCache, goal) -> np.ndarray:
-    """One goal's field through ``slots`` (independent of ``DistanceCache.field``)."""
-    slot = cache.slots(np.asarray(goal).reshape(1, 2))[0]  # may grow the store: before reading fields
-    return cache.fields[slot]
+    """One goal's field through ``slots`` and ``at`` (independent of ``DistanceCache.field``)."""
+    return stored(cache, cache.slots(np.asarray(goal).reshape(1, 2))[0])
 
 
 # ----------------------------------------------------------------------------- fields
@@ -100,14 +105,14 @@ def test_fields_equal_reference_bfs_on_random_maps(seed):
     assert slots.shape == (len(goals),)
     for goal, slot in zip(goals, slots):
         expected = ref_field(obstacles, goal)
-        np.testing.assert_array_equal(cache.fields[slot], expected)
+        np.testing.assert_array_equal(stored(cache, slot), expected)
         np.testing.assert_array_equal(cache.field(goal), expected)
-        assert np.all(cache.fields[slot][obstacles] == UNREACHABLE)
-    # padded border is UNREACHABLE
-    p = cache.padding
-    border = np.ones(cache.padded.shape[1:], dtype=bool)
-    border[p : p + height, p : p + width] = False
-    assert np.all(cache.padded[: len(cache)][:, border] == UNREACHABLE)
+        assert np.all(stored(cache, slot)[obstacles] == UNREACHABLE)
+    # cells off the map, by one cell or by many, read UNREACHABLE
+    rows, cols = np.indices((height + 80, width + 80)) - 40
+    off = (rows < 0) | (rows >= height) | (cols < 0) | (cols >= width)
+    for slot in slots:
+        assert np.all(cache.at(slot, rows, cols)[off] == UNREACHABLE)
 
 
 def test_cut_off_cells_are_unreachable():
@@ -172,7 +177,7 @@ def test_batched_request_with_duplicates_computes_only_missing_distinct_goals():
     assert slots[1] == slots[5] and slots[3] == slots[6]
     assert len(set(slots.tolist())) == 5
     for goal, slot in zip(goals, slots):
-        np.testing.assert_array_equal(cache.fields[slot], ref_field(grid.obstacles, goal))
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(grid.obstacles, goal))
 
 
 def test_max_fields_bound_one_goal_at_a_time():
@@ -185,7 +190,7 @@ def test_max_fields_bound_one_goal_at_a_time():
     for k, goal in enumerate(goals):
         slot = cache.slots(goal.reshape(1, 2))[0]
         assert len(cache) <= 3
-        np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(obstacles, goal))
         np.testing.assert_array_equal(cache.field(goal), ref_field(obstacles, goal))
         np.testing.assert_array_equal(cache.distances(goal.reshape(1, 2), free[:5]), ref_field(obstacles, goal)[free[:5, 0], free[:5, 1]])
     assert cache.computed == 12
@@ -201,7 +206,7 @@ def test_max_fields_a_request_larger_than_the_bound_is_still_served():
     goals = np.array([[0, 0], [1, 1], [2, 2], [3, 3]])
     slots = cache.slots(goals)
     for goal, slot in zip(goals, slots):
-        np.testing.assert_array_equal(cache.fields[slot], ref_field(grid.obstacles, goal))
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(grid.obstacles, goal))
 
 
 def test_max_fields_must_be_positive():
@@ -221,24 +226,22 @@ def test_the_memory_bound_holds_through_lifelong_goal_changes():
     grid = GridMap(obstacles)
     probe = DistanceCache(grid, padding=2)
     probe.slots(free_cells(obstacles)[:1])
-    bound = 6 * probe.field_bytes + probe.field_bytes // 2  # room for six fields and a half
+    bound = probe.nbytes + 6 * probe.field_bytes  # one field, its tables and scratch, and room for six more
     cache = DistanceCache(grid, padding=2, max_bytes=bound)
-    assert cache.max_fields == 6
     free = free_cells(obstacles)
     for _ in range(40):
         goals = free[rng.choice(len(free), size=3, replace=False)]
         slots = cache.slots(goals)
-        assert cache.nbytes <= bound and len(cache) <= 6
+        assert cache.nbytes <= bound and cache.held_bytes <= 7 * probe.field_bytes
         for goal, slot in zip(goals, slots):
-            np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
-    many = free[:9]
-    slots = cache.slots(many)  # nine goals at once: served past the bound
+            np.testing.assert_array_equal(stored(cache, slot), ref_field(obstacles, goal))
+    many = free[:14]
+    slots = cache.slots(many)  # fourteen goals at once: served past the bound
+    assert cache.nbytes > bound
     for goal, slot in zip(many, slots):
-        np.testing.assert_array_equal(cache.fields[slot], ref_field(obstacles, goal))
-    cache.slots(free[20:22])  # the next small request is back under it
-    assert cache.nbytes > bound  # the room stays allocated ...
-    cache.clear()
-    assert cache.nbytes == 0 and len(cache) == 0  # ... until the cache is cleared
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(obstacles, goal))
+    cache.clear()  # gives the memory back
+    assert len(cache) == 0 and cache.tiles_held == 0 and cache.nbytes < probe.nbytes
     np.testing.assert_array_equal(cache.field(tuple(free[3])), ref_field(obstacles, free[3]))
 
 
@@ -254,7 +257,7 @@ def test_goal_on_obstacle_or_outside_raises(goal):
         cache.field(goal)
 
 
-def test_ensure_padding_keeps_values():
+def test_reads_far_off_the_map_and_reads_of_many_shapes():
     rng = np.random.default_rng(11)
     obstacles = random_map(rng, 9, 13, 0.3)
     grid = GridMap(obstacles)
@@ -262,25 +265,17 @@ def test_ensure_padding_keeps_values():
     free = free_cells(obstacles)
     goals = free[:6]
     slots = cache.slots(goals)
-    before = cache.fields.copy()
-    cache.ensure_padding(9)
-    assert cache.padding == 9
-    assert cache.padded.shape[1:] == (9 + 18, 13 + 18)
-    np.testing.assert_array_equal(cache.fields[: len(cache)], before[: len(cache)])
-    border = np.ones(cache.padded.shape[1:], dtype=bool)
-    border[9:-9, 9:-9] = False
-    assert np.all(cache.padded[: len(cache)][:, border] == UNREACHABLE)
-    # smaller request: no change
-    cache.ensure_padding(4)
-    assert cache.padding == 9
-    # cached goals are not recomputed, and new goals after re-padding are correct
     computed = cache.computed
+    far = cache.at(slots[:, None], np.array([-1000, -33, -32, -1, 9, 41, 10**6]), 0)
+    assert far.shape == (6, 7) and np.all(far == UNREACHABLE)
     np.testing.assert_array_equal(cache.slots(goals), slots)
-    assert cache.computed == computed
-    new_goal = free[-1]
-    np.testing.assert_array_equal(field_of(cache, new_goal), ref_field(obstacles, new_goal))
-    for goal in goals:
-        np.testing.assert_array_equal(cache.field(goal), ref_field(obstacles, goal))
+    assert cache.computed == computed  # cached goals are not recomputed
+    window = cache.at(slots[:, None, None], free[:6, 0, None, None] + np.arange(-3, 4)[None, :, None],
+                      free[:6, 1, None, None] + np.arange(-3, 4)[None, None, :])
+    assert window.shape == (6, 7, 7)
+    for k, goal in enumerate(goals):
+        expected = np.pad(ref_field(obstacles, goal), 3, constant_values=BIG)
+        np.testing.assert_array_equal(window[k], expected[free[k, 0] : free[k, 0] + 7, free[k, 1] : free[k, 1] + 7])
 
 
 def test_clear_forgets_fields():
@@ -319,13 +314,13 @@ def test_rebase_keeps_fields_outside_the_changed_region_and_recomputes_inside():
     slots = cache.slots(left_goals)
     assert cache.computed == 5
     for goal, slot in zip(left_goals, slots):
-        np.testing.assert_array_equal(cache.fields[slot], ref_field(new.obstacles, goal))
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(new.obstacles, goal))
     # right goals: recomputed on the new map
     slots = cache.slots(right_goals)
     assert cache.computed == 7
     for goal, slot in zip(right_goals, slots):
         expected = ref_field(new.obstacles, goal)
-        np.testing.assert_array_equal(cache.fields[slot], expected)
+        np.testing.assert_array_equal(stored(cache, slot), expected)
         assert not np.array_equal(expected, ref_field(old.obstacles, goal))  # the change mattered
     # the graph follows the new map (path searches use it)
     assert cache.graph.grid is new
@@ -541,12 +536,13 @@ def test_1024_goals_on_a_256x256_map():
     slots = cache.slots(goals)
     assert cache.computed == 1024 and len(cache) == 1024
     for k in (0, 511, 1023):
-        np.testing.assert_array_equal(cache.fields[slots[k]], ref_field(obstacles, goals[k]))
+        np.testing.assert_array_equal(stored(cache, slots[k]), ref_field(obstacles, goals[k]))
 
 
 def test_padding_below_one_is_refused():
-    with pytest.raises(ScrimpError, match="padding must be >= 1"):
-        DistanceCache(GridMap.from_text("...\n..."), padding=0)
+    for bad in (0, 33, 2.5, True):
+        with pytest.raises(ScrimpError, match="padding must be an integer in 1..32"):
+            DistanceCache(GridMap.from_text("...\n..."), padding=bad)
 
 
 def test_a_walker_already_cut_off_is_not_counted_as_blocked():
@@ -557,3 +553,117 @@ def test_a_walker_already_cut_off_is_not_counted_as_blocked():
     goals = np.array([[0, 3], [0, 4]])
     counts = blocking_counts(cache, positions, goals, np.array([True, False]))
     np.testing.assert_array_equal(counts, [0, 0])
+
+
+# ----------------------------------------------------------------------------- large maps (searches towards the readers)
+from scrimp_runtime.world import distance as distance_module  # noqa: E402
+
+needs_compiled = pytest.mark.skipif(distance_module._bfs is None, reason="the compiled searches were not built here")
+
+
+def _large_map(seed: int = 4, side: int = 300) -> GridMap:
+    grid = GridMap(random_map(np.random.default_rng(seed), side, side, 0.2))
+    assert grid.num_free > distance_module.FULL_FIELD_CELLS  # the partial, searched kind
+    return grid
+
+
+def _reference_fields(grid: GridMap, goals: np.ndarray) -> np.ndarray:
+    blocked = grid.padded(1)
+    sources = (goals[:, 0] + 1) * blocked.shape[1] + goals[:, 1] + 1
+    return bfs_fields(blocked, sources, compiled=False)[:, 1:-1, 1:-1]
+
+
+def _windows(cache: DistanceCache, slots: np.ndarray, cells: np.ndarray, radius: int = 2) -> np.ndarray:
+    span = np.arange(-radius, radius + 1)
+    return cache.at(slots[:, None, None], cells[:, 0, None, None] + span[None, :, None], cells[:, 1, None, None] + span[None, None, :])
+
+
+def _expected_windows(fields: np.ndarray, cells: np.ndarray, radius: int = 2) -> np.ndarray:
+    padded = np.pad(fields, ((0, 0), (radius, radius), (radius, radius)), constant_values=BIG)
+    side = 2 * radius + 1
+    return np.stack([padded[k, r : r + side, c : c + side] for k, (r, c) in enumerate(cells)])
+
+
+@needs_compiled
+def test_large_map_reads_are_exact_and_an_agent_on_a_shortest_path_is_seldom_searched_again():
+    grid = _large_map()
+    rng = np.random.default_rng(0)
+    free = free_cells(grid.obstacles)
+    goals, cells = free[rng.choice(len(free), 6, replace=False)], free[rng.choice(len(free), 6, replace=False)]
+    fields = _reference_fields(grid, goals)
+    cache = DistanceCache(grid, padding=2)
+    slots = cache.slots(goals)
+    assert cache.computed == 0  # nothing is searched before it is read
+    np.testing.assert_array_equal(_windows(cache, slots, cells), _expected_windows(fields, cells))
+    assert cache.computed == 6
+    assert cache.held_bytes < 6 * cache.field_bytes // 2  # far less than six whole fields
+    # each agent walks 40 moves down its goal's field, reading its window every step: the first search
+    # settled what a shortest path needs, but a window cell behind a wall can lie past its margin
+    moves = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
+    for _ in range(40):
+        for k in range(6):
+            here = fields[k][tuple(cells[k])]
+            if 0 < here < BIG:
+                for move in moves:
+                    r, c = cells[k] + move
+                    if 0 <= r < grid.height and 0 <= c < grid.width and fields[k][r, c] == here - 1:
+                        cells[k] = (r, c)
+                        break
+        np.testing.assert_array_equal(_windows(cache, slots, cells), _expected_windows(fields, cells))
+    assert cache.computed <= 6 + 2  # of 240 window reads
+    # a read far from where the agents were: searched again, and exact
+    far = free[rng.choice(len(free), 6, replace=False)]
+    np.testing.assert_array_equal(cache.at(slots, far[:, 0], far[:, 1]), fields[np.arange(6), far[:, 0], far[:, 1]])
+    np.testing.assert_array_equal(cache.field(goals[0]), fields[0])  # a whole field on demand
+    np.testing.assert_array_equal(cache.distances(goals, far), fields[np.arange(6), far[:, 0], far[:, 1]])
+
+
+@needs_compiled
+def test_large_map_memory_stays_under_the_bound_through_lifelong_goal_changes():
+    grid = _large_map(seed=6)
+    rng = np.random.default_rng(1)
+    free = free_cells(grid.obstacles)
+    bound = 4 << 20  # 4 MiB: the scratch and room for a few hundred tiles
+    cache = DistanceCache(grid, padding=2, max_bytes=bound)
+    for _ in range(6):  # six rounds of 24 new goals, each read around a random cell
+        goals, cells = free[rng.choice(len(free), 24, replace=False)], free[rng.choice(len(free), 24, replace=False)]
+        slots = cache.slots(goals)
+        got = _windows(cache, slots, cells)
+        np.testing.assert_array_equal(got, _expected_windows(_reference_fields(grid, goals), cells))
+        assert cache.nbytes <= bound
+    assert len(cache) <= 6 * 24
+
+
+@needs_compiled
+def test_large_map_two_search_threads_read_the_same():
+    grid = _large_map(seed=8)
+    rng = np.random.default_rng(2)
+    free = free_cells(grid.obstacles)
+    goals, cells = free[rng.choice(len(free), 9, replace=False)], free[rng.choice(len(free), 9, replace=False)]
+    one, two = DistanceCache(grid, padding=2), DistanceCache(grid, padding=2, threads=2)
+    np.testing.assert_array_equal(_windows(two, two.slots(goals), cells), _windows(one, one.slots(goals), cells))
+    assert two.computed == 9
+    with pytest.raises(ScrimpError, match="threads"):
+        DistanceCache(grid, threads=0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_numpy_forms_give_the_compiled_fields(seed, monkeypatch):
+    """Without the extension (no compiler at install) every field is the same: the numpy BFS, batched."""
+    rng = np.random.default_rng(seed)
+    obstacles = random_map(rng, int(rng.integers(3, 70)), int(rng.integers(3, 70)), float(rng.uniform(0.1, 0.45)))
+    free = free_cells(obstacles)
+    if not len(free):
+        pytest.skip("no free cell")
+    grid = GridMap(obstacles)
+    goals = free[rng.integers(0, len(free), size=min(12, len(free)))]
+    blocked = grid.padded(1)
+    sources = (goals[:, 0] + 1) * blocked.shape[1] + goals[:, 1] + 1
+    np.testing.assert_array_equal(bfs_fields(blocked, sources, compiled=True), bfs_fields(blocked, sources, compiled=False))
+    compiled = DistanceCache(grid)
+    expected = [stored(compiled, slot) for slot in compiled.slots(goals)]
+    monkeypatch.setattr(distance_module, "_bfs", None)
+    plain = DistanceCache(grid)
+    for slot, want, goal in zip(plain.slots(goals), expected, goals):
+        np.testing.assert_array_equal(stored(plain, slot), want)
+        np.testing.assert_array_equal(want, ref_field(obstacles, goal))

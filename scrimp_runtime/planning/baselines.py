@@ -20,10 +20,9 @@ def greedy_actions(distances: DistanceCache, positions: np.ndarray, goals: np.nd
     positions = np.asarray(positions, dtype=np.int64)
     num = len(positions)
     slots = distances.slots(goals)
-    pad = distances.padding
     targets = positions[:, None, :] + ACTION_DELTAS[None, 1:, :]  # (N, 4, 2): the four moves
-    here = distances.padded[slots, positions[:, 0] + pad, positions[:, 1] + pad]
-    there = distances.padded[slots[:, None], targets[..., 0] + pad, targets[..., 1] + pad]
+    here = distances.at(slots, positions[:, 0], positions[:, 1])
+    there = distances.at(slots[:, None], targets[..., 0], targets[..., 1])
     closer = (there == here[:, None] - 1) & (here[:, None] != UNREACHABLE)
     draws = keyed_uniforms(3, seed, int(Stream.ACTION), np.arange(num), step)
     # a keyed uniform choice among the closer moves

@@ -74,8 +74,7 @@ class CandidateOrder:
         occupant[position] = self.agents
         here = self.cells[position]  # (N, 2)
         wanted = here[:, None, :] + ACTION_DELTAS[None, :, :]  # (N, 5, 2), at most one cell off the map
-        pad = self.distances.padding
-        distance = self.distances.padded[self.slots, wanted[..., 0] + pad, wanted[..., 1] + pad].astype(np.int64)
+        distance = self.distances.at(self.slots, wanted[..., 0], wanted[..., 1]).astype(np.int64)
         ids = self.index[wanted[..., 0] + 1, wanted[..., 1] + 1]  # (N, 5), K where blocked or off the map
         occupied = occupant[ids] >= 0
         occupied[:, STAY] = False

@@ -160,7 +160,7 @@ class Planner:
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
         self.rewards = rewards or RewardConfig()
-        self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes)
+        self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes, threads=threads)
         self._components = grid.components()
         training = self.model.info.training
         steps = training.get("state", {}).get("world_steps", 0)

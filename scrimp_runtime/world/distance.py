@@ -1,25 +1,47 @@
 """Distance fields: BFS distance from every free cell to a goal, over free cells (other agents ignored).
 
-``DistanceCache`` computes the field of each goal once, batched over all the goals asked for at the same
-time (one frontier expansion per BFS layer for all of them together), and keeps it for the next
-request. The fields are what the "closer" observation channels, the blocking reward and the expert
-heuristics read.
+``DistanceCache`` holds, per goal, the distances its readers ask for, in 32x32 tiles of int32, and
+computes them when first read. On maps of up to ``FULL_FIELD_CELLS`` free cells a goal's field is
+computed whole (one BFS). On larger maps, with the compiled searches, a read of cells whose distance
+is not known yet runs an A* from the goal towards them (``_bfs.search``) that settles those cells, the
+cells around them and the cells about a shortest path from them to the goal, and stores only the tiles
+it reached: an agent walking to its goal reads settled cells until it strays, and then its next read
+searches again. The fields are what the "closer" observation channels, the shield, the blocking
+reward and the expert heuristics read.
 """
 
 from __future__ import annotations
 
 import heapq
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from ..errors import InstanceError, ScrimpError
 from .grid import GridMap
 
+try:  # the compiled searches (an optional extension, built by the install when a C compiler is there)
+    from . import _bfs
+except ImportError:  # pragma: no cover - exercised where no compiler was available
+    _bfs = None
+
 UNREACHABLE = np.int32(np.iinfo(np.int32).max)
 """Distance value of obstacle cells and of cells from which the goal cannot be reached."""
 
 DEFAULT_MAX_BYTES = 1 << 30
-"""Default memory bound of a ``DistanceCache`` (1 GiB: about 250 fields of a 1024x1024 map, 4,000 of a 256x256 one)."""
+"""Default memory bound of a ``DistanceCache`` (1 GiB: about 250 whole fields of a 1024x1024 map,
+4,000 of a 256x256 one; on maps past ``FULL_FIELD_CELLS`` a goal holds only the tiles its agent needs)."""
+
+TILE = 32
+"""Side of the square tiles the distances are stored in (a tile of int32 is one 4 KiB page)."""
+
+FULL_FIELD_CELLS = 1 << 16
+"""Maps with at most this many free cells get whole fields; larger ones the searches towards the readers."""
+
+_MIN_TILES = 16  # a goal of a large map keeps at least this many tiles about its readers
+_RESERVE_FROM = 64 << 20  # a tile pool past this size reserves room up to the bound instead of doubling
+_UNKNOWN = np.int32(-2)  # a stored value: not computed yet (never returned)
+_UNREACHABLE_TILE, _UNKNOWN_TILE = 0, 1  # the two shared tiles at the front of the pool
 
 # Moves in action order (up, down, left, right); the stay action is not a move.
 _MOVES = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]], dtype=np.int64)
@@ -54,7 +76,7 @@ class FreeCellGraph:
         return self._adjacency
 
 
-def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: np.ndarray | None = None) -> np.ndarray:
+def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: np.ndarray | None = None, compiled: bool = True) -> np.ndarray:
     """BFS distance fields over the free cells of a bordered grid, one per source cell.
 
     ``blocked`` is an ``(H, W)`` bool grid whose outermost ring is blocked (a padded map), ``sources``
@@ -65,13 +87,17 @@ def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: n
     unset, and a layer's duplicates are removed by sorting it, which also keeps the next layer's
     reads and writes in address order. The distances are written straight into the output: no
     scratch beyond it. Measured on 2 cores: the same speed as a sort-free dedupe on 40x40 and 256x256
-    maps; on 1024x1024 at 15% obstacles 65-110 ms per field.
+    maps; on 1024x1024 at 15% obstacles 65-110 ms per field. With the compiled extension (and
+    ``compiled``) a plain queue BFS in C computes the same fields, 20-25 ms per 1024x1024 field.
     """
     height, width = blocked.shape
     cells = height * width
     sources = np.asarray(sources, dtype=np.int64).reshape(-1)
     if out is None:
         out = np.empty((len(sources), height, width), dtype=np.int32)
+    if _bfs is not None and compiled and len(sources) and out.flags.c_contiguous:
+        _bfs.fields(np.ascontiguousarray(blocked, dtype=np.uint8), width, sources, out)
+        return out
     offsets = np.array([-width, width, -1, 1], dtype=np.int64)
     unset = np.where(blocked.ravel(), np.int32(-1), UNREACHABLE)  # -1: blocked, never new
     for first in range(0, len(sources), chunk):
@@ -99,74 +125,124 @@ def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: n
 
 
 class DistanceCache:
-    """Per-goal BFS distance fields of one map, computed once per goal and kept.
+    """Per-goal BFS distances on one map, computed when first read and kept, within a memory bound.
 
-    ``slots(goals)`` returns, for an ``(N, 2)`` array of goal cells, the index of each goal's field,
-    computing all missing fields in one batched BFS. ``fields[slot, r, c]`` is the number of moves from
-    ``(r, c)`` to the goal, ``UNREACHABLE`` on obstacles and cut-off cells. The fields are stored with a
-    border of ``padding`` ``UNREACHABLE`` cells on every side (``padded``), so that windows around any
-    cell of the map can be gathered without bounds checks; ``fields`` is the unpadded view.
+    ``slots(goals)`` gives each goal of an ``(N, 2)`` array a slot (no search yet); ``at(slots, rows,
+    cols)`` reads the distances of the cells ``(rows, cols)`` to the goals of ``slots`` (arrays that
+    broadcast together; cells off the map or blocked read ``UNREACHABLE``, as do cells cut off from the
+    goal), computing what is missing first; ``distances(goals, cells)`` does both for pairs, and
+    ``field(goal)`` returns a goal's whole ``(H, W)`` field. Every value read is the exact BFS
+    distance: what differs between maps is only how much of a field is kept (module docstring).
 
-    The store grows as needed, up to ``max_bytes`` (default ``DEFAULT_MAX_BYTES``, 1 GiB) and
-    ``max_fields``: when a request would go past either, the fields it does not ask for are dropped
-    first, so lifelong runs with ever new goals stay within the bound. The goals of one request are
-    always served, even when their fields alone are more than the bound (``nbytes`` says what is held).
+    Memory: the tiles are bounded by ``max_bytes`` (default ``DEFAULT_MAX_BYTES``, 1 GiB) and the goals
+    by ``max_fields``. When a read needs room past the bound, the tiles of the goals read longest ago
+    are given back first (their goals keep their slots and are searched again when read); goals past
+    ``max_fields`` lose their slots, the goals of the request being served kept. What one read needs
+    is always served, even past the bound (``nbytes`` says what is held).
     """
 
-    def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6, max_bytes: int | None = None) -> None:
+    def __init__(self, grid: GridMap, max_fields: int = 4096, padding: int = 6, max_bytes: int | None = None, threads: int = 1) -> None:
         if isinstance(max_fields, bool) or not isinstance(max_fields, (int, np.integer)) or max_fields < 1:
             raise ScrimpError(f"max_fields must be an integer >= 1, got {max_fields!r}")
         max_bytes = DEFAULT_MAX_BYTES if max_bytes is None else max_bytes
         if isinstance(max_bytes, bool) or not isinstance(max_bytes, (int, np.integer)) or max_bytes < 1:
             raise ScrimpError(f"max_bytes must be a positive integer (bytes), got {max_bytes!r}")
+        if isinstance(padding, bool) or not isinstance(padding, (int, np.integer)) or not 1 <= padding <= TILE:
+            raise ScrimpError(f"padding must be an integer in 1..{TILE} (the widest window around a cell that is read), got {padding!r}")
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ScrimpError(f"threads must be an integer >= 1, got {threads!r}")
         self.max_bytes = int(max_bytes)
-        if padding < 1:
-            raise ScrimpError(f"padding must be >= 1 (the BFS needs a blocked border), got {padding}")
-        self._max_fields = int(max_fields)
-        self.padding = padding
+        self.max_fields = int(max_fields)
+        self.threads = int(threads)  # searches run at once (the compiled search releases the GIL)
+        self._pool_of_threads: ThreadPoolExecutor | None = None
+        self.padding = int(padding)
+        # A search settles the cells whose distance plus heuristic is within this of the farthest
+        # reader's: a window of ``padding`` around every cell of a shortest path, with room to stray.
+        self.margin = 2 * self.padding + 8
+        self.computed = 0  # searches run so far (for tests and benchmarks)
+        self._tick = 0
         self._bind(grid)
-        self.padded = np.empty((0, grid.height + 2 * padding, grid.width + 2 * padding), dtype=np.int32)
-        self._heuristics: dict[int, list[int]] = {}
-        self.computed = 0  # number of BFS runs so far (for tests and benchmarks)
+        self._reset_store()
 
+    # ------------------------------------------------------------------ map
     def _bind(self, grid: GridMap) -> None:
         self.grid = grid
         self._graph: FreeCellGraph | None = None
-        self._slot_map = np.full(grid.height * grid.width, -1, dtype=np.int64)  # flat goal cell -> slot
+        height, width = grid.shape
+        self._lazy = _bfs is not None and grid.num_free > FULL_FIELD_CELLS
+        if self._lazy:  # 32x32 tiles with a border of whole blocked tiles
+            self._border, self._tile_h, self._tile_w = TILE, TILE, TILE
+            self._tiles_high, self._tiles_wide = -(-height // TILE) + 2, -(-width // TILE) + 2
+        else:  # one "tile" per goal: the whole field, row-major, with a border of ``padding`` cells
+            self._border, self._tile_h, self._tile_w = self.padding, height + 2 * self.padding, width + 2 * self.padding
+            self._tiles_high = self._tiles_wide = 1
+        self._span = (self._tiles_high * self._tile_h, self._tiles_wide * self._tile_w)
+        self._tile_cells = self._tile_h * self._tile_w
+        blocked = np.ones(self._span, dtype=bool)
+        blocked[self._border : self._border + height, self._border : self._border + width] = grid.obstacles
+        self._blocked = self._tiled(blocked)  # (tiles, cells of a tile) bool
+        self._blocked_bytes = self._blocked.astype(np.uint8).tobytes()
+        # a goal's tiles before anything is known: all-blocked (and border) tiles read UNREACHABLE
+        self._template = np.where(self._blocked.all(axis=1), _UNREACHABLE_TILE, _UNKNOWN_TILE).astype(np.int32)
+        self._scratch: list[tuple[np.ndarray, np.ndarray]] = []  # per search thread: distances, stamps
+        self._generation: list[int] = []
+
+    def _tiled(self, cells: np.ndarray) -> np.ndarray:
+        """A map-sized array (with the border) in tile-major order: ``(tiles, cells of a tile)``."""
+        th, tw = self._tile_h, self._tile_w
+        return cells.reshape(self._tiles_high, th, self._tiles_wide, tw).transpose(0, 2, 1, 3).reshape(-1, th * tw).copy()
+
+    def _reset_store(self) -> None:
+        self._slot_map = np.full(self.grid.height * self.grid.width, -1, dtype=np.int64)  # flat goal cell -> slot
+        self._goal_of = np.zeros(0, dtype=np.int64)  # slot -> flat goal cell
+        self._table = np.zeros((0, len(self._template)), dtype=np.int32)  # slot -> pool index of each tile
+        self._complete = np.zeros(0, dtype=bool)  # slot -> every tile known
+        self._last_read = np.zeros(0, dtype=np.int64)  # slot -> tick of its last read
+        self._owned: list[np.ndarray] = []  # slot -> the pool tiles it owns
         self._size = 0
+        self._pool = np.empty((2, self._tile_cells), dtype=np.int32)
+        self._pool[_UNREACHABLE_TILE] = UNREACHABLE
+        self._pool[_UNKNOWN_TILE] = _UNKNOWN
+        self._pool_used = 2
+        self._free: list[np.ndarray] = []  # runs of pool tiles given back
+        self._free_count = 0
+        self._heuristics: dict[int, list[int]] = {}
 
     def __len__(self) -> int:
         return self._size
 
     @property
     def field_bytes(self) -> int:
-        """Bytes of one stored (padded) field."""
-        return int(np.prod(self.padded.shape[1:])) * self.padded.itemsize
+        """Bytes of one whole field (its tiles that hold a free cell)."""
+        return int(np.count_nonzero(self._template == _UNKNOWN_TILE)) * self._tile_cells * 4
 
     @property
-    def max_fields(self) -> int:
-        """How many fields the bounds allow (``max_fields`` and ``max_bytes``, whichever is fewer)."""
-        return max(1, min(self._max_fields, self.max_bytes // self.field_bytes))
+    def tiles_held(self) -> int:
+        """Tiles of distances held for the goals now (not counting the room given back)."""
+        return self._pool_used - 2 - self._free_count
+
+    @property
+    def held_bytes(self) -> int:
+        """Bytes of the distance tiles held for the goals now."""
+        return self.tiles_held * self._tile_cells * 4
 
     @property
     def nbytes(self) -> int:
-        """Bytes the store holds now (stored fields and the room allocated for more)."""
-        return int(self.padded.nbytes)
+        """Bytes the cache holds now: the tiles written so far (given-back ones included: they are reused), the
+        tables and the search scratch. Room for tiles not yet written is reserved, not taken."""
+        scratch = sum(a.nbytes + b.nbytes for a, b in self._scratch)
+        return int(self._pool_used * self._tile_cells * 4 + self._table.nbytes + self._slot_map.nbytes + scratch)
 
     @property
     def graph(self) -> FreeCellGraph:
-        """The map's free cells as a graph (built on first use: only the A* searches need it)."""
+        """The map's free cells as a graph (built on first use: only the searches of the planners need it)."""
         if self._graph is None:
             self._graph = FreeCellGraph(self.grid)
         return self._graph
 
-    @property
-    def fields(self) -> np.ndarray:
-        """``(G, H, W)`` view of the stored fields, without the padding."""
-        p = self.padding
-        return self.padded[:, p : p + self.grid.height, p : p + self.grid.width]
-
+    # ------------------------------------------------------------------ reading
     def slots(self, goals: np.ndarray) -> np.ndarray:
+        """The slot of each goal of an ``(N, 2)`` array (new goals get one; nothing is computed yet)."""
         goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
         flat = goals[:, 0] * self.grid.width + goals[:, 1]
         inside = self.grid.in_bounds(goals)
@@ -180,87 +256,264 @@ class DistanceCache:
             slots = self._slot_map[flat]
         return slots
 
-    def field(self, goal: tuple[int, int] | np.ndarray) -> np.ndarray:
-        """The ``(H, W)`` distance field of one goal cell (read-only view)."""
-        slot = self.slots(np.asarray(goal).reshape(1, 2))[0]  # may grow the store: before reading it
-        view = self.fields[slot]
-        view.setflags(write=False)
-        return view
+    def at(self, slots: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """int32 distances of the cells ``(rows, cols)`` to the goals of ``slots`` (broadcast together).
+
+        Cells off the map (by any amount) or on obstacles read ``UNREACHABLE``."""
+        slots = np.asarray(slots, dtype=np.int64)
+        self._tick += 1
+        self._last_read[slots] = self._tick
+        rows = np.asarray(rows, dtype=np.int64) + self._border  # off the map, clipped into the border (UNREACHABLE)
+        cols = np.asarray(cols, dtype=np.int64) + self._border  # (ufuncs in place: np.clip costs more than the read)
+        rows = np.minimum(np.maximum(rows, 0, out=rows), self._span[0] - 1, out=rows) if rows.ndim else min(max(int(rows), 0), self._span[0] - 1)
+        cols = np.minimum(np.maximum(cols, 0, out=cols), self._span[1] - 1, out=cols) if cols.ndim else min(max(int(cols), 0), self._span[1] - 1)
+        if self._lazy:
+            tile = (rows >> 5) * self._tiles_wide + (cols >> 5)
+            inner = ((rows & (TILE - 1)) << 5) + (cols & (TILE - 1))
+        else:
+            tile, inner = 0, rows * self._tile_w + cols
+        flat = self._table[slots, tile] * self._tile_cells + inner
+        values = self._pool.reshape(-1)[flat]
+        missing = values == _UNKNOWN
+        if missing.any():
+            shape = values.shape
+            slots, tile, inner = (np.broadcast_to(a, shape)[missing] for a in (slots, tile, inner))
+            self._fill(slots, tile, inner)
+            values[missing] = self._pool.reshape(-1)[self._table[slots, tile] * self._tile_cells + inner]
+            values[missing & (values == _UNKNOWN)] = UNREACHABLE  # only blocked cells of tiles no search reached
+        return values
 
     def distances(self, goals: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """Distance from ``cells[i]`` to ``goals[i]`` for each i: ``(N,)`` int32."""
         cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-        slots = self.slots(goals)  # may grow the store: before reading self.padded
-        p = self.padding
-        return self.padded[slots, cells[:, 0] + p, cells[:, 1] + p]
+        return self.at(self.slots(goals), cells[:, 0], cells[:, 1])
+
+    def field(self, goal: tuple[int, int] | np.ndarray) -> np.ndarray:
+        """The whole ``(H, W)`` distance field of one goal cell (read-only)."""
+        slot = int(self.slots(np.asarray(goal).reshape(1, 2))[0])
+        self._make_complete(slot)
+        tiles = self._pool[self._table[slot]].reshape(self._tiles_high, self._tiles_wide, self._tile_h, self._tile_w)
+        whole = tiles.transpose(0, 2, 1, 3).reshape(self._span)
+        b = self._border
+        out = whole[b : b + self.grid.height, b : b + self.grid.width].copy()
+        out.setflags(write=False)
+        return out
 
     def heuristic(self, slot: int) -> list[int]:
-        """The field of ``slot`` over the compact free-cell ids, as a Python list (for A*)."""
+        """The whole field of ``slot`` over the compact free-cell ids, as a Python list (for A*)."""
         values = self._heuristics.get(slot)
         if values is None:
+            self._make_complete(slot)
             cells = self.graph.cells
-            p = self.padding
-            values = self._heuristics[slot] = self.padded[slot, cells[:, 0] + p, cells[:, 1] + p].tolist()
+            values = self._heuristics[slot] = self.at(slot, cells[:, 0], cells[:, 1]).tolist()
         return values
 
-    def ensure_padding(self, padding: int) -> None:
-        """Re-store the fields with at least ``padding`` cells of border."""
-        if padding <= self.padding:
-            return
-        old, p = self.fields[: self._size], padding
-        self.padding = padding
-        self.padded = np.full((len(old), self.grid.height + 2 * p, self.grid.width + 2 * p), UNREACHABLE, dtype=np.int32)
-        self.fields[:] = old
-
+    # ------------------------------------------------------------------ lifetime
     def clear(self) -> None:
         """Forget every field and give back their memory."""
-        self._slot_map.fill(-1)
-        self._size = 0
-        self._heuristics.clear()
-        self.padded = self.padded[:0].copy()
+        self._reset_store()
+        self._scratch, self._generation = [], []
 
     def rebase(self, grid: GridMap, changed: np.ndarray) -> None:
         """Move to ``grid``, which differs from the current map only inside the bool mask ``changed``.
 
-        Only valid when the changed region is walled off from the rest (tiled worlds): the fields of
+        Only valid when the changed region is walled off from the rest (tiled worlds): the distances of
         goals outside it stay exact, those of goals inside it are dropped.
         """
         if grid.shape != self.grid.shape:
             raise ScrimpError(f"rebase needs a map of the same shape {self.grid.shape}, got {grid.shape}")
         keep = np.flatnonzero((self._slot_map >= 0) & ~np.asarray(changed, dtype=bool).ravel())
         self._compact(keep)
-        slot_map, size = self._slot_map, self._size
+        state = (self._slot_map, self._goal_of, self._table, self._complete, self._last_read, self._owned, self._size)
         self._bind(grid)
-        self._slot_map, self._size = slot_map, size
+        self._slot_map, self._goal_of, self._table, self._complete, self._last_read, self._owned, self._size = state
+        # tiles that were all obstacle may now hold free cells: those of partly known goals are unknown
+        # (a whole field stays whole: the changed region is walled off from its goal)
+        opened = (self._template == _UNKNOWN_TILE)[None, :] & (self._table[: self._size] == _UNREACHABLE_TILE)
+        opened &= ~self._complete[: self._size, None]
+        self._table[: self._size][opened] = _UNKNOWN_TILE
+        self._heuristics.clear()
 
+    # ------------------------------------------------------------------ slots
     def _add(self, missing: np.ndarray, keep: np.ndarray) -> None:
-        if self._size + len(missing) > self.max_fields:
-            self._compact(keep)
-        width, p = self.grid.width, self.padding
-        start = self._size
-        needed = start + len(missing)
-        if needed > len(self.padded):
-            room = max(needed, min(2 * len(self.padded), self.max_fields))  # doubling, but never past the bound for nothing
-            grown = np.empty((room, *self.padded.shape[1:]), dtype=np.int32)  # every slot is written whole before it is read
-            grown[:start] = self.padded[:start]
-            self.padded = grown
-        padded_width = self.padded.shape[2]
-        sources = (missing // width + p) * padded_width + missing % width + p
-        bfs_fields(self.grid.padded(p), sources, out=self.padded[start:needed])
+        row_bytes = self._table.itemsize * self._table.shape[1] + 8 + 1 + 8  # table, goal, complete, last read
+        grow_by = max(0, self._size + len(missing) - len(self._goal_of)) * row_bytes
+        if self._size + len(missing) > self.max_fields or (grow_by and self.nbytes + grow_by > self.max_bytes):
+            self._compact(keep)  # drop the goals this request does not name (lifelong runs stay bounded)
+        start, needed = self._size, self._size + len(missing)
+        if needed > len(self._goal_of):
+            room = max(needed, min(2 * len(self._goal_of), self.max_fields, (self.max_bytes - self.nbytes) // row_bytes))
+            grow = room - len(self._goal_of)
+            self._goal_of = np.concatenate([self._goal_of, np.zeros(grow, dtype=np.int64)])
+            self._table = np.concatenate([self._table, np.zeros((grow, self._table.shape[1]), dtype=np.int32)])
+            self._complete = np.concatenate([self._complete, np.zeros(grow, dtype=bool)])
+            self._last_read = np.concatenate([self._last_read, np.zeros(grow, dtype=np.int64)])
+        self._goal_of[start:needed] = missing
+        self._table[start:needed] = self._template
+        self._complete[start:needed] = False
+        self._last_read[start:needed] = self._tick
+        self._owned.extend(np.zeros(0, dtype=np.int64) for _ in missing)
         self._slot_map[missing] = np.arange(start, needed)
         self._size = needed
-        self.computed += len(missing)
+        if not self._lazy:  # whole fields: computed now, batched
+            self._fill_whole(np.arange(start, needed))
 
     def _compact(self, keep: np.ndarray) -> None:
-        """Drop every field whose goal is not in ``keep`` (flat cells), packing the rest to the front."""
+        """Drop every goal not in ``keep`` (flat cells), packing the rest to the front."""
         keep = np.unique(keep)
         kept_flat = keep[self._slot_map[keep] >= 0]
-        kept_slots = self._slot_map[kept_flat]
-        self.padded[: len(kept_slots)] = self.padded[kept_slots]
+        kept = self._slot_map[kept_flat]
+        for slot in np.setdiff1d(np.arange(self._size), kept):
+            self._give_back(int(slot))
+        n = len(kept)
+        self._goal_of[:n], self._table[:n] = self._goal_of[kept], self._table[kept]
+        self._complete[:n], self._last_read[:n] = self._complete[kept], self._last_read[kept]
+        self._owned = [self._owned[s] for s in kept]
         self._slot_map.fill(-1)
-        self._slot_map[kept_flat] = np.arange(len(kept_flat))
-        self._size = len(kept_flat)
+        self._slot_map[kept_flat] = np.arange(n)
+        self._size = n
         self._heuristics.clear()
+
+    # ------------------------------------------------------------------ tiles
+    def _give_back(self, slot: int) -> None:
+        owned = self._owned[slot]
+        if len(owned):
+            self._free.append(owned)
+            self._free_count += len(owned)
+        self._owned[slot] = owned[:0]
+        self._table[slot] = self._template
+        self._complete[slot] = False
+        self._heuristics.pop(slot, None)
+
+    def _take(self, count: int, reading: np.ndarray) -> np.ndarray:
+        """``count`` pool tiles: given-back ones first, then new room within the bound; past it, the
+        tiles of the goals read longest ago (not those of ``reading``) are given back, and only then
+        does the pool grow past the bound."""
+        tile_bytes = self._tile_cells * 4
+        fixed = self.nbytes - self._pool_used * tile_bytes  # tables and scratch: the tiles get the rest
+        bound = max(2, (self.max_bytes - fixed) // tile_bytes)
+        if self._free_count < count and self._pool_used + count - self._free_count > bound:
+            others = np.setdiff1d(np.flatnonzero([len(o) > 0 for o in self._owned]), reading)
+            for slot in others[np.argsort(self._last_read[others], kind="stable")]:
+                if self._free_count >= count or self._pool_used + count - self._free_count <= bound:
+                    break
+                self._give_back(int(slot))
+        taken = []
+        while count and self._free:
+            run = self._free.pop()
+            taken.append(run[:count])
+            if len(run) > count:
+                self._free.append(run[count:])
+            self._free_count -= len(taken[-1])
+            count -= len(taken[-1])
+        if count:
+            needed = self._pool_used + count
+            if needed > len(self._pool):
+                room = max(needed, min(2 * len(self._pool), bound) if len(self._pool) < bound else 2 * len(self._pool))
+                if room * tile_bytes > _RESERVE_FROM:  # reserve up to the bound at once: the pages are
+                    room = max(room, bound)  # only taken when first written, and no growth copies them again
+                grown = np.empty((room, self._tile_cells), dtype=np.int32)
+                grown[: self._pool_used] = self._pool[: self._pool_used]
+                self._pool = grown
+            taken.append(np.arange(self._pool_used, needed))
+            self._pool_used = needed
+        return np.concatenate(taken) if taken else np.zeros(0, dtype=np.int64)
+
+    def _store(self, slot: int, tiles: np.ndarray, values: np.ndarray, complete: bool, reading: np.ndarray) -> None:
+        """Make ``values`` ``(T, cells of a tile)`` the known tiles ``tiles`` of ``slot`` (replacing what it had)."""
+        self._give_back(slot)
+        ids = self._take(len(tiles), reading)
+        self._pool[ids] = values
+        row = self._template.copy()
+        if complete:
+            row[row == _UNKNOWN_TILE] = _UNREACHABLE_TILE
+        row[tiles] = ids
+        self._table[slot] = row
+        self._owned[slot] = ids
+        self._complete[slot] = complete
+
+    def _flat_goal_tiled(self, flat: np.ndarray) -> np.ndarray:
+        r, c = flat // self.grid.width + TILE, flat % self.grid.width + TILE
+        return ((r >> 5) * self._tiles_wide + (c >> 5)) * (TILE * TILE) + (r & (TILE - 1)) * TILE + (c & (TILE - 1))
+
+    def _run(self, slot: int, anchors: np.ndarray, worker: int) -> tuple[np.ndarray, np.ndarray, bool]:
+        """One compiled search for ``slot`` towards ``anchors`` (tiled cells; none: the whole field) on
+        ``worker``'s scratch: ``(tiles, values (T, 1024), complete)``. Touches nothing shared."""
+        dist, stamp = self._scratch[worker]
+        if self._generation[worker] >= 2**32 - 3:
+            stamp.fill(0)
+            self._generation[worker] = 1
+        generation = self._generation[worker]
+        self._generation[worker] += 2
+        goal = int(self._flat_goal_tiled(self._goal_of[slot : slot + 1])[0])
+        complete, reached = _bfs.search(self._blocked_bytes, self._tiles_wide, goal, anchors, self.margin, dist, stamp, generation)
+        tiles = np.frombuffer(reached, dtype=np.int32)
+        settled = stamp.reshape(-1, self._tile_cells)[tiles] == generation + 1
+        values = np.where(settled, dist.reshape(-1, self._tile_cells)[tiles], UNREACHABLE if complete else _UNKNOWN)
+        values[self._blocked[tiles]] = UNREACHABLE
+        return tiles, values, complete
+
+    def _search(self, jobs: list[tuple[int, np.ndarray]], reading: np.ndarray) -> None:
+        """Run the searches of ``jobs`` ``(slot, anchors)``, ``threads`` at a time, and store each result."""
+        cells = self._blocked.size
+        while len(self._scratch) < min(self.threads, len(jobs)):  # made here, before any thread reads them
+            self._scratch.append((np.empty(cells, dtype=np.int32), np.zeros(cells, dtype=np.uint32)))
+            self._generation.append(1)
+        for first in range(0, len(jobs), self.threads):
+            batch = jobs[first : first + self.threads]
+            if len(batch) == 1:
+                results = [self._run(*batch[0], 0)]
+            else:
+                if self._pool_of_threads is None:
+                    self._pool_of_threads = ThreadPoolExecutor(self.threads, thread_name_prefix="scrimp-distance")
+                results = list(self._pool_of_threads.map(lambda job: self._run(*job[1], job[0]), enumerate(batch)))
+            for (slot, anchors), (tiles, values, complete) in zip(batch, results):
+                budget = self._tile_budget()
+                if len(anchors) and len(tiles) > budget:  # keep the tiles nearest the readers: the rest is searched again if read
+                    near = np.unique(anchors >> 10)
+                    ring = np.maximum(np.abs(tiles[:, None] // self._tiles_wide - near[None, :] // self._tiles_wide),
+                                      np.abs(tiles[:, None] % self._tiles_wide - near[None, :] % self._tiles_wide)).min(axis=1)
+                    kept = np.argsort(ring, kind="stable")[:budget]
+                    tiles, values, complete = tiles[kept], values[kept], False
+                self._store(slot, tiles, values, complete, reading)
+                self.computed += 1
+
+    def _tile_budget(self) -> int:
+        """Tiles one goal of a large map may keep: an equal share of the bound among the goals held."""
+        fixed = self.nbytes - self._pool_used * self._tile_cells * 4
+        return max(_MIN_TILES, (self.max_bytes - fixed) // (self._tile_cells * 4) // max(1, self._size))
+
+    def _fill(self, slots: np.ndarray, tiles: np.ndarray, inner: np.ndarray) -> None:
+        """Compute the missing distances of the cells ``(tiles, inner)`` of ``slots`` (one search a goal)."""
+        free = ~self._blocked[tiles, inner]
+        slots, cells = slots[free], tiles[free] * self._tile_cells + inner[free]
+        if not len(slots):
+            return
+        reading = np.unique(slots)
+        if not self._lazy:
+            self._fill_whole(reading)
+            return
+        order = np.argsort(slots, kind="stable")
+        slots, cells = slots[order], cells[order]
+        starts = np.flatnonzero(np.r_[True, slots[1:] != slots[:-1]])
+        self._search([(int(slots[a]), np.unique(cells[a:b])) for a, b in zip(starts, np.r_[starts[1:], len(slots)])], reading)
+
+    def _make_complete(self, slot: int) -> None:
+        if not self._complete[slot]:
+            self._fill_whole(np.array([slot]))
+
+    def _fill_whole(self, slots: np.ndarray) -> None:
+        """Whole fields for ``slots``: one BFS each (compiled, or the numpy one batched over all of them)."""
+        if self._lazy:
+            self._search([(int(slot), np.zeros(0, dtype=np.int64)) for slot in slots], slots)
+            return
+        goals = self._goal_of[slots]
+        b, width = self._border, self.grid.width
+        sources = (goals // width + b) * self._tile_w + goals % width + b
+        whole = bfs_fields(self._blocked.reshape(self._span), sources).reshape(len(slots), 1, -1)
+        for slot, one in zip(slots, whole):
+            self._store(int(slot), np.zeros(1, dtype=np.int64), one, True, slots)
+        self.computed += len(slots)
 
 
 def path_length_avoiding(

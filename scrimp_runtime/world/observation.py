@@ -94,14 +94,9 @@ def build_observations(
     # Gather a window one cell wider than the FOV on each side (every FOV cell needs its 4 neighbours)
     # from the padded distance fields: flat offsets, no bounds checks.
     slots = distances.slots(goals)
-    distances.ensure_padding(radius + 1)
-    pad = distances.padding
-    height, width = distances.padded.shape[1:]
-    wide = _window_offsets(radius + 1, width)  # ((F+2)^2,)
-    all_flat = (all_positions[:, 0] + pad) * width + all_positions[:, 1] + pad
-    centre_flat = all_flat[me]
-    dist = distances.padded.reshape(-1)[(slots * (height * width) + centre_flat)[:, None] + wide]
-    dist = dist.reshape(num, fov + 2, fov + 2)
+    span = np.arange(-radius - 1, radius + 2)
+    dist = distances.at(slots[:, None, None], positions[:, 0, None, None] + span[None, :, None],
+                        positions[:, 1, None, None] + span[None, None, :])  # (N, F+2, F+2)
     centre = dist[:, 1:-1, 1:-1]
     one_closer = np.where(centre == UNREACHABLE, -2, centre - 1)  # -2 never matches a distance
     np.equal(dist[:, :-2, 1:-1], one_closer, out=obs[:, 0], casting="unsafe")  # up
@@ -109,7 +104,11 @@ def build_observations(
     np.equal(dist[:, 1:-1, :-2], one_closer, out=obs[:, 2], casting="unsafe")  # left
     np.equal(dist[:, 1:-1, 2:], one_closer, out=obs[:, 3], casting="unsafe")  # right
 
-    # Obstacles and agents from arrays padded the same way (padding = obstacle / no agent).
+    # Obstacles and agents from the map padded by the window (padding = obstacle / no agent).
+    pad = radius
+    height, width = grid.height + 2 * pad, grid.width + 2 * pad
+    all_flat = (all_positions[:, 0] + pad) * width + all_positions[:, 1] + pad
+    centre_flat = all_flat[me]
     inner = _window_offsets(radius, width)  # (F^2,)
     window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
     obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)

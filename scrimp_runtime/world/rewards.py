@@ -73,9 +73,8 @@ def blocking_counts(
     if not len(blockers) or not len(walkers):
         return counts
     slots = distances.slots(goals[walkers])  # (W,)
-    fields = distances.fields
-    own = fields[slots, positions[walkers, 0], positions[walkers, 1]]  # D_j(p_j), (W,)
-    at_blocker = fields[slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None]]  # (B, W)
+    own = distances.at(slots, positions[walkers, 0], positions[walkers, 1])  # D_j(p_j), (W,)
+    at_blocker = distances.at(slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None])  # (B, W)
     manhattan = np.abs(positions[blockers, None, :] - positions[None, walkers, :]).sum(axis=2)
     # (a walker already cut off from its goal cannot be blocked any further)
     on_path = (at_blocker != UNREACHABLE) & (own[None, :] != UNREACHABLE) & (manhattan + at_blocker <= own[None, :])

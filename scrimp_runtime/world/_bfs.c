@@ -1,0 +1,244 @@
+/* Compiled distance searches of scrimp_runtime.world.distance (an optional extension: without a C
+ * compiler the numpy forms are used, with the same results).
+ *
+ * fields(blocked, width, sources, out)
+ *     BFS distance fields over a row-major grid whose outermost ring is blocked: ``blocked`` a
+ *     bytes-like of H*W flags (non-zero: blocked), ``sources`` an int64 buffer of G flat free cells,
+ *     ``out`` a writable int32 buffer of G*H*W receiving the moves from every cell to each source
+ *     (INT32_MAX on blocked and cut-off cells).
+ *
+ * search(blocked, tiles_wide, goal, anchors, margin, dist, stamp, generation) -> (complete, tiles)
+ *     Distances to ``goal`` over a map stored in 32x32 tiles (tile-major, row-major inside each
+ *     tile, a border of whole blocked tiles): an A* from the goal towards the cells ``anchors`` (int64
+ *     buffer of cells in the same layout) whose heuristic is the Manhattan distance to their bounding
+ *     box, with integer f in buckets (f grows by 0, 1 or 2 per move). Every cell it closes has its exact
+ *     distance, and it closes every cell whose distance plus heuristic is at most F + ``margin``,
+ *     where F is the f at which the last anchor was closed: the anchors, the cells around them, and
+ *     the cells about a shortest path from them to the goal. With no anchors it is a full BFS.
+ *     ``dist`` (int32) and ``stamp`` (uint32), one entry per cell, are the caller's scratch, reused
+ *     between calls without clearing: a cell was reached in this call when its stamp is
+ *     ``generation`` and closed when it is ``generation + 1`` (the caller steps generation by 2).
+ *     Returns whether the search ran out of cells (then every cell not reached is cut off from the
+ *     goal) and the tiles it reached, as int32 bytes. Runs without the GIL.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+static PyObject *fields(PyObject *self, PyObject *args) {
+    Py_buffer blocked, sources, out;
+    Py_ssize_t width;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*ny*w*", &blocked, &width, &sources, &out)) return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t cells = blocked.len;
+    const Py_ssize_t count = sources.len / (Py_ssize_t)sizeof(int64_t);
+    if (width < 3 || cells % width != 0 || cells / width < 3 || cells > INT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "blocked must be a bordered grid of at least 3x3 cells and width must divide its size");
+        goto done;
+    }
+    if (sources.len % (Py_ssize_t)sizeof(int64_t) != 0 || out.len != count * cells * (Py_ssize_t)sizeof(int32_t)) {
+        PyErr_SetString(PyExc_ValueError, "sources must hold int64 cells and out G*H*W int32 values");
+        goto done;
+    }
+    const uint8_t *wall = (const uint8_t *)blocked.buf;
+    const int64_t *source = (const int64_t *)sources.buf;
+    for (Py_ssize_t g = 0; g < count; g++) {
+        if (source[g] < 0 || source[g] >= cells || wall[source[g]]) {
+            PyErr_Format(PyExc_ValueError, "source %zd (flat cell %lld) is blocked or outside the grid", g, (long long)source[g]);
+            goto done;
+        }
+    }
+    int32_t *queue = PyMem_RawMalloc((size_t)cells * sizeof(int32_t));
+    if (queue == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    const int32_t step[4] = {(int32_t)-width, (int32_t)width, -1, 1};
+    for (Py_ssize_t g = 0; g < count; g++) {
+        int32_t *dist = (int32_t *)out.buf + g * cells;
+        /* -1 marks blocked cells while the search runs, so one read tells "new" from "blocked or seen" */
+        for (Py_ssize_t i = 0; i < cells; i++) dist[i] = wall[i] ? -1 : INT32_MAX;
+        Py_ssize_t head = 0, tail = 0;
+        dist[source[g]] = 0;
+        queue[tail++] = (int32_t)source[g];
+        while (head < tail) {
+            const int32_t cell = queue[head++];
+            const int32_t next = dist[cell] + 1;
+            for (int k = 0; k < 4; k++) {
+                const int32_t n = cell + step[k];
+                if (dist[n] == INT32_MAX) {
+                    dist[n] = next;
+                    queue[tail++] = n;
+                }
+            }
+        }
+        for (Py_ssize_t i = 0; i < cells; i++) dist[i] = dist[i] < 0 ? INT32_MAX : dist[i];
+    }
+    Py_END_ALLOW_THREADS
+    PyMem_RawFree(queue);
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&blocked);
+    PyBuffer_Release(&sources);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* A growable stack of int32 cells: one bucket of equal f. */
+typedef struct {
+    int32_t *items;
+    Py_ssize_t size, room;
+} Stack;
+
+static int push(Stack *s, int32_t cell) {
+    if (s->size == s->room) {
+        Py_ssize_t room = s->room ? 2 * s->room : 1024;
+        int32_t *grown = PyMem_RawRealloc(s->items, (size_t)room * sizeof(int32_t));
+        if (grown == NULL) return -1;
+        s->items = grown;
+        s->room = room;
+    }
+    s->items[s->size++] = cell;
+    return 0;
+}
+
+static PyObject *search(PyObject *self, PyObject *args) {
+    Py_buffer blocked, anchors, dist_buffer, stamp_buffer;
+    Py_ssize_t tiles_wide, goal, margin;
+    unsigned long generation;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nny*nw*w*k", &blocked, &tiles_wide, &goal, &anchors, &margin, &dist_buffer, &stamp_buffer,
+                          &generation))
+        return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t cells = blocked.len, row_of_tiles = tiles_wide * 1024;
+    const Py_ssize_t count = anchors.len / (Py_ssize_t)sizeof(int64_t);
+    const Py_ssize_t tiles = cells / 1024;
+    const uint8_t *wall = (const uint8_t *)blocked.buf;
+    const int64_t *anchor = (const int64_t *)anchors.buf;
+    int32_t *dist = (int32_t *)dist_buffer.buf;
+    uint32_t *stamp = (uint32_t *)stamp_buffer.buf;
+    const uint32_t seen = (uint32_t)generation, closed = (uint32_t)generation + 1;
+    Stack bucket[3] = {{0}}, reached = {0};
+    uint8_t *tile_seen = NULL;
+    if (tiles_wide < 3 || cells % row_of_tiles != 0 || cells / row_of_tiles < 3 || cells > INT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "blocked must hold whole rows of 32x32 tiles, at least 3x3 tiles");
+        goto done;
+    }
+    if (anchors.len % (Py_ssize_t)sizeof(int64_t) != 0 || dist_buffer.len != cells * (Py_ssize_t)sizeof(int32_t) ||
+        stamp_buffer.len != cells * (Py_ssize_t)sizeof(uint32_t)) {
+        PyErr_SetString(PyExc_ValueError, "anchors must hold int64 cells, dist and stamp one 4-byte entry per cell");
+        goto done;
+    }
+    if (goal < 0 || goal >= cells || wall[goal] || margin < 0 || generation == 0 || generation >= UINT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "the goal must be a free cell, margin >= 0 and 0 < generation < 2**32 - 1");
+        goto done;
+    }
+    int32_t top = INT32_MAX, bottom = -1, left = INT32_MAX, right = -1;
+    for (Py_ssize_t a = 0; a < count; a++) {
+        if (anchor[a] < 0 || anchor[a] >= cells || wall[anchor[a]]) {
+            PyErr_Format(PyExc_ValueError, "anchor %zd (cell %lld) is blocked or outside the grid", a, (long long)anchor[a]);
+            goto done;
+        }
+        const int32_t t = (int32_t)(anchor[a] >> 10), r = (t / (int32_t)tiles_wide) * 32 + (int32_t)((anchor[a] >> 5) & 31);
+        const int32_t c = (t % (int32_t)tiles_wide) * 32 + (int32_t)(anchor[a] & 31);
+        top = r < top ? r : top, bottom = r > bottom ? r : bottom, left = c < left ? c : left, right = c > right ? c : right;
+    }
+    tile_seen = PyMem_RawCalloc((size_t)tiles, 1);
+    if (tile_seen == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int failed = 0, complete = 1;
+    Py_BEGIN_ALLOW_THREADS
+    const int32_t down_tile = (int32_t)row_of_tiles - 31 * 32, up_tile = -down_tile;
+#define HEURISTIC(cell, out)                                                                            \
+    do {                                                                                               \
+        const int32_t t_ = (cell) >> 10, r_ = (t_ / (int32_t)tiles_wide) * 32 + (((cell) >> 5) & 31);   \
+        const int32_t c_ = (t_ % (int32_t)tiles_wide) * 32 + ((cell) & 31);                           \
+        out = count == 0 ? 0 : (r_ < top ? top - r_ : r_ > bottom ? r_ - bottom : 0) + (c_ < left ? left - c_ : c_ > right ? c_ - right : 0); \
+    } while (0)
+    Py_ssize_t open_anchors = count;
+    int64_t f = 0, stop = INT64_MAX;
+    int32_t h0;
+    HEURISTIC((int32_t)goal, h0);
+    f = h0;
+    dist[goal] = 0;
+    stamp[goal] = seen;
+    tile_seen[goal >> 10] = 1;
+    failed |= push(&reached, (int32_t)(goal >> 10));
+    failed |= push(&bucket[f % 3], (int32_t)goal);
+    Py_ssize_t waiting = 1;
+    while (!failed) {
+        Stack *now = &bucket[f % 3];
+        if (now->size == 0) {
+            if (waiting == 0) break; /* ran out of cells: complete */
+            if (++f > stop) {
+                complete = 0;
+                break;
+            }
+            continue;
+        }
+        const int32_t cell = now->items[--now->size];
+        waiting--;
+        if (stamp[cell] == closed) continue;
+        stamp[cell] = closed;
+        if (open_anchors > 0) {
+            int32_t h;
+            HEURISTIC(cell, h);
+            if (h == 0) {
+                for (Py_ssize_t a = 0; a < count; a++) open_anchors -= anchor[a] == cell;
+                if (open_anchors == 0) stop = f + margin;
+            }
+        }
+        const int32_t next = dist[cell] + 1;
+        const int32_t r = (cell >> 5) & 31, c = cell & 31;
+        const int32_t around[4] = {cell + (r ? -32 : up_tile), cell + (r < 31 ? 32 : down_tile), cell + (c ? -1 : 31 - 1024),
+                                   cell + (c < 31 ? 1 : 1024 - 31)};
+        for (int k = 0; k < 4; k++) {
+            const int32_t n = around[k];
+            if (wall[n] || stamp[n] == closed || (stamp[n] == seen && dist[n] <= next)) continue;
+            if (stamp[n] != seen && !tile_seen[n >> 10]) {
+                tile_seen[n >> 10] = 1;
+                failed |= push(&reached, n >> 10);
+            }
+            stamp[n] = seen;
+            dist[n] = next;
+            int32_t h;
+            HEURISTIC(n, h);
+            failed |= push(&bucket[(next + h) % 3], n);
+            waiting++;
+        }
+    }
+#undef HEURISTIC
+    Py_END_ALLOW_THREADS
+    if (failed) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    PyObject *touched = PyBytes_FromStringAndSize((const char *)reached.items, reached.size * (Py_ssize_t)sizeof(int32_t));
+    if (touched != NULL) result = Py_BuildValue("(NN)", PyBool_FromLong(complete), touched);
+done:
+    for (int b = 0; b < 3; b++) PyMem_RawFree(bucket[b].items);
+    PyMem_RawFree(reached.items);
+    PyMem_RawFree(tile_seen);
+    PyBuffer_Release(&blocked);
+    PyBuffer_Release(&anchors);
+    PyBuffer_Release(&dist_buffer);
+    PyBuffer_Release(&stamp_buffer);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"fields", fields, METH_VARARGS, "fields(blocked, width, sources, out): BFS distance fields, one per source, into out."},
+    {"search", search, METH_VARARGS, "search(blocked, tiles_wide, goal, anchors, margin, dist, stamp, generation) -> (complete, tiles)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_bfs", "Compiled distance searches.", -1, methods};
+
+PyMODINIT_FUNC PyInit__bfs(void) { return PyModule_Create(&module); }
