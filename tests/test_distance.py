@@ -615,6 +615,9 @@ def test_large_map_reads_are_exact_and_an_agent_on_a_shortest_path_is_seldom_sea
     far = free[rng.choice(len(free), 6, replace=False)]
     np.testing.assert_array_equal(cache.at(slots, far[:, 0], far[:, 1]), fields[np.arange(6), far[:, 0], far[:, 1]])
     np.testing.assert_array_equal(cache.field(goals[0]), fields[0])  # a whole field on demand
+    fresh = DistanceCache(grid, padding=2)  # a scalar read that must search
+    assert int(fresh.at(int(fresh.slots(goals[1:2])[0]), int(far[1, 0]), int(far[1, 1]))) == fields[1][tuple(far[1])]
+    assert fresh.at(fresh.slots(goals[1:2]), [[-5], [grid.height]], 0).shape == (2, 1)  # off the map, no search
     np.testing.assert_array_equal(cache.distances(goals, far), fields[np.arange(6), far[:, 0], far[:, 1]])
 
 

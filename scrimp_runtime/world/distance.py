@@ -277,10 +277,12 @@ class DistanceCache:
         missing = values == _UNKNOWN
         if missing.any():
             shape = values.shape
-            slots, tile, inner = (np.broadcast_to(a, shape)[missing] for a in (slots, tile, inner))
+            values, missing = values.reshape(-1), missing.reshape(-1)  # (a scalar read too)
+            slots, tile, inner = (np.broadcast_to(a, shape).reshape(-1)[missing] for a in (slots, tile, inner))
             self._fill(slots, tile, inner)
             values[missing] = self._pool.reshape(-1)[self._table[slots, tile] * self._tile_cells + inner]
             values[missing & (values == _UNKNOWN)] = UNREACHABLE  # only blocked cells of tiles no search reached
+            values = values.reshape(shape)
         return values
 
     def distances(self, goals: np.ndarray, cells: np.ndarray) -> np.ndarray:
