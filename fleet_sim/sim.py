@@ -79,7 +79,7 @@ class SimReport:
     planner_faults: int
     fault_examples: list[str]
     held_in_rotation: int
-    goals_reached: int
+    goals_reached: int  # lifelong: every goal reached (each vehicle then gets a new one); else = arrived
     frames: list[Frame] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
@@ -278,6 +278,8 @@ class FleetSim:
         vv = sum(c.kind == "vehicle-vehicle" for c in contacts)
         vw = sum(c.kind == "vehicle-wall" for c in contacts)
         arrived = int(np.all(self.cells == self.goals, axis=1).sum())
+        if not self.config.lifelong:  # one goal each: the goals reached are the vehicles on them
+            goals_reached = arrived
         all_arrived = completed_at is not None
         failures = []
         if vv or vw:

@@ -36,11 +36,13 @@ from .world.scenario import Instance, load_instance, load_scenario, random_insta
 from .world.world import World
 from .planning.model import Model, ModelError, load_model
 from .planning.planner import AgentObservation, Decision, Planner, PlannerInputError, SolveResult
+from .planning.tie_breaking import Conflict
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AgentObservation",
+    "Conflict",
     "Decision",
     "Model",
     "ModelError",

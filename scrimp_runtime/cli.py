@@ -133,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"scrimp {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    demo = commands.add_parser("demo", help="run one instance with the greedy reference policy and print the metrics")
+    demo = commands.add_parser("demo", help="run one instance with SCRIMP (the bundled model; --policy greedy for the reference) and print the metrics")
     demo.add_argument("--map", default="warehouse", help=f"built-in map ({', '.join(builtin_map_names())}) or a .map file")
     demo.add_argument("--scen", help="a MovingAI .scen file (its map is found beside it unless --map is a .map file)")
     demo.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")

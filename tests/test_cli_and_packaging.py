@@ -140,3 +140,10 @@ def test_the_compiled_distance_searches_are_built_where_a_compiler_is():
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler on this machine: the numpy forms are in use")
     assert distance._bfs is not None, "the C extension was not built: reinstall (pip install -e .) and read its build log"
+
+
+def test_the_demo_help_says_it_runs_scrimp(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert "demo" in text and "with SCRIMP" in text and "greedy reference policy and print" not in text

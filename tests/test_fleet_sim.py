@@ -121,7 +121,7 @@ def test_a_one_cell_move_takes_the_time_the_limits_allow():
     vehicle = VehicleConfig(max_speed=0.5, max_acceleration=0.5)
     sim = FleetSim(EMPTY, np.array([(1, 1)]), np.array([(1, 2)]), path_planner({0: path}), SimConfig(vehicle=vehicle))
     report = sim.run()
-    assert report.validation_passed and report.all_arrived
+    assert report.validation_passed and report.all_arrived and report.goals_reached == 1
     # 1 m with a = 0.5 m/s^2 cannot take less than 2 * sqrt(1 / 0.5) s (accelerate half way, brake half way)
     assert report.makespan_s >= 2 * np.sqrt(1.0 / 0.5)
     assert report.max_speed_mps <= 0.5 + 1e-6
@@ -235,6 +235,7 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["validation_passed"] and report["all_arrived"] and report["contacts_vehicle_vehicle"] == 0
     assert report["vehicles"] == 4 and report["planner_steps"] >= 1
+    assert report["goals_reached"] == report["arrived"] == 4  # one-shot: every vehicle reached its one goal
 
     assert main(["run", "--map", "empty-10", "--vehicles", "4", "--time-limit", "1", "--json"]) == 1
     assert "at the 1 s limit" in json.loads(capsys.readouterr().out)["failures"][0]

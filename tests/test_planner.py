@@ -367,3 +367,21 @@ def test_an_agent_held_back_by_its_executor_counts_as_having_stayed(model):
     unaware.step(held)
     assert np.array_equal(held_planner.h, told.h) and np.array_equal(held_planner.last_actions, told.last_actions)
     assert not np.array_equal(held_planner.h[0], unaware.h[0])
+
+
+def test_decision_conflict_is_false_only_when_there_was_none():
+    """``if decision.conflict:`` must mean "was in a conflict" (the plain string "none" was always true)."""
+    import json
+
+    from scrimp_runtime import Conflict
+
+    assert not Conflict.NONE and all(Conflict(name) for name in ("won", "lost: took an alternative", "lost: stayed", "stopped", "pushed aside"))
+    assert Conflict.NONE == "none" and Conflict.LOST_STAYED.startswith("lost") and str(Conflict.WON) == "won"
+    assert f"{Conflict.PUSHED}" == "pushed aside" and json.dumps({"c": Conflict.NONE}) == '{"c": "none"}'
+    grid = GridMap.from_text(".....")
+    planner = Planner(grid, seed=0)
+    decisions = planner.step({0: ((0, 1), (0, 4)), 1: ((0, 2), (0, 0))})  # face to face in a corridor
+    kinds = {k: d.conflict for k, d in decisions.items()}
+    assert all(isinstance(c, Conflict) for c in kinds.values())
+    assert all(bool(c) == (c != "none") for c in kinds.values())
+    assert any(kinds.values()), kinds  # they meet: one of them is in a conflict

@@ -42,7 +42,7 @@ from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
-from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
+from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
 
 SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
@@ -72,7 +72,7 @@ class Decision:
     value_ex: float
     value_in: float
     blocking: float  # the network's estimate that this agent blocks another
-    conflict: str  # "none", "won", "lost: took an alternative", "lost: stayed", "stopped"
+    conflict: Conflict  # a str: "none" (false), "won", "lost: took an alternative", "lost: stayed", "stopped", "pushed aside"
 
 
 @dataclass

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 
@@ -53,7 +54,29 @@ TIE_BREAK_MODES = ("value", "random", "stop")
 # How a conflict went for an agent (``TieBreakResult.outcome``); PUSHED only under the PIBT shield
 # (an agent that wanted to stay and was moved aside for a higher-priority one).
 NO_CONFLICT, WON, LOST_ALTERNATIVE, LOST_STAYED, STOPPED, PUSHED = range(6)
-OUTCOME_NAMES = ("none", "won", "lost: took an alternative", "lost: stayed", "stopped", "pushed aside")
+
+
+class Conflict(str, Enum):
+    """How this step's conflicts went for an agent (``Decision.conflict``).
+
+    A ``str`` (it compares equal to its text and prints and serializes as it), and false only for
+    ``NONE``: ``if decision.conflict:`` reads "if the agent was in a conflict"."""
+
+    NONE = "none"  # the agent got its first choice (in no conflict, or the shield let it through)
+    WON = "won"  # it was in a conflict and keeps the move it proposed
+    LOST_ALTERNATIVE = "lost: took an alternative"  # it lost and moves somewhere else
+    LOST_STAYED = "lost: stayed"  # it lost and stays where it is
+    STOPPED = "stopped"  # the "stop" tie-breaking: everyone in the conflict stays
+    PUSHED = "pushed aside"  # the shield: it wanted to stay and moved out of a higher-priority agent's way
+
+    def __bool__(self) -> bool:
+        return self is not Conflict.NONE
+
+    def __str__(self) -> str:
+        return self.value
+
+
+OUTCOME_NAMES = tuple(Conflict)  # indexed by the outcome codes above
 
 
 @dataclass
