@@ -191,8 +191,18 @@ def _progress(enabled: bool, method: str, done: int, total: int) -> None:
 
 
 # ------------------------------------------------------------------------------------------ output
+COLUMNS = """Columns (mean (std) over the case's episodes):
+- EL: episode length in steps, over the solved episodes only (as the paper does; "-" when none was
+  solved), so it can be below the makespan, which counts every episode;
+- MR: the most agents on their goals at the same time; CO: obstacle and edge collisions per agent-step, %;
+- SR: % of episodes where all agents stood on their goals at once within the step limit;
+- ISR: fraction of agents on their goal at the end; SoC: sum over agents of the step after which each
+  never left its goal again (the episode length for those not on it); makespan: the largest of those,
+  over all episodes; ms/step: planning time per step."""
+
+
 def markdown_table(rows: list[dict]) -> str:
-    """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables."""
+    """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables, with the columns explained below."""
     lines = ["| method | case | EL | MR | CO | SR | ISR | SoC | makespan | ms/step |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         el = f"{r['EL']:.2f} ({r['EL_std']:.2f})" if r["EL"] is not None else "-"
@@ -200,7 +210,7 @@ def markdown_table(rows: list[dict]) -> str:
             f"| {r['method']} | {r['case']} | {el} | {r['MR']:.2f} ({r['MR_std']:.2f}) | {r['CO']:.2f}% ({r['CO_std']:.2f}%) | {r['SR']:.0f}% |"
             f" {r['ISR']:.3f} | {r['sum_of_costs']:.1f} | {r['makespan']:.1f} | {1000 * r['seconds_per_step']:.2f} |"
         )
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n\n" + COLUMNS + "\n"
 
 
 def plot_success(rows: list[dict], path: Path) -> Path | None:
@@ -232,7 +242,7 @@ def plot_success(rows: list[dict], path: Path) -> Path | None:
 
 # ------------------------------------------------------------------------------------------ CLI
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="scrimp-eval", description=__doc__, epilog=COLUMNS, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--paper", action="store_true", help="the paper's 18 cases (8/10x10 ... 256/40x40 at 0/15/30%%)")
     parser.add_argument("--case", action="append", default=[], help="AGENTS/SIDE/DENSITY (repeatable)")

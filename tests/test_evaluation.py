@@ -45,6 +45,7 @@ def test_cli_writes_json_markdown_and_instances(package, tmp_path, capsys):
     assert rows[4]["SR"] == 100.0 and rows[4]["CO"] == 0.0  # the expert solves these small instances
     assert rows[2]["CO"] == 0.0  # PIBT never bumps into an obstacle
     assert "| SCRIMP | 4 agents / 8x8 / 0% |" in (out / "results.md").read_text()
+    assert "EL: episode length in steps, over the solved episodes only" in (out / "results.md").read_text()
     written = sorted(p.name for p in (tmp_path / "sets").iterdir())
     assert len(written) == 8  # 2 cases x 2 episodes x (.map + .scen)
     again = Case(4, 8, 0.0).instances(2, 0)[0]
@@ -118,3 +119,12 @@ def test_bundled_model_loads_and_keeps_its_quality_floor():
     case = Case(8, 10, 0.15)
     (row,) = evaluate_cases([(case, case.instances(20, 0))], None, progress=False)
     assert row["SR"] >= 90.0
+
+
+def test_help_explains_the_columns(capsys):
+    from scrimp_runtime.evaluation import main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert "over the solved episodes only" in text and "makespan: the largest of those" in text
