@@ -31,7 +31,7 @@ import numpy as np
 from .errors import ScrimpError
 from .world.grid import GridMap, load_map
 from .world.keyed_random import keyed_hash
-from .world.metrics import EpisodeMetrics, EpisodeRecorder, summarize
+from .world.metrics import COLUMNS, EpisodeMetrics, EpisodeRecorder, summarize
 from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from .world.scenario import Instance, load_scenario, random_instance
 
@@ -191,16 +191,6 @@ def _progress(enabled: bool, method: str, done: int, total: int) -> None:
 
 
 # ------------------------------------------------------------------------------------------ output
-COLUMNS = """Columns (mean (std) over the case's episodes):
-- EL: episode length in steps, over the solved episodes only (as the paper does; "-" when none was
-  solved), so it can be below the makespan, which counts every episode;
-- MR: the most agents on their goals at the same time; CO: obstacle and edge collisions per agent-step, %;
-- SR: % of episodes where all agents stood on their goals at once within the step limit;
-- ISR: fraction of agents on their goal at the end; SoC: sum over agents of the step after which each
-  never left its goal again (the episode length for those not on it); makespan: the largest of those,
-  over all episodes; ms/step: planning time per step."""
-
-
 def markdown_table(rows: list[dict]) -> str:
     """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables, with the columns explained below."""
     lines = ["| method | case | EL | MR | CO | SR | ISR | SoC | makespan | ms/step |", "|---|---|---|---|---|---|---|---|---|---|"]

@@ -263,15 +263,7 @@ class DistanceCache:
         slots = np.asarray(slots, dtype=np.int64)
         self._tick += 1
         self._last_read[slots] = self._tick
-        rows = np.asarray(rows, dtype=np.int64) + self._border  # off the map, clipped into the border (UNREACHABLE)
-        cols = np.asarray(cols, dtype=np.int64) + self._border  # (ufuncs in place: np.clip costs more than the read)
-        rows = np.minimum(np.maximum(rows, 0, out=rows), self._span[0] - 1, out=rows) if rows.ndim else min(max(int(rows), 0), self._span[0] - 1)
-        cols = np.minimum(np.maximum(cols, 0, out=cols), self._span[1] - 1, out=cols) if cols.ndim else min(max(int(cols), 0), self._span[1] - 1)
-        if self._lazy:
-            tile = (rows >> 5) * self._tiles_wide + (cols >> 5)
-            inner = ((rows & (TILE - 1)) << 5) + (cols & (TILE - 1))
-        else:
-            tile, inner = 0, rows * self._tile_w + cols
+        tile, inner = self._locate(rows, cols)
         flat = self._table[slots, tile] * self._tile_cells + inner
         values = self._pool.reshape(-1)[flat]
         missing = values == _UNKNOWN
@@ -284,6 +276,21 @@ class DistanceCache:
             values[missing & (values == _UNKNOWN)] = UNREACHABLE  # only blocked cells of tiles no search reached
             values = values.reshape(shape)
         return values
+
+    def _locate(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(tile, cell within the tile)`` of map cells; off the map, a cell of the border (UNREACHABLE)."""
+        # np.minimum/np.maximum, not np.clip: its wrapper costs more than the read on small maps
+        rows = np.minimum(np.maximum(np.asarray(rows, dtype=np.int64) + self._border, 0), self._span[0] - 1)
+        cols = np.minimum(np.maximum(np.asarray(cols, dtype=np.int64) + self._border, 0), self._span[1] - 1)
+        if not self._lazy:
+            return np.zeros_like(rows), rows * self._tile_w + cols
+        return (rows >> 5) * self._tiles_wide + (cols >> 5), ((rows & (TILE - 1)) << 5) + (cols & (TILE - 1))
+
+    def _goal_cells(self, slots: np.ndarray) -> np.ndarray:
+        """The goal of each slot as a cell of the stored layout (tile-major on large maps)."""
+        goals = self._goal_of[slots]
+        tile, inner = self._locate(goals // self.grid.width, goals % self.grid.width)
+        return tile * self._tile_cells + inner
 
     def distances(self, goals: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """Distance from ``cells[i]`` to ``goals[i]`` for each i: ``(N,)`` int32."""
@@ -392,8 +399,7 @@ class DistanceCache:
         tiles of the goals read longest ago (not those of ``reading``) are given back, and only then
         does the pool grow past the bound."""
         tile_bytes = self._tile_cells * 4
-        fixed = self.nbytes - self._pool_used * tile_bytes  # tables and scratch: the tiles get the rest
-        bound = max(2, (self.max_bytes - fixed) // tile_bytes)
+        bound = max(2, self._tile_bound())
         if self._free_count < count and self._pool_used + count - self._free_count > bound:
             others = np.setdiff1d(np.flatnonzero([len(o) > 0 for o in self._owned]), reading)
             for slot in others[np.argsort(self._last_read[others], kind="stable")]:
@@ -434,10 +440,6 @@ class DistanceCache:
         self._owned[slot] = ids
         self._complete[slot] = complete
 
-    def _flat_goal_tiled(self, flat: np.ndarray) -> np.ndarray:
-        r, c = flat // self.grid.width + TILE, flat % self.grid.width + TILE
-        return ((r >> 5) * self._tiles_wide + (c >> 5)) * (TILE * TILE) + (r & (TILE - 1)) * TILE + (c & (TILE - 1))
-
     def _run(self, slot: int, anchors: np.ndarray, worker: int) -> tuple[np.ndarray, np.ndarray, bool]:
         """One compiled search for ``slot`` towards ``anchors`` (tiled cells; none: the whole field) on
         ``worker``'s scratch: ``(tiles, values (T, 1024), complete)``. Touches nothing shared."""
@@ -447,7 +449,7 @@ class DistanceCache:
             self._generation[worker] = 1
         generation = self._generation[worker]
         self._generation[worker] += 2
-        goal = int(self._flat_goal_tiled(self._goal_of[slot : slot + 1])[0])
+        goal = int(self._goal_cells(np.array([slot]))[0])
         complete, reached = _bfs.search(self._blocked_bytes, self._tiles_wide, goal, anchors, self.margin, dist, stamp, generation)
         tiles = np.frombuffer(reached, dtype=np.int32)
         settled = stamp.reshape(-1, self._tile_cells)[tiles] == generation + 1
@@ -480,10 +482,14 @@ class DistanceCache:
                 self._store(slot, tiles, values, complete, reading)
                 self.computed += 1
 
+    def _tile_bound(self) -> int:
+        """How many tiles the bound leaves room for, after the tables and the scratch."""
+        tile_bytes = self._tile_cells * 4
+        return (self.max_bytes - (self.nbytes - self._pool_used * tile_bytes)) // tile_bytes
+
     def _tile_budget(self) -> int:
         """Tiles one goal of a large map may keep: an equal share of the bound among the goals held."""
-        fixed = self.nbytes - self._pool_used * self._tile_cells * 4
-        return max(_MIN_TILES, (self.max_bytes - fixed) // (self._tile_cells * 4) // max(1, self._size))
+        return max(_MIN_TILES, self._tile_bound() // max(1, self._size))
 
     def _fill(self, slots: np.ndarray, tiles: np.ndarray, inner: np.ndarray) -> None:
         """Compute the missing distances of the cells ``(tiles, inner)`` of ``slots`` (one search a goal)."""
@@ -509,10 +515,7 @@ class DistanceCache:
         if self._lazy:
             self._search([(int(slot), np.zeros(0, dtype=np.int64)) for slot in slots], slots)
             return
-        goals = self._goal_of[slots]
-        b, width = self._border, self.grid.width
-        sources = (goals // width + b) * self._tile_w + goals % width + b
-        whole = bfs_fields(self._blocked.reshape(self._span), sources).reshape(len(slots), 1, -1)
+        whole = bfs_fields(self._blocked.reshape(self._span), self._goal_cells(slots)).reshape(len(slots), 1, -1)
         for slot, one in zip(slots, whole):
             self._store(int(slot), np.zeros(1, dtype=np.int64), one, True, slots)
         self.computed += len(slots)

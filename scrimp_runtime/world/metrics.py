@@ -21,6 +21,17 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 
+# The same definitions, short, as the legend of a results table (scrimp-eval's markdown and --help).
+COLUMNS = """Columns (mean (std) over the case's episodes):
+- EL: episode length in steps, over the solved episodes only (as the paper does; "-" when none was
+  solved), so it can be below the makespan, which counts every episode;
+- MR: the most agents on their goals at the same time; CO: obstacle and edge collisions per agent-step, %;
+- SR: % of episodes where all agents stood on their goals at once within the step limit;
+- ISR: fraction of agents on their goal at the end; SoC: sum over agents of the step after which each
+  never left its goal again (the episode length for those not on it); makespan: the largest of those,
+  over all episodes; ms/step: planning time per step."""
+
+
 @dataclass(frozen=True)
 class EpisodeMetrics:
     episode_length: int
