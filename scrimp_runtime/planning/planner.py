@@ -1,14 +1,20 @@
 """``Planner``: the fleet manager's API to SCRIMP (numpy + onnxruntime, no torch).
 
-    planner = Planner(GridMap.builtin("warehouse"), "path/to/model", seed=0)
-    decisions = planner.step({7: ((3, 4), (10, 2)), 9: AgentObservation(cell=(0, 0), goal=(5, 5))})
-    decisions[7].action, decisions[7].next_cell, decisions[7].conflict
+>>> from scrimp_runtime import GridMap, Planner, AgentObservation
+>>> planner = Planner(GridMap.builtin("warehouse"), seed=0)      # model=None: the bundled model
+>>> decisions = planner.step({7: ((1, 4), (10, 2)), 9: AgentObservation(cell=(0, 0), goal=(4, 5))})
+>>> sorted(decisions)
+[7, 9]
+>>> decisions[7].next_cell in [(1, 4), (0, 4), (2, 4), (1, 3), (1, 5)]   # one move (or none) from (1, 4)
+True
 
-Each call takes every agent's reported cell and goal, builds all observations in one batch, runs the
-encoder, comm and heads graphs once for the team, draws actions, and settles conflicts with the one
-tie-breaking implementation (``scrimp_runtime.planning.tie_breaking``), whose value callback runs the encoder
-and heads only for the agents a hypothesis affects. The returned joint move never has a vertex or
-swap conflict and never enters an obstacle.
+Cells are ``(row, col)``, row 0 at the top. Each call takes every agent's reported cell and goal,
+builds all observations in one batch, runs the encoder, comm and heads graphs once for the team, draws
+actions, and settles them into one joint move: by default with the PIBT collision shield
+(``scrimp_runtime.planning.pibt``), or with the paper's value-based tie-breaking
+(``scrimp_runtime.planning.tie_breaking``), whose value callback runs the encoder and heads only for
+the agents a hypothesis affects. The returned joint move never has a vertex, swap or rotation
+conflict and never enters an obstacle.
 
 Per agent id the planner keeps the recurrent state (LSTM ``h, c``, last message), the episodic buffer
 and the last action and rewards. An agent reported somewhere other than where its last decision led
@@ -20,7 +26,6 @@ process that runs one agent can reproduce these decisions.
 Bad input raises ``PlannerInputError`` (a ``ScrimpError``) naming the agent and field; nothing of
 the planner's state changes then.
 """
-
 from __future__ import annotations
 
 import math
@@ -65,6 +70,20 @@ class AgentObservation:
 
 @dataclass(frozen=True)
 class Decision:
+    """What ``Planner.step`` decided for one agent this step.
+
+    - ``action``: 0 stay, 1 up (row - 1), 2 down (row + 1), 3 left (col - 1), 4 right (col + 1);
+    - ``next_cell``: the ``(row, col)`` the agent is to enter (its cell when it stays);
+    - ``probabilities``: the policy over the five actions, ``value`` = ``value_ex`` + w ``value_in``
+      (the extrinsic and intrinsic value heads; w is 0 until the intrinsic reward was trained);
+    - ``blocking``: the network's estimate that this agent blocks another;
+    - ``conflict``: a ``Conflict``, how this step's conflicts went for the agent. It is a ``str`` that
+      is false only for ``Conflict.NONE``: ``"none"`` (it got its first choice), ``"won"`` (it was in
+      a conflict and keeps its proposal), ``"lost: took an alternative"``, ``"lost: stayed"``,
+      ``"stopped"`` (the ``"stop"`` ablation) and ``"pushed aside"`` (the shield moved it off its
+      cell, or off its goal, for a higher-priority agent).
+    """
+
     action: int  # 0 stay, 1 up, 2 down, 3 left, 4 right
     next_cell: tuple[int, int]
     probabilities: np.ndarray  # (5,) the policy
@@ -118,6 +137,9 @@ class Settled:
 
 @dataclass
 class SolveResult:
+    """What ``Planner.solve`` returns: every agent's cells ``(T + 1, N, 2)`` and actions ``(T, N)``, the
+    episode's metrics and the mean planning time per step."""
+
     paths: np.ndarray  # (T + 1, N, 2)
     actions: np.ndarray  # (T, N)
     metrics: EpisodeMetrics
@@ -125,6 +147,32 @@ class SolveResult:
 
 
 class Planner:
+    """SCRIMP's decentralized policy, run for a whole team in one process: one call per time step.
+
+    ``Planner(grid, model=None, *, seed=None, ...)``:
+
+    - ``grid``: the ``GridMap`` the agents move on (``GridMap.builtin``, ``from_movingai``, ``from_text``);
+    - ``model``: a model package folder (written by ``scrimp-export``), a loaded ``Model``, or ``None``
+      for the bundled model;
+    - ``seed``: keys every random draw (policy samples, tie-breaking, episodic buffer); the same seed,
+      ids and observations give the same decisions in any process;
+    - ``greedy``: take each policy's most likely action instead of sampling it;
+    - ``tie_break``: how proposals become one joint move: ``"pibt"`` (the collision shield, default),
+      ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its ablations);
+    - ``shield_priority``: the shield's priority rule (``pibt.SHIELD_PRIORITIES``);
+    - ``comm_radius``: agents hear only those within this many cells (``None``: everyone);
+    - ``threads``: onnxruntime threads and distance searches at once; ``distance_cache_bytes``: the
+      bound of the distance fields' memory (default 1 GiB).
+
+    ``step(observations)`` takes ``{id: (cell, goal)}`` (or ``{id: AgentObservation}``) for every agent
+    of the team and returns ``{id: Decision}``. Ids are integers in 0..2**63-1 and may change between
+    calls: an id seen for the first time joins with a fresh state, an id left out has left and is
+    forgotten, and an id reported with a new goal starts a new episode. Two agents may not report the
+    same cell, and each goal must be reachable from its agent's cell; otherwise ``PlannerInputError``
+    is raised and nothing changes. ``solve(starts, goals)`` runs a whole instance and reports the
+    paper's metrics; ``reset()`` forgets every agent.
+    """
+
     def __init__(
         self,
         grid: GridMap,

@@ -25,6 +25,10 @@ from ..errors import ScrimpError
 
 @dataclass(frozen=True)
 class EpisodicBufferConfig:
+    """The episodic buffer's settings (the paper's values): its capacity, the distance ``rho`` at which a
+    position is stored, the intrinsic reward's scale ``phi`` and offset ``beta``, and the thresholds tau
+    is drawn from."""
+
     capacity: int = 80
     rho: float = 3.0  # a position is stored when at least this far from all stored ones
     phi: float = 0.2  # scale of the intrinsic reward

@@ -34,6 +34,8 @@ COLUMNS = """Columns (mean (std) over the case's episodes):
 
 @dataclass(frozen=True)
 class EpisodeMetrics:
+    """One episode's metrics (defined in this module's docstring); ``as_dict()`` for JSON."""
+
     episode_length: int
     solved: bool
     max_reached: int

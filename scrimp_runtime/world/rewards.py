@@ -26,6 +26,11 @@ from .rules import STAY
 
 @dataclass(frozen=True)
 class RewardConfig:
+    """The extrinsic reward of one agent-step (the paper's values): a move, staying on or off the goal,
+    a collision with an obstacle or the map's edge, and each agent blocked (an agent on its goal blocks
+    another when it lengthens that one's shortest path by more than ``blocking_threshold``, or cuts it
+    off)."""
+
     move: float = -0.3
     stay_on_goal: float = 0.0
     stay_off_goal: float = -0.3

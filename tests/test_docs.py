@@ -1,0 +1,124 @@
+"""The documentation runs as written: README and docs/ Python blocks, module docstring examples, the
+API reference, and no pointer to files the repository does not have."""
+
+from __future__ import annotations
+
+import doctest
+import importlib
+import importlib.util
+import inspect
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MARKDOWN = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+FENCE = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+
+
+def _api_docs():
+    spec = importlib.util.spec_from_file_location("api_docs", ROOT / "scripts" / "api_docs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _python_blocks():
+    for path in MARKDOWN:
+        for k, match in enumerate(FENCE.finditer(path.read_text())):
+            line = path.read_text()[: match.start()].count("\n") + 1
+            yield pytest.param(match.group(1), id=f"{path.name}:{line}")
+
+
+def test_the_readme_has_python_examples_to_run():
+    assert len(list(_python_blocks())) >= 2
+
+
+@pytest.mark.parametrize("code", list(_python_blocks()))
+def test_every_python_block_of_the_readme_and_docs_runs_as_written(code, tmp_path):
+    """Each block on its own, in a fresh interpreter, from an empty folder with an empty home."""
+    env = {**os.environ, "HOME": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, f"the block failed:\n{code}\n--- stderr:\n{done.stderr[-3000:]}"
+
+
+def _modules_with_examples():
+    names = []
+    for name in _api_docs().public_modules():
+        module = importlib.import_module(name)
+        own = [obj for _, obj in inspect.getmembers(module) if getattr(obj, "__module__", None) == name]
+        if any(">>>" in (getattr(obj, "__doc__", None) or "") for obj in [module, *own]):
+            names.append(name)
+    return names
+
+
+def test_the_main_modules_docstrings_have_examples():
+    names = _modules_with_examples()
+    assert {"scrimp_runtime.planning.planner", "fleet_sim"} <= set(names)
+
+
+@pytest.mark.parametrize("name", _modules_with_examples())
+def test_the_examples_of_the_module_docstrings_run_as_written(name):
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_the_api_reference_builds_without_warnings_and_documents_every_public_module(tmp_path):
+    api_docs = _api_docs()
+    documented, problems = api_docs.build(tmp_path)
+    assert problems == []
+    expected = api_docs.public_modules()
+    assert set(expected) <= set(documented)
+    for name in expected:
+        assert (tmp_path / (name.replace(".", "/") + ".html")).is_file(), name
+    planner_page = (tmp_path / "scrimp_runtime" / "planning" / "planner.html").read_text()
+    assert "for a whole team in one process" in planner_page  # the class docstring of Planner
+
+
+def test_the_api_reference_script_fails_with_the_warnings_listed(tmp_path, monkeypatch, capsys):
+    api_docs = _api_docs()
+    monkeypatch.setattr(api_docs, "build", lambda out: (["scrimp_runtime"], ["UserWarning: Couldn't import x"]))
+    assert api_docs.main(["--out", str(tmp_path)]) == 1
+    assert "Couldn't import x" in capsys.readouterr().err
+
+
+def test_every_public_name_of_the_runtime_has_its_own_docstring():
+    import scrimp_runtime
+
+    missing = []
+    for name in scrimp_runtime.__all__:
+        obj = getattr(scrimp_runtime, name)
+        if inspect.isclass(obj):
+            doc = obj.__dict__.get("__doc__") or ""
+            if not doc or doc.startswith(obj.__name__ + "("):  # the dataclass's generated signature
+                missing.append(name)
+        elif inspect.isfunction(obj) and not obj.__doc__:
+            missing.append(name)
+    assert missing == []
+
+
+def test_nothing_points_readers_to_files_outside_the_repository():
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    if not tracked:
+        pytest.skip("not a git checkout")
+    texts = [p for p in tracked if p.endswith((".py", ".md", ".toml", ".sh", ".json5")) and p != "tests/test_docs.py"]
+    offenders = []
+    for path in texts:
+        text = (ROOT / path).read_text(errors="replace")
+        if re.search(r"\bPAPER\.md\b|\bDESIGN\.md\b|\.\./shared/|scrimp-paper\.tex", text):
+            offenders.append(path)
+    assert offenders == []
+
+
+def test_every_relative_link_of_the_docs_exists():
+    link = re.compile(r"\]\(([^)#:]+)(#[^)]*)?\)")
+    missing = []
+    for path in MARKDOWN:
+        for target, _ in link.findall(path.read_text()):
+            if not (path.parent / target).exists():
+                missing.append(f"{path.name}: {target}")
+    assert missing == []
