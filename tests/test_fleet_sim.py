@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from PIL import Image
 
 from fleet_sim import (
     Disturbances,
     FleetSim,
     FleetSimError,
+    Frame,
     InProcessPlanner,
     PhysicsWorld,
     RecordingPlanner,
@@ -24,6 +26,7 @@ from fleet_sim import (
     obstacle_rectangles,
 )
 from fleet_sim.cli import main
+from fleet_sim.render import _INK, _PALETTE, _TOP, _WAYPOINT_LINE, _legend_layout, render, scale_bar
 from scrimp_runtime import GridMap, InstanceError
 from scrimp_runtime.world.scenario import random_instance_on
 
@@ -227,6 +230,88 @@ def test_lifelong_mode_keeps_assigning_goals():
     report = sim.run()
     assert report.goals_reached > 8  # more goals than vehicles: new goals were handed out and reached
     assert report.validation_passed and report.simulated_s >= 150.0
+
+
+# ---------------------------------------------------------------------------- the pictures
+def picture_of(tmp_path, grid, config, frames) -> np.ndarray:
+    return np.asarray(Image.open(render(tmp_path / "last.png", grid, config, frames)).convert("RGB"))
+
+
+def centres(cells, config) -> np.ndarray:
+    return (np.asarray(cells)[:, ::-1] + 0.5) * config.cell_size
+
+
+@pytest.mark.parametrize(
+    "grid, cell_size, metres",
+    [
+        (EMPTY, 1.0, 2.0),  # 20 px a cell, a 200 px map: the bar stays within a third of it
+        (EMPTY, 2.0, 5.0),
+        (GridMap.builtin("warehouse"), 1.0, 5.0),
+        (GridMap(np.zeros((4, 100), dtype=bool)), 0.8, 10.0),  # a wide map: 10 px a cell
+    ],
+)
+def test_the_scale_bar_is_as_long_as_its_metres_on_the_map(tmp_path, grid, cell_size, metres):
+    config = SimConfig(cell_size=cell_size)
+    corner = np.array([[grid.height - 1, grid.width - 1]])
+    picture = picture_of(tmp_path, grid, config, [Frame(0.0, centres(corner, config), corner, corner)])
+    edges = np.flatnonzero(np.all(picture[_TOP + 1, : grid.width * 20] == (225, 225, 218), axis=1))
+    px = edges[2] - edges[0]  # the cells' outlines in the picture: pixels per cell
+    bar = scale_bar(grid, config)
+    assert bar.metres == metres and bar.length == round(metres / cell_size * px)
+    ink = np.all(picture[bar.y] == _INK, axis=1)
+    assert ink[bar.left : bar.left + bar.length + 1].all()  # from tick to tick: metres on the map's scale
+    assert not ink[bar.left - 1] and not ink[bar.left + bar.length + 1]
+    assert bar.y > _TOP + grid.height * px + 4  # under the map, not on it
+    label = picture[bar.y - 6 : bar.y + 7, bar.left + bar.length + 4 : bar.left + bar.length + 30]
+    assert (label.max(axis=2) < 100).any()  # its label ("5 m") is written next to it
+
+
+def test_the_legend_shows_the_maps_own_marks_beside_nothing_of_the_map(tmp_path):
+    grid, config = EMPTY, SimConfig()
+    nobody = np.zeros((0, 2))
+    empty = picture_of(tmp_path, grid, config, [Frame(0.0, nobody, nobody.astype(int), nobody.astype(int))])
+    entries, width, strip = _legend_layout(grid, config, 20)
+    assert empty.shape[:2] == (_TOP + 200 + strip, width) and width > 200  # widened so every label fits
+    colours = set(map(tuple, empty[_TOP : _TOP + 200, :200].reshape(-1, 3)))
+    assert colours == {(245, 245, 240), (225, 225, 218)}  # the map: free cells and their outlines, no legend on it
+    assert (empty[_TOP + 200 :].max(axis=2) < 100).any() and (empty[_TOP + 200 :, -4:] == 255).all()  # text, none cut off
+
+    # vehicle 0 drove from (9, 0) to (9, 5), heads for (9, 8); its goal is (0, 9)
+    path = centres([[9, 0], [9, 5]], config)
+    frames = [Frame(float(t), path[t : t + 1], np.array([[9, 8]]), np.array([[0, 9]])) for t in (0, 1)]
+    picture = picture_of(tmp_path, grid, config, frames)
+    mine = np.all(picture == _PALETTE[0], axis=2)
+    grey = np.all(picture == _WAYPOINT_LINE, axis=2)
+    mark = {kind: (x, y, size) for kind, x, y, size, _ in entries}
+    x, y, _ = mark["goal"]
+    assert mine[y - 10 : y + 10, x : x + 20].any()
+    assert (mine[y - 10 : y + 10, x : x + 20] == mine[_TOP : _TOP + 20, 180:200]).all()  # the goal's square
+    x, y, size = mark["vehicle"]
+    on_map = mine[_TOP + 200 - 18 : _TOP + 200 - 1, 111:120]  # the disc's half away from its trail
+    assert on_map.any() and (mine[y - 8 : y + 9, x + size // 2 + 1 : x + size // 2 + 10] == on_map).all()
+    x, y, size = mark["trail"]
+    start = mine[_TOP + 190 - 3 : _TOP + 190 + 4, 10 - 3 : 10 + 1]  # the start dot and the trail leaving it
+    assert start.any() and (mine[y - 3 : y + 4, x + 2 - 3 : x + 2 + 1] == start).all()
+    assert mine[y - 4 : y + 5, x + size // 2].sum() == mine[_TOP + 186 : _TOP + 195, 50].sum() > 0  # as thick
+    x, y, size = mark["waypoint"]
+    assert grey[y - 4 : y + 5, x + size // 2].sum() == grey[_TOP + 186 : _TOP + 195, 140].sum() == 1
+
+
+def test_a_gif_keeps_the_legend_and_the_map_still_while_the_vehicles_move(tmp_path):
+    grid, config = EMPTY, SimConfig()
+    path = centres([[9, 0], [9, 1], [9, 2], [9, 3]], config)
+    frames = [Frame(float(t), path[t : t + 1], np.array([[9, 3]]), np.array([[9, 3]])) for t in range(4)]
+    gif = Image.open(render(tmp_path / "run.gif", grid, config, frames))
+    assert gif.n_frames == 4
+    pictures = []
+    for k in range(4):
+        gif.seek(k)
+        pictures.append(np.asarray(gif.convert("RGB")))
+    strip = slice(_TOP + 200, None)
+    assert all((p[strip] == pictures[0][strip]).all() for p in pictures)  # one palette: the legend never flickers
+    assert (pictures[0][strip] == _INK).all(axis=2).any()  # and it is there
+    assert (pictures[0][_TOP : _TOP + 160] == pictures[3][_TOP : _TOP + 160]).all()  # the map away from the vehicle
+    assert not (pictures[0][_TOP + 180 : _TOP + 200] == pictures[3][_TOP + 180 : _TOP + 200]).all()  # the vehicle moved
 
 
 # ---------------------------------------------------------------------------- the command line
