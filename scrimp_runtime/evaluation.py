@@ -10,7 +10,9 @@ them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard d
 ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
 paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
 planner on the same instances as a reference row (``--reference NAME`` any installed reference
-planner: the entry-point group ``scrimp.reference_planners``). The row "pibt" is always there (unless
+planner: the entry-point group ``scrimp.reference_planners``); a reference row also says how its
+unsolved instances ended (timed out, gave up, or proved unsolvable: counts below the table, each
+instance's index, seed and reason in the JSON). The row "pibt" is always there (unless
 ``--no-baseline``): plain PIBT that orders each agent's moves by distance to its goal alone, no
 learning, the floor a learned policy must beat.
 """
@@ -95,9 +97,18 @@ def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
 # Reference planners: rows computed on the same instances by planners that are not the model. They
 # plug in through the entry-point group below: ``solve(instance, max_steps) -> (paths, solved)`` with
 # ``paths (T + 1, N, 2)`` the cells after each step (``paths[0]`` the starts) and ``solved`` whether the
-# planner found a solution. The project's centralized expert registers itself as "expert" (pyproject);
-# the runtime never imports the trainer.
+# planner found a solution, or ``(paths, solved, outcome, reason)`` with ``outcome`` one of ``OUTCOMES``
+# and ``reason`` a sentence (or None) saying what stopped it. "unsolvable" means the planner proved that
+# no plan of at most ``max_steps`` steps exists; a planner that says nothing more "gave up". The
+# project's centralized expert registers itself as "expert" (pyproject); the runtime never imports the trainer.
 REFERENCE_GROUP = "scrimp.reference_planners"
+OUTCOMES = ("solved", "timed out", "unsolvable", "gave up")
+_OUTCOME_WORDS = {"unsolvable": "proved unsolvable"}
+
+
+def outcome_summary(counts: dict) -> str:
+    """``counts`` by outcome in words, for example "93 solved, 5 timed out, 2 proved unsolvable"."""
+    return ", ".join(f"{counts[name]} {_OUTCOME_WORDS.get(name, name)}" for name in OUTCOMES if counts.get(name)) or "none"
 
 
 def reference_planners() -> dict:
@@ -119,11 +130,17 @@ def load_reference(name: str):
         raise ScrimpError(f"reference planner {name!r} cannot be imported: {error}") from None
 
 
-def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float]:
+def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float, tuple[str, str | None]]:
     solve = _WORKER["reference"]
     started = time.perf_counter()
-    paths, solved = solve(instance, MAX_STEPS)
+    answer = tuple(solve(instance, MAX_STEPS))
     seconds = time.perf_counter() - started
+    if len(answer) not in (2, 4):
+        raise ScrimpError(f"a reference planner returns (paths, solved) or (paths, solved, outcome, reason), got {len(answer)} items")
+    paths, solved = answer[:2]
+    outcome, reason = answer[2:] if len(answer) == 4 else ("solved" if solved else "gave up", None)
+    if outcome not in OUTCOMES or (outcome == "solved") != bool(solved):
+        raise ScrimpError(f"a reference planner's outcome is one of {', '.join(OUTCOMES)}, 'solved' exactly when solved; got {outcome!r} with solved={solved}")
     paths = np.asarray(paths, dtype=np.int64)
     recorder = EpisodeRecorder(np.all(instance.starts == instance.goals, axis=1))
     hit = np.zeros(instance.num_agents, dtype=bool)
@@ -132,7 +149,18 @@ def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float]:
     metrics = recorder.finish()
     if not solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
         metrics = EpisodeMetrics(MAX_STEPS, False, metrics.max_reached, 0.0, metrics.num_agents, metrics.individual_success_rate, metrics.sum_of_costs, metrics.makespan)
-    return metrics, seconds / max(1, len(paths) - 1)
+    return metrics, seconds / max(1, len(paths) - 1), (outcome, reason)
+
+
+def _outcomes(instances: list[Instance], outcomes: list[tuple[str, str | None]]) -> dict:
+    """A reference row's counts by outcome and, per unsolved instance, its index, seed, outcome and reason."""
+    counts = dict.fromkeys(OUTCOMES, 0)
+    unsolved = []
+    for index, (instance, (outcome, reason)) in enumerate(zip(instances, outcomes)):
+        counts[outcome] += 1
+        if outcome != "solved":
+            unsolved.append({"index": index, "seed": instance.seed, "outcome": outcome, "reason": reason})
+    return {"outcomes": counts, "unsolved": unsolved}
 
 
 def _init_reference(name: str) -> None:
@@ -175,11 +203,14 @@ def evaluate_cases(
             for done, (k, instance) in enumerate(tasks, start=1):
                 results[k].append(runner(instance))
                 _progress(progress, method, done, len(tasks))
-        for k, (case, _) in enumerate(cases):
-            metrics = [m for m, _ in results[k]]
-            times = [t for _, t in results[k]]
-            rows.append({"method": method, "case": case.name, "agents": case.agents, "side": case.side, "density": case.density}
-                        | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
+        for k, (case, instances) in enumerate(cases):
+            metrics = [r[0] for r in results[k]]
+            times = [r[1] for r in results[k]]
+            row = ({"method": method, "case": case.name, "agents": case.agents, "side": case.side, "density": case.density}
+                   | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
+            if runner is _run_reference:
+                row |= _outcomes(instances, [r[2] for r in results[k]])
+            rows.append(row)
     if progress:
         print(file=sys.stderr)
     return rows
@@ -192,7 +223,10 @@ def _progress(enabled: bool, method: str, done: int, total: int) -> None:
 
 # ------------------------------------------------------------------------------------------ output
 def markdown_table(rows: list[dict]) -> str:
-    """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables, with the columns explained below."""
+    """EL, MR, CO, SR (mean (std)) per case and method, like the paper's tables, with the columns explained below.
+
+    Below the table, each reference row with unsolved instances says why, by count of outcome.
+    """
     lines = ["| method | case | EL | MR | CO | SR | ISR | SoC | makespan | ms/step |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         el = f"{r['EL']:.2f} ({r['EL_std']:.2f})" if r["EL"] is not None else "-"
@@ -200,6 +234,9 @@ def markdown_table(rows: list[dict]) -> str:
             f"| {r['method']} | {r['case']} | {el} | {r['MR']:.2f} ({r['MR_std']:.2f}) | {r['CO']:.2f}% ({r['CO_std']:.2f}%) | {r['SR']:.0f}% |"
             f" {r['ISR']:.3f} | {r['sum_of_costs']:.1f} | {r['makespan']:.1f} | {1000 * r['seconds_per_step']:.2f} |"
         )
+    why = [f"- {r['method']}, {r['case']}: {outcome_summary(r['outcomes'])}" for r in rows if r.get("unsolved")]
+    if why:
+        lines += ["", "Unsolved by the reference planners (proved unsolvable: no plan within the step limit exists):", *why]
     return "\n".join(lines) + "\n\n" + COLUMNS + "\n"
 
 

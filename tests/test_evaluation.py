@@ -44,6 +44,8 @@ def test_cli_writes_json_markdown_and_instances(package, tmp_path, capsys):
     assert all(r["episodes"] == 2 for r in rows)
     assert rows[4]["SR"] == 100.0 and rows[4]["CO"] == 0.0  # the expert solves these small instances
     assert rows[2]["CO"] == 0.0  # PIBT never bumps into an obstacle
+    assert rows[4]["outcomes"] == {"solved": 2, "timed out": 0, "unsolvable": 0, "gave up": 0} and rows[4]["unsolved"] == []
+    assert "outcomes" not in rows[0]  # the model's rows have none
     assert "| SCRIMP | 4 agents / 8x8 / 0% |" in (out / "results.md").read_text()
     assert "EL: episode length in steps, over the solved episodes only" in (out / "results.md").read_text()
     written = sorted(p.name for p in (tmp_path / "sets").iterdir())
@@ -96,6 +98,53 @@ def test_expert_row_matches_a_hand_computed_episode(package):
     assert expert["sum_of_costs"] == 4 and expert["makespan"] == 4 and expert["ISR"] == 1.0
     scrimp = rows[0]
     assert scrimp["method"] == "SCRIMP" and 1 <= scrimp["MR"] <= 2 and scrimp["episodes"] == 1
+
+
+def test_reference_rows_say_why_each_unsolved_instance_ended(package, monkeypatch):
+    from scrimp_runtime import GridMap, Instance, evaluation
+    from training.expert import reference
+
+    monkeypatch.setattr(evaluation, "MAX_STEPS", 8)
+    monkeypatch.setattr(reference, "TIME_LIMIT", 1e-6)  # CBS stops at once; PIBT still plans
+    instances = [
+        Instance(GridMap(np.zeros((5, 5), dtype=bool)), np.array([[0, 0], [4, 4]]), np.array([[0, 4], [4, 0]])),  # easy
+        Instance(GridMap(np.zeros((1, 3), dtype=bool)), np.array([[0, 0], [0, 2]]), np.array([[0, 2], [0, 0]])),  # no passing
+        Instance(GridMap(np.zeros((2, 12), dtype=bool)), np.array([[0, 0], [1, 0]]), np.array([[0, 11], [1, 1]])),  # 11 > 8 steps
+    ]
+    rows = evaluation.evaluate_cases([(Case(2, 12, 0.0, "hand"), instances)], package, expert=True, references=("pibt",), progress=False)
+    pibt, expert = rows[1], rows[2]
+    assert expert["method"] == "expert" and expert["outcomes"] == {"solved": 1, "timed out": 1, "unsolvable": 1, "gave up": 0}
+    timed_out, unsolvable = expert["unsolved"]
+    assert timed_out["index"] == 1 and timed_out["seed"] is None and timed_out["outcome"] == "timed out"
+    assert timed_out["reason"].startswith("cbs reached its time limit")
+    assert unsolvable["index"] == 2 and unsolvable["outcome"] == "unsolvable"
+    assert unsolvable["reason"].startswith("agent 0 is 11 steps from its goal, beyond the horizon of 8 steps")
+    # a planner that only says (paths, solved) proves nothing: its failures "gave up"
+    assert pibt["outcomes"] == {"solved": 1, "timed out": 0, "unsolvable": 0, "gave up": 2}
+    assert [entry["reason"] for entry in pibt["unsolved"]] == [None, None]
+    table = evaluation.markdown_table(rows)
+    assert "- expert, hand: 1 solved, 1 timed out, 1 proved unsolvable\n" in table
+    assert "- pibt, hand: 1 solved, 2 gave up\n" in table
+    assert "- SCRIMP" not in table
+
+
+@pytest.mark.parametrize(
+    "answer, message",
+    [
+        ((False, "gave up"), "returns \\(paths, solved\\) or \\(paths, solved, outcome, reason\\), got 3 items"),
+        ((False, "lost", None), "one of solved, timed out, unsolvable, gave up.*got 'lost'"),
+        ((False, "solved", None), "'solved' exactly when solved; got 'solved' with solved=False"),
+        ((True, "timed out", None), "got 'timed out' with solved=True"),
+    ],
+)
+def test_a_reference_planners_bad_outcome_is_refused(monkeypatch, answer, message):
+    from scrimp_runtime import GridMap, Instance, ScrimpError, evaluation
+
+    instance = Instance(GridMap(np.zeros((1, 2), dtype=bool)), np.array([[0, 0]]), np.array([[0, 1]]))
+    paths = np.array([[[0, 0]], [[0, 1]]])
+    monkeypatch.setitem(evaluation._WORKER, "reference", lambda instance, max_steps: (paths, *answer))
+    with pytest.raises(ScrimpError, match=message):
+        evaluation._run_reference(instance)
 
 
 def test_two_workers_give_the_same_results_as_one(package):

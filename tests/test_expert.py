@@ -223,6 +223,7 @@ def test_plans_replay_conflict_free_in_the_world(seed):
     replay(instance.grid, instance.starts, instance.goals, result)
     if result.solver == "cbs":
         assert result.solved and result.fallback_reason is None and result.expanded is not None
+        assert result.outcome == "solved"
         # each agent's cost is at least its distance to its goal
         distance = DistanceCache(instance.grid).distances(instance.goals, instance.starts)
         assert result.sum_of_costs >= int(distance.sum())
@@ -319,6 +320,7 @@ def test_without_fallback_a_failed_search_returns_an_empty_unsolved_plan():
     instance = random_instance(1, 64, 40, 0.15)
     result = plan(instance.grid, instance.starts, instance.goals, ExpertConfig(time_limit=0.02, fallback=False))
     assert result.solver == "cbs" and not result.solved
+    assert result.outcome == "timed out"  # more time might have solved it: no claim that it cannot be
     assert result.actions.shape == (0, 64)
     np.testing.assert_array_equal(result.paths[0], instance.starts)
 
@@ -332,13 +334,51 @@ def test_horizon_too_short_falls_back():
     replay(grid, starts, goals, result)
 
 
+@pytest.mark.parametrize("solver", ["cbs", "pibt"])
+def test_an_agent_farther_from_its_goal_than_the_horizon_is_proved_unsolvable(solver):
+    grid = GridMap(np.zeros((1, 8), dtype=bool))
+    starts, goals = cells((0, 0), (0, 6)), cells((0, 7), (0, 5))
+    result = plan(grid, starts, goals, ExpertConfig(max_steps=5, solver=solver, lacam_time_limit=5.0))
+    assert result.outcome == "unsolvable" and not result.solved
+    assert result.fallback_reason.startswith("agent 0 is 7 steps from its goal, beyond the horizon of 5 steps")
+    assert result.expanded is None  # no search was needed (nor LaCAM: no plan within the horizon exists)
+    assert result.num_steps == 5  # PIBT still makes the partial plan
+    replay(grid, starts, goals, result)
+
+
+def test_an_unreachable_goal_is_refused_as_bad_input():
+    grid = GridMap.from_text(".#.\n")
+    with pytest.raises(ScrimpError, match="unreachable"):
+        plan(grid, cells((0, 0)), cells((0, 2)))
+
+
+@pytest.mark.parametrize("suboptimality", [1.0, 1.5])
+def test_a_search_that_runs_out_of_nodes_proves_the_instance_unsolvable(suboptimality):
+    grid = GridMap(np.zeros((1, 3), dtype=bool))  # a dead-end corridor: the two agents can never pass
+    starts, goals = cells((0, 0), (0, 2)), cells((0, 2), (0, 0))
+    result = plan(grid, starts, goals, ExpertConfig(max_steps=6, time_limit=30.0, suboptimality=suboptimality))
+    assert result.outcome == "unsolvable" and result.expanded > 0
+    assert "ran out of nodes: no solution within the horizon of 6 steps exists" in result.fallback_reason
+    replay(grid, starts, goals, result)
+
+
+def test_pibt_alone_failing_proves_nothing():
+    grid = GridMap(np.zeros((1, 3), dtype=bool))
+    starts, goals = cells((0, 0), (0, 2)), cells((0, 2), (0, 0))
+    result = plan(grid, starts, goals, ExpertConfig(solver="pibt"))
+    assert result.outcome == "gave up"
+    assert result.fallback_reason == "pibt did not bring every agent to its goal within 256 steps"
+
+
 def test_lacam_solves_what_cbs_and_pibt_cannot():
     # 4 agents on a dense 4x4 map: the optimum (31) needs a long coordinated dance through a 2x2 ring
     instance = random_instance(14, 4, 4, 0.3)
     grid, starts, goals = instance.grid, instance.starts, instance.goals
-    assert not plan(grid, starts, goals, ExpertConfig(time_limit=0.3)).solved  # CBS gives up, PIBT loops
+    failed = plan(grid, starts, goals, ExpertConfig(time_limit=0.3))
+    assert not failed.solved and failed.outcome == "timed out"  # CBS gives up, PIBT loops
+    assert "time limit" in failed.fallback_reason and "pibt did not bring" in failed.fallback_reason
     result = plan(grid, starts, goals, ExpertConfig(time_limit=0.3, lacam_time_limit=5.0))
-    assert result.solver == "lacam" and result.solved
+    assert result.solver == "lacam" and result.solved and result.outcome == "solved"
     assert "time limit" in result.fallback_reason
     replay(grid, starts, goals, result)
     assert result.sum_of_costs >= 31  # the optimum, from optimal_sum_of_costs (too slow to rerun here: ~8 s)
@@ -351,7 +391,15 @@ def test_lacam_proves_an_instance_unsolvable():
     result = plan(grid, starts, goals, ExpertConfig(time_limit=0.2, lacam_time_limit=5.0))
     assert result.solver == "pibt" and not result.solved
     assert "no solution exists" in result.fallback_reason
+    assert result.outcome == "unsolvable"  # a proof beats CBS's time limit
     replay(grid, starts, goals, result)
+
+
+def test_lacam_out_of_time_is_reported_timed_out():
+    instance = random_instance(14, 4, 4, 0.3)  # PIBT loops on it (above)
+    result = plan(instance.grid, instance.starts, instance.goals, ExpertConfig(solver="pibt", lacam_time_limit=1e-6))
+    assert result.outcome == "timed out"
+    assert "lacam reached its time limit" in result.fallback_reason
 
 
 # ---------------------------------------------------------------------------------------- errors
@@ -422,3 +470,20 @@ def test_report_script_prints_json(capsys):
     first = data["cases"][0]
     assert {"solved", "solved_by", "seconds_median", "seconds_p95", "seconds_max", "mean_sum_of_costs", "mean_makespan"} <= first.keys()
     assert captured.err.count("\n") == 12  # one progress line per case
+
+
+def test_report_says_why_each_unsolved_instance_ended(capsys):
+    from training.expert import report
+
+    # a horizon of 3 steps: most 8-agent instances have an agent farther from its goal than that
+    assert report.main(["--instances", "1", "--large-instances", "0", "--max-steps", "3", "--time-limit", "0.2", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    unsolved = [entry for row in data["cases"] for entry in row["unsolved"]]
+    assert len(unsolved) == data["total_instances"] == 12
+    assert data["total_outcomes"] == {"solved": 0, "timed out": 0, "unsolvable": 12, "gave up": 0}
+    for entry in unsolved:
+        assert entry["index"] == 0 and entry["seed"] == 0 and entry["outcome"] == "unsolvable"
+        assert "beyond the horizon of 3 steps" in entry["reason"]
+    assert report.main(["--instances", "1", "--large-instances", "0", "--max-steps", "3", "--time-limit", "0.2"]) == 0
+    text = capsys.readouterr().out
+    assert text.splitlines()[-1].endswith(f"(expert: {len(unsolved)} proved unsolvable)")  # zero counts left out

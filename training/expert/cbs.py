@@ -86,7 +86,11 @@ class Node:
 
 @dataclass
 class SearchOutcome:
-    """What the high level ended with: the paths (compact ids) when solved, and its effort."""
+    """What the high level ended with: the paths (compact ids) when solved, and its effort.
+
+    ``paths`` is ``None`` only when no solution within the horizon exists (``reason`` says why): the
+    splits keep every solution in one of the children, so running out of nodes is a proof.
+    """
 
     paths: list[list[int]] | None
     expanded: int
@@ -227,7 +231,7 @@ class ConflictBasedSearch:
             while lower_heap and lower_heap[0][1] in closed:
                 heapq.heappop(lower_heap)
             if not lower_heap:
-                return SearchOutcome(None, self.expanded, self.generated, f"no solution within the horizon of {self.horizon} steps")
+                return SearchOutcome(None, self.expanded, self.generated, f"{'cbs' if self.optimal else 'ecbs'} ran out of nodes: no solution within the horizon of {self.horizon} steps exists")
             if lower_heap[0][0] > best_bound:
                 best_bound = lower_heap[0][0]
                 bound = self.w * best_bound

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from scrimp_runtime.errors import ScrimpError
+from scrimp_runtime.evaluation import OUTCOMES
 
 SOLVERS = ("cbs", "pibt")
 MAX_SUBOPTIMALITY = 2.0
@@ -87,8 +88,13 @@ class ExpertResult:
       ends off its goal), summed; ``makespan``: the largest of them.
     - ``expanded`` / ``generated``: high-level nodes the primary conflict-based search expanded and
       generated (also when it gave up and PIBT produced the plan); ``None`` when no search ran.
-    - ``fallback_reason``: why the primary solver gave up, when PIBT took over (and why LaCAM did not
-      help, when it ran and failed); else ``None``.
+    - ``fallback_reason``: why the primary solver gave up, when PIBT took over, and why PIBT (and LaCAM,
+      when it ran) did not solve the instance, when they did not; ``None`` when the primary solver solved it.
+    - ``outcome``: one of ``OUTCOMES``: ``"solved"``; ``"unsolvable"`` only with a proof that no plan of
+      at most ``max_steps`` steps exists (an agent farther from its goal than that, CBS / ECBS running
+      out of nodes, LaCAM exploring every configuration); ``"timed out"`` when a time limit stopped a
+      search that might, given more time, have solved it or proved it unsolvable; ``"gave up"`` otherwise (PIBT alone failing proves
+      nothing, nor does a LaCAM plan longer than the horizon). ``fallback_reason`` says which.
     """
 
     actions: np.ndarray
@@ -101,6 +107,11 @@ class ExpertResult:
     expanded: int | None = None
     generated: int | None = None
     fallback_reason: str | None = None
+    outcome: str = "solved"
+
+    def __post_init__(self) -> None:
+        if self.outcome not in OUTCOMES or (self.outcome == "solved") != self.solved:
+            raise AssertionError(f"expert bug: outcome {self.outcome!r} with solved={self.solved}")
 
     @property
     def num_steps(self) -> int:

@@ -38,8 +38,11 @@ class _Configuration:
         self.ranked = None  # (candidates, occupant) of PIBT, made on the first visit
 
 
-def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple[np.ndarray | None, str]:
-    """A solution as ``(T + 1, N)`` compact ids, or ``None`` and why (time, horizon, no solution)."""
+def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple[np.ndarray | None, str, str]:
+    """``(ids, outcome, why)``: a solution as ``(T + 1, N)`` compact ids and ``"solved"``, or ``None`` and
+    ``"timed out"`` (the deadline), ``"gave up"`` (its plan is longer than ``max_steps``: a shorter one may
+    exist) or ``"unsolvable"`` (every configuration reachable from the start was explored: a proof).
+    """
     n = problem.num_agents
     goals_array = problem.goals
     goals = tuple(goals_array.tolist())
@@ -57,7 +60,7 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
         while stack:
             visits += 1
             if visits & 63 == 0 and time.perf_counter() > deadline:
-                return None, f"lacam reached its time limit after {len(explored)} configurations"
+                return None, "timed out", f"lacam reached its time limit after {len(explored)} configurations"
             node = stack[-1]
             if node.config == goals:
                 chain = []
@@ -65,8 +68,8 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
                     chain.append(node.config)
                     node = node.parent
                 if len(chain) - 1 > max_steps:
-                    return None, f"lacam found a plan of {len(chain) - 1} steps, longer than the horizon of {max_steps}"
-                return np.array(chain[::-1], dtype=np.int64), "solved"
+                    return None, "gave up", f"lacam found a plan of {len(chain) - 1} steps, longer than the horizon of {max_steps}"
+                return np.array(chain[::-1], dtype=np.int64), "solved", "solved"
             if not node.tree:
                 stack.pop()
                 continue
@@ -89,7 +92,7 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
             child = _Configuration(successor, node, next_priorities(node.priority, on_goal, fraction))
             explored[successor] = child
             stack.append(child)
-    return None, "lacam: no solution exists (every configuration was explored)"
+    return None, "unsolvable", "lacam: no solution exists (every configuration was explored)"
 
 
 def _generate(node: _Configuration, low, ranking: CandidateOrder, n: int) -> tuple[int, ...] | None:

@@ -6,7 +6,9 @@ Cases: 8 agents in worlds of side 10, 20, 30, 40 at obstacle densities 0, 0.15 a
 (``--instances`` seeded instances each), then 64 and 128 agents on 40x40 at the same densities
 (``--large-instances`` each). Per case: how many were solved and by which solver (CBS / ECBS, or the
 PIBT fallback after the primary solver gave up, or LaCAM after PIBT when ``--lacam-time-limit`` is set), time median / p95 / max, and the mean sum of costs and
-makespan of the solved instances. One progress line per case goes to stderr.
+makespan of the solved instances, and how each unsolved instance ended: timed out, gave up, or proved
+unsolvable (``ExpertResult.outcome``; the JSON lists each one's seed and reason). One progress line per
+case goes to stderr.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from collections import Counter
 
 import numpy as np
 
+from scrimp_runtime.evaluation import OUTCOMES, outcome_summary
 from scrimp_runtime.world.scenario import random_instance
 
 from .config import ExpertConfig
@@ -40,11 +43,15 @@ def run_case(agents: int, side: int, density: float, count: int, seed: int, conf
     """Plan ``count`` instances of one case; the statistics of the results."""
     seconds, solvers, solved_by = [], Counter(), Counter()
     costs, makespans, expanded = [], [], []
+    outcomes, unsolved = dict.fromkeys(OUTCOMES, 0), []
     for index in range(count):
         instance = random_instance(seed + index, agents, side, density)
         result = plan(instance.grid, instance.starts, instance.goals, config)
         seconds.append(result.seconds)
         solvers[result.solver] += 1
+        outcomes[result.outcome] += 1
+        if not result.solved:
+            unsolved.append({"index": index, "seed": instance.seed, "outcome": result.outcome, "reason": result.fallback_reason})
         if result.expanded is not None:
             expanded.append(result.expanded)
         if result.solved:
@@ -67,6 +74,8 @@ def run_case(agents: int, side: int, density: float, count: int, seed: int, conf
         "mean_sum_of_costs": float(np.mean(costs)) if costs else None,
         "mean_makespan": float(np.mean(makespans)) if makespans else None,
         "mean_expanded": float(np.mean(expanded)) if expanded else None,
+        "outcomes": outcomes,
+        "unsolved": unsolved,
     }
 
 
@@ -74,9 +83,11 @@ def describe(row: dict) -> str:
     by = ", ".join(f"{name} {n}" for name, n in sorted(row["solved_by"].items())) or "none"
     soc = "-" if row["mean_sum_of_costs"] is None else f"{row['mean_sum_of_costs']:.1f}"
     span = "-" if row["mean_makespan"] is None else f"{row['mean_makespan']:.1f}"
+    failed = {name: n for name, n in row["outcomes"].items() if name != "solved"}
+    why = f", {outcome_summary(failed)}" if any(failed.values()) else ""
     return (
         f"{row['agents']:>3} agents {row['side']}x{row['side']} density {row['density']:.2f}: "
-        f"{row['solved']}/{row['instances']} solved ({by}); time median {row['seconds_median']:.3f} s, "
+        f"{row['solved']}/{row['instances']} solved ({by}){why}; time median {row['seconds_median']:.3f} s, "
         f"p95 {row['seconds_p95']:.3f} s, max {row['seconds_max']:.3f} s; mean SoC {soc}, makespan {span}"
     )
 
@@ -115,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(f"[{number}/{len(todo)}] {describe(row)}", file=sys.stderr, flush=True)
     total = time.perf_counter() - began
+    outcomes = {name: sum(row["outcomes"][name] for row in rows) for name in OUTCOMES}
     report = {
         "config": {
             "time_limit": config.time_limit, "max_steps": config.max_steps, "solver": config.solver,
@@ -125,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         "cases": rows,
         "total_instances": sum(row["instances"] for row in rows),
         "total_solved": sum(row["solved"] for row in rows),
+        "total_outcomes": outcomes,
         "total_seconds": total,
     }
     if args.json:
@@ -132,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for row in rows:
             print(describe(row))
-        print(f"{report['total_solved']}/{report['total_instances']} solved in {total:.1f} s")
+        print(f"{report['total_solved']}/{report['total_instances']} solved in {total:.1f} s (expert: {outcome_summary(outcomes)})")
     return 0
 
 
