@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import struct
+import subprocess
+import sys
 import threading
 import time
 
@@ -15,7 +18,7 @@ zenoh = pytest.importorskip("zenoh")
 
 from scrimp_runtime import GridMap, Planner  # noqa: E402
 from scrimp_runtime.fleet.agent import Agent, AgentConfig, ZenohOptions  # noqa: E402
-from scrimp_runtime.fleet.manager import LocalFleet, collisions, free_port, launch  # noqa: E402
+from scrimp_runtime.fleet.manager import LocalFleet, agent_command, collisions, free_port, launch, router_command  # noqa: E402
 from scrimp_runtime.fleet.protocol import (  # noqa: E402
     CONTROL_START,
     CONTROL_STOP,
@@ -457,3 +460,140 @@ def test_a_proposal_with_a_bad_priority_is_refused(priority):
     with pytest.raises(ProtocolError, match="priority out of range") as raised:
         CODEC.decode(CODEC.proposal(proposal), key_agent=3)
     assert raised.value.reason == "malformed"
+
+
+# ---------------------------------------------------------------------------- a fleet run by hand
+def fleet_command(*argv: str) -> list[str]:
+    """``scrimp-fleet ARGV`` as a user would type it, in a process of its own."""
+    return [sys.executable, "-m", "scrimp_runtime.fleet.cli", "fleet", *argv]
+
+
+def start_router(endpoint: str, config_file=None):
+    router = subprocess.Popen(router_command(endpoint, config_file), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert b"listening" in router.stdout.readline(), router.stderr.read().decode()
+    return router
+
+
+def start_agent(fleet: str, agent: int, start, endpoint: str, map_spec: str, seed: int, extra=()):
+    command = agent_command(fleet, agent, start, endpoint, map_spec=map_spec, seed=seed, model=None, extra=["--start-timeout", "60", *extra])
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+
+def stop_all(*processes) -> None:
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+        process.wait(10)
+
+
+def test_scrimp_fleet_manage_drives_a_secured_fleet_started_by_hand(tmp_path):
+    """Router, three agents and the manager in processes of their own (a user's four terminals), with the
+    files of ``scrimp-fleet credentials``: each agent says on stderr, once, that it waits for a goal and
+    the start on their keys; the manager sends them, the fleet solves as Planner does, the manager
+    reports it in JSON and exits 0, and the agents, told to stop, exit 0 on their goals."""
+    from scrimp_runtime.fleet.cli import fleet_main
+
+    fleet, grid = "byhand", GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 3, seed=4)
+    assert fleet_main(["credentials", "--fleet", fleet, "--agents", "3", "--out", str(tmp_path / "creds")]) == 0
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start_router(endpoint, tmp_path / "creds" / "router.json5")
+    agents = [start_agent(fleet, k, instance.starts[k], endpoint, "empty-10", 4, ["--zenoh-config", str(tmp_path / "creds" / f"agent-{k}.json5")])
+              for k in range(3)]
+    try:
+        for k, agent in enumerate(agents):  # each one waits, and says so, before the manager exists
+            assert agent.stderr.readline().decode().strip() == (
+                f"agent {k}: waiting for a goal on scrimp/{fleet}/agent/{k}/goal and the start signal on scrimp/{fleet}/control")
+        goals = ";".join(f"{k}:{r},{c}" for k, (r, c) in enumerate(instance.goals.tolist()))
+        manage = subprocess.run(fleet_command("manage", "--fleet", fleet, "--map", "empty-10", "--goals", goals, "--connect", endpoint,
+                                              "--zenoh-config", str(tmp_path / "creds" / "manager.json5"), "--max-steps", "100",
+                                              "--join-timeout", "30", "--timeout", "60", "--json"), capture_output=True, timeout=120)
+        outputs = [agent.communicate(timeout=20) for agent in agents]
+    finally:
+        stop_all(*agents, router)
+    assert manage.returncode == 0, manage.stderr.decode()
+    result = json.loads(manage.stdout)
+    reference = Planner(grid, seed=4).solve(instance.starts, instance.goals, max_steps=100).metrics
+    assert result["goals"] == {str(k): list(g) for k, g in enumerate(instance.goals.tolist())} and result["fleet"] == fleet
+    assert result["solved"] and result["ended"] == "on goal" and result["on_goal"] == result["agents"] == 3
+    assert result["makespan"] == reference.episode_length and result["collisions"] == {"vertex": 0, "swap": 0}
+    assert f"agents 0, 1, 2 alive; goals sent on scrimp/{fleet}/agent/<id>/goal" in manage.stderr.decode()
+    for k, (out, err) in enumerate(outputs):
+        assert agents[k].returncode == 0 and json.loads(out.decode().splitlines()[-1])["on_goal"], err.decode()
+        waiting = [line for line in err.decode().splitlines() if "waiting" in line]
+        assert waiting == [f"agent {k}: waiting for the start signal on scrimp/{fleet}/control (goal {tuple(instance.goals[k].tolist())})"]
+
+
+def test_scrimp_fleet_manage_draws_goals_tells_the_starts_and_stops_at_the_step_limit():
+    """``--ids`` with random goals: the manager, started first, says where the agents of its seed's
+    instance start and waits for them; at the step limit it stops the fleet, reports and exits 1."""
+    grid, fleet = GridMap.builtin("empty-10"), "drawn"
+    instance = random_instance_on(grid, 2, seed=1)  # the agents need more than 3 steps: 13 and 7 cells to go
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start_router(endpoint)
+    manage = subprocess.Popen(fleet_command("manage", "--fleet", fleet, "--map", "empty-10", "--ids", "5,3", "--seed", "1", "--connect", endpoint,
+                                            "--max-steps", "3", "--join-timeout", "60", "--json"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    agents = []
+    try:
+        told = manage.stderr.readline().decode()
+        assert told.startswith("scrimp-fleet: random goals of seed 1; that instance's starts (scrimp-agent --start): "), told
+        starts = dict(item.split(" at ") for item in told.split(": ", 2)[2].strip().split("; "))
+        assert starts == {f"agent {a}": f"{r},{c}" for a, (r, c) in zip((3, 5), instance.starts.tolist())}
+        agents = [start_agent(fleet, a, tuple(int(v) for v in starts[f"agent {a}"].split(",")), endpoint, "empty-10", 1) for a in (3, 5)]
+        out, err = manage.communicate(timeout=60)
+        outputs = [agent.communicate(timeout=20) for agent in agents]
+    finally:
+        stop_all(manage, *agents, router)
+    assert manage.returncode == 1, err.decode()
+    result = json.loads(out)
+    assert result["goals"] == {"3": instance.goals[0].tolist(), "5": instance.goals[1].tolist()}
+    assert not result["solved"] and result["ended"] == "step limit" and result["steps"] >= 3 and result["on_goal"] < 2
+    assert all(agent.returncode == 0 for agent in agents), [e.decode() for _, e in outputs]  # told to stop
+
+
+def test_scrimp_fleet_manage_fails_clearly_without_agents_or_router_and_an_agent_says_what_it_missed():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = start_router(endpoint)
+    try:
+        lonely = start_agent("quiet", 7, (1, 1), endpoint, "empty-10", 0, ["--start-timeout", "1.5"])
+        began = time.monotonic()
+        manage = subprocess.run(fleet_command("manage", "--fleet", "absent", "--map", "empty-10", "--agents", "2", "--connect", endpoint,
+                                              "--join-timeout", "1", "--json"), capture_output=True, timeout=60)
+        waited = time.monotonic() - began
+        _, lonely_err = lonely.communicate(timeout=30)
+    finally:
+        stop_all(router)
+    assert manage.returncode == 2 and manage.stdout == b"" and waited < 10
+    assert "scrimp-fleet: error: agents [0, 1] did not join fleet 'absent' within 1 s (alive: none" in manage.stderr.decode()
+    lines = lonely_err.decode().strip().splitlines()  # one line while it waited 1.5 s, then why it gave up
+    assert lonely.returncode == 2 and len(lines) == 2, lines
+    assert lines[0] == "agent 7: waiting for a goal on scrimp/quiet/agent/7/goal and the start signal on scrimp/quiet/control"
+    assert lines[1].startswith("scrimp-agent: error: agent 7: no goal and start within 1.5 s (still waiting for a goal on")
+    nobody = subprocess.run(fleet_command("manage", "--agents", "1", "--connect", f"tcp/127.0.0.1:{free_port()}"), capture_output=True, timeout=60)
+    assert nobody.returncode == 2 and "cannot open a Zenoh session (client, connect" in nobody.stderr.decode()
+    assert "is scrimp-router listening there?" in nobody.stderr.decode()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--goals", "3:2,4"], "agent 3: goal (2, 4) is not a free cell of warehouse"),  # a shelf
+    (["--goals", "3:1,1;4:1,1"], "agents 3 and 4 have the same goal (1, 1)"),
+    (["--goals", "3:1,1", "--map", "empty-10", "--fleet", "a/b"], "fleet name"),
+    (["--agents", "0"], "--agents must be at least 1, got 0"),
+    (["--agents", "2", "--join-timeout", "0"], "--join-timeout must be > 0 s"),
+    (["--agents", "2", "--max-steps", "0"], "--max-steps must be at least 1"),
+    (["--ids", "3,-1"], "agent id must be an integer"),
+])
+def test_scrimp_fleet_manage_refuses_bad_input_before_connecting(argv, message, capsys):
+    from scrimp_runtime.fleet.cli import fleet_main
+
+    assert fleet_main(["manage", *argv, "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--goals", "3:1,1;x"], ["--goals", "3:1,1;3:2,2"], ["--ids", "3,3"], [], ["--agents", "2", "--goals", "0:1,1"]])
+def test_scrimp_fleet_manage_refuses_malformed_arguments(argv, capsys):
+    from scrimp_runtime.fleet.cli import fleet_main
+
+    with pytest.raises(SystemExit):
+        fleet_main(["manage", *argv])
+    assert "scrimp-fleet manage: error:" in capsys.readouterr().err

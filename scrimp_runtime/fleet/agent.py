@@ -44,6 +44,7 @@ session id leaves. Messages are checked by ``protocol.Codec``; bad ones are drop
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 from collections import Counter, defaultdict
@@ -115,6 +116,18 @@ class ZenohOptions:
             conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
         return conf
+
+    def open(self):
+        """A Zenoh session with these options (a ``ScrimpError`` saying where it tried, when none opens)."""
+        import zenoh
+
+        try:
+            return zenoh.open(self.config())
+        except zenoh.ZError as error:
+            hint = ""
+            if self.mode == "client":
+                hint = " (is scrimp-router listening there? one with access control also wants this session's --zenoh-config)"
+            raise ScrimpError(f"cannot open a Zenoh session ({self.mode}, connect {list(self.connect)}){hint}: {error}") from None
 
 
 @dataclass
@@ -498,11 +511,7 @@ class Agent:
 
         own = session is None
         if own:
-            try:
-                session = zenoh.open(self.config.zenoh.config())
-            except zenoh.ZError as error:
-                options = self.config.zenoh
-                raise ScrimpError(f"cannot open a Zenoh session ({options.mode}, connect {list(options.connect)}): {error}") from None
+            session = self.config.zenoh.open()
         try:
             self.zid = str(session.zid())
             alive = f"{self.keys['alive']}/{self.id}"
@@ -548,8 +557,12 @@ class Agent:
         )
 
     def _wait_to_start(self) -> int | None:
-        """The step to begin with: 0 on the manager's start, the fleet's step when joining a running fleet."""
+        """The step to begin with: 0 on the manager's start, the fleet's step when joining a running fleet.
+
+        Says on stderr what it waits for and on which key, once each time that changes (a user running
+        the fleet by hand sees what to send)."""
         deadline = time.monotonic() + self.config.start_timeout
+        said = None
         with self.inbox.condition:
             while not self._stop.is_set():
                 if self.inbox.goal is not None and (self.goal is None or self.inbox.goal.goal != self.goal):
@@ -558,9 +571,16 @@ class Agent:
                 running = self.inbox.latest and self._fleet_step() >= 0
                 if self.goal is not None and (started or running):
                     return max(0, self._fleet_step())
+                waiting = [what for what, missing in ((f"a goal on {self.keys['agent']}/{self.id}/goal", self.goal is None),
+                                                      (f"the start signal on {self.keys['control']}", not started)) if missing]
+                if waiting != said:
+                    print(f"agent {self.id}: waiting for {' and '.join(waiting)}"
+                          + (f" (goal {self.goal})" if self.goal is not None else ""), file=sys.stderr, flush=True)
+                    said = waiting
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise ScrimpError(f"agent {self.id}: no goal and start within {self.config.start_timeout:g} s")
+                    raise ScrimpError(f"agent {self.id}: no goal and start within {self.config.start_timeout:g} s"
+                                      f" (still waiting for {' and '.join(waiting)})")
                 self.inbox.condition.wait(min(remaining, 0.1))
         return None
 

@@ -4,6 +4,7 @@
     scrimp-agent --fleet demo --id 3 --start 4,10 --connect tcp/127.0.0.1:7447     # waits for a goal and a start
     scrimp-fleet launch --agents 16 --map warehouse --seed 0                        # router + 16 agents, to completion
     scrimp-fleet credentials --fleet demo --agents 16 --out ~/.scrimp/demo          # Zenoh authentication and access control
+    scrimp-fleet manage --fleet demo --goals 3:4,12                                 # goals and start for agents run by hand
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 import numpy as np
 
 from ..errors import ScrimpError
+from .protocol import validate_agent_id, validate_fleet_name
 
 
 def _cell(text: str) -> tuple[int, int]:
@@ -26,6 +28,29 @@ def _cell(text: str) -> tuple[int, int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ROW,COL (for example 4,10), got {text!r}") from None
     return row, col
+
+
+def _goals(text: str) -> dict[int, tuple[int, int]]:
+    """``ID:ROW,COL;ID:ROW,COL...`` as ``{id: (row, col)}``."""
+    goals: dict[int, tuple[int, int]] = {}
+    for item in (part.strip() for part in text.split(";")):
+        agent, colon, cell = item.partition(":")
+        if not colon or not agent.strip().isdigit():
+            raise argparse.ArgumentTypeError(f"expected ID:ROW,COL;ID:ROW,COL... (for example 3:4,12;5:6,1), got {item!r}")
+        if int(agent) in goals:
+            raise argparse.ArgumentTypeError(f"agent {int(agent)} has two goals in {text!r}")
+        goals[int(agent)] = _cell(cell)
+    return goals
+
+
+def _ids(text: str) -> list[int]:
+    try:
+        ids = [int(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected agent ids ID,ID,... (for example 3,5), got {text!r}") from None
+    if len(set(ids)) != len(ids):
+        raise argparse.ArgumentTypeError(f"an agent id is named twice in {text!r}")
+    return ids
 
 
 def _zenoh_arguments(parser: argparse.ArgumentParser, mode: str, connect: list[str]) -> None:
@@ -167,7 +192,86 @@ def fleet_parser() -> argparse.ArgumentParser:
     credentials.add_argument("--fleet", required=True, help="fleet name")
     credentials.add_argument("--agents", type=int, required=True, help="agent ids 0..N-1 get credentials")
     credentials.add_argument("--out", required=True, metavar="FOLDER", help="where to write the files (created, mode 0700)")
+    manage = commands.add_parser(
+        "manage", help="the fleet manager for agents started by hand: wait for them, send their goals and the start, follow the run, report",
+        description="Connect to the fleet's router, wait until the expected agents are alive, send each its goal "
+                    "(scrimp/<fleet>/agent/<id>/goal) and the start (scrimp/<fleet>/control), follow their reported states "
+                    "until every agent stands on its goal, the step limit, the timeout, or a stop by somebody else; then "
+                    "send stop (the agents exit with their reports) and report. Exit status: 0 all on their goals without "
+                    "collision, 1 not (step limit, timeout, stopped, collision), 2 an error (bad input, no router, agents "
+                    "that did not join), 130 interrupted (a started fleet is told to stop).")
+    who = manage.add_mutually_exclusive_group(required=True)
+    who.add_argument("--goals", type=_goals, metavar="ID:ROW,COL;...", help="each agent's goal, for example '3:4,12;5:6,1'")
+    who.add_argument("--agents", type=int, metavar="N", help="agents 0..N-1, random goals from --seed")
+    who.add_argument("--ids", type=_ids, metavar="ID,ID,...", help="these agents, random goals from --seed")
+    manage.add_argument("--seed", type=int, default=0,
+                        help="seed of the random goals: those of scrimp-fleet launch's instance for this seed, map and number of agents (default 0)")
+    manage.add_argument("--fleet", default="default", help="fleet name, as the agents' --fleet (default 'default')")
+    manage.add_argument("--map", default="warehouse", help="the agents' map: built-in name or .map file (default warehouse)")
+    manage.add_argument("--model", help="the agents' model package folder (default: the bundled model)")
+    manage.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for the agents to be alive (default 120)")
+    manage.add_argument("--max-steps", type=int, default=256, help="step limit (default 256)")
+    manage.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the run in seconds, from the start (default 600)")
+    manage.add_argument("--json", action="store_true", help="print the result as JSON")
+    _zenoh_arguments(manage, "client", ["tcp/127.0.0.1:7447"])
     return parser
+
+
+def _verdict(result) -> str:
+    verdict = (f"solved in {result.makespan} steps" if result.solved
+               else f"not solved ({result.ended}): {result.on_goal} of {result.agents} on goal after {result.steps} steps")
+    if result.stopped_by_another:
+        verdict += " (somebody else stopped the fleet)"
+    return f"{verdict}; collisions {result.collisions}; {1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall"
+
+
+def _manage(args) -> int:
+    """``scrimp-fleet manage``: ``manager.run_to_goals`` over a session of the fleet's router."""
+    from .manager import FleetManager, run_to_goals
+    from ..world.grid import load_map
+    from ..world.scenario import random_instance_on
+
+    grid = load_map(args.map)
+    for name in ("join_timeout", "timeout"):
+        if not getattr(args, name) > 0:
+            raise ScrimpError(f"--{name.replace('_', '-')} must be > 0 s, got {getattr(args, name):g}")
+    if args.max_steps < 1:
+        raise ScrimpError(f"--max-steps must be at least 1, got {args.max_steps}")
+    log = lambda text: print(f"scrimp-fleet: {text}", file=sys.stderr, flush=True)  # noqa: E731
+    if args.goals is not None:
+        goals = args.goals
+    else:
+        ids = sorted(args.ids) if args.ids is not None else list(range(args.agents))
+        if not ids:
+            raise ScrimpError(f"--agents must be at least 1, got {args.agents}")
+        instance = random_instance_on(grid, len(ids), args.seed)
+        goals = {a: (int(r), int(c)) for a, (r, c) in zip(ids, instance.goals)}
+        log(f"random goals of seed {args.seed}; that instance's starts (scrimp-agent --start): "
+            + "; ".join(f"agent {a} at {r},{c}" for a, (r, c) in zip(ids, instance.starts.tolist())))
+    validate_fleet_name(args.fleet)
+    taken: dict[tuple[int, int], int] = {}
+    for agent, cell in goals.items():
+        validate_agent_id(agent)
+        if not grid.is_free(cell):
+            raise ScrimpError(f"agent {agent}: goal {cell} is not a free cell of {grid.name or args.map}")
+        if cell in taken:
+            raise ScrimpError(f"agents {taken[cell]} and {agent} have the same goal {cell}")
+        taken[cell] = agent
+    session = _options(args).open()
+    try:
+        manager = FleetManager(session, args.fleet, grid, args.model)
+        try:
+            result = run_to_goals(manager, goals, max_steps=args.max_steps, timeout=args.timeout, join_timeout=args.join_timeout, log=log)
+        finally:
+            manager.close()
+    finally:
+        session.close()
+    if args.json:
+        report = {k: v for k, v in result.to_json().items() if k != "agent_reports"}  # the agents print their own
+        print(json.dumps({"fleet": args.fleet, "goals": {str(a): list(goals[a]) for a in sorted(goals)}, **report}, indent=2))
+    else:
+        print(f"scrimp-fleet: {result.agents} agents of fleet {args.fleet!r} on {args.map}: {_verdict(result)}")
+    return 0 if result.solved and not any(result.collisions.values()) else 1
 
 
 def _write_credentials(args) -> int:
@@ -179,7 +283,7 @@ def _write_credentials(args) -> int:
     print(f"scrimp-fleet: credentials of fleet {args.fleet!r} for agents 0..{args.agents - 1} in {files.folder}\n"
           f"  router:  scrimp-router --zenoh-config {files.router}\n"
           f"  agent k: scrimp-agent --fleet {args.fleet} --id k ... --zenoh-config {files.folder}/agent-k.json5\n"
-          f"  manager: a Zenoh session opened with {files.manager}")
+          f"  manager: scrimp-fleet manage --fleet {args.fleet} --goals ID:ROW,COL;... --zenoh-config {files.manager}")
     return 0
 
 
@@ -188,6 +292,8 @@ def fleet_main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "credentials":
             return _write_credentials(args)
+        if args.command == "manage":
+            return _manage(args)
         from .manager import launch
         from ..world.grid import load_map
         from ..world.scenario import load_instance, random_instance_on
@@ -206,14 +312,13 @@ def fleet_main(argv: list[str] | None = None) -> int:
     except ScrimpError as error:
         print(f"scrimp-fleet: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("scrimp-fleet: interrupted", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(result.to_json(), indent=2))
     else:
-        verdict = f"solved in {result.makespan} steps" if result.solved else f"not solved: {result.on_goal} of {result.agents} on goal after {result.steps} steps"
-        if result.stopped_by_another:
-            verdict += " (somebody else stopped the fleet)"
-        print(f"scrimp-fleet: {result.agents} agents on {args.map}, seed {args.seed}: {verdict}; collisions {result.collisions}; "
-              f"{1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall")
+        print(f"scrimp-fleet: {result.agents} agents on {args.map}, seed {args.seed}: {_verdict(result)}")
     return 0 if result.solved and not any(result.collisions.values()) else 1
 
 

@@ -6,10 +6,14 @@ that starts or restarts asks for its current goal), says start and stop (``scrim
 listens to the agents' states, from which it computes the paper's metrics and checks, independently
 of the agents, that no two agents ever shared a cell or swapped cells.
 
+``run_to_goals`` is one run of a fleet that is already there: wait for its agents, assign their goals,
+start, follow the run until every agent is on its goal (or a limit, or somebody else's stop), stop and
+report; ``scrimp-fleet manage`` runs it against agents started by hand.
+
 ``launch`` runs a whole fleet on this machine: a router process (``scrimp-router``), one process per
-agent (``scrimp-agent``), goals from an instance, until every agent is on its goal or the step limit;
-then it stops everything and reports. The router admits only the fleet's own sessions, each agent
-publishing only under its own id (``access``: generated credentials and access-control rules).
+agent (``scrimp-agent``), goals from an instance, and ``run_to_goals``; then it stops everything and
+reports. The router admits only the fleet's own sessions, each agent publishing only under its own id
+(``access``: generated credentials and access-control rules).
 """
 
 from __future__ import annotations
@@ -113,7 +117,9 @@ class FleetManager:
         with self.lock:
             while not agents <= self.live:
                 if time.monotonic() > deadline:
-                    raise ScrimpError(f"agents {sorted(agents - self.live)} did not join fleet {self.fleet!r} within {timeout:g} s")
+                    raise ScrimpError(f"agents {sorted(agents - self.live)} did not join fleet {self.fleet!r} within {timeout:g} s "
+                                      f"(alive: {sorted(self.live) or 'none'}; an agent is alive while it holds a liveliness token "
+                                      f"on {self.keys['alive']}/<id>/<zid>)")
                 self.lock.wait(0.1)
 
     def assign(self, goals: dict[int, tuple[int, int]]) -> None:
@@ -161,11 +167,17 @@ class FleetManager:
                 self.lock.wait(0.1)
         return None
 
-    def trajectory(self, agents: list[int], starts: np.ndarray) -> np.ndarray:
-        """``(T + 1, N, 2)``: each agent's reported cell per step (the last known one where a report is missing)."""
+    def trajectory(self, agents: list[int], starts: np.ndarray | None = None) -> np.ndarray:
+        """``(T + 1, N, 2)``: each agent's reported cell per step (the last known one where a report is missing).
+
+        ``starts`` fills the steps before an agent's first report; None: the cell of its first report
+        (an agent never heard of stands off the map, at ``(-1, -1 - k)``)."""
         with self.lock:
             last = max(self.states) if self.states else 0
-            cells = [np.array(starts, dtype=np.int64)]
+            if starts is None:
+                first = {a: self.states[t][a].cell for t in sorted(self.states, reverse=True) for a in agents if a in self.states[t]}
+                starts = [first.get(a, (-1, -1 - k)) for k, a in enumerate(agents)]
+            cells = [np.array(starts, dtype=np.int64).reshape(-1, 2)]
             for step in range(0, last + 1):
                 row = cells[-1].copy()
                 for k, agent in enumerate(agents):
@@ -211,9 +223,72 @@ class LaunchResult:
     agent_reports: list = field(default_factory=list)
     step_times: list = field(default_factory=list)  # when the manager first heard of each step (monotonic s)
     stopped_by_another: bool = False  # a stop on the control key that the launcher did not send
+    ended: str = ""  # why the run ended: ENDINGS
 
     def to_json(self) -> dict:
         return {k: v for k, v in vars(self).items() if k != "step_times"}
+
+
+ENDINGS = ("on goal", "step limit", "timeout", "stopped by another")  # LaunchResult.ended
+
+
+def run_to_goals(manager: FleetManager, goals: dict[int, tuple[int, int]], *, max_steps: int = 256, timeout: float = 600.0,
+                 join_timeout: float = 120.0, starts: np.ndarray | None = None, log=None) -> LaunchResult:
+    """One run of the fleet's agents ``goals`` names: wait until all are alive (``join_timeout``; a
+    ``ScrimpError`` names the missing ones), assign each its goal, start, follow their reports until every
+    agent is on its goal, ``max_steps`` or ``timeout`` s, or a stop by somebody else; then say stop and report.
+
+    ``starts`` (in the order of the sorted ids) is where the agents stand before their first report
+    (default: the cell of that report). ``log`` gets a line of text at each stage. The result's
+    ``agent_reports`` are left empty: the agents print their own.
+    """
+    say = log or (lambda text: None)
+    agents = sorted(int(a) for a in goals)
+    if not agents:
+        raise ScrimpError("a run needs at least one agent")
+    targets = np.array([goals[a] for a in agents], dtype=np.int64).reshape(-1, 2)
+    began = time.monotonic()
+    names = ", ".join(map(str, agents))
+    say(f"waiting for agents {names} of fleet {manager.fleet!r} to be alive (tokens on {manager.keys['alive']}/<id>/*)")
+    manager.wait_for(set(agents), timeout=join_timeout)
+    manager.assign(dict(zip(agents, map(tuple, targets.tolist()))))
+    say(f"agents {names} alive; goals sent on {manager.keys['agent']}/<id>/goal; start on {manager.keys['control']}")
+    time.sleep(0.5)  # the goals reach every agent before the start
+    started = time.monotonic()
+    manager.start()
+    try:
+        done = manager.wait_until_on_goal(set(agents), max_steps, timeout)
+    finally:
+        manager.stop()
+    stepped = time.monotonic() - started
+    trajectory = manager.trajectory(agents, starts)
+    with manager.lock:
+        step_times = [manager.first_seen[t] for t in sorted(manager.first_seen)]
+        at_limit = set(agents) <= set(manager.latest) and min(manager.latest[a] for a in agents) >= max_steps
+    if done is not None:
+        ended = "on goal"
+    else:
+        ended = "stopped by another" if manager.stopped_by_another else "step limit" if at_limit else "timeout"
+    steps = len(trajectory) - 1 if done is None else done
+    on_goal = int(np.all(trajectory[min(steps, len(trajectory) - 1)] == targets, axis=1).sum())
+    recorder = EpisodeRecorder(np.all(trajectory[0] == targets, axis=1))
+    for t in range(1, min(steps, len(trajectory) - 1) + 1):
+        recorder.record(np.zeros(len(agents), dtype=bool), np.all(trajectory[t] == targets, axis=1))
+    metrics = recorder.finish()
+    return LaunchResult(
+        solved=done is not None,
+        makespan=done,
+        steps=steps,
+        sum_of_costs=metrics.sum_of_costs if done is not None else None,
+        on_goal=on_goal,
+        agents=len(agents),
+        collisions=collisions(trajectory[: steps + 1]),
+        wall_s=round(time.monotonic() - began, 3),
+        seconds_per_step=round(stepped / max(1, steps), 4),
+        step_times=step_times,
+        stopped_by_another=manager.stopped_by_another,
+        ended=ended,
+    )
 
 
 def _die_with_parent() -> None:
@@ -358,40 +433,13 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
                     access_control=access_control) as local:
         for agent in agents:
             local.spawn(agent)
-        local.manager.wait_for(set(agents), timeout=120.0)
-        local.manager.assign({a: tuple(goals[a]) for a in agents})
-        time.sleep(0.5)  # the goals reach every agent before the start
-        started = time.monotonic()
-        local.manager.start()
-        done = local.manager.wait_until_on_goal(set(agents), max_steps, timeout)
-        stepped = time.monotonic() - started
-        local.manager.stop()
-        trajectory = local.manager.trajectory(agents, starts)
-        step_times = [local.manager.first_seen[t] for t in sorted(local.manager.first_seen)]
-        reports = []
+        result = run_to_goals(local.manager, {a: tuple(goals[a]) for a in agents}, max_steps=max_steps, timeout=timeout,
+                              join_timeout=120.0, starts=starts)
         for agent, process in local.processes.items():
             try:
                 out, _ = process.communicate(timeout=15)
-                reports.append(json.loads(out.decode().strip().splitlines()[-1]))
+                result.agent_reports.append(json.loads(out.decode().strip().splitlines()[-1]))
             except (subprocess.TimeoutExpired, ValueError, IndexError):
-                reports.append({"agent_id": agent, "error": "no report"})
-    steps = len(trajectory) - 1 if done is None else done
-    on_goal = int(np.all(trajectory[min(steps, len(trajectory) - 1)] == goals, axis=1).sum())
-    recorder = EpisodeRecorder(np.all(np.asarray(starts) == goals, axis=1))
-    for t in range(1, min(steps, len(trajectory) - 1) + 1):
-        recorder.record(np.zeros(len(agents), dtype=bool), np.all(trajectory[t] == goals, axis=1))
-    metrics = recorder.finish()
-    return LaunchResult(
-        solved=done is not None,
-        makespan=done,
-        steps=steps,
-        sum_of_costs=metrics.sum_of_costs if done is not None else None,
-        on_goal=on_goal,
-        agents=len(agents),
-        collisions=collisions(trajectory[: steps + 1]),
-        wall_s=round(time.monotonic() - began, 3),
-        seconds_per_step=round(stepped / max(1, steps), 4),
-        agent_reports=reports,
-        step_times=step_times,
-        stopped_by_another=local.manager.stopped_by_another,
-    )
+                result.agent_reports.append({"agent_id": agent, "error": "no report"})
+    result.wall_s = round(time.monotonic() - began, 3)
+    return result
