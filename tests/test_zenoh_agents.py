@@ -41,6 +41,14 @@ from scrimp_runtime.world.scenario import random_instance_on  # noqa: E402
 CODEC = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
 
 
+
+class _Sample:
+    """What a Zenoh subscriber callback receives: a key expression and a payload."""
+
+    def __init__(self, key: str, payload: bytes) -> None:
+        self.key_expr, self.payload = key, zenoh.ZBytes(payload)
+
+
 # ---------------------------------------------------------------------------- wire format
 def test_every_message_round_trips():
     state = State(3, 7, (1, 2), (9, 9), 2, np.array([0.5, -1.0, 2.0], np.float32))
@@ -597,3 +605,33 @@ def test_scrimp_fleet_manage_refuses_malformed_arguments(argv, capsys):
     with pytest.raises(SystemExit):
         fleet_main(["manage", *argv])
     assert "scrimp-fleet manage: error:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("chunk, parsed", [
+    ("0", 0), ("1073741823", 1073741823),  # every id validate_agent_id accepts (below GHOST_BASE) parses
+    ("1073741824", None), ("99999999999", None), ("07", None), ("\u00b2", None), ("\u0663", None), ("-1", None), ("", None),
+])
+def test_agent_keys_parse_every_valid_id_and_only_those(chunk, parsed):
+    from scrimp_runtime.fleet.protocol import agent_of_key
+
+    assert agent_of_key(f"scrimp/f/agent/{chunk}/state", "scrimp/f/agent") == (None if parsed is None else (parsed, "state"))
+
+
+def test_a_hostile_key_with_unicode_digits_is_dropped_not_raised():
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", goal=(10, 2)))
+    agent._on_sample(_Sample("scrimp/test/agent/\u00b2/state", b"x"))
+    assert agent.inbox.drops["bad key"] == 1
+
+
+def test_a_goal_on_an_obstacle_or_out_of_reach_is_refused_and_the_agent_keeps_its_own(tmp_path, capsys):
+    walled = tmp_path / "walled.map"  # two rooms that no door joins
+    walled.write_text("type octile\nheight 3\nwidth 5\nmap\n..@..\n..@..\n..@..\n")
+    agent = Agent(AgentConfig(agent_id=3, start=(0, 0), fleet="test", map=str(walled)))
+    codec, key = agent.codec, "scrimp/test/agent/3/goal"
+    agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 1, (1, 2)))))  # the wall
+    agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 2, (1, 4)))))  # the other room
+    assert agent.inbox.goal is None and agent.inbox.drops["bad goal"] == 2
+    err = capsys.readouterr().err
+    assert "goal (1, 2) refused: it is on an obstacle" in err and "goal (1, 4) refused: it cannot be reached from (0, 0)" in err
+    agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 3, (2, 1)))))  # a good one is taken
+    assert agent.inbox.goal.goal == (2, 1)

@@ -271,6 +271,7 @@ class Agent:
         self.keys = keys(config.fleet)
         self.id = config.agent_id
         self.cell = self._checked_cell(config.start, "start")
+        self._components = self.grid.components()
         self.goal = None if config.goal is None else self._checked_cell(config.goal, "goal")
         self.inbox = Inbox()
         self.members: dict[int, set[str]] = defaultdict(set)  # live id -> session ids of its tokens
@@ -298,6 +299,16 @@ class Agent:
         if not (0 <= row < self.grid.height and 0 <= col < self.grid.width) or self.grid.obstacles[row, col]:
             raise ScrimpError(f"agent {self.id}: {what} {(row, col)} is not a free cell of {self.grid.name or 'the map'}")
         return row, col
+
+    def _goal_problem(self, goal: tuple[int, int]) -> str | None:
+        """Why this agent cannot take ``goal`` (an obstacle, or out of reach of its cell), or None."""
+        row, col = goal
+        if self.grid.obstacles[row, col]:
+            return "it is on an obstacle"
+        labels = self._components
+        if labels[row, col] != labels[self.cell]:
+            return f"it cannot be reached from {self.cell}"
+        return None
 
     def _restart_episode(self) -> None:
         """Fresh recurrent state and buffer (a new goal starts a new episode, as in ``Planner``)."""
@@ -336,7 +347,10 @@ class Agent:
             self.inbox.drops["malformed"] += 1
             return
         if isinstance(message, GoalAssignment):
-            if agent == self.id:
+            if agent == self.id and (problem := self._goal_problem(message.goal)):
+                self.inbox.drops["bad goal"] += 1  # the goal the agent has (or the wait for one) stands
+                print(f"agent {self.id}: goal {message.goal} refused: {problem}", file=sys.stderr, flush=True)
+            elif agent == self.id:
                 with self.inbox.condition:
                     if self.inbox.goal is None or message.step > self.inbox.goal.step:
                         self.inbox.goal = message

@@ -300,6 +300,9 @@ def agent_of_key(key: str, prefix: str) -> tuple[int, str] | None:
     if not key.startswith(prefix + "/"):
         return None
     parts = key[len(prefix) + 1 :].split("/")
-    if len(parts) != 2 or not parts[0].isdigit() or len(parts[0]) > 9:
+    digits = parts[0]
+    # ASCII decimal in canonical form ("7", not "07" or a Unicode digit), below GHOST_BASE
+    if len(parts) != 2 or not (digits.isascii() and digits.isdigit()) or len(digits) > 10 or digits != str(int(digits)):
         return None
-    return int(parts[0]), parts[1]
+    agent = int(digits)
+    return (agent, parts[1]) if agent < GHOST_BASE else None
