@@ -12,6 +12,7 @@ from scrimp_runtime.errors import ScrimpError
 from training.network import SCRIMPNet
 from training.train import (
     Agents,
+    _progress,
     collect,
     expert_actions_for,
     gae,
@@ -23,6 +24,7 @@ from training.train import (
     plot,
     save_checkpoint,
     sequence_batches,
+    summary,
     train,
 )
 from scrimp_runtime.env.environment import VectorScrimpEnv
@@ -252,3 +254,93 @@ def test_a_resumed_run_takes_the_learning_rate_it_is_given(tmp_path):
     saved = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)
     assert resumed["state"]["iteration"] == 2
     assert all(group["lr"] == 0.0002 for group in saved["optimizer"]["param_groups"])
+
+
+def test_a_time_limit_inside_an_iteration_is_discarded_and_redone_on_resume(tmp_path, monkeypatch):
+    """The limit falls in the PPO epochs of iteration 2: the checkpoint is of the state after iteration 1,
+    and the resumed run takes exactly the step of the uninterrupted one."""
+    import training.train as trainer
+
+    base = ["imitation_ratio=0", "dagger_states=0"]
+    full = train(tiny(tmp_path / "a", *base), progress=False, max_iterations=3)["net"]
+    real_optimize, calls = trainer.optimize, []
+
+    def optimize_then_run_out_of_time(*args):  # 2 minibatches an iteration: the 5th is iteration 2's first
+        calls.append(real_optimize(*args))
+        if len(calls) == 5:
+            raise trainer.TimeLimitReached("max_minutes reached")
+        return calls[-1]
+
+    monkeypatch.setattr(trainer, "optimize", optimize_then_run_out_of_time)
+    limited = tiny(tmp_path / "b", *base, "max_minutes=60")
+    cut = train(limited, progress=False, max_iterations=3)
+    assert (cut["stopped"], cut["cut"], cut["state"]["iteration"], cut["iterations_done"]) == ("max_minutes", "iteration 2", 2, 2)
+    monkeypatch.setattr(trainer, "optimize", real_optimize)
+    resumed = train(limited, resume=True, progress=False, max_iterations=1)
+    assert resumed["state"]["iteration"] == 3
+    for a, b in zip(full.parameters(), resumed["net"].parameters()):
+        assert torch.equal(a, b)
+    log = [json.loads(line) for line in (tmp_path / "b" / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [0, 1, 2]  # the cut iteration was not logged
+
+
+def test_a_tiny_time_limit_stops_inside_a_long_iteration_and_leaves_a_checkpoint(tmp_path, capsys):
+    import time
+
+    run_dir = tmp_path / "run"
+    args = ["--preset", "compact", "--run-dir", str(run_dir), "--no-progress"]
+    for item in TINY + ["imitation_ratio=0", "dagger_states=0", "max_minutes=0.05"]:
+        args += ["--set", item]
+    started = time.perf_counter()
+    assert main(args + ["--set", "epochs=100000"]) == 0  # one iteration would take hours: the limit (3 s) falls inside it
+    seconds = time.perf_counter() - started
+    assert 3.0 <= seconds < 3.0 + 2.0  # the overshoot is one minibatch and the checkpoint, not the iteration
+    out = capsys.readouterr().out
+    assert "scrimp-train stopped: max_minutes=0.05 reached (iteration 0; redone on resume)" in out
+    assert "  world steps      0\n" in out and "  iterations       0 (0 this session)" in out
+    assert f"  checkpoint       {run_dir / 'checkpoint.pt'}" in out
+    assert "last evaluation  none (eval_every=0)" in out
+    resume = out.split("  resume           ")[1].strip()
+    assert resume.startswith("scrimp-train --preset compact") and resume.endswith("--set epochs=100000 --resume")
+    assert not (run_dir / "log.jsonl").exists()  # nothing of the cut iteration is logged
+    assert load_checkpoint(run_dir / "checkpoint.pt", SCRIMPNet(tiny(tmp_path).network()), None)["iteration"] == 0
+    # --resume continues from it (with fewer epochs, to finish here)
+    assert main(args + ["--set", "epochs=1", "--set", "max_minutes=0", "--resume", "--iterations", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "scrimp-train stopped: --iterations 1 done" in out and "  iterations       1 (1 this session)" in out
+    assert "  world steps      16\n" in out  # 8 steps x 2 worlds
+
+
+def test_the_first_evaluation_counts_against_the_time_limit(tmp_path, capsys):
+    config = tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "eval_every=1", "eval_episodes=1", "max_minutes=0.001")
+    result = train(config, progress=False)  # 0.06 s: less than the untrained network's first evaluation
+    assert (result["stopped"], result["cut"], result["state"]["iteration"]) == ("max_minutes", "the first evaluation", 0)
+    assert result["session_seconds"] < 0.06 + 2.0
+    assert not (tmp_path / "run" / "log.jsonl").exists() and (tmp_path / "run" / "checkpoint.pt").exists()
+    resumed = train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "eval_every=1", "eval_episodes=1"), resume=True, progress=False, max_iterations=1)
+    assert resumed["stopped"] == "iterations"
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [-1, 0]  # the cut evaluation was redone first
+    assert resumed["last_eval"]["iteration"] == 0 and "eval_sr" in resumed["last_eval"]
+    text = summary(resumed, config, "scrimp-train --resume")
+    assert "last evaluation  success " in text and "after iteration 0, 16 world steps" in text
+    with pytest.raises(ScrimpError, match="max_minutes must be >= 0"):
+        tiny(tmp_path, "max_minutes=-1")
+
+
+def test_the_progress_bar_follows_the_limit_in_force(tmp_path, capsys):
+    timed = _progress(tiny(tmp_path, "max_minutes=2"), 0, 5, True)
+    assert (timed.unit, timed.total) == ("s", 120)  # minutes set: a bar in time, whatever else is set
+    timed.tick(30.4)
+    timed.advance(16, 31.0)
+    timed.close()
+    shown = capsys.readouterr().err
+    assert "max_minutes=2:" in shown and "0:31 of 2:00, 1:29 left" in shown and "26%" in shown
+    assert "30,000,000" not in shown and "30000000" not in shown
+    iterations = _progress(tiny(tmp_path), 0, 5, False)
+    assert (iterations.unit, iterations.total) == ("iteration", 5)
+    steps = _progress(tiny(tmp_path, "total_steps=1000"), 200, None, False)
+    assert (steps.unit, steps.total) == ("step", 1000)
+    result = train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "max_minutes=2"), progress=True, max_iterations=1)
+    assert result["stopped"] == "iterations"
+    assert "0:00 of 2:00, 2:00 left" in capsys.readouterr().err  # the run drew its bar in time

@@ -1,6 +1,7 @@
 """scrimp-train: PPO + imitation learning of SCRIMPNet, one readable loop.
 
     scrimp-train --preset compact --run-dir runs/compact --set total_steps=200000
+    scrimp-train --preset compact --run-dir runs/compact --set max_minutes=20    # then the same with --resume
     scrimp-train --config my.toml --resume
     scrimp-train plot runs/compact
     scrimp-train weights runs/compact/checkpoint.pt weights.pt     # weights only, to fine-tune from
@@ -8,10 +9,13 @@
 
 Each iteration starts every world afresh from a seed keyed by ``(seed, iteration)``, so an iteration
 is a pure function of the weights, the optimizer state and the iteration number: a run resumed from a
-checkpoint takes exactly the step the uninterrupted run would have taken. An iteration is either
+checkpoint takes exactly the step the uninterrupted run would have taken. ``max_minutes`` counts the
+whole session; when it runs out inside an iteration, that iteration is discarded (the checkpoint is of
+the state before it) and the resumed run redoes it. An iteration is either
 
 - a PPO iteration: ``rollout_steps`` steps of ``num_worlds`` worlds, actions drawn from the policy and
-  made conflict-free by value-based tie-breaking (``scrimp_runtime.planning.tie_breaking``), GAE on the
+  made conflict-free by value-based tie-breaking (``scrimp_runtime.planning.tie_breaking``; or the
+  collision shield of deployment with ``tie_break = "pibt"``), GAE on the
   extrinsic and intrinsic streams, then ``epochs`` passes of clipped PPO over sequences of
   ``sequence_length`` steps (the message emitted at t reaches the loss at t+1 through the comm block),
   plus DAgger: a few visited states relabelled by the centralized expert planning from them; or
@@ -24,10 +28,12 @@ Everything the trainer knows about the world comes from ``scrimp_runtime``.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
 import os
+import shlex
 import sys
 import time
 import tomllib
@@ -63,7 +69,10 @@ class TrainConfig:
     total_steps: int = field(default=30_000_000, metadata={"help": "world steps to train for (the paper: 3e7)"})
     threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
     init_weights: str = field(default="", metadata={"help": "start from these weights (scrimp-train weights writes them); ignored on --resume"})
-    max_minutes: float = field(default=0.0, metadata={"help": "stop (with a checkpoint) after this much wall time; 0 = no limit"})
+    max_minutes: float = field(default=0.0, metadata={"help": (
+        "stop after this much wall time of the session (all of it counts, the first evaluation included) and write a checkpoint to "
+        "--resume from; an iteration the limit cuts short is discarded and redone on resume, so the resumed run takes the steps of "
+        "an uninterrupted one; 0 = no limit")})
     # environment
     num_worlds: int = field(default=16, metadata={"help": "worlds stepped together"})
     num_agents: int = field(default=8, metadata={"help": "agents per world (the paper: 8)"})
@@ -126,6 +135,8 @@ class TrainConfig:
         for name in ("learning_rate", "clip", "grad_clip", "expert_time_limit"):
             if not getattr(self, name) > 0:
                 raise ScrimpError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 <= self.max_minutes < math.inf:
+            raise ScrimpError(f"TrainConfig.max_minutes must be >= 0 (0 = no limit), got {self.max_minutes!r}")
         if self.rollout_steps % self.sequence_length:
             raise ScrimpError("TrainConfig.rollout_steps must be a multiple of sequence_length")
         self.env_config(intrinsic=False).tile_shape()  # validates the environment's keys and loads the map
@@ -193,6 +204,43 @@ def _parse_value(raw: str, kind: type):
         return kind(raw)
     except ValueError:
         raise ScrimpError(f"cannot read {raw!r} as {kind.__name__}") from None
+
+
+# ============================================================================================ the session clock
+class TimeLimitReached(Exception):
+    """The session's ``max_minutes`` are spent (raised at a safe point; ``train`` catches it)."""
+
+
+class SessionClock:
+    """The wall clock of one training session and its ``max_minutes`` limit.
+
+    ``check()`` is called at the safe points of the work (every rollout and evaluation step, every
+    expert plan, every minibatch) and raises ``TimeLimitReached`` once the limit is spent, so the
+    session overshoots its limit by at most one such unit (the longest: an expert plan, up to
+    ``expert_time_limit`` plus its fallback). ``tick(elapsed)``, when set, is told the time at every
+    check (the progress bar in minutes)."""
+
+    def __init__(self, max_minutes: float = 0.0) -> None:
+        self.start = time.perf_counter()
+        self.limit = 60.0 * max_minutes if max_minutes else math.inf
+        self.tick = None
+
+    @property
+    def limited(self) -> bool:
+        return self.limit < math.inf
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.start
+
+    def check(self) -> None:
+        elapsed = self.elapsed()
+        if self.tick is not None:
+            self.tick(elapsed)
+        if elapsed >= self.limit:
+            raise TimeLimitReached(f"max_minutes={self.limit / 60:g} reached")
+
+
+NO_LIMIT = SessionClock()
 
 
 # ============================================================================================ the policy
@@ -308,9 +356,9 @@ class Rollout:
 
 
 def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int, intrinsic: bool, steps: int, actions_fn=None,
-            instances=None) -> Rollout:
+            instances=None, clock: SessionClock = NO_LIMIT) -> Rollout:
     """Run ``steps`` steps of every world (from ``instances`` when given, else drawn from ``seed``).
-    ``actions_fn(t)`` replaces the policy's actions (imitation)."""
+    ``actions_fn(t)`` replaces the policy's actions (imitation); ``clock`` is checked before each step."""
     observation, info = env.reset(seed=seed, instances=instances)
     agents.reset(np.arange(env.num_agents))
     total = env.num_agents
@@ -318,6 +366,7 @@ def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int
     instances, episodes = [], []
     starts = np.ones(total, dtype=bool)
     for t in range(steps):
+        clock.check()
         actions, log_prob, value_ex, value_in, (h, c, messages) = agents.act(env, observation, seed, t, intrinsic, actions_fn is None)
         if actions_fn is not None:
             actions = actions_fn(t, info)
@@ -428,7 +477,7 @@ def optimize(net, optimizer, config, loss) -> float:
     return float(norm)
 
 
-def ppo_update(net, optimizer, config: TrainConfig, rollout: Rollout, last_ex, last_in, intrinsic: bool, rng) -> dict:
+def ppo_update(net, optimizer, config: TrainConfig, rollout: Rollout, last_ex, last_in, intrinsic: bool, rng, clock: SessionClock = NO_LIMIT) -> dict:
     adv_ex, ret_ex = gae(rollout.reward_ex, rollout.value_ex, rollout.dones, last_ex, config.gamma, config.gae_lambda)
     adv_in, ret_in = gae(rollout.reward_in, rollout.value_in, rollout.dones, last_in, config.gamma, config.gae_lambda)
     adv = adv_ex + (config.intrinsic_weight * adv_in if intrinsic else 0.0)
@@ -439,6 +488,7 @@ def ppo_update(net, optimizer, config: TrainConfig, rollout: Rollout, last_ex, l
     count = 0
     for _ in range(config.epochs):
         for t0, worlds in sequence_batches(config, num_worlds, steps, rng):
+            clock.check()
             losses = []
             for outputs in replay(net, rollout, config, t0, worlds):
                 loss, parts = ppo_losses(config, outputs, rollout, adv, ret_ex, ret_in)
@@ -477,7 +527,7 @@ def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, 
     return expert_plan(instance, starts, goals, config, seed, solvers).actions
 
 
-def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng) -> dict:
+def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng, clock: SessionClock = NO_LIMIT) -> dict:
     """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits)."""
     num_worlds, n = env.num_worlds, config.num_agents
     solvers: Counter = Counter()
@@ -492,6 +542,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
         instances = list(env.instances)
         plans = []
         for instance in instances:
+            clock.check()
             result = expert_plan(instance, instance.starts, instance.goals, config, seed, solvers)
             plans.append(result.actions)
             if store is not None:
@@ -505,12 +556,13 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     def actions_fn(t: int, info) -> np.ndarray:
         return np.where(demo[t] >= 0, demo[t], STAY)
 
-    rollout = collect(env, agents, config, seed, intrinsic, steps, actions_fn, instances=instances)
+    rollout = collect(env, agents, config, seed, intrinsic, steps, actions_fn, instances=instances, clock=clock)
     # a world's demonstration ends where its plan ends (later steps belong to an autoreset episode)
     labels = demo.copy()
     total, count = 0.0, 0
     for _ in range(config.epochs):
         for t0, worlds in sequence_batches(config, num_worlds, steps, rng):
+            clock.check()
             loss = imitation_loss(net, config, rollout, labels, t0, worlds)
             if loss is None:
                 continue
@@ -524,7 +576,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     return record
 
 
-def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng) -> dict:
+def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng, clock: SessionClock = NO_LIMIT) -> dict:
     """Relabel a few visited states with the expert planning from them, and clone those labels."""
     steps, total = rollout.actions.shape
     n = config.num_agents
@@ -534,6 +586,7 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
     picked = []
     solvers: Counter = Counter()
     for k in range(config.dagger_states):
+        clock.check()
         t = int(rng.integers(0, steps))
         e = int(rng.integers(0, num_worlds))
         rows = slice(e * n, (e + 1) * n)
@@ -556,7 +609,7 @@ EVAL_DENSITIES = (0.0, 0.15, 0.3)
 
 
 @torch.no_grad()
-def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 12345) -> dict:
+def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 12345, clock: SessionClock = NO_LIMIT) -> dict:
     """Success rate and episode length on 8 agents / 10x10 at 0, 15, 30% (fixed seeded instances)."""
     instances = [random_instance(seed + 1000 * k + i, 8, 10, density) for k, density in enumerate(EVAL_DENSITIES) for i in range(episodes)]
     eval_config = dataclasses.replace(config, num_agents=8, tie_break="value" if config.tie_break == "stop" else config.tie_break)
@@ -565,6 +618,7 @@ def evaluate(net: SCRIMPNet, config: TrainConfig, episodes: int, seed: int = 123
     observation, _ = env.reset(seed=seed, instances=instances)
     first: dict[int, object] = {}
     for t in range(config.max_episode_steps):
+        clock.check()
         actions, *_ = agents.act(env, observation, seed, t, False)
         observation, _, terminated, truncated, info = env.step(actions)
         for world, metrics in info["episodes"]:
@@ -651,6 +705,21 @@ def iteration_seed(seed: int, iteration: int) -> int:
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_iterations: int | None = None) -> dict:
+    """Train until ``total_steps``, ``max_iterations`` (this session's) or ``max_minutes``, whichever comes first.
+
+    ``max_minutes`` bounds the whole session, from this call on (the first evaluation included). The
+    clock is checked at safe points inside an iteration (see ``SessionClock``); when it is spent, the
+    unfinished iteration (its evaluation included) is discarded: the weights and the optimizer go back
+    to where it started, nothing of it is logged, and the checkpoint is written of that last complete
+    state. A resumed run redoes the iteration from its key ``(seed, iteration)``, so it takes exactly
+    the steps of an uninterrupted run. A first evaluation cut short is redone on resume likewise.
+
+    Returns ``state`` (the counters saved), ``last`` (the last iteration's record), ``net``,
+    ``stopped`` ("total_steps", "iterations" or "max_minutes"), ``cut`` (where the time limit fell:
+    "iteration N", "the first evaluation", "between iterations"; None otherwise), ``iterations_done`` (this session),
+    ``session_seconds``, ``checkpoint`` and ``last_eval`` (the last evaluation record in the log, or None).
+    """
+    clock = SessionClock(config.max_minutes)
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     run_dir = Path(config.run_dir)
@@ -671,66 +740,93 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     writer = _tensorboard(run_dir)
     env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
     agents = Agents(net, config, config.num_worlds)
-    bar = _progress(config.total_steps, state["world_steps"], progress)
+    bar = _progress(config, state["world_steps"], max_iterations, progress)
+    clock.tick = bar.tick
     last = {}
     iterations_done = 0
-    if config.eval_every and state["iteration"] == 0 and not log_path.exists():
-        with log_path.open("a") as log:  # the untrained network, the baseline of every curve
-            log.write(json.dumps({"iteration": -1, "kind": "eval", "world_steps": 0} | evaluate(net, config, config.eval_episodes)) + "\n")
-    session_start = time.perf_counter()
-    while state["world_steps"] < config.total_steps and (max_iterations is None or iterations_done < max_iterations):
-        if config.max_minutes and time.perf_counter() - session_start > 60 * config.max_minutes:
-            break
-        started = time.perf_counter()
-        iteration = state["iteration"]
-        seed = iteration_seed(config.seed, iteration)
-        rng = np.random.default_rng(seed)
-        intrinsic = state["world_steps"] >= config.intrinsic_start
-        env.config = config.env_config(intrinsic)
-        record = {"iteration": iteration}
-        if float(keyed_uniform(config.seed, 0xB0C, iteration)[0]) < config.imitation_ratio:
-            record["kind"] = "imitation"
-            record |= imitation_iteration(env, agents, net, optimizer, config, seed, intrinsic, rng)
-            world_steps = record["demonstration_steps"]
-        else:
-            record["kind"] = "ppo"
-            rollout = collect(env, agents, config, seed, intrinsic, config.rollout_steps)
-            with torch.no_grad():
-                observation = env._observe(np.arange(env.num_agents))
-                outputs = net.step(
-                    torch.as_tensor(observation["obs"]), torch.as_tensor(observation["vec"]), agents.h, agents.c, agents.messages,
-                    agents.agent_index, config.num_agents, agents.comm_mask(env.positions),
-                )
-            record |= ppo_update(net, optimizer, config, rollout, outputs[1].numpy(), outputs[2].numpy(), intrinsic, rng)
-            if config.dagger_states:
-                record |= dagger_update(net, optimizer, config, rollout, seed, rng)
-            finished = rollout.episodes
-            # a rollout is shorter than the episode limit, so only solved episodes end inside it
-            record["episodes_solved"] = sum(m.solved for m in finished)
-            record["reward_ex"] = float(rollout.reward_ex.mean())
-            world_steps = config.rollout_steps * config.num_worlds
-        state["iteration"] = iteration + 1
-        state["world_steps"] += world_steps
-        seconds = time.perf_counter() - started
-        state["wall_seconds"] += seconds
-        record |= {"world_steps": state["world_steps"], "seconds": seconds, "world_steps_per_second": world_steps / seconds, "wall_seconds": state["wall_seconds"]}
-        if config.eval_every and state["iteration"] % config.eval_every == 0:
-            record |= evaluate(net, config, config.eval_episodes)
-        with log_path.open("a") as log:
-            log.write(json.dumps(record) + "\n")
-        if writer is not None:
-            for key, value in record.items():
-                if isinstance(value, (int, float)) and not isinstance(value, bool):
-                    writer.add_scalar(key, value, state["world_steps"])
-        if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
-            save_checkpoint(checkpoint, net, optimizer, config, state)
-        bar.update(world_steps)
-        bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "episodes_solved")})
-        last = record
-        iterations_done += 1
+    stopped = phase = start_of_iteration = None
+    try:
+        if config.eval_every and state["iteration"] == 0 and not log_path.exists():
+            phase = "the first evaluation"
+            baseline = evaluate(net, config, config.eval_episodes, clock=clock)  # the untrained network, the baseline of every curve
+            with log_path.open("a") as log:
+                log.write(json.dumps({"iteration": -1, "kind": "eval", "world_steps": 0} | baseline) + "\n")
+        while True:
+            if state["world_steps"] >= config.total_steps:
+                stopped = "total_steps"
+                break
+            if max_iterations is not None and iterations_done >= max_iterations:
+                stopped = "iterations"
+                break
+            phase = "between iterations"
+            clock.check()
+            started = time.perf_counter()
+            iteration = state["iteration"]
+            phase = f"iteration {iteration}"
+            if clock.limited:  # what a cut-short iteration goes back to
+                start_of_iteration = copy.deepcopy((net.state_dict(), optimizer.state_dict()))
+            seed = iteration_seed(config.seed, iteration)
+            rng = np.random.default_rng(seed)
+            intrinsic = state["world_steps"] >= config.intrinsic_start
+            env.config = config.env_config(intrinsic)
+            record = {"iteration": iteration}
+            if float(keyed_uniform(config.seed, 0xB0C, iteration)[0]) < config.imitation_ratio:
+                record["kind"] = "imitation"
+                record |= imitation_iteration(env, agents, net, optimizer, config, seed, intrinsic, rng, clock)
+                world_steps = record["demonstration_steps"]
+            else:
+                record["kind"] = "ppo"
+                rollout = collect(env, agents, config, seed, intrinsic, config.rollout_steps, clock=clock)
+                with torch.no_grad():
+                    observation = env._observe(np.arange(env.num_agents))
+                    outputs = net.step(
+                        torch.as_tensor(observation["obs"]), torch.as_tensor(observation["vec"]), agents.h, agents.c, agents.messages,
+                        agents.agent_index, config.num_agents, agents.comm_mask(env.positions),
+                    )
+                record |= ppo_update(net, optimizer, config, rollout, outputs[1].numpy(), outputs[2].numpy(), intrinsic, rng, clock)
+                if config.dagger_states:
+                    record |= dagger_update(net, optimizer, config, rollout, seed, rng, clock)
+                finished = rollout.episodes
+                # a rollout is shorter than the episode limit, so only solved episodes end inside it
+                record["episodes_solved"] = sum(m.solved for m in finished)
+                record["reward_ex"] = float(rollout.reward_ex.mean())
+                world_steps = config.rollout_steps * config.num_worlds
+            seconds = time.perf_counter() - started
+            if config.eval_every and (iteration + 1) % config.eval_every == 0:
+                record |= evaluate(net, config, config.eval_episodes, clock=clock)
+            start_of_iteration = None  # the iteration is complete: nothing below is undone
+            state["iteration"] = iteration + 1
+            state["world_steps"] += world_steps
+            state["wall_seconds"] += seconds
+            record |= {"world_steps": state["world_steps"], "seconds": seconds, "world_steps_per_second": world_steps / seconds, "wall_seconds": state["wall_seconds"]}
+            with log_path.open("a") as log:
+                log.write(json.dumps(record) + "\n")
+            if writer is not None:
+                for key, value in record.items():
+                    if isinstance(value, (int, float)) and not isinstance(value, bool):
+                        writer.add_scalar(key, value, state["world_steps"])
+            if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
+                save_checkpoint(checkpoint, net, optimizer, config, state)
+            bar.advance(world_steps, clock.elapsed())
+            bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "episodes_solved")})
+            last = record
+            iterations_done += 1
+    except TimeLimitReached:
+        stopped = "max_minutes"
+        if start_of_iteration is not None:
+            net.load_state_dict(start_of_iteration[0])
+            optimizer.load_state_dict(start_of_iteration[1])
     save_checkpoint(checkpoint, net, optimizer, config, state)
     bar.close()
-    return {"state": state, "last": last, "net": net}
+    return {"state": state, "last": last, "net": net, "stopped": stopped, "cut": phase if stopped == "max_minutes" else None,
+            "iterations_done": iterations_done, "session_seconds": clock.elapsed(), "checkpoint": checkpoint, "last_eval": _last_evaluation(log_path)}
+
+
+def _last_evaluation(log_path: Path) -> dict | None:
+    if not log_path.exists():
+        return None
+    records = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+    return next((r for r in reversed(records) if r.get("eval_sr") is not None), None)
 
 
 def _tensorboard(run_dir: Path):
@@ -741,20 +837,62 @@ def _tensorboard(run_dir: Path):
     return SummaryWriter(str(run_dir / "tensorboard"))
 
 
-def _progress(total: int, done: int, enabled: bool):
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        tqdm = None
-    if tqdm is None or not enabled:
+class Progress:
+    """The progress bar, counted in ``unit`` ("s" of the session, "iteration" or "step") up to ``total``."""
 
-        class Silent:
-            def update(self, *_): ...
-            def set_postfix(self, *_): ...
-            def close(self): ...
+    def __init__(self, unit: str, total: int, done: int, enabled: bool) -> None:
+        self.unit, self.total = unit, total
+        self.bar = None
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover
+            return
+        if enabled:
+            bar_format = None
+            if unit == "s":  # the time of the session, not a rate: "0:31 of 2:00, 1:29 left"
+                bar_format = f"max_minutes={total / 60:g}: " + "{percentage:3.0f}%|{bar}| {desc}{postfix}"
+            self.bar = tqdm(total=total, initial=done, unit=unit, bar_format=bar_format, desc=self._time_left(0), dynamic_ncols=True)
 
-        return Silent()
-    return tqdm(total=total, initial=done, unit="step", dynamic_ncols=True)
+    def _time_left(self, seconds: int) -> str | None:
+        if self.unit != "s":
+            return None
+        return f"{_minutes(seconds)} of {_minutes(self.total)}, {_minutes(self.total - seconds)} left"
+
+    def tick(self, elapsed: float) -> None:
+        """The session's time, at every clock check: moves a bar in seconds."""
+        if self.bar is not None and self.unit == "s" and int(elapsed) > self.bar.n:
+            seconds = min(int(elapsed), self.total)
+            self.bar.set_description_str(self._time_left(seconds), refresh=False)
+            self.bar.update(seconds - self.bar.n)
+
+    def advance(self, world_steps: int, elapsed: float) -> None:
+        """An iteration is done."""
+        if self.bar is not None and self.unit != "s":
+            self.bar.update(world_steps if self.unit == "step" else 1)
+        self.tick(elapsed)
+
+    def set_postfix(self, values: dict) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix(values)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _minutes(seconds: int) -> str:
+    return f"{seconds // 60}:{seconds % 60:02d}"
+
+
+def _progress(config: TrainConfig, world_steps: int, max_iterations: int | None, enabled: bool) -> Progress:
+    """A bar sized to the limit in force: the session's seconds when ``max_minutes`` is set, else
+    ``max_iterations`` when given, else the world steps to ``total_steps``. (A run may still end
+    sooner on another limit; the final summary says which ended it.)"""
+    if config.max_minutes:
+        return Progress("s", max(1, round(60 * config.max_minutes)), 0, enabled)
+    if max_iterations is not None:
+        return Progress("iteration", max_iterations, 0, enabled)
+    return Progress("step", config.total_steps, world_steps, enabled)
 
 
 # ============================================================================================ plot
@@ -801,6 +939,38 @@ def plot(run_dir: str | Path, out: str | Path | None = None) -> Path:
 
 
 # ============================================================================================ CLI
+def summary(result: dict, config: TrainConfig, resume_command: str) -> str:
+    """What a finished session did, why it stopped, where its files are and how to go on."""
+    state, evaluation = result["state"], result["last_eval"]
+    if result["stopped"] == "max_minutes":
+        redo = "nothing to redo" if result["cut"] == "between iterations" else "redone on resume"
+        reason = f"max_minutes={config.max_minutes:g} reached ({result['cut']}; {redo})"
+    elif result["stopped"] == "iterations":
+        reason = f"--iterations {result['iterations_done']} done"
+    else:
+        reason = f"total_steps={config.total_steps:,} reached"
+    if evaluation is None:
+        evaluated = "none yet" if config.eval_every else "none (eval_every=0)"
+    else:
+        when = "the untrained network" if evaluation["iteration"] < 0 else f"after iteration {evaluation['iteration']}, {evaluation['world_steps']:,} world steps"
+        cases = "/".join(f"{evaluation[f'eval_sr_{int(100 * d)}']:.0f}" for d in EVAL_DENSITIES)
+        densities = "/".join(f"{int(100 * d)}" for d in EVAL_DENSITIES)
+        on_goal = "" if evaluation.get("eval_isr") is None else f", agents on goal {evaluation['eval_isr']:.2f}"
+        evaluated = f"success {evaluation['eval_sr']:.1f}% ({cases}% at {densities}% obstacles){on_goal}; {when}"
+    run_dir, checkpoint = Path(config.run_dir), result["checkpoint"]
+    go_on = resume_command if result["stopped"] != "total_steps" else f"{resume_command} --set total_steps=N (N > {state['world_steps']:,})"
+    return "\n".join([
+        f"scrimp-train stopped: {reason}",
+        f"  world steps      {state['world_steps']:,}",
+        f"  iterations       {state['iteration']} ({result['iterations_done']} this session)",
+        f"  wall time        {result['session_seconds']:.1f} s this session (the run's iterations so far: {state['wall_seconds']:.1f} s)",
+        f"  last evaluation  {evaluated}",
+        f"  checkpoint       {checkpoint} (weights only: scrimp-train weights {checkpoint} OUT.pt)",
+        f"  run folder       {run_dir} (log.jsonl, config.json; curves: scrimp-train plot {run_dir})",
+        f"  resume           {go_on}",
+    ])
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", help="TOML file with TrainConfig keys")
@@ -852,8 +1022,10 @@ def main(argv: list[str] | None = None) -> int:
     except ScrimpError as error:
         print(f"scrimp-train: error: {error}", file=sys.stderr)
         return 2
+    resume_command = shlex.join(["scrimp-train", *(a for a in argv if a != "--resume"), "--resume"])
+    print(summary(result, config, resume_command), file=sys.stderr if args.json else sys.stdout)  # stdout stays one JSON document
     if args.json:
-        print(json.dumps({"state": result["state"], "last": result["last"]}, default=str))
+        print(json.dumps({"state": result["state"], "last": result["last"], "stopped": result["stopped"]}, default=str))
     return 0
 
 
