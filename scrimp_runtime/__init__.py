@@ -10,7 +10,8 @@ importing only those above it in this list (``tests/test_architecture.py`` holds
 - ``planning``: the model contract, ``Planner`` and the settling of joint moves (beside ``env``, not
   on it);
 - ``fleet``: the Zenoh agents, manager and their command lines, on ``planning``;
-- ``evaluation`` (``scrimp-eval``) and ``cli`` (``scrimp-world``) on top.
+- ``evaluation`` (``scrimp-eval``), ``distributed`` (Ray helpers of ``--ray``) and ``cli``
+  (``scrimp-world``) on top.
 
 Everything a user needs is exported here: ``from scrimp_runtime import Planner, GridMap, ...``.
 """

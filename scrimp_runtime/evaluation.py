@@ -3,6 +3,7 @@
     scrimp-eval --paper --episodes 100 --workers 2 --out results/   # the paper's grid of cases
     scrimp-eval --case 8/10/0.3 --case 32/30/0.3 --model path/to/model --expert
     scrimp-eval --map warehouse.map --scen warehouse.scen --agents 16,32
+    scrimp-eval --paper --ray HEAD:6379 --out results/             # the episodes on a Ray cluster
 
 Every case is ``agents/side/density``; its instances are ``random_instance(seed + i, ...)`` with a
 seed derived from the case, so a set regenerates bit-identically (``--write-instances DIR`` writes
@@ -15,6 +16,10 @@ unsolved instances ended (timed out, gave up, or proved unsolvable: counts below
 instance's index, seed and reason in the JSON). The row "pibt" is always there (unless
 ``--no-baseline``): plain PIBT that orders each agent's moves by distance to its goal alone, no
 learning, the floor a learned policy must beat.
+
+``--workers N`` runs the episodes in N processes, ``--ray [ADDRESS]`` on Ray actors (a local instance,
+or the cluster at ADDRESS); each worker is initialised once per method, and the results come in the
+order of the instances, so every way gives the same rows (timings aside).
 """
 
 from __future__ import annotations
@@ -25,11 +30,13 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .distributed import FunctionActor, actor_count, cluster_nodes, connect, ordered_map, remote_class
 from .errors import ScrimpError
 from .world.grid import GridMap, load_map
 from .world.keyed_random import keyed_hash
@@ -171,48 +178,83 @@ def evaluate_cases(
     cases: list[tuple[Case, list[Instance]]],
     model_path,
     *,
-    workers: int = 1,
+    workers: int | None = None,
     tie_break: str = DEFAULT_TIE_BREAK,
     greedy: bool = False,
     seed: int = 0,
     expert: bool = False,
     references: tuple[str, ...] = (),
     progress: bool = True,
+    ray_address: str | None = None,
 ) -> list[dict]:
     """Run every instance of every case; returns one summary dict per case and method.
 
     The methods are SCRIMP (the model) and then each reference planner named in ``references``
-    (``expert=True`` adds "expert").
+    (``expert=True`` adds "expert"). ``workers`` processes run the episodes (default 1), or with
+    ``ray_address`` (``distributed.connect``'s: "local", "auto", "HOST:PORT", "ray://HOST:PORT") that
+    many Ray actors (default: one per CPU of the cluster); the rows are the same every way.
     """
     references = tuple(references) + (("expert",) if expert and "expert" not in references else ())
     for name in references:
         load_reference(name)  # a missing reference fails before any episode runs
+    if ray_address is not None and model_path is not None:
+        model_path = Path(model_path).absolute()  # the actors do not share this process's working folder
     tasks = [(k, instance) for k, (_, instances) in enumerate(cases) for instance in instances]
     methods = [("SCRIMP", _run_planner, _init_worker, (model_path, tie_break, greedy, seed))]
     methods += [(name, _run_reference, _init_reference, (name,)) for name in references]
     rows: list[dict] = []
-    for method, runner, initializer, initargs in methods:
-        results: dict[int, list] = {k: [] for k in range(len(cases))}
-        if workers > 1:
-            with ProcessPoolExecutor(workers, initializer=initializer, initargs=initargs) as pool:
-                for done, ((k, _), outcome) in enumerate(zip(tasks, pool.map(runner, [t[1] for t in tasks], chunksize=1)), start=1):
-                    results[k].append(outcome)
-                    _progress(progress, method, done, len(tasks))
-        else:
-            initializer(*initargs)
-            for done, (k, instance) in enumerate(tasks, start=1):
-                results[k].append(runner(instance))
+    with connect(ray_address, num_cpus=workers) if ray_address is not None else nullcontext():
+        if ray_address is not None:
+            workers = min(actor_count(workers), len(tasks))
+            print(f"scrimp-eval: running on Ray: {workers} actor(s) on {cluster_nodes()} node(s)", file=sys.stderr)
+        for method, runner, initializer, initargs in methods:
+            results: dict[int, list] = {k: [] for k in range(len(cases))}
+            outcomes = _run(runner, initializer, initargs, [t[1] for t in tasks], workers or 1, ray_address is not None, progress)
+            for done, outcome in enumerate(outcomes, start=1):
+                results[tasks[done - 1][0]].append(outcome)
                 _progress(progress, method, done, len(tasks))
-        for k, (case, instances) in enumerate(cases):
-            metrics = [r[0] for r in results[k]]
-            times = [r[1] for r in results[k]]
-            row = ({"method": method, "case": case.name, "agents": case.agents, "side": case.side, "density": case.density}
-                   | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
-            if runner is _run_reference:
-                row |= _outcomes(instances, [r[2] for r in results[k]])
-            rows.append(row)
+            rows += _rows(method, runner, cases, results)
     if progress:
         print(file=sys.stderr)
+    return rows
+
+
+def _run(runner, initializer, initargs, instances: list[Instance], workers: int, ray: bool, progress: bool):
+    """``runner`` on every instance, the results in their order: here, in ``workers`` processes or on as many Ray actors.
+
+    Every worker runs ``initializer(*initargs)`` once first. A Ray actor that dies is replaced and its episode run again.
+    """
+    if ray:
+        actor = remote_class(FunctionActor)
+
+        def replaced(index: int, error: Exception) -> None:
+            start = "\n" if progress else ""  # (below the progress line)
+            print(f"{start}scrimp-eval: a Ray actor died ({type(error).__name__}) on episode {index + 1} of {len(instances)};"
+                  " replaced it and running that episode again", file=sys.stderr)
+
+        def make_actor():
+            return actor.remote(initializer, initargs, runner)
+
+        yield from ordered_map(make_actor, "run", instances, workers, on_replace=replaced)
+    elif workers > 1:
+        with ProcessPoolExecutor(workers, initializer=initializer, initargs=initargs) as pool:
+            yield from pool.map(runner, instances, chunksize=1)
+    else:
+        initializer(*initargs)
+        yield from map(runner, instances)
+
+
+def _rows(method: str, runner, cases: list[tuple[Case, list[Instance]]], results: dict[int, list]) -> list[dict]:
+    """One summary row per case of ``method``'s episode results."""
+    rows = []
+    for k, (case, instances) in enumerate(cases):
+        metrics = [r[0] for r in results[k]]
+        times = [r[1] for r in results[k]]
+        row = ({"method": method, "case": case.name, "agents": case.agents, "side": case.side, "density": case.density}
+               | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
+        if runner is _run_reference:
+            row |= _outcomes(instances, [r[2] for r in results[k]])
+        rows.append(row)
     return rows
 
 
@@ -287,7 +329,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="leave out the baseline row 'pibt': PIBT ordering each agent's moves by distance alone, no learning")
-    parser.add_argument("--workers", type=int, default=1, help="processes (each with its own single-threaded model)")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="processes, or with --ray Ray actors, each with its own single-threaded model"
+                             " (default: 1 process; with --ray one actor per CPU of the cluster)")
+    parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS",
+                        help="run the episodes on Ray actors (pip install 'scrimp[ray]'): without ADDRESS on a local Ray"
+                             " instance, with ADDRESS (auto, HOST:PORT of the head, ray://HOST:PORT) on that cluster; the"
+                             " rows equal --workers 1's. On a cluster every node needs the project installed and the model"
+                             " package at the same path (the actors load it from there; the bundled model is inside the"
+                             " installed package)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the markdown table")
@@ -313,7 +363,7 @@ def _references(args) -> tuple[str, ...]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.episodes < 1 or args.workers < 1:
+        if args.episodes < 1 or (args.workers is not None and args.workers < 1):
             raise ScrimpError("--episodes and --workers must be >= 1")
         cases: list[tuple[Case, list[Instance]]] = []
         chosen = [parse_case(c) for c in args.case] + (paper_cases() if args.paper else [])
@@ -339,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
                     instance.save(folder / f"{case.agents}-{case.side}-{int(round(case.density * 100))}-{i:03d}")
         rows = evaluate_cases(
             cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed,
-            expert=args.expert, references=_references(args), progress=not args.no_progress,
+            expert=args.expert, references=_references(args), progress=not args.no_progress, ray_address=args.ray,
         )
     except ScrimpError as error:
         print(f"scrimp-eval: error: {error}", file=sys.stderr)

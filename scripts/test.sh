@@ -3,5 +3,5 @@
 #   scripts/test.sh [PYTEST ARGS...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh all,test
+scripts/setup.sh all,ray,test
 exec .venv/bin/python -m pytest "$@"

@@ -59,7 +59,7 @@ MODULES = sorted(RUNTIME.rglob("*.py"))
 def test_the_layers_are_subpackages():
     assert {p.parent.name for p in MODULES if p.parent != RUNTIME} == set(ALLOWED)
     top = {p.stem for p in MODULES if p.parent == RUNTIME}
-    assert top == {"__init__", "__main__", "errors", "evaluation", "cli"}
+    assert top == {"__init__", "__main__", "errors", "evaluation", "cli", "distributed"}
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(RUNTIME)))

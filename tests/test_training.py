@@ -344,3 +344,33 @@ def test_the_progress_bar_follows_the_limit_in_force(tmp_path, capsys):
     result = train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "max_minutes=2"), progress=True, max_iterations=1)
     assert result["stopped"] == "iterations"
     assert "0:00 of 2:00, 2:00 left" in capsys.readouterr().err  # the run drew its bar in time
+
+
+def test_a_learner_on_another_device_trains_alike_through_its_cpu_copy_of_the_policy(tmp_path, monkeypatch):
+    """On a GPU the rollouts act with a CPU copy of the learner's network, synced every iteration and
+    before every evaluation; forced here on the CPU, that copy must train exactly as the shared network."""
+    from training import train as train_module
+
+    settings = ["num_worlds=2", "rollout_steps=16", "epochs=1", "threads=1", "eval_every=2", "eval_episodes=1", "imitation_ratio=0.5",
+                "dagger_states=1", "world_size=10", "density=0.2", "minibatch_size=256"]
+
+    def run(name):
+        config = make_config("compact", None, settings, run_dir=str(tmp_path / name), seed=6)
+        result = train(config, progress=False, max_iterations=3)
+        return result["net"].state_dict(), (tmp_path / name / "log.jsonl").read_text()
+
+    shared, shared_log = run("shared")
+    monkeypatch.setattr(train_module, "needs_policy_copy", lambda device: True)
+    copied, copied_log = run("copied")
+    assert all(torch.equal(shared[k], copied[k]) for k in shared)
+    strip = lambda log: [{k: v for k, v in json.loads(line).items() if "second" not in k} for line in log.splitlines()]  # noqa: E731
+    assert strip(shared_log) == strip(copied_log)  # the evaluations too
+
+
+def test_a_device_torch_cannot_use_is_refused(tmp_path):
+    with pytest.raises(ScrimpError, match="TrainConfig.device must be"):
+        make_config("compact", None, ["device=tpu9"], run_dir=str(tmp_path))
+    if not torch.cuda.is_available():
+        config = make_config("compact", None, ["device=cuda"], run_dir=str(tmp_path))
+        with pytest.raises(ScrimpError, match="torch sees no CUDA GPU"):
+            train(config, progress=False, max_iterations=1)

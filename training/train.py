@@ -68,6 +68,9 @@ class TrainConfig:
     preset: str = field(default="compact", metadata={"help": f"network preset: {', '.join(PRESETS)}"})
     total_steps: int = field(default=30_000_000, metadata={"help": "world steps to train for (the paper: 3e7)"})
     threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
+    device: str = field(default="auto", metadata={"help": (
+        "the learner's torch device: auto (cuda when torch sees a GPU, else cpu), cpu, cuda or cuda:N; rollouts, "
+        "demonstrations and evaluations always run a CPU copy of the policy")})
     init_weights: str = field(default="", metadata={"help": "start from these weights (scrimp-train weights writes them); ignored on --resume"})
     max_minutes: float = field(default=0.0, metadata={"help": (
         "stop after this much wall time of the session (all of it counts, the first evaluation included) and write a checkpoint to "
@@ -75,6 +78,9 @@ class TrainConfig:
         "an uninterrupted one; 0 = no limit")})
     # environment
     num_worlds: int = field(default=16, metadata={"help": "worlds stepped together"})
+    rollout_workers: int = field(default=1, metadata={"help": (
+        "shares the PPO rollout's worlds are split into, each collected by its own batched environment (with --ray: one Ray actor "
+        "each); num_worlds must be a multiple. The same split gives the same training with and without --ray")})
     num_agents: int = field(default=8, metadata={"help": "agents per world (the paper: 8)"})
     world_size: int = field(default=0, metadata={"help": "world side; 0 = the paper's distribution {10, 25, 40}"})
     density: float = field(default=-1.0, metadata={"help": "obstacle density; < 0 = the paper's triangular distribution"})
@@ -116,7 +122,7 @@ class TrainConfig:
     checkpoint_every: int = field(default=5, metadata={"help": "iterations between checkpoints"})
 
     def __post_init__(self) -> None:
-        positive = ("total_steps", "threads", "num_worlds", "num_agents", "rollout_steps", "epochs", "minibatch_size", "sequence_length")
+        positive = ("total_steps", "threads", "num_worlds", "rollout_workers", "num_agents", "rollout_steps", "epochs", "minibatch_size", "sequence_length")
         for name in positive:
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise ScrimpError(f"TrainConfig.{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -137,6 +143,13 @@ class TrainConfig:
                 raise ScrimpError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.max_minutes < math.inf:
             raise ScrimpError(f"TrainConfig.max_minutes must be >= 0 (0 = no limit), got {self.max_minutes!r}")
+        if self.device != "auto":
+            try:
+                torch.device(self.device)
+            except RuntimeError as error:
+                raise ScrimpError(f"TrainConfig.device must be auto, cpu, cuda or cuda:N, got {self.device!r} ({error})") from None
+        if self.num_worlds % self.rollout_workers:
+            raise ScrimpError(f"TrainConfig.num_worlds ({self.num_worlds}) must be a multiple of rollout_workers ({self.rollout_workers})")
         if self.rollout_steps % self.sequence_length:
             raise ScrimpError("TrainConfig.rollout_steps must be a multiple of sequence_length")
         self.env_config(intrinsic=False).tile_shape()  # validates the environment's keys and loads the map
@@ -398,6 +411,84 @@ def collect(env: VectorScrimpEnv, agents: Agents, config: TrainConfig, seed: int
     return Rollout(**arrays, instances=instances, episodes=episodes)
 
 
+# ============================================================================================ workers
+def share_seed(seed: int, share: int, shares: int) -> int:
+    """The seed of one share of an iteration's rollout (the iteration's own seed when there is one share)."""
+    return seed if shares == 1 else int(keyed_hash(seed, 0x5A4E, share)[0] >> np.uint64(2))
+
+
+def merge_rollouts(parts: list[Rollout]) -> Rollout:
+    """The shares' rollouts as one, share after share along the agent axis (worlds keep their order)."""
+    if len(parts) == 1:
+        return parts[0]
+    arrays = {key: np.concatenate([getattr(p, key) for p in parts], axis=1) for key in Rollout.__dataclass_fields__ if key not in ("instances", "episodes")}
+    instances = [[i for p in parts for i in p.instances[t]] for t in range(len(parts[0].instances))]
+    return Rollout(**arrays, instances=instances, episodes=[m for p in parts for m in p.episodes])
+
+
+class RolloutWorker:
+    """Collects shares of the PPO rollout with its own batched environment, and plans for the expert.
+
+    In the trainer's process it shares the learner's network; as a Ray actor (``--ray``) it holds a CPU
+    copy that each ``rollout`` call loads the iteration's weights into. A share is a pure function of
+    the weights and ``(seed, share)``, so any worker, local or remote, collects the same share alike.
+    """
+
+    def __init__(self, config: TrainConfig, net: SCRIMPNet | None = None) -> None:
+        torch.set_num_threads(config.threads)
+        self.config = config
+        self.net = net if net is not None else SCRIMPNet(config.network())
+        self.env = VectorScrimpEnv(config.num_worlds // config.rollout_workers, config.env_config(intrinsic=False))
+        self.agents = Agents(self.net, config, self.env.num_worlds)
+
+    def rollout(self, share: int, seed: int, intrinsic: bool, weights: dict | None = None, clock: SessionClock = NO_LIMIT):
+        """``(rollout, last value_ex, last value_in)`` of one share: the bootstrap values of its last step come along."""
+        if weights is not None:
+            self.net.load_state_dict(weights)
+        config, env, agents = self.config, self.env, self.agents
+        env.config = config.env_config(intrinsic)
+        rollout = collect(env, agents, config, share_seed(seed, share, config.rollout_workers), intrinsic, config.rollout_steps, clock=clock)
+        with torch.no_grad():
+            observation = env._observe(np.arange(env.num_agents))
+            outputs = self.net.step(
+                torch.as_tensor(observation["obs"]), torch.as_tensor(observation["vec"]), agents.h, agents.c, agents.messages,
+                agents.agent_index, config.num_agents, agents.comm_mask(env.positions),
+            )
+        return rollout, outputs[1].numpy(), outputs[2].numpy()
+
+    def plan(self, job: tuple):
+        """The expert's plan for ``job = (instance, starts, goals, seed)``."""
+        instance, starts, goals, seed = job
+        return expert_plan(instance, starts, goals, self.config, seed)
+
+
+class LocalWorkers:
+    """The rollout's shares one after the other in this process, with the learner's network."""
+
+    replaced = 0  # actors replaced (never, here)
+
+    def __init__(self, config: TrainConfig, net: SCRIMPNet) -> None:
+        self.config, self.worker = config, RolloutWorker(config, net)
+
+    def rollouts(self, seed: int, intrinsic: bool, clock: SessionClock = NO_LIMIT) -> list:
+        return [self.worker.rollout(share, seed, intrinsic, clock=clock) for share in range(self.config.rollout_workers)]
+
+    def plans(self, jobs: list[tuple], clock: SessionClock = NO_LIMIT) -> list:
+        results = []
+        for job in jobs:
+            clock.check()
+            results.append(self.worker.plan(job))
+        return results
+
+    def close(self) -> None:
+        pass
+
+
+def _count_solvers(solvers: Counter, result) -> None:
+    solvers[result.solver] += 1
+    solvers["unsolved"] += int(not result.solved)
+
+
 # ============================================================================================ learning
 def replay(net: SCRIMPNet, rollout: Rollout, config: TrainConfig, t0: np.ndarray, worlds: np.ndarray):
     """Re-run the network over ``sequence_length`` steps from ``t0[b]`` in world ``worlds[b]``, messages in-graph.
@@ -407,47 +498,56 @@ def replay(net: SCRIMPNet, rollout: Rollout, config: TrainConfig, t0: np.ndarray
     rollout; after that they are the network's own, so the loss at t+1 reaches the message of t.
     """
     n, length = config.num_agents, config.sequence_length
+    device = next(net.parameters()).device  # the learner's (the rollout's arrays are on the CPU)
+
+    def tensor(array, dtype=None):
+        return torch.as_tensor(array, dtype=dtype, device=device)
+
     rows = (worlds[:, None] * n + np.arange(n)).ravel()  # (B*N,)
     base = np.repeat(t0, n)  # (B*N,)
-    h = torch.as_tensor(rollout.h[base, rows])
-    c = torch.as_tensor(rollout.c[base, rows])
-    messages = torch.as_tensor(rollout.messages[base, rows])  # from the rollout: no gradient into t0 - 1
-    index = torch.arange(n).repeat(len(worlds))
+    h = tensor(rollout.h[base, rows])
+    c = tensor(rollout.c[base, rows])
+    messages = tensor(rollout.messages[base, rows])  # from the rollout: no gradient into t0 - 1
+    index = torch.arange(n, device=device).repeat(len(worlds))
     for step in range(length):
         times = base + step
         if step:
-            fresh = torch.as_tensor(rollout.starts[times, rows])[:, None]
+            fresh = tensor(rollout.starts[times, rows])[:, None]
             h, c, messages = h.masked_fill(fresh, 0.0), c.masked_fill(fresh, 0.0), messages.masked_fill(fresh, 0.0)
         mask = None
         if config.comm_radius > 0:
-            cells = torch.as_tensor(rollout.positions[times, rows], dtype=torch.float32).reshape(-1, n, 2)
+            cells = tensor(rollout.positions[times, rows], torch.float32).reshape(-1, n, 2)
             mask = (torch.cdist(cells, cells) <= config.comm_radius).reshape(-1, n)
         logits, value_ex, value_in, blocking, messages, h, c, _, _ = net.step(
-            torch.as_tensor(rollout.obs[times, rows]), torch.as_tensor(rollout.vec[times, rows]), h, c, messages, index, n, mask
+            tensor(rollout.obs[times, rows]), tensor(rollout.vec[times, rows]), h, c, messages, index, n, mask
         )
         yield times, rows, logits, value_ex, value_in, blocking
 
 
 def ppo_losses(config: TrainConfig, outputs, rollout: Rollout, adv, ret_ex, ret_in):
     t, rows, logits, value_ex, value_in, blocking = outputs
-    actions = torch.as_tensor(rollout.actions[t, rows])
+
+    def tensor(array, dtype=torch.float32):  # on the learner's device
+        return torch.as_tensor(array, dtype=dtype, device=logits.device)
+
+    actions = tensor(rollout.actions[t, rows], torch.int64)
     log_probs = torch.log_softmax(logits, dim=-1)
     new_log_prob = log_probs.gather(1, actions[:, None]).squeeze(1)
-    ratio = torch.exp(new_log_prob - torch.as_tensor(rollout.log_prob[t, rows], dtype=torch.float32))
-    advantage = torch.as_tensor(adv[t, rows], dtype=torch.float32)
+    ratio = torch.exp(new_log_prob - tensor(rollout.log_prob[t, rows]))
+    advantage = tensor(adv[t, rows])
     policy = -torch.min(ratio * advantage, torch.clamp(ratio, 1 - config.clip, 1 + config.clip) * advantage).mean()
 
     def clipped_value_loss(value, old, target):
-        old = torch.as_tensor(old, dtype=torch.float32)
-        target = torch.as_tensor(target, dtype=torch.float32)
+        old = tensor(old)
+        target = tensor(target)
         clipped = old + torch.clamp(value - old, -config.clip, config.clip)
         return torch.max((value - target) ** 2, (clipped - target) ** 2).mean()
 
     value_ex_loss = clipped_value_loss(value_ex, rollout.value_ex[t, rows], ret_ex[t, rows])
     value_in_loss = clipped_value_loss(value_in, rollout.value_in[t, rows], ret_in[t, rows])
     entropy = -(log_probs.exp() * log_probs).sum(dim=1).mean()
-    valid = F.binary_cross_entropy_with_logits(logits, torch.as_tensor(rollout.valid[t, rows], dtype=torch.float32))
-    blocking_loss = F.binary_cross_entropy(blocking.clamp(1e-6, 1 - 1e-6), torch.as_tensor(rollout.blocking[t, rows]))
+    valid = F.binary_cross_entropy_with_logits(logits, tensor(rollout.valid[t, rows]))
+    blocking_loss = F.binary_cross_entropy(blocking.clamp(1e-6, 1 - 1e-6), tensor(rollout.blocking[t, rows]))
     total = (
         policy
         + config.value_coef * (value_ex_loss + value_in_loss)
@@ -504,7 +604,7 @@ def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarra
     """Cross-entropy of the network's policy on expert ``labels (T, A)`` (-1 = no label) over one chunk."""
     losses = []
     for t, rows, logits, *_ in replay(net, rollout, config, t0, worlds):
-        target = torch.as_tensor(labels[t, rows])
+        target = torch.as_tensor(labels[t, rows], device=logits.device)
         keep = target >= 0
         if keep.any():
             losses.append(F.cross_entropy(logits[keep], target[keep], reduction="sum") / max(1, int(keep.sum())))
@@ -517,8 +617,7 @@ def expert_plan(instance, starts, goals, config: TrainConfig, seed: int, solvers
     expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality)
     result = plan(instance.grid, starts, goals, expert)
     if solvers is not None:
-        solvers[result.solver] += 1
-        solvers["unsolved"] += int(not result.solved)
+        _count_solvers(solvers, result)
     return result
 
 
@@ -527,8 +626,10 @@ def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, 
     return expert_plan(instance, starts, goals, config, seed, solvers).actions
 
 
-def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng, clock: SessionClock = NO_LIMIT) -> dict:
-    """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits)."""
+def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng, clock: SessionClock = NO_LIMIT,
+                        workers=None) -> dict:
+    """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits);
+    ``workers`` (``LocalWorkers`` by default, Ray actors with ``--ray``) make the expert's plans."""
     num_worlds, n = env.num_worlds, config.num_agents
     solvers: Counter = Counter()
     store = DemonstrationStore(config.demo_store) if config.demo_store else None
@@ -540,10 +641,10 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     else:
         env.reset(seed=seed)  # draws the fresh instances (collect starts them again from the same seed)
         instances = list(env.instances)
+        workers = workers or LocalWorkers(config, net)
         plans = []
-        for instance in instances:
-            clock.check()
-            result = expert_plan(instance, instance.starts, instance.goals, config, seed, solvers)
+        for instance, result in zip(instances, workers.plans([(i, i.starts, i.goals, seed) for i in instances], clock)):
+            _count_solvers(solvers, result)
             plans.append(result.actions)
             if store is not None:
                 store.add(instance, result.actions, result.solver, result.solved)
@@ -576,8 +677,8 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     return record
 
 
-def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng, clock: SessionClock = NO_LIMIT) -> dict:
-    """Relabel a few visited states with the expert planning from them, and clone those labels."""
+def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: int, rng, clock: SessionClock = NO_LIMIT, workers=None) -> dict:
+    """Relabel a few visited states with the expert planning from them (by ``workers``), and clone those labels."""
     steps, total = rollout.actions.shape
     n = config.num_agents
     num_worlds = total // n
@@ -585,14 +686,16 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
     chunks = np.arange(0, steps, config.sequence_length)
     picked = []
     solvers: Counter = Counter()
-    for k in range(config.dagger_states):
-        clock.check()
+    states = []  # (t, world) of each relabelled state
+    for _ in range(config.dagger_states):
         t = int(rng.integers(0, steps))
-        e = int(rng.integers(0, num_worlds))
-        rows = slice(e * n, (e + 1) * n)
-        plan_actions = expert_actions_for(rollout.instances[t][e], rollout.positions[t, rows], rollout.goals[t, rows], config, seed + k, solvers)
-        if len(plan_actions):
-            labels[t, rows] = plan_actions[0]
+        states.append((t, int(rng.integers(0, num_worlds))))
+    jobs = [(rollout.instances[t][e], rollout.positions[t, e * n : (e + 1) * n], rollout.goals[t, e * n : (e + 1) * n], seed + k)
+            for k, (t, e) in enumerate(states)]
+    for (t, e), result in zip(states, (workers or LocalWorkers(config, net)).plans(jobs, clock)):
+        _count_solvers(solvers, result)
+        if len(result.actions):
+            labels[t, e * n : (e + 1) * n] = result.actions[0]
             picked.append((int(chunks[chunks <= t].max()), e))
     if not picked:
         return {}
@@ -700,11 +803,26 @@ def set_learning_rate(optimizer, learning_rate: float) -> None:
 
 
 # ============================================================================================ the loop
+def learner_device(name: str) -> torch.device:
+    """The learner's device for ``TrainConfig.device`` ("auto": the GPU when torch sees one)."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ScrimpError(f"TrainConfig.device {name!r}: torch sees no CUDA GPU (device=auto picks the CPU then)")
+    return device
+
+
+def needs_policy_copy(device: torch.device) -> bool:
+    """Whether the rollouts need a CPU copy of the learner's network (they do when it lives elsewhere)."""
+    return device.type != "cpu"
+
+
 def iteration_seed(seed: int, iteration: int) -> int:
     return int(keyed_hash(seed, 0x7A1, iteration)[0] >> np.uint64(2))
 
 
-def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_iterations: int | None = None) -> dict:
+def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_iterations: int | None = None, ray_address: str | None = None) -> dict:
     """Train until ``total_steps``, ``max_iterations`` (this session's) or ``max_minutes``, whichever comes first.
 
     ``max_minutes`` bounds the whole session, from this call on (the first evaluation included). The
@@ -718,14 +836,20 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     ``stopped`` ("total_steps", "iterations" or "max_minutes"), ``cut`` (where the time limit fell:
     "iteration N", "the first evaluation", "between iterations"; None otherwise), ``iterations_done`` (this session),
     ``session_seconds``, ``checkpoint`` and ``last_eval`` (the last evaluation record in the log, or None).
+
+    ``ray_address`` (``--ray``; "local" for a local instance, else a cluster's address) collects the
+    rollout's ``rollout_workers`` shares on Ray actors and makes the expert's plans there; the learner
+    stays in this process. The result is the same as without Ray for the same ``rollout_workers``.
     """
     clock = SessionClock(config.max_minutes)
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     run_dir = Path(config.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    net = SCRIMPNet(config.network())
+    device = learner_device(config.device)
+    net = SCRIMPNet(config.network()).to(device)  # the learner
     optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    policy = SCRIMPNet(config.network()) if needs_policy_copy(device) else net  # what acts: always on the CPU
     checkpoint = run_dir / "checkpoint.pt"
     state = {"iteration": 0, "world_steps": 0, "wall_seconds": 0.0}
     if resume and checkpoint.exists():
@@ -738,8 +862,19 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     (run_dir / "config.json").write_text(json.dumps(dataclasses.asdict(config), indent=2))
     log_path = run_dir / "log.jsonl"
     writer = _tensorboard(run_dir)
-    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
-    agents = Agents(net, config, config.num_worlds)
+    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))  # imitation's demonstrations
+    agents = Agents(policy, config, config.num_worlds)
+
+    def sync_policy() -> None:
+        if policy is not net:
+            policy.load_state_dict(net.state_dict())
+
+    if ray_address is None:
+        workers = LocalWorkers(config, policy)
+    else:
+        from .ray_workers import RayWorkers  # Ray only when asked for
+
+        workers = RayWorkers(config, net, ray_address)
     bar = _progress(config, state["world_steps"], max_iterations, progress)
     clock.tick = bar.tick
     last = {}
@@ -748,7 +883,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     try:
         if config.eval_every and state["iteration"] == 0 and not log_path.exists():
             phase = "the first evaluation"
-            baseline = evaluate(net, config, config.eval_episodes, clock=clock)  # the untrained network, the baseline of every curve
+            sync_policy()
+            baseline = evaluate(policy, config, config.eval_episodes, clock=clock)  # the untrained network, the baseline of every curve
             with log_path.open("a") as log:
                 log.write(json.dumps({"iteration": -1, "kind": "eval", "world_steps": 0} | baseline) + "\n")
         while True:
@@ -761,10 +897,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             phase = "between iterations"
             clock.check()
             started = time.perf_counter()
+            replaced_before = workers.replaced
             iteration = state["iteration"]
             phase = f"iteration {iteration}"
             if clock.limited:  # what a cut-short iteration goes back to
                 start_of_iteration = copy.deepcopy((net.state_dict(), optimizer.state_dict()))
+            sync_policy()
             seed = iteration_seed(config.seed, iteration)
             rng = np.random.default_rng(seed)
             intrinsic = state["world_steps"] >= config.intrinsic_start
@@ -772,28 +910,28 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             record = {"iteration": iteration}
             if float(keyed_uniform(config.seed, 0xB0C, iteration)[0]) < config.imitation_ratio:
                 record["kind"] = "imitation"
-                record |= imitation_iteration(env, agents, net, optimizer, config, seed, intrinsic, rng, clock)
+                record |= imitation_iteration(env, agents, net, optimizer, config, seed, intrinsic, rng, clock, workers)
                 world_steps = record["demonstration_steps"]
             else:
                 record["kind"] = "ppo"
-                rollout = collect(env, agents, config, seed, intrinsic, config.rollout_steps, clock=clock)
-                with torch.no_grad():
-                    observation = env._observe(np.arange(env.num_agents))
-                    outputs = net.step(
-                        torch.as_tensor(observation["obs"]), torch.as_tensor(observation["vec"]), agents.h, agents.c, agents.messages,
-                        agents.agent_index, config.num_agents, agents.comm_mask(env.positions),
-                    )
-                record |= ppo_update(net, optimizer, config, rollout, outputs[1].numpy(), outputs[2].numpy(), intrinsic, rng, clock)
+                parts = workers.rollouts(seed, intrinsic, clock)
+                clock.check()
+                rollout = merge_rollouts([part[0] for part in parts])
+                last_ex, last_in = (np.concatenate([part[k] for part in parts]) for k in (1, 2))
+                record |= ppo_update(net, optimizer, config, rollout, last_ex, last_in, intrinsic, rng, clock)
                 if config.dagger_states:
-                    record |= dagger_update(net, optimizer, config, rollout, seed, rng, clock)
+                    record |= dagger_update(net, optimizer, config, rollout, seed, rng, clock, workers)
                 finished = rollout.episodes
                 # a rollout is shorter than the episode limit, so only solved episodes end inside it
                 record["episodes_solved"] = sum(m.solved for m in finished)
                 record["reward_ex"] = float(rollout.reward_ex.mean())
                 world_steps = config.rollout_steps * config.num_worlds
             seconds = time.perf_counter() - started
+            if workers.replaced > replaced_before:
+                record["replaced_actors"] = workers.replaced - replaced_before  # died and redone this iteration
             if config.eval_every and (iteration + 1) % config.eval_every == 0:
-                record |= evaluate(net, config, config.eval_episodes, clock=clock)
+                sync_policy()
+                record |= evaluate(policy, config, config.eval_episodes, clock=clock)
             start_of_iteration = None  # the iteration is complete: nothing below is undone
             state["iteration"] = iteration + 1
             state["world_steps"] += world_steps
@@ -816,6 +954,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
         if start_of_iteration is not None:
             net.load_state_dict(start_of_iteration[0])
             optimizer.load_state_dict(start_of_iteration[1])
+    finally:
+        workers.close()
     save_checkpoint(checkpoint, net, optimizer, config, state)
     bar.close()
     return {"state": state, "last": last, "net": net, "stopped": stopped, "cut": phase if stopped == "max_minutes" else None,
@@ -983,6 +1123,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the final state as JSON")
     parser.add_argument("--list-keys", action="store_true", help="print every config key with its default and help")
+    parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help=(
+        "collect the rollout's rollout_workers shares (and the expert's plans) on Ray actors, one per share, of `threads` CPUs "
+        "each; the learner stays in this process. Without ADDRESS a local Ray instance; else auto, HOST:PORT or ray://HOST:PORT "
+        "(every node needs the project installed: scripts/setup.sh all,ray). Same result as without --ray for the same split"))
     return parser
 
 
@@ -1018,7 +1162,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         extra = {k: v for k, v in (("run_dir", args.run_dir), ("seed", args.seed)) if v is not None}
         config = make_config(args.preset, args.config, args.set, **extra)
-        result = train(config, resume=args.resume, progress=not args.no_progress, max_iterations=args.iterations)
+        result = train(config, resume=args.resume, progress=not args.no_progress, max_iterations=args.iterations, ray_address=args.ray)
     except ScrimpError as error:
         print(f"scrimp-train: error: {error}", file=sys.stderr)
         return 2
