@@ -13,10 +13,21 @@ wrapping the parts with timers:
 - learner_forward / backward: the update's sequence replay and its backward passes.
 
     python benchmarks/bench_training.py --json
+    python benchmarks/bench_training.py --json --ray            # + rollouts on Ray actors (local instance)
 
 Reported: rollout agent-steps per second, learner samples (agent-steps x epochs) per second, and
 each part's share of the rollout and of the update. The shares are the comparison that holds on a
 shared machine; the compact preset's rates are measured next to the paper preset's in the same run.
+
+With ``--ray [ADDRESS]``, per preset: the rollout of the in-process trainer (``LocalWorkers``, one
+share) against the same work on 1 and 2 Ray actors (``RayWorkers``, ``--worlds`` worlds per actor, so
+2 actors do twice the work of 1), timed per iteration after a warm-up iteration: agent-steps/s, the
+speedup over in-process, and the per-iteration overhead (wall time less the slowest actor's own
+collection time), split into the weights' broadcast (``ray.put``) and the rest (scheduling, gathering
+the shares). Then the projection: how many rollout workers keep one learner busy, ``N = L / (epochs x
+r)`` with ``r`` the measured agent-steps/s of one actor, ``epochs`` the preset's (compact 4, paper 10:
+each agent-step is learnt from that often) and ``L`` the learner's samples/s measured here
+(on the GPU too when torch sees one; a CPU learner otherwise, and the GPU figure is then missing).
 """
 
 from __future__ import annotations
@@ -139,6 +150,78 @@ def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dic
     }
 
 
+class TimedWorker(train_module.RolloutWorker):
+    """A rollout worker that also says how long its own collection took (the actors' share of the wall time)."""
+
+    def rollout(self, *args, **kwargs):
+        start = time.perf_counter()
+        result = super().rollout(*args, **kwargs)
+        return (*result, time.perf_counter() - start)
+
+
+def _iterations(workers, seed: int, repeats: int) -> dict:
+    workers.rollouts(seed, False)  # warm-up: actors start, torch loads, first weights
+    walls, slowest, broadcast = [], [], []
+    for k in range(repeats):
+        before = getattr(workers, "broadcast_seconds", 0.0)
+        start = time.perf_counter()
+        parts = workers.rollouts(seed + 1 + k, False)
+        walls.append(time.perf_counter() - start)
+        slowest.append(max(part[3] for part in parts))
+        broadcast.append(getattr(workers, "broadcast_seconds", 0.0) - before)
+    wall, compute, put = (float(np.mean(v)) for v in (walls, slowest, broadcast))
+    return {"wall_seconds": round(wall, 3), "slowest_actor_seconds": round(compute, 3), "overhead_seconds": round(wall - compute, 4),
+            "broadcast_seconds": round(put, 4), "gather_seconds": round(wall - compute - put, 4)}
+
+
+def measure_ray(preset: str, worlds_per_worker: int, steps: int, epochs: int, seed: int, address: str, repeats: int) -> dict:
+    from training import ray_workers
+
+    ray_workers.RolloutWorker = TimedWorker  # the actors report their own collection time
+
+    def config_for(workers: int):
+        return train_module.make_config(preset, None, [f"num_worlds={worlds_per_worker * workers}", f"rollout_workers={workers}",
+                                                        f"rollout_steps={steps}", f"epochs={epochs}", "eval_every=0", "threads=1"])
+
+    torch.manual_seed(seed)
+    net = network_module.SCRIMPNet(config_for(1).network())
+    local = train_module.LocalWorkers(config_for(1), net)
+    local.worker = TimedWorker(config_for(1), net)
+    rows = [{"mode": "in-process", "actors": 0} | _iterations(local, seed, repeats)]
+    for workers in (1, 2):
+        pool = ray_workers.RayWorkers(config_for(workers), net, address)
+        try:
+            rows.append({"mode": "ray", "actors": workers} | _iterations(pool, seed, repeats))
+        finally:
+            pool.close()
+    for row in rows:
+        agent_steps = worlds_per_worker * max(1, row["actors"]) * 8 * steps
+        row["rollout_agent_steps_per_second"] = round(agent_steps / row["wall_seconds"], 1)
+        row["speedup_vs_in_process"] = round(row["rollout_agent_steps_per_second"] / rows[0]["rollout_agent_steps_per_second"], 2)
+    per_actor = worlds_per_worker * 8 * steps / rows[1]["slowest_actor_seconds"]  # one actor's own rate
+
+    def learner_rate(device: str) -> float:
+        config = config_for(1)
+        learner = network_module.SCRIMPNet(config.network()).to(device)
+        optimizer = torch.optim.Adam(learner.parameters(), lr=config.learning_rate)
+        rollout = local.worker.rollout(0, seed, False)[0]
+        last = np.zeros(rollout.actions.shape[1])
+        start = time.perf_counter()
+        train_module.ppo_update(learner, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
+        return rollout.actions.size * epochs / (time.perf_counter() - start)
+
+    train_epochs = train_module.make_config(preset).epochs  # the preset's own: each agent-step is learnt from this often
+    projection = {"actor_agent_steps_per_second": round(per_actor, 1), "epochs": train_epochs}
+    for device in ("cpu",) + (("cuda",) if torch.cuda.is_available() else ()):
+        rate = learner_rate(device)
+        projection[f"{device}_learner_samples_per_second"] = round(rate, 1)
+        projection[f"workers_a_{device}_learner_keeps_busy"] = round(rate / (train_epochs * per_actor), 2)
+    if not torch.cuda.is_available():
+        projection["gpu"] = "not measured: torch sees no GPU on this machine"
+    return {"preset": preset, "worlds_per_actor": worlds_per_worker, "rollout_steps": steps, "iterations_timed": repeats,
+            "rows": rows, "projection": projection}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", action="store_true", help="print only JSON")
@@ -147,10 +230,17 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--presets", default="compact,paper")
+    parser.add_argument("--ray", nargs="?", const="local", metavar="ADDRESS", help="also rollouts on 1 and 2 Ray actors (default: a local instance)")
+    parser.add_argument("--repeats", type=int, default=3, help="iterations timed per Ray row (after one warm-up)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     results = [measure(p, args.worlds, args.steps, args.epochs, args.seed) for p in args.presets.split(",")]
     out = {"benchmark": "bench_training", "torch_threads": 1, "cases": results}
+    if args.ray:
+        from scrimp_runtime.distributed import connect
+
+        with connect(args.ray):
+            out["ray"] = [measure_ray(p, args.worlds, args.steps, args.epochs, args.seed, args.ray, args.repeats) for p in args.presets.split(",")]
     if len(results) == 2:
         a, b = results
         out["compact_vs_paper_rollout_speedup"] = round(a["rollout_agent_steps_per_second"] / b["rollout_agent_steps_per_second"], 2)
