@@ -385,3 +385,14 @@ def test_decision_conflict_is_false_only_when_there_was_none():
     assert all(isinstance(c, Conflict) for c in kinds.values())
     assert all(bool(c) == (c != "none") for c in kinds.values())
     assert any(kinds.values()), kinds  # they meet: one of them is in a conflict
+
+
+def test_the_model_sessions_do_not_spin_between_runs():
+    """Spinning pools (onnxruntime's default) made threads=2 up to 4x slower than 1 (bench_planner --threads 1,2)."""
+    from scrimp_runtime import load_model
+
+    model = load_model(None, threads=2)
+    for session in model.sessions.values():
+        options = session.get_session_options()
+        assert options.intra_op_num_threads == 2
+        assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"

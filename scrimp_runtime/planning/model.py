@@ -71,6 +71,10 @@ class Model:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
+        # Each of the three sessions has its own pool of threads - 1 workers. Left spinning after each
+        # run (onnxruntime's default), they take the cores from the caller's numpy work and from each
+        # other: with threads=2 a 16-agent step of the compact model took 4x as long as with 1.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.sessions = {}
         for name, spec in GRAPH_SPECS.items():
             file = self.info.path / f"{name}.onnx"
