@@ -102,6 +102,39 @@ def test_bench_training_reports_rates_and_shares():
     assert case["dominant_rollout_part"] in case["rollout_share"]
 
 
+def test_bench_planner_reports_guided_traffic_the_forward_pass_and_both_thread_counts():
+    command = [sys.executable, str(ROOT / "benchmarks" / "bench_planner.py"), "--json", "--model", "scrimp_runtime/models/default", "--guided",
+               "--threads", "1,2", "--cases", "8/10/0.3", "--steps", "2", "--naive-max", "0"]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, cwd=ROOT, timeout=300)
+    result = json.loads(out.stdout)
+    assert result["guided"] is True and [c["threads"] for c in result["cases"]] == [1, 2]
+    one, two = result["cases"]
+    assert one["world"] == "10x10/30%" and one["forward_ms"] > 0 and one["step_vs_forward"] > 0
+    assert two["speedup_vs_1_thread"] > 0 and "speedup_vs_1_thread" not in one
+    assert one["agents_in_conflicts_per_step"] == two["agents_in_conflicts_per_step"]  # the same decisions on either thread count
+
+
+def test_the_guided_rule_moves_closer_nine_times_in_ten():
+    import importlib.util
+
+    import numpy as np
+
+    from scrimp_runtime import GridMap, Planner
+
+    spec = importlib.util.spec_from_file_location("bench_planner", ROOT / "benchmarks" / "bench_planner.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    planner = Planner(GridMap.builtin("empty-20"), seed=3)
+    cells = np.array([[r, c] for r in range(0, 20, 2) for c in range(0, 20, 2)], dtype=np.int64)  # 100 agents
+    goals = cells[::-1].copy()
+    closer = 0
+    for step in range(10):
+        actions = module.guided_actions(planner, np.arange(100), cells, goals, step)
+        after = cells + module.ACTION_DELTAS[actions]
+        closer += int((np.abs(after - goals).sum(1) < np.abs(cells - goals).sum(1)).sum())
+    assert 0.85 <= closer / 1000 <= 0.95  # 90% a closer move, and a uniform action is closer now and then too
+
+
 def test_quality_families_sets_hold_the_families_they_name():
     import importlib.util
 
@@ -121,12 +154,12 @@ def test_quality_families_sets_hold_the_families_they_name():
 
 def test_the_repository_explains_itself():
     """No file points readers to notes outside the repository; the docs it points to exist."""
-    outside = ("PAPER" + ".md", "DESIGN" + ".md")
+    outside = ("PAPER" + ".md", "DESIGN" + ".md", "../" + "shared/", "scrimp-paper" + ".tex")
     files = [p for p in ROOT.rglob("*") if p.suffix in (".py", ".md", ".toml", ".sh") and ".venv" not in p.parts and p.is_file()]
     for path in files:
         text = path.read_text(errors="replace")
         assert not any(name in text for name in outside), path
-    for page in ("docs/architecture.md", "docs/method.md"):
+    for page in ("docs/architecture.md", "docs/method.md", "docs/protocol.md"):
         assert (ROOT / page).is_file()
 
 

@@ -101,19 +101,6 @@ def test_every_public_name_of_the_runtime_has_its_own_docstring():
     assert missing == []
 
 
-def test_nothing_points_readers_to_files_outside_the_repository():
-    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
-    if not tracked:
-        pytest.skip("not a git checkout")
-    texts = [p for p in tracked if p.endswith((".py", ".md", ".toml", ".sh", ".json5")) and p != "tests/test_docs.py"]
-    offenders = []
-    for path in texts:
-        text = (ROOT / path).read_text(errors="replace")
-        if re.search(r"\bPAPER\.md\b|\bDESIGN\.md\b|\.\./shared/|scrimp-paper\.tex", text):
-            offenders.append(path)
-    assert offenders == []
-
-
 def test_every_relative_link_of_the_docs_exists():
     link = re.compile(r"\]\(([^)#:]+)(#[^)]*)?\)")
     missing = []
