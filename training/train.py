@@ -457,9 +457,8 @@ class RolloutWorker:
         return rollout, outputs[1].numpy(), outputs[2].numpy()
 
     def plan(self, job: tuple):
-        """The expert's plan for ``job = (instance, starts, goals, seed)``."""
-        instance, starts, goals, seed = job
-        return expert_plan(instance, starts, goals, self.config, seed)
+        """The expert's plan for ``job = (instance, starts, goals, seed)`` (an item of ``RayWorkers.plans``)."""
+        return plan_here(self.config, [job])[0]
 
 
 class LocalWorkers:
@@ -474,14 +473,19 @@ class LocalWorkers:
         return [self.worker.rollout(share, seed, intrinsic, clock=clock) for share in range(self.config.rollout_workers)]
 
     def plans(self, jobs: list[tuple], clock: SessionClock = NO_LIMIT) -> list:
-        results = []
-        for job in jobs:
-            clock.check()
-            results.append(self.worker.plan(job))
-        return results
+        return plan_here(self.config, jobs, clock)
 
     def close(self) -> None:
         pass
+
+
+def plan_here(config: TrainConfig, jobs: list[tuple], clock: SessionClock = NO_LIMIT) -> list:
+    """The expert's plans for ``jobs`` (``(instance, starts, goals, seed)`` each), one after another in this process."""
+    results = []
+    for instance, starts, goals, seed in jobs:
+        clock.check()
+        results.append(expert_plan(instance, starts, goals, config, seed))
+    return results
 
 
 def _count_solvers(solvers: Counter, result) -> None:
@@ -629,7 +633,7 @@ def expert_actions_for(instance, starts, goals, config: TrainConfig, seed: int, 
 def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: int, intrinsic: bool, rng, clock: SessionClock = NO_LIMIT,
                         workers=None) -> dict:
     """Behaviour cloning on expert demonstrations of fresh instances (the states the expert visits);
-    ``workers`` (``LocalWorkers`` by default, Ray actors with ``--ray``) make the expert's plans."""
+    ``workers`` (``LocalWorkers`` or, with ``--ray``, Ray actors; this process when None) make the expert's plans."""
     num_worlds, n = env.num_worlds, config.num_agents
     solvers: Counter = Counter()
     store = DemonstrationStore(config.demo_store) if config.demo_store else None
@@ -641,9 +645,9 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     else:
         env.reset(seed=seed)  # draws the fresh instances (collect starts them again from the same seed)
         instances = list(env.instances)
-        workers = workers or LocalWorkers(config, net)
+        jobs = [(i, i.starts, i.goals, seed) for i in instances]
         plans = []
-        for instance, result in zip(instances, workers.plans([(i, i.starts, i.goals, seed) for i in instances], clock)):
+        for instance, result in zip(instances, workers.plans(jobs, clock) if workers else plan_here(config, jobs, clock)):
             _count_solvers(solvers, result)
             plans.append(result.actions)
             if store is not None:
@@ -692,7 +696,7 @@ def dagger_update(net, optimizer, config: TrainConfig, rollout: Rollout, seed: i
         states.append((t, int(rng.integers(0, num_worlds))))
     jobs = [(rollout.instances[t][e], rollout.positions[t, e * n : (e + 1) * n], rollout.goals[t, e * n : (e + 1) * n], seed + k)
             for k, (t, e) in enumerate(states)]
-    for (t, e), result in zip(states, (workers or LocalWorkers(config, net)).plans(jobs, clock)):
+    for (t, e), result in zip(states, workers.plans(jobs, clock) if workers else plan_here(config, jobs, clock)):
         _count_solvers(solvers, result)
         if len(result.actions):
             labels[t, e * n : (e + 1) * n] = result.actions[0]
