@@ -56,6 +56,8 @@ def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[s
             "median_of_medians": round(float(np.median([r["median_step_ms"] for r in reports])), 2),
             "max_p95": round(float(np.max([r["p95_step_ms"] for r in reports])), 2),
             "cpu_ms_per_agent": round(float(np.median([r["cpu_ms_per_step"] for r in reports])), 2),
+            "median_step_cpu_ms": round(float(np.median([r["median_step_cpu_ms"] for r in reports])), 2),
+            "median_step_main_thread_cpu_ms": round(float(np.median([r["median_step_thread_cpu_ms"] for r in reports])), 2),
         },
         "bytes_per_agent_per_step": {
             "sent": round(float(np.mean([r["bytes_sent"] / max(1, r["steps"]) for r in reports])), 1),

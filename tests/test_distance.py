@@ -12,6 +12,9 @@ from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, FreeCellGr
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.world.grid import GridMap
 from scrimp_runtime.world.rewards import blocking_counts
+from scrimp_runtime.world import distance as distance_module
+
+needs_compiled = pytest.mark.skipif(distance_module._bfs is None, reason="the compiled searches were not built here")
 
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
 BIG = int(UNREACHABLE)
@@ -359,10 +362,27 @@ def test_bfs_fields_hand_made():
 
 
 # ----------------------------------------------------------------------------- path_length_avoiding
-def search(grid: GridMap, start, goal, blocked, bound):
+FORMS = ["python", "compiled"]
+
+
+@pytest.fixture(params=FORMS)
+def form(request):
+    """Each path_length_avoiding test runs on both forms: the field as a list (Python A*) and as an
+    array (the compiled bucket A*, where the extension is built: test_cli_and_packaging fails a
+    machine with a compiler that did not build it)."""
+    if request.param == "compiled" and distance_module._bfs is None:
+        pytest.skip("the compiled searches were not built here")
+    return request.param
+
+
+def field_for(cache: DistanceCache, slot: int, form: str):
+    return cache.heuristic(slot) if form == "python" else cache.heuristic_field(slot)
+
+
+def search(grid: GridMap, start, goal, blocked, bound, form: str = "compiled"):
     cache = DistanceCache(grid)
     slot = int(cache.slots(np.array([goal]))[0])
-    return path_length_avoiding(cache.graph, cache.heuristic(slot), tuple(start), tuple(blocked), bound)
+    return path_length_avoiding(cache.graph, field_for(cache, slot, form), tuple(start), tuple(blocked), bound)
 
 
 def gap_map(m: int) -> GridMap:
@@ -377,40 +397,64 @@ def gap_map(m: int) -> GridMap:
     return GridMap.from_text("\n".join(rows))
 
 
-def test_path_length_avoiding_corridor_cut_off():
+def test_path_length_avoiding_corridor_cut_off(form):
     corridor = GridMap.from_text(".......")
-    assert search(corridor, (0, 0), (0, 6), (0, 3), bound=100) is None
+    assert search(corridor, (0, 0), (0, 6), (0, 3), bound=100, form=form) is None
     # a block off the path changes nothing
-    assert search(corridor, (0, 2), (0, 6), (0, 0), bound=100) == 4
+    assert search(corridor, (0, 2), (0, 6), (0, 0), bound=100, form=form) == 4
     # a block on the goal itself cuts off too
-    assert search(corridor, (0, 0), (0, 6), (0, 6), bound=100) is None
+    assert search(corridor, (0, 0), (0, 6), (0, 6), bound=100, form=form) is None
 
 
 @pytest.mark.parametrize("m", [1, 2, 3, 5, 7])
-def test_path_length_avoiding_detour_of_exactly_k(m):
+def test_path_length_avoiding_detour_of_exactly_k(m, form):
     grid = gap_map(m)
     length = 2
     detour = 2 * m
     # our BFS agrees on the lengths
     assert ref_field(grid.obstacles, (0, 2))[0, 0] == length
     assert ref_field(grid.obstacles, (0, 2), removed=(0, 1))[0, 0] == length + detour
-    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour) == length + detour
-    assert search(grid, (0, 0), (0, 2), (0, 1), bound=1000) == length + detour
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour, form=form) == length + detour
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=1000, form=form) == length + detour
     # bound respected: one move short of the detour -> None
-    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour - 1) is None
+    assert search(grid, (0, 0), (0, 2), (0, 1), bound=length + detour - 1, form=form) is None
     # without the block (blocked cell off every path) the direct length
-    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length) == length
-    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length - 1) is None
+    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length, form=form) == length
+    assert search(grid, (0, 0), (0, 2), (m, 1), bound=length - 1, form=form) is None
 
 
-def test_path_length_avoiding_start_cases():
+def test_path_length_avoiding_start_cases(form):
     grid = GridMap.from_text("...\n...")
-    assert search(grid, (0, 0), (0, 0), (1, 1), bound=0) == 0  # start on goal
-    assert search(grid, (0, 0), (1, 2), (0, 0), bound=10) is None  # start blocked
+    assert search(grid, (0, 0), (0, 0), (1, 1), bound=0, form=form) == 0  # start on goal
+    assert search(grid, (0, 0), (1, 2), (0, 0), bound=10, form=form) is None  # start blocked
+    assert search(grid, (0, 0), (1, 2), (1, 1), bound=-1, form=form) is None  # a bound below the distance
+    cut = GridMap.from_text(".@.\n.@.")
+    cache = DistanceCache(cut)
+    slot = int(cache.slots(np.array([[0, 2]]))[0])
+    assert path_length_avoiding(cache.graph, field_for(cache, slot, form), (0, 0), (1, 0), 50) is None  # goal unreachable
+
+
+@needs_compiled
+def test_compiled_avoiding_refuses_bad_buffers():
+    grid = GridMap.from_text("....\n....")
+    cache = DistanceCache(grid)
+    graph = cache.graph
+    field = cache.heuristic_field(int(cache.slots(np.array([[0, 3]]))[0]))
+    best, stamp, generation = graph.scratch()
+    with pytest.raises(ValueError, match="heuristic must hold"):
+        distance_module._bfs.avoiding(graph.neighbours, field[:-1], 0, 1, 10, best, stamp, generation)
+    with pytest.raises(ValueError, match="start must be"):
+        distance_module._bfs.avoiding(graph.neighbours, field, graph.num_cells, 1, 10, best, stamp, generation)
+    with pytest.raises(ValueError, match="generation"):
+        distance_module._bfs.avoiding(graph.neighbours, field, 0, 1, 10, best, stamp, 0)
+    # a "heuristic" that is not the goal's distance field: f would jump, the search says so
+    wrong = np.ascontiguousarray(field * 3, dtype=np.int32)
+    with pytest.raises(ValueError, match="not the goal's distance field"):
+        distance_module._bfs.avoiding(graph.neighbours, wrong, 0, 1, 100, best, stamp, generation)
 
 
 @pytest.mark.parametrize("seed", range(6))
-def test_path_length_avoiding_matches_bfs_on_random_maps(seed):
+def test_path_length_avoiding_matches_bfs_on_random_maps(seed, form):
     rng = np.random.default_rng(100 + seed)
     obstacles = random_map(rng, 14, 14, 0.3)
     grid = GridMap(obstacles)
@@ -420,7 +464,7 @@ def test_path_length_avoiding_matches_bfs_on_random_maps(seed):
         goal, start, blocked = free[rng.choice(len(free), size=3, replace=False)]
         slot = int(cache.slots(goal.reshape(1, 2))[0])
         bound = int(rng.integers(0, 40))
-        got = path_length_avoiding(cache.graph, cache.heuristic(slot), tuple(start), tuple(blocked), bound)
+        got = path_length_avoiding(cache.graph, field_for(cache, slot, form), tuple(start), tuple(blocked), bound)
         true = ref_field(obstacles, goal, removed=tuple(blocked))[tuple(start)]
         expected = None if true == BIG or true > bound else int(true)
         assert got == expected
@@ -494,7 +538,12 @@ def test_blocking_threshold_boundary_is_exclusive():
     assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=11) == [1, 0]
 
 
-def test_blocking_counts_match_brute_force_on_random_maps():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_blocking_counts_match_brute_force_on_random_maps(compiled, monkeypatch):
+    if compiled and distance_module._bfs is None:
+        pytest.skip("the compiled searches were not built here")
+    if not compiled:
+        monkeypatch.setattr(distance_module, "_bfs", None)  # the Python A* decides every pair
     rng = np.random.default_rng(8)
     for _ in range(10):
         obstacles = random_map(rng, 12, 12, 0.3)
@@ -556,9 +605,6 @@ def test_a_walker_already_cut_off_is_not_counted_as_blocked():
 
 
 # ----------------------------------------------------------------------------- large maps (searches towards the readers)
-from scrimp_runtime.world import distance as distance_module  # noqa: E402
-
-needs_compiled = pytest.mark.skipif(distance_module._bfs is None, reason="the compiled searches were not built here")
 
 
 def _large_map(seed: int = 4, side: int = 300) -> GridMap:

@@ -451,3 +451,32 @@ def test_small_reused_cache_gives_same_observations_as_fresh_cache():
         obs_fresh, vec_fresh = build_observations(grid, DistanceCache(grid), positions, goals, fov)
         np.testing.assert_array_equal(obs_small, obs_fresh)
         np.testing.assert_array_equal(vec_small, vec_fresh)
+
+
+def test_layers_equal_one_call_per_layer():
+    """Several configurations of one team at once (the hypotheses of a conflict): each viewer sees the
+    agents of its own layer, row for row as a call per layer."""
+    rng = np.random.default_rng(5)
+    grid = GridMap(rng.random((14, 14)) < 0.25)
+    free = np.argwhere(~grid.obstacles)
+    cache = DistanceCache(grid)
+    team, layers = 9, 4
+    goals = free[rng.choice(len(free), team, replace=False)]
+    positions = np.stack([free[rng.choice(len(free), team, replace=False)] for _ in range(layers)])
+    viewers = [rng.choice(team, size=int(rng.integers(1, team + 1)), replace=False) for _ in range(layers)]
+    histories = [rng.normal(size=sum(map(len, viewers))).astype(np.float32) for _ in range(3)]
+    last = rng.integers(0, 5, sum(map(len, viewers)))
+    for fov in (3, 5):
+        obs, vec = build_observations(grid, cache, positions, goals, fov, viewers=np.concatenate(viewers),
+                                      layers=np.repeat(np.arange(layers), [len(v) for v in viewers]),
+                                      reward_ex_prev=histories[0], reward_in_prev=histories[1], buffer_distance_prev=histories[2], last_actions=last)
+        start = 0
+        for layer, seen in enumerate(viewers):
+            rows = slice(start, start + len(seen))
+            one_obs, one_vec = build_observations(grid, cache, positions[layer], goals, fov, viewers=seen, reward_ex_prev=histories[0][rows],
+                                                  reward_in_prev=histories[1][rows], buffer_distance_prev=histories[2][rows], last_actions=last[rows])
+            np.testing.assert_array_equal(obs[rows], one_obs)
+            np.testing.assert_array_equal(vec[rows], one_vec)
+            start += len(seen)
+    with pytest.raises(ScrimpError, match="need the layer of each viewer"):
+        build_observations(grid, cache, positions, goals, 3)

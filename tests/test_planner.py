@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from scrimp_runtime import GridMap, random_instance
+from scrimp_runtime.world.scenario import random_instance_on
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.model import ModelError, load_model
 from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
@@ -241,6 +242,31 @@ def test_bad_input_is_refused_and_changes_nothing(model, bad, message):
     assert np.array_equal(planner.ids, snapshot[0]) and np.array_equal(planner.h, snapshot[1])
     assert np.array_equal(planner.messages, snapshot[2]) and planner.step_count == snapshot[3]
     assert np.array_equal(planner.last_actions, snapshot[4])
+
+
+def test_the_fast_input_path_reads_what_the_checks_item_by_item_read(model, monkeypatch):
+    """``step`` reads plain inputs (Python or numpy ints; tuples, lists or AgentObservations) at numpy
+    speed; the arrays must equal those of the item-by-item checks, whatever the id order."""
+    grid = GridMap.builtin("warehouse")
+    planner = Planner(grid, model, seed=0)
+    instance = random_instance_on(grid, 40, seed=4)
+    rng = np.random.default_rng(1)
+    ids = rng.choice(10**6, size=40, replace=False)
+    forms = [
+        lambda c: tuple(int(v) for v in c), lambda c: tuple(c), lambda c: [int(v) for v in c], lambda c: tuple(np.int32(v) for v in c),
+    ]
+    observations = {}
+    for k, agent in enumerate(ids):
+        form = forms[k % len(forms)]
+        key = int(agent) if k % 2 else np.int64(agent)
+        cell, goal = form(instance.starts[k]), form(instance.goals[k])
+        observations[key] = AgentObservation(cell, goal) if k % 3 == 0 else (cell, goal)
+    fast = planner._plain_arrays(observations)
+    assert fast is not None
+    monkeypatch.setattr(Planner, "_plain_arrays", lambda self, observations: None)
+    slow = planner._validate(observations)
+    for a, b in zip(fast, slow):
+        assert a.dtype == b.dtype == np.int64 and np.array_equal(a, b)
 
 
 @pytest.mark.parametrize(

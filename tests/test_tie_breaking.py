@@ -20,7 +20,7 @@ from scrimp_runtime.planning.tie_breaking import (
     draw_actions,
     resolve_conflicts,
 )
-from scrimp_runtime.world.hypothesis import DecisionState, hypothetical_observations
+from scrimp_runtime.world.hypothesis import DecisionState, hypothetical_observations, hypothetical_observations_of
 
 WEIGHTS = np.random.default_rng(0).normal(size=(8 * 9 + 7))
 
@@ -163,6 +163,28 @@ def test_batched_equals_naive_with_the_torch_network():
         a = resolve_conflicts(state, actions, policies, np.zeros(n), value_fn, seed=seed, step=0)
         b = resolve_conflicts(state, actions, policies, np.zeros(n), value_fn, seed=seed, step=0, naive=True)
         assert np.array_equal(a.actions, b.actions), seed
+
+
+def test_hypotheses_in_one_batch_equal_one_call_each():
+    """``hypothetical_observations_of`` (every hypothesis of a round at once) gives the rows of one
+    ``hypothetical_observations`` call per joint move, buffers and rewards included."""
+    config = EnvConfig(num_agents=10, size=10, density=0.2, blocking=False)
+    env = ScrimpEnv(config)
+    env.reset(seed=6)
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        state = env._vector.decision_state()
+        joints = np.stack([resolve_conflicts(state, rng.integers(0, 5, 10), np.full((10, 5), 0.2), np.zeros(10), None, seed=k, step=0,
+                                             mode="random").actions for k in range(4)])
+        viewers = [rng.choice(10, size=int(rng.integers(1, 11)), replace=False) for _ in range(4)]
+        obs, vec = hypothetical_observations_of(state, joints, viewers)
+        start = 0
+        for joint, seen in zip(joints, viewers):
+            one_obs, one_vec = hypothetical_observations(state, joint, seen)
+            np.testing.assert_array_equal(obs[start : start + len(seen)], one_obs)
+            np.testing.assert_array_equal(vec[start : start + len(seen)], one_vec)
+            start += len(seen)
+        env.step(joints[0])
 
 
 def test_hypothetical_observation_is_the_next_observation_of_the_world():

@@ -29,6 +29,7 @@ from scrimp_runtime.fleet.protocol import (  # noqa: E402
     Control,
     GoalAssignment,
     Proposal,
+    KIND_COMMIT,
     KIND_PROPOSAL,
     KIND_STATE,
     ProtocolError,
@@ -357,6 +358,62 @@ def test_scrimp_fleet_launch_solves_an_instance_like_planner(tie_break):
     assert result.solved and result.collisions == {"vertex": 0, "swap": 0}
     assert result.makespan == reference.metrics.episode_length
     assert all(r.get("on_goal") for r in result.agent_reports)
+    for report in result.agent_reports:  # per-step CPU, the process's and the stepping thread's (bench_zenoh reports them)
+        assert 0 < report["median_step_thread_cpu_ms"] <= report["median_step_cpu_ms"] + 1e-3
+
+
+def test_inbox_wakes_the_gather_only_when_its_wait_ends():
+    """The step loop's gather sleeps through messages that do not end its wait (context switches are the
+    fleet's cost on few cores), and wakes at once on the last missing one, or on a later message of a
+    missing agent (it lost the one we wait for), well before its 50 ms poll."""
+    from scrimp_runtime.fleet.agent import Inbox
+
+    inbox = Inbox()
+    members = {1, 2, 3}
+
+    def gather_in_thread(known_lost=frozenset()):
+        out = {}
+
+        def run():
+            began = time.monotonic()
+            out["result"] = inbox.gather(KIND_PROPOSAL, 5, members, time.monotonic() + 5.0, lambda a: True, known_lost)
+            out["seconds"] = time.monotonic() - began
+
+        thread = threading.Thread(target=run)
+        thread.start()
+        while inbox.awaited is None:
+            time.sleep(0.001)
+        return thread, out
+
+    def proposal(agent, step):
+        return Proposal(agent, step, 0, 0.0, np.full(5, 0.2, np.float32), np.zeros(4, np.float32), np.zeros(4, np.float32),
+                        np.zeros(4, np.float32), np.zeros((0, 2), np.int64), 0.0)
+
+    thread, out = gather_in_thread()
+    inbox.put(KIND_PROPOSAL, proposal(1, 5))
+    inbox.put(KIND_PROPOSAL, proposal(2, 5))
+    assert inbox.awaited is not None and inbox.awaited[2] == {3}  # still waiting for agent 3
+    inbox.put(KIND_PROPOSAL, proposal(3, 5))
+    thread.join(2)
+    heard, lost = out["result"]
+    assert set(heard) == members and not lost and inbox.awaited is None
+
+    inbox = Inbox()
+    thread, out = gather_in_thread()
+    time.sleep(0.2)  # several polls pass: nothing changes
+    inbox.put(KIND_COMMIT, Commit(2, 5, (0, 0)))  # agent 2's commit of step 5 is in: its proposal was lost
+    thread.join(2)
+    heard, lost = out["result"]
+    assert heard == {} and lost == {2}
+
+    inbox = Inbox()  # an agent already asked for (known lost): its later messages do not end the wait again
+    thread, out = gather_in_thread(known_lost=frozenset({2}))
+    inbox.put(KIND_COMMIT, Commit(2, 5, (0, 0)))
+    assert thread.is_alive()
+    for agent in members:
+        inbox.put(KIND_PROPOSAL, proposal(agent, 5))
+    thread.join(2)
+    assert set(out["result"][0]) == members and out["seconds"] < 2
 
 
 def test_zenoh_settings_pass_through_and_a_config_file_is_read(tmp_path):

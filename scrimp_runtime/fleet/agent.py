@@ -183,6 +183,22 @@ class Inbox:
         self.goal: GoalAssignment | None = None
         self.control: Control | None = None
         self.tick = -1  # the latest step a paced fleet's manager let begin
+        # what the step loop's gather waits for: (kind, step, the agents still missing); while it waits,
+        # a message wakes it only when it ends the wait (the last one missing, or a later message of a
+        # missing agent: that one lost its message). Every wake-up of the loop is a context switch, and
+        # 16 agents on 2 cores hear 45 messages a step each.
+        self.awaited: tuple[int, int, set[int], frozenset[int]] | None = None
+
+    def _wakes(self, kind: int, message) -> bool:
+        if self.awaited is None:
+            return True
+        awaited_kind, awaited_step, missing, known_lost = self.awaited
+        if message.agent not in missing:
+            return False
+        if (kind, message.step) == (awaited_kind, awaited_step):
+            missing.discard(message.agent)
+            return not missing
+        return message.agent not in known_lost and (message.step, kind) > (awaited_step, awaited_kind)
 
     def put(self, kind: int, message) -> None:
         with self.condition:
@@ -200,7 +216,8 @@ class Inbox:
             slot[message.agent] = message
             if kind == KIND_STATE:
                 self.latest[message.agent] = max(self.latest.get(message.agent, -1), message.step)
-            self.condition.notify_all()
+            if self._wakes(kind, message):
+                self.condition.notify_all()
 
     def gather(self, kind: int, step: int, agents: set[int], deadline: float, live: callable, known_lost=frozenset()) -> tuple[dict[int, object], set[int]]:
         """Wait until every agent of ``agents`` still live has a message of ``kind`` for ``step``, or
@@ -208,14 +225,18 @@ class Inbox:
         agent is in (it sends its messages in order). Returns (what was heard, who lost theirs)."""
         later = [(k, step) for k in STEP_KINDS if k > kind] + [(KIND_STATE, step + 1)]
         with self.condition:
-            while True:
-                slot = self.messages.get((kind, step), {})
-                waiting = {a for a in agents if a not in slot and live(a)}
-                lost = {a for a in waiting - set(known_lost) if any(a in self.messages.get(key, ()) for key in later)}
-                remaining = deadline - time.monotonic()
-                if not waiting or lost or remaining <= 0:
-                    return {a: slot[a] for a in agents if slot.get(a) is not None}, lost
-                self.condition.wait(min(remaining, 0.05))
+            try:
+                while True:
+                    slot = self.messages.get((kind, step), {})
+                    waiting = {a for a in agents if a not in slot and live(a)}
+                    lost = {a for a in waiting - set(known_lost) if any(a in self.messages.get(key, ()) for key in later)}
+                    remaining = deadline - time.monotonic()
+                    if not waiting or lost or remaining <= 0:
+                        return {a: slot[a] for a in agents if slot.get(a) is not None}, lost
+                    self.awaited = (kind, step, waiting, frozenset(known_lost))
+                    self.condition.wait(min(remaining, 0.05))
+            finally:
+                self.awaited = None
 
     def fleet_step(self, agents: set[int]) -> int:
         """The step the fleet is at by its members' states: the lower median, so one sender cannot move it (-1: none)."""
@@ -257,6 +278,8 @@ class AgentReport:
     cpu_seconds: float  # CPU time of the process while it stepped (all its threads)
     asked: int = 0  # requests it sent for messages it missed
     resent: int = 0  # messages it published again because somebody asked
+    step_cpu_seconds: list[float] = field(default_factory=list)  # per step: CPU of the process (all threads)
+    step_thread_seconds: list[float] = field(default_factory=list)  # per step: CPU of the stepping thread alone
 
 
 class Agent:
@@ -282,6 +305,8 @@ class Agent:
         self.steps_done = 0
         self.moves = 0
         self.step_seconds: list[float] = []
+        self.step_cpu_seconds: list[float] = []
+        self.step_thread_seconds: list[float] = []
         self._stop = threading.Event()
         self._faults = np.random.default_rng([config.seed, config.agent_id, 0xFA17])
         self.injected: Counter = Counter()
@@ -567,7 +592,7 @@ class Agent:
         return AgentReport(
             self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
             self.held, self.injected, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
-            getattr(self, "cpu_seconds", 0.0), self.asked, self.resent,
+            getattr(self, "cpu_seconds", 0.0), self.asked, self.resent, self.step_cpu_seconds, self.step_thread_seconds,
         )
 
     def _wait_to_start(self) -> int | None:
@@ -604,7 +629,7 @@ class Agent:
             return
         joining = step > 0
         while not self._stop.is_set() and (self.config.max_steps is None or step < self.config.max_steps):
-            began = time.monotonic()
+            began, cpu, thread_cpu = time.monotonic(), time.process_time(), time.thread_time()
             ahead = self._fleet_step()
             if ahead > step + 1:  # fell behind the fleet: skip ahead and warm up
                 step, joining = ahead, True
@@ -617,6 +642,8 @@ class Agent:
             self.steps_done = step
             spent = time.monotonic() - began
             self.step_seconds.append(spent)
+            self.step_cpu_seconds.append(time.process_time() - cpu)
+            self.step_thread_seconds.append(time.thread_time() - thread_cpu)
             if self.config.step_period > spent:
                 self._stop.wait(self.config.step_period - spent)
         # the last state, so that followers and the manager see where we ended

@@ -132,6 +132,8 @@ def agent_main(argv: list[str] | None = None) -> int:
         "bytes_received": report.bytes_received, "bytes_sent": report.bytes_sent, "asked": report.asked, "resent": report.resent,
         "median_step_ms": round(1000 * float(np.median(report.step_seconds)), 3) if report.step_seconds else None,
         "cpu_ms_per_step": round(1000 * report.cpu_seconds / max(1, report.steps), 3),
+        "median_step_cpu_ms": round(1000 * float(np.median(report.step_cpu_seconds)), 3) if report.step_cpu_seconds else None,
+        "median_step_thread_cpu_ms": round(1000 * float(np.median(report.step_thread_seconds)), 3) if report.step_thread_seconds else None,
         "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,
     }
     print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}")

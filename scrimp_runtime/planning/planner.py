@@ -54,6 +54,8 @@ DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen
 
 
 MAX_AGENT_ID = 2**63 - 1  # ids are int64 inside
+_PLAIN_INTS = frozenset({int, np.int64, np.int32, np.int16, np.int8, np.uint32, np.uint16, np.uint8})  # fit int64 exactly
+_PAIRS = frozenset({tuple, list})
 
 
 class PlannerInputError(ScrimpError):
@@ -418,6 +420,9 @@ class Planner:
     def _validate(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not isinstance(observations, Mapping):
             raise PlannerInputError(f"observations must map agent id -> (cell, goal), got {type(observations).__name__}")
+        plain = self._plain_arrays(observations)
+        if plain is not None:
+            return plain
         ids, cells, goals = [], [], []
         for agent, item in observations.items():
             if not isinstance(agent, (int, np.integer)) or isinstance(agent, (bool, np.bool_)) or not 0 <= int(agent) <= MAX_AGENT_ID:
@@ -452,6 +457,47 @@ class Planner:
                 goal, cell = tuple(goals_array[k].tolist()), tuple(cells_array[k].tolist())
                 raise PlannerInputError(f"agent {int(ids_array[k])}: goal {goal} is unreachable from cell {cell}")
         return ids_array, cells_array, goals_array
+
+    def _plain_arrays(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The common case of ``_validate`` at numpy speed: integer ids (Python or numpy, not bool) mapped to
+        ``(cell, goal)`` pairs of ``(row, col)`` tuples or lists of such integers (or ``AgentObservation``s
+        of them), every cell on the map, free and
+        its own, every goal free and reachable. ``None`` when anything is off: the item-by-item checks then
+        run and name what is wrong."""
+        flat: list[int] = []
+        for agent, item in observations.items():
+            if type(item) is AgentObservation:
+                cell, goal = item.cell, item.goal
+            elif type(item) in _PAIRS and len(item) == 2:
+                cell, goal = item
+            else:
+                return None
+            if type(agent) not in _PLAIN_INTS or type(cell) not in _PAIRS or type(goal) not in _PAIRS or len(cell) != 2 or len(goal) != 2:
+                return None
+            if not (type(cell[0]) in _PLAIN_INTS and type(cell[1]) in _PLAIN_INTS and type(goal[0]) in _PLAIN_INTS and type(goal[1]) in _PLAIN_INTS):
+                return None
+            flat += (agent, cell[0], cell[1], goal[0], goal[1])
+        if not flat:
+            return None
+        try:
+            table = np.array(flat, dtype=np.int64).reshape(-1, 5)
+        except OverflowError:  # an id or a cell beyond int64
+            return None
+        ids, cells, goals = table[:, 0], table[:, 1:3], table[:, 3:5]
+        grid = self.grid
+        if ids.min() < 0 or not (np.all((table[:, 1:] >= 0) & (table[:, 1:] < (grid.height, grid.width, grid.height, grid.width)))):
+            return None
+        order = np.argsort(ids, kind="stable")
+        ids, cells, goals = ids[order], cells[order], goals[order]
+        flat_cells = cells[:, 0] * grid.width + cells[:, 1]
+        labels = self._components
+        if grid.obstacles[cells[:, 0], cells[:, 1]].any() or grid.obstacles[goals[:, 0], goals[:, 1]].any():
+            return None
+        if len(np.unique(flat_cells)) != len(flat_cells) or np.any(ids[1:] == ids[:-1]):
+            return None
+        if np.any(labels[cells[:, 0], cells[:, 1]] != labels[goals[:, 0], goals[:, 1]]):
+            return None
+        return ids, cells, goals
 
     def _cell(self, agent, field: str, value) -> tuple[int, int]:
         try:

@@ -40,7 +40,7 @@ from enum import Enum
 import numpy as np
 
 from ..errors import ScrimpError
-from ..world.hypothesis import DecisionState, hypothetical_observations
+from ..world.hypothesis import DecisionState, hypothetical_observations, hypothetical_observations_of
 from ..world.keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
 from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY, check_joint_move, move_targets
 
@@ -207,33 +207,29 @@ def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, st
     Moves into an obstacle or off the map are never alternatives: they keep the agent in place like
     staying does, at the cost of a collision.
     """
-    out = np.empty(len(members), dtype=np.int64)
-    for position, agent in enumerate(members):
-        excluded = forbidden[agent] | bumps[agent]
-        excluded[actions[agent]] = True
-        if swap:
-            excluded[STAY] = True
-        weights = np.where(excluded, 0.0, policies[agent])
-        if weights.sum() <= 0:
-            weights = (~excluded).astype(np.float64)  # the policy gives the rest no mass: uniform
-        if weights.sum() <= 0:
-            out[position] = STAY  # no alternative left
-            continue
-        u = keyed_uniform(seed, int(Stream.ALTERNATIVE), ids[agent], step, attempts[agent])
-        attempts[agent] += 1
-        out[position] = sample_categorical(weights[None, :], u)[0]
-    return out
+    members = np.asarray(members, dtype=np.int64)
+    rows = np.arange(len(members))
+    excluded = forbidden[members] | bumps[members]
+    excluded[rows, actions[members]] = True
+    if swap:
+        excluded[:, STAY] = True
+    weights = np.where(excluded, 0.0, policies[members])
+    massless = weights.sum(axis=1) <= 0
+    weights[massless] = (~excluded[massless]).astype(np.float64)  # the policy gives the rest no mass: uniform
+    drawing = weights.sum(axis=1) > 0  # the others have no alternative left: they stay
+    u = keyed_uniform(seed, int(Stream.ALTERNATIVE), ids[members], step, attempts[members])
+    attempts[members[drawing]] += 1
+    return np.where(drawing, sample_categorical(weights, u), STAY)
 
 
 def _hypotheses(state, actions, targets, members, alternatives, radius):
     """The joint moves of the hypotheses of one conflict, and the agents whose values decide it."""
-    joint = np.repeat(actions[None, :], len(members), axis=0)  # (|S|, N)
-    for h, winner in enumerate(members):
-        for agent, alternative in zip(members, alternatives):
-            if agent != winner:
-                joint[h, agent] = alternative
-    hypothetical_targets = np.stack([move_targets(state.grid, state.positions, joint[h])[0][members] for h in range(len(members))])
-    cells = np.concatenate([state.positions[members], targets[members], hypothetical_targets.reshape(-1, 2)])
+    size = len(members)
+    chosen = np.where(np.eye(size, dtype=bool), actions[members][None, :], np.asarray(alternatives)[None, :])  # (|S|, |S|)
+    joint = np.repeat(actions[None, :], size, axis=0)  # (|S|, N): hypothesis h, winner members[h]
+    joint[:, members] = chosen
+    hypothetical_targets = move_targets(state.grid, np.tile(state.positions[members], (size, 1)), chosen.ravel())[0]
+    cells = np.concatenate([state.positions[members], targets[members], hypothetical_targets])
     # agents (by their next cell, the same in every hypothesis unless they are in S) that can see a cell
     near = np.any(np.abs(targets[:, None, :] - cells[None, :, :]).max(axis=2) <= radius, axis=1)
     near[members] = True
@@ -243,14 +239,10 @@ def _hypotheses(state, actions, targets, members, alternatives, radius):
 def _evaluate(state, requests, value_fn, naive, num_agents):
     """Values ``(|S|, |A|)`` per request: one batched call, or (naive) a whole-team call per hypothesis."""
     if not naive:
-        agents_list, obs_list, vec_list = [], [], []
-        for joint, affected in requests:
-            for h in range(len(joint)):
-                obs, vec = hypothetical_observations(state, joint[h], affected)
-                agents_list.append(affected)
-                obs_list.append(obs)
-                vec_list.append(vec)
-        flat = np.asarray(value_fn(np.concatenate(agents_list), np.concatenate(obs_list), np.concatenate(vec_list)), dtype=np.float64)
+        joints = np.concatenate([joint for joint, _ in requests])
+        viewers = [affected for joint, affected in requests for _ in range(len(joint))]
+        obs, vec = hypothetical_observations_of(state, joints, viewers)
+        flat = np.asarray(value_fn(np.concatenate(viewers), obs, vec), dtype=np.float64)
         out, offset = [], 0
         for joint, affected in requests:
             size = len(joint) * len(affected)

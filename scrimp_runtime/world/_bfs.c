@@ -20,6 +20,15 @@
  *     ``generation`` and closed when it is ``generation + 1`` (the caller steps generation by 2).
  *     Returns whether the search ran out of cells (then every cell not reached is cut off from the
  *     goal) and the tiles it reached, as int32 bytes. Runs without the GIL.
+ *
+ * avoiding(neighbours, heuristic, start, blocked, bound, best, stamp, generation) -> int or None
+ *     The shortest path length from the compact free cell ``start`` to a goal with the cell ``blocked``
+ *     removed, or None when it is longer than ``bound`` or cut off: an A* over a free-cell graph of K
+ *     cells (``neighbours`` int64 K*4, the sentinel K for a missing neighbour) whose heuristic is the
+ *     goal's exact distance field without the block (``heuristic`` int32 K, INT32_MAX where the goal
+ *     cannot be reached), so f grows by 0 or 2 per move and three buckets of f hold the open cells.
+ *     ``best`` (int32) and ``stamp`` (uint32), K entries each, are the caller's scratch as in search.
+ *     Keeps the GIL: it is short, and the caller's scratch is then never shared by two calls at once.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -233,9 +242,101 @@ done:
     return result;
 }
 
+static PyObject *avoiding(PyObject *self, PyObject *args) {
+    Py_buffer neighbour_buffer, heuristic_buffer, best_buffer, stamp_buffer;
+    Py_ssize_t start, blocked, bound;
+    unsigned long generation;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nnnw*w*k", &neighbour_buffer, &heuristic_buffer, &start, &blocked, &bound, &best_buffer,
+                          &stamp_buffer, &generation))
+        return NULL;
+    PyObject *result = NULL;
+    Stack bucket[3] = {{0}};
+    const Py_ssize_t cells = heuristic_buffer.len / (Py_ssize_t)sizeof(int32_t);
+    if (heuristic_buffer.len % (Py_ssize_t)sizeof(int32_t) != 0 || cells > INT32_MAX - 1 ||
+        neighbour_buffer.len != cells * 4 * (Py_ssize_t)sizeof(int64_t) || best_buffer.len != cells * (Py_ssize_t)sizeof(int32_t) ||
+        stamp_buffer.len != cells * (Py_ssize_t)sizeof(uint32_t)) {
+        PyErr_SetString(PyExc_ValueError, "heuristic must hold K int32 values, neighbours K*4 int64, best and stamp K 4-byte entries");
+        goto done;
+    }
+    if (start < 0 || start >= cells || blocked < 0 || blocked > cells || generation == 0 || generation >= UINT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "start must be a cell of the graph, blocked a cell or K (none), and 0 < generation < 2**32 - 1");
+        goto done;
+    }
+    const int64_t *neighbours = (const int64_t *)neighbour_buffer.buf;
+    const int32_t *h = (const int32_t *)heuristic_buffer.buf;
+    int32_t *best = (int32_t *)best_buffer.buf;
+    uint32_t *stamp = (uint32_t *)stamp_buffer.buf;
+    const uint32_t seen = (uint32_t)generation, closed = (uint32_t)generation + 1;
+    long long length = -1;
+    int failed = 0, inconsistent = 0;
+    if (start != blocked && h[start] != INT32_MAX && h[start] <= bound) {
+        int64_t f = h[start];
+        best[start] = 0;
+        stamp[start] = seen;
+        failed |= push(&bucket[f % 3], (int32_t)start);
+        Py_ssize_t waiting = 1;
+        while (!failed && !inconsistent && waiting > 0) {
+            Stack *now = &bucket[f % 3];
+            if (now->size == 0) {
+                if (++f > bound) break;
+                continue;
+            }
+            const int32_t cell = now->items[--now->size];
+            waiting--;
+            const int32_t g = (int32_t)(f - h[cell]);
+            if (stamp[cell] == closed || best[cell] < g) continue; /* expanded already, or a stale entry */
+            stamp[cell] = closed;
+            if (h[cell] == 0) {
+                length = g;
+                break;
+            }
+            for (int k = 0; k < 4; k++) {
+                const int64_t n = neighbours[4 * (int64_t)cell + k];
+                if (n < 0 || n >= cells || n == blocked || h[n] == INT32_MAX || stamp[n] == closed) continue;
+                const int32_t next = g + 1;
+                if (stamp[n] == seen && best[n] <= next) continue;
+                const int64_t fn = (int64_t)next + h[n];
+                if (fn < f || fn > f + 2) {
+                    inconsistent = 1;
+                    break;
+                }
+                if (fn > bound) continue;
+                stamp[n] = seen;
+                best[n] = next;
+                failed |= push(&bucket[fn % 3], (int32_t)n);
+                waiting++;
+            }
+        }
+    }
+    if (failed) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    if (inconsistent) {
+        PyErr_SetString(PyExc_ValueError, "the heuristic is not the goal's distance field (f must grow by 0, 1 or 2 per move)");
+        goto done;
+    }
+    if (length >= 0) {
+        result = PyLong_FromLongLong(length);
+    } else {
+        result = Py_None;
+        Py_INCREF(result);
+    }
+done:
+    for (int b = 0; b < 3; b++) PyMem_RawFree(bucket[b].items);
+    PyBuffer_Release(&neighbour_buffer);
+    PyBuffer_Release(&heuristic_buffer);
+    PyBuffer_Release(&best_buffer);
+    PyBuffer_Release(&stamp_buffer);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"fields", fields, METH_VARARGS, "fields(blocked, width, sources, out): BFS distance fields, one per source, into out."},
     {"search", search, METH_VARARGS, "search(blocked, tiles_wide, goal, anchors, margin, dist, stamp, generation) -> (complete, tiles)."},
+    {"avoiding", avoiding, METH_VARARGS,
+     "avoiding(neighbours, heuristic, start, blocked, bound, best, stamp, generation) -> shortest length avoiding blocked, or None."},
     {NULL, NULL, 0, NULL},
 };
 

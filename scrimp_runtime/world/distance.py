@@ -65,8 +65,10 @@ class FreeCellGraph:
         ok = grid.is_free(targets)
         rows = np.where(ok, targets[..., 0], 0)
         cols = np.where(ok, targets[..., 1], 0)
-        self.neighbours = np.where(ok, self.index[rows, cols], self.num_cells)  # (K, 4)
+        self.neighbours = np.ascontiguousarray(np.where(ok, self.index[rows, cols], self.num_cells))  # (K, 4)
         self._adjacency: list[list[int]] | None = None
+        self._scratch: tuple[np.ndarray, np.ndarray] | None = None
+        self._generation = 0
 
     def adjacency(self) -> list[list[int]]:
         """Neighbour lists as plain Python lists, for the scalar searches (A*)."""
@@ -74,6 +76,16 @@ class FreeCellGraph:
             k = self.num_cells
             self._adjacency = [[int(n) for n in row if n != k] for row in self.neighbours]
         return self._adjacency
+
+    def scratch(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(best, stamp, generation)`` for one compiled A* (``_bfs.avoiding``): K-entry buffers kept
+        between calls, never cleared (a cell is this call's when its stamp is ``generation`` or one more)."""
+        if self._scratch is None or self._generation >= 2**32 - 4:
+            self._scratch = (np.zeros(self.num_cells, dtype=np.int32), np.zeros(self.num_cells, dtype=np.uint32))
+            self._generation = 1
+        else:
+            self._generation += 2
+        return (*self._scratch, self._generation)
 
 
 def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: np.ndarray | None = None, compiled: bool = True) -> np.ndarray:
@@ -206,7 +218,7 @@ class DistanceCache:
         self._pool_used = 2
         self._free: list[np.ndarray] = []  # runs of pool tiles given back
         self._free_count = 0
-        self._heuristics: dict[int, list[int]] = {}
+        self._heuristics: dict[int, np.ndarray] = {}
 
     def __len__(self) -> int:
         return self._size
@@ -308,14 +320,19 @@ class DistanceCache:
         out.setflags(write=False)
         return out
 
-    def heuristic(self, slot: int) -> list[int]:
-        """The whole field of ``slot`` over the compact free-cell ids, as a Python list (for A*)."""
+    def heuristic_field(self, slot: int) -> np.ndarray:
+        """The whole field of ``slot`` over the compact free-cell ids, ``(K,)`` int32 (read-only, kept)."""
         values = self._heuristics.get(slot)
         if values is None:
             self._make_complete(slot)
             cells = self.graph.cells
-            values = self._heuristics[slot] = self.at(slot, cells[:, 0], cells[:, 1]).tolist()
+            values = self._heuristics[slot] = np.ascontiguousarray(self.at(slot, cells[:, 0], cells[:, 1]), dtype=np.int32)
+            values.setflags(write=False)
         return values
+
+    def heuristic(self, slot: int) -> list[int]:
+        """``heuristic_field(slot)`` as a Python list, for the scalar searches written in Python."""
+        return self.heuristic_field(slot).tolist()
 
     # ------------------------------------------------------------------ lifetime
     def clear(self) -> None:
@@ -522,22 +539,57 @@ class DistanceCache:
 
 
 def path_length_avoiding(
-    graph: FreeCellGraph, heuristic: list[int], start: tuple[int, int], blocked: tuple[int, int], bound: int
+    graph: FreeCellGraph, heuristic: np.ndarray | list[int], start: tuple[int, int], blocked: tuple[int, int], bound: int
 ) -> int | None:
-    """Shortest path length from ``start`` to the goal of ``field`` with the cell ``blocked`` removed.
+    """Shortest path length from ``start`` to the goal of ``heuristic`` with the cell ``blocked`` removed.
 
     A* whose heuristic is the goal's own distance field over the compact free-cell ids
-    (``DistanceCache.heuristic``): the exact distance without the blocked cell, admissible and
+    (``DistanceCache.heuristic_field``): the exact distance without the blocked cell, admissible and
     consistent for the blocked problem, and exact wherever the block does not matter, so the search
     walks straight down an unaffected shortest path). Returns ``None`` when the goal cannot be reached
-    within ``bound`` moves.
+    within ``bound`` moves. Given the field as an array, the compiled extension runs the search (the
+    same lengths: a shortest length does not depend on the order of equal-f cells); given a list, or
+    without the extension, the Python form (``_avoiding_in_python``).
     """
     index = graph.index
     start_id = int(index[start])
     blocked_id = int(index[blocked])
     if start_id == graph.num_cells or start_id == blocked_id:
         return None
-    adjacency = graph.adjacency()
+    if isinstance(heuristic, np.ndarray):
+        if _bfs is not None:
+            best, stamp, generation = graph.scratch()
+            return _bfs.avoiding(graph.neighbours, heuristic, start_id, blocked_id, int(bound), best, stamp, generation)
+        heuristic = heuristic.tolist()
+    return _avoiding_in_python(graph.adjacency(), heuristic, start_id, blocked_id, bound)
+
+
+def lengths_avoiding(distances: DistanceCache, slots: np.ndarray, starts: np.ndarray, blocked: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """``path_length_avoiding`` for many ``(goal slot, start cell, blocked cell, bound)`` at once:
+    ``(P,)`` int64 lengths, -1 where the goal is cut off or farther than the bound."""
+    graph = distances.graph
+    k = graph.num_cells
+    start_ids = graph.index[starts[:, 0], starts[:, 1]].tolist()
+    blocked_ids = graph.index[blocked[:, 0], blocked[:, 1]].tolist()
+    out = np.full(len(start_ids), -1, dtype=np.int64)
+    lists: dict[int, list[int]] = {}
+    for p, (slot, start, block, bound) in enumerate(zip(np.asarray(slots).tolist(), start_ids, blocked_ids, np.asarray(bounds).tolist())):
+        if start == k or start == block:
+            continue
+        if _bfs is not None:
+            best, stamp, generation = graph.scratch()
+            length = _bfs.avoiding(graph.neighbours, distances.heuristic_field(slot), start, block, bound, best, stamp, generation)
+        else:
+            if slot not in lists:
+                lists[slot] = distances.heuristic(slot)
+            length = _avoiding_in_python(graph.adjacency(), lists[slot], start, block, bound)
+        if length is not None:
+            out[p] = length
+    return out
+
+
+def _avoiding_in_python(adjacency: list[list[int]], heuristic: list[int], start_id: int, blocked_id: int, bound: int) -> int | None:
+    """The A* of ``path_length_avoiding`` over compact ids, in Python (where the extension is not built)."""
     h_start = heuristic[start_id]
     if h_start == UNREACHABLE or h_start > bound:
         return None

@@ -43,17 +43,29 @@ class DecisionState:
 
 def hypothetical_observations(state: DecisionState, actions: np.ndarray, viewers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The observations ``viewers`` would get at t+1 after the joint move ``actions`` (conflict-free)."""
-    targets, hit = move_targets(state.grid, state.positions, actions)
-    on_goal = np.all(targets[viewers] == state.goals[viewers], axis=1)
-    moved_actions = np.where(hit, STAY, actions)
-    reward_ex = extrinsic_rewards(state.rewards, actions[viewers], hit[viewers], on_goal, np.zeros(len(viewers)))
+    return hypothetical_observations_of(state, np.asarray(actions)[None, :], [np.asarray(viewers, dtype=np.int64)])
+
+
+def hypothetical_observations_of(state: DecisionState, joints: np.ndarray, viewers: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``hypothetical_observations`` for several joint moves at once: ``joints (H, N)``, ``viewers[h]``
+    the agents whose observation after ``joints[h]`` is wanted. Rows come hypothesis by hypothesis,
+    equal to one call per hypothesis."""
+    joints = np.asarray(joints, dtype=np.int64)
+    hypotheses, team = joints.shape
+    targets, hit = move_targets(state.grid, np.tile(state.positions, (hypotheses, 1)), joints.ravel())
+    targets, hit = targets.reshape(hypotheses, team, 2), hit.reshape(hypotheses, team)
+    me = np.concatenate(viewers).astype(np.int64)
+    layer = np.repeat(np.arange(hypotheses), [len(v) for v in viewers])
+    actions, hit_me, cells = joints[layer, me], hit[layer, me], targets[layer, me]
+    on_goal = np.all(cells == state.goals[me], axis=1)
+    reward_ex = extrinsic_rewards(state.rewards, actions, hit_me, on_goal, np.zeros(len(me)))
     if state.buffer is not None:
-        thresholds = state.buffer_thresholds if state.buffer_thresholds is not None else np.ones(len(actions))
-        reward_in, nearest = state.buffer.score(targets[viewers], on_goal, thresholds[viewers], viewers)
+        thresholds = state.buffer_thresholds if state.buffer_thresholds is not None else np.ones(team)
+        reward_in, nearest = state.buffer.score(cells, on_goal, thresholds[me], me)
         if not state.intrinsic_rewards:
             reward_in = np.zeros_like(reward_in)
     else:
-        reward_in = nearest = np.zeros(len(viewers))
+        reward_in = nearest = np.zeros(len(me))
     return build_observations(
         state.grid,
         state.distances,
@@ -63,6 +75,7 @@ def hypothetical_observations(state: DecisionState, actions: np.ndarray, viewers
         reward_ex_prev=reward_ex,
         reward_in_prev=reward_in,
         buffer_distance_prev=nearest,
-        last_actions=moved_actions[viewers],
-        viewers=viewers,
+        last_actions=np.where(hit_me, STAY, actions),
+        viewers=me,
+        layers=layer,
     )

@@ -19,6 +19,7 @@ import numpy as np
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
+_GOLDEN_INT, _MIX1_INT, _MIX2_INT, _MASK = int(_GOLDEN), int(_MIX1), int(_MIX2), (1 << 64) - 1
 
 
 class Stream(IntEnum):
@@ -94,14 +95,22 @@ def keyed_integers(high: int | np.ndarray, *key: int | np.ndarray) -> np.ndarray
     return np.minimum((keyed_uniform(*key) * high).astype(np.int64), high - 1)
 
 
+def _splitmix_int(x: int) -> int:
+    """``_splitmix`` on one word as a Python int (the same value; no numpy scalar per operation)."""
+    z = (x + _GOLDEN_INT) & _MASK
+    z = ((z ^ (z >> 30)) * _MIX1_INT) & _MASK
+    z = ((z ^ (z >> 27)) * _MIX2_INT) & _MASK
+    return z ^ (z >> 31)
+
+
 def sequence_key(values: Sequence[int] | np.ndarray) -> int:
-    """One key word for a whole sequence of integers (for example a conflict's agents and cells)."""
-    values = np.asarray(values, dtype=np.int64).ravel()
-    state = np.uint64(len(values))
-    state = keyed_hash(state)[0]
-    for word in _as_words(values):
-        state = _splitmix(np.atleast_1d(state ^ word))[0]
-    return int(state)
+    """One key word for a whole sequence of integers (for example a conflict's agents and cells):
+    ``keyed_hash(len)`` chained through every value (as a uint64 word) with ``_splitmix``."""
+    words = np.asarray(values, dtype=np.int64).ravel().astype(np.uint64).tolist()
+    state = _splitmix_int(len(words))  # keyed_hash(len): splitmix of (0 ^ len)
+    for word in words:
+        state = _splitmix_int(state ^ word)
+    return state
 
 
 def sample_categorical(probabilities: np.ndarray, uniforms: np.ndarray) -> np.ndarray:

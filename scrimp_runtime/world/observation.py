@@ -72,6 +72,7 @@ def build_observations(
     buffer_distance_prev: np.ndarray | None = None,
     last_actions: np.ndarray | None = None,
     viewers: np.ndarray | None = None,
+    layers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Build ``obs (V, 8, F, F)`` and ``vec (V, 7)`` in one vectorized pass.
 
@@ -79,14 +80,22 @@ def build_observations(
     cells for the positions, free cells for the goals. ``viewers`` (default: all ``N``) selects whose
     observations to build; every agent still occupies its cell for the others. The four per-viewer
     histories (length ``V``) default to zeros.
+
+    Several worlds of the same team at once (the hypotheses of a conflict): ``positions`` ``(L, N, 2)``,
+    one configuration per layer, and ``layers (V,)`` the layer each viewer looks at; each viewer sees
+    the agents of its own layer only. The result equals one call per layer, row for row.
     """
     fov = validate_fov(fov)
     if distances.grid is not grid and distances.grid != grid:
         raise ScrimpError("the distance cache belongs to another map")
-    all_positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
     all_goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    me = np.arange(len(all_positions)) if viewers is None else np.asarray(viewers, dtype=np.int64)
-    positions, goals = all_positions[me], all_goals[me]
+    team = len(all_goals)
+    layered = np.asarray(positions, dtype=np.int64).reshape(-1, team, 2)  # (L, N, 2)
+    me = np.arange(team) if viewers is None else np.asarray(viewers, dtype=np.int64)
+    layer = np.zeros(len(me), dtype=np.int64) if layers is None else np.asarray(layers, dtype=np.int64)
+    if layers is None and len(layered) != 1:
+        raise ScrimpError("positions of several layers need the layer of each viewer")
+    positions, goals = layered[layer, me], all_goals[me]
     num = len(me)
     radius = fov // 2
     obs = np.zeros((num, NUM_CHANNELS, fov, fov), dtype=np.float32)
@@ -107,14 +116,15 @@ def build_observations(
     # Obstacles and agents from the map padded by the window (padding = obstacle / no agent).
     pad = radius
     height, width = grid.height + 2 * pad, grid.width + 2 * pad
-    all_flat = (all_positions[:, 0] + pad) * width + all_positions[:, 1] + pad
-    centre_flat = all_flat[me]
+    cells = height * width
+    all_flat = (layered[..., 0] + pad) * width + layered[..., 1] + pad  # (L, N)
+    centre_flat = all_flat[layer, me]
     inner = _window_offsets(radius, width)  # (F^2,)
     window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
     obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)
-    occupant_map = np.full(height * width, -1, dtype=np.int64)
-    occupant_map[all_flat] = np.arange(len(all_positions))
-    occupant = occupant_map[window].reshape(num, fov, fov)
+    occupant_map = np.full(len(layered) * cells, -1, dtype=np.int64)  # one padded map per layer
+    occupant_map[(all_flat + cells * np.arange(len(layered))[:, None]).ravel()] = np.tile(np.arange(team), len(layered))
+    occupant = occupant_map[window + cells * layer[:, None]].reshape(num, fov, fov)
     others = occupant >= 0
     others[:, radius, radius] = False  # the agent itself
     obs[:, 5] = others

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import UNREACHABLE, DistanceCache, path_length_avoiding
+from .distance import UNREACHABLE, DistanceCache, lengths_avoiding
 from .rules import STAY
 
 
@@ -83,15 +83,11 @@ def blocking_counts(
     manhattan = np.abs(positions[blockers, None, :] - positions[None, walkers, :]).sum(axis=2)
     # (a walker already cut off from its goal cannot be blocked any further)
     on_path = (at_blocker != UNREACHABLE) & (own[None, :] != UNREACHABLE) & (manhattan + at_blocker <= own[None, :])
-    graph = distances.graph
-    for b, w in zip(*np.nonzero(on_path)):
-        i, j = blockers[b], walkers[w]
-        if at_blocker[b, w] == 0:  # sitting on j's goal: cut off
-            counts[i] += 1
-            continue
-        bound = int(own[w]) + threshold
-        heuristic = distances.heuristic(int(slots[w]))
-        length = path_length_avoiding(graph, heuristic, tuple(positions[j]), tuple(positions[i]), bound)
-        if length is None:
-            counts[i] += 1
+    b, w = np.nonzero(on_path)
+    on_goal_of_walker = at_blocker[b, w] == 0  # sitting on j's goal: cut off
+    np.add.at(counts, blockers[b[on_goal_of_walker]], 1)
+    b, w = b[~on_goal_of_walker], w[~on_goal_of_walker]
+    if len(b):
+        lengths = lengths_avoiding(distances, slots[w], positions[walkers[w]], positions[blockers[b]], own[w].astype(np.int64) + threshold)
+        np.add.at(counts, blockers[b[lengths < 0]], 1)
     return counts
