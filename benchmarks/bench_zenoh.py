@@ -5,7 +5,8 @@ per agent, a router process, goals from the manager) for up to ``--steps`` steps
 interval the manager sees (time between the first states of consecutive steps: the whole three-phase
 step including tie-breaking), each agent's own step time (median, p95), and bytes sent and received
 per agent per step, and the CPU time one agent process spends per step (all its threads: the
-Zenoh runtime, decoding, inference, settling). The reference measured in the same run is ``Planner.step`` for the same 16 agents
+Zenoh runtime, decoding, inference, settling): over the whole run (``cpu_ms_per_agent``, the first
+step's warm-up included) and the median step's, of the process and of its stepping thread alone. The reference measured in the same run is ``Planner.step`` for the same 16 agents
 in one process (one onnxruntime thread), so the ratio says what distribution costs.
 
 A second run of the same instance injects faults into every agent's outgoing messages (``--loss``

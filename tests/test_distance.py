@@ -7,6 +7,8 @@ from collections import deque
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, path_length_avoiding
 from scrimp_runtime.errors import ScrimpError
@@ -468,6 +470,26 @@ def test_path_length_avoiding_matches_bfs_on_random_maps(seed, form):
         true = ref_field(obstacles, goal, removed=tuple(blocked))[tuple(start)]
         expected = None if true == BIG or true > bound else int(true)
         assert got == expected
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 12), st.integers(2, 12), st.floats(0.0, 0.45), st.integers(-2, 60))
+def test_compiled_avoiding_equals_bfs_without_the_cell(seed, height, width, density, bound):
+    """Property: for any small map, goal, start, removed cell and bound, the compiled A* returns the BFS
+    length of the map without that cell when it is within the bound, else None; so does the Python A*."""
+    rng = np.random.default_rng(seed)
+    obstacles = random_map(rng, height, width, density)
+    free = free_cells(obstacles)
+    if len(free) < 3:
+        return
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid)
+    goal, start, blocked = free[rng.choice(len(free), size=3, replace=False)]
+    slot = int(cache.slots(goal.reshape(1, 2))[0])
+    true = ref_field(obstacles, goal, removed=tuple(blocked))[tuple(start)]
+    expected = None if true == BIG or true > bound else int(true)
+    for form in FORMS if distance_module._bfs is not None else FORMS[:1]:
+        assert path_length_avoiding(cache.graph, field_for(cache, slot, form), tuple(start), tuple(blocked), bound) == expected, form
 
 
 def test_free_cell_graph():

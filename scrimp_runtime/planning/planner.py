@@ -293,18 +293,13 @@ class Planner:
         self.waits = next_waits(waits, settled.tie_break.outcome)
         self.step_count = step + 1
         self.last_tie_break = settled.tie_break
+        columns = zip(ids.tolist(), settled.actions.tolist(), settled.targets.tolist(), out.policies.copy(), out.values.tolist(),
+                      out.value_ex.reshape(-1).tolist(), out.value_in.reshape(-1).tolist(), out.blocking.reshape(-1).tolist(),
+                      settled.tie_break.outcome.tolist())
         return {
-            int(agent): Decision(
-                action=int(settled.actions[k]),
-                next_cell=(int(settled.targets[k, 0]), int(settled.targets[k, 1])),
-                probabilities=out.policies[k].copy(),
-                value=float(out.values[k]),
-                value_ex=float(out.value_ex[k]),
-                value_in=float(out.value_in[k]),
-                blocking=float(out.blocking[k]),
-                conflict=OUTCOME_NAMES[int(settled.tie_break.outcome[k])],
-            )
-            for k, agent in enumerate(ids)
+            agent: Decision(action=action, next_cell=(target[0], target[1]), probabilities=policy, value=value, value_ex=value_ex,
+                            value_in=value_in, blocking=blocking, conflict=OUTCOME_NAMES[outcome])
+            for agent, action, target, policy, value, value_ex, value_in, blocking, outcome in columns
         }
 
     def forward(self, ids, cells, goals, messages, h, c, histories, rows: np.ndarray, step: int, comm_mask=None) -> Forward:
