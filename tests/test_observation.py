@@ -480,3 +480,35 @@ def test_layers_equal_one_call_per_layer():
             start += len(seen)
     with pytest.raises(ScrimpError, match="need the layer of each viewer"):
         build_observations(grid, cache, positions, goals, 3)
+
+
+def test_empty_teams_and_no_viewers():
+    grid = GridMap.builtin("empty-10")
+    cache = DistanceCache(grid)
+    obs, vec = build_observations(grid, cache, np.zeros((0, 2), int), np.zeros((0, 2), int), 3)
+    assert obs.shape == (0, NUM_CHANNELS, 3, 3) and vec.shape == (0, VECTOR_SIZE)
+    obs, vec = build_observations(grid, cache, np.array([[1, 1], [2, 2]]), np.array([[3, 3], [4, 4]]), 3, viewers=np.zeros(0, int))
+    assert obs.shape == (0, NUM_CHANNELS, 3, 3)
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_two_agents_on_one_cell_of_a_hypothesis_show_the_later_one(dense, monkeypatch):
+    """A hypothesis of one conflict keeps the other conflicts' proposals, so two agents may stand on one
+    cell there: a viewer sees the later agent (its goal is the one projected), with the dense lookup of
+    small maps and the sorted one of large maps alike."""
+    import scrimp_runtime.world.observation as observation
+
+    monkeypatch.setattr(observation, "DENSE_OCCUPANCY_CELLS", 1 << 30 if dense else 0)
+    grid = GridMap.builtin("empty-10")
+    cache = DistanceCache(grid)
+    for positions, goals in (([[5, 5], [5, 6], [5, 6]], [[5, 5], [0, 9], [9, 9]]), ([[5, 5], [5, 6], [5, 6]], [[5, 5], [9, 9], [0, 9]])):
+        obs, _ = build_observations(grid, cache, np.array(positions), np.array(goals), 3, viewers=np.array([0]))
+        later = goals[2]  # agent 2's goal, projected on the border of agent 0's view
+        cell = np.clip(np.array(later) - [5, 5], -1, 1) + 1
+        assert obs[0, OTHER_GOALS, cell[0], cell[1]] == 1.0 and obs[0, OTHER_GOALS].sum() == 1.0
+    positions = np.stack([np.array([[1, 1], [2, 2], [3, 3]]), np.array([[1, 2], [2, 2], [7, 7]])])
+    goals = np.array([[9, 9], [0, 0], [5, 5]])
+    small = build_observations(grid, cache, positions, goals, 3, viewers=np.array([0, 1, 0, 1]), layers=np.array([0, 0, 1, 1]))
+    monkeypatch.setattr(observation, "DENSE_OCCUPANCY_CELLS", 0 if dense else 1 << 30)
+    other = build_observations(grid, cache, positions, goals, 3, viewers=np.array([0, 1, 0, 1]), layers=np.array([0, 0, 1, 1]))
+    np.testing.assert_array_equal(small[0], other[0])  # the two lookups agree

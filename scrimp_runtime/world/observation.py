@@ -60,6 +60,33 @@ def distance_feature(distance: np.ndarray) -> np.ndarray:
     return distance / (distance + DISTANCE_SCALE)
 
 
+DENSE_OCCUPANCY_CELLS = 1 << 20
+"""Up to this many (layer, cell) entries the agents' cells are looked up in a dense map, above it by a
+sorted search (a round's hypotheses on a 1024x1024 map would take 8 MiB per layer)."""
+
+
+def _occupants(flat: np.ndarray, query: np.ndarray, cells: int) -> np.ndarray:
+    """The agent on each queried ``layer * cells + cell`` (-1 for none); ``flat (L, N)`` are the agents'
+    cells per layer. A hypothesis of one conflict keeps the other conflicts' proposals, so two agents
+    may share a cell there: the later agent is the one found, in both lookups."""
+    layers, team = flat.shape
+    keys = (flat + cells * np.arange(layers)[:, None]).ravel()
+    who = np.tile(np.arange(team), layers)
+    if layers * cells <= DENSE_OCCUPANCY_CELLS:
+        occupant_map = np.full(layers * cells, -1, dtype=np.int64)
+        occupant_map[keys] = who
+        clash = occupant_map[keys] != who  # a shared cell (numpy does not say which assignment stays)
+        if clash.any():
+            np.maximum.at(occupant_map, keys[clash], who[clash])
+        return occupant_map[query]
+    order = np.argsort(keys, kind="stable")
+    sorted_keys, who = keys[order], who[order]
+    if not len(sorted_keys):
+        return np.full(query.shape, -1, dtype=np.int64)
+    at = np.maximum(np.searchsorted(sorted_keys, query, side="right") - 1, 0)
+    return np.where(sorted_keys[at] == query, who[at], -1)
+
+
 def build_observations(
     grid: GridMap,
     distances: DistanceCache,
@@ -90,7 +117,7 @@ def build_observations(
         raise ScrimpError("the distance cache belongs to another map")
     all_goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     team = len(all_goals)
-    layered = np.asarray(positions, dtype=np.int64).reshape(-1, team, 2)  # (L, N, 2)
+    layered = np.asarray(positions, dtype=np.int64).reshape(-1, team, 2) if team else np.zeros((1, 0, 2), dtype=np.int64)  # (L, N, 2)
     me = np.arange(team) if viewers is None else np.asarray(viewers, dtype=np.int64)
     layer = np.zeros(len(me), dtype=np.int64) if layers is None else np.asarray(layers, dtype=np.int64)
     if layers is None and len(layered) != 1:
@@ -122,9 +149,7 @@ def build_observations(
     inner = _window_offsets(radius, width)  # (F^2,)
     window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
     obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)
-    occupant_map = np.full(len(layered) * cells, -1, dtype=np.int64)  # one padded map per layer
-    occupant_map[(all_flat + cells * np.arange(len(layered))[:, None]).ravel()] = np.tile(np.arange(team), len(layered))
-    occupant = occupant_map[window + cells * layer[:, None]].reshape(num, fov, fov)
+    occupant = _occupants(all_flat, window + cells * layer[:, None], cells).reshape(num, fov, fov)
     others = occupant >= 0
     others[:, radius, radius] = False  # the agent itself
     obs[:, 5] = others
