@@ -256,6 +256,26 @@ def test_a_resumed_run_takes_the_learning_rate_it_is_given(tmp_path):
     assert all(group["lr"] == 0.0002 for group in saved["optimizer"]["param_groups"])
 
 
+def test_lr_warmup_ramps_the_step_size_and_resumes_on_the_ramp(tmp_path):
+    """``lr_warmup=4``: iterations 0..3 step with 1/4..4/4 of the learning rate, then the full one; the
+    checkpoint of a run stopped on the ramp holds the ramp's rate, and the resumed run goes on along it."""
+    from training.train import learning_rate_at
+
+    config = tiny(tmp_path, "learning_rate=0.001", "lr_warmup=4")
+    assert [learning_rate_at(config, i) for i in range(6)] == pytest.approx([0.00025, 0.0005, 0.00075, 0.001, 0.001, 0.001])
+    assert learning_rate_at(tiny(tmp_path, "learning_rate=0.001"), 0) == 0.001  # no warm-up by default
+    base = ["imitation_ratio=0", "dagger_states=0", "learning_rate=0.001", "lr_warmup=4"]
+    train(tiny(tmp_path, *base), progress=False, max_iterations=1)
+    saved = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert all(group["lr"] == pytest.approx(0.00025) for group in saved["optimizer"]["param_groups"])
+    train(tiny(tmp_path, *base), resume=True, progress=False, max_iterations=1)
+    saved = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)
+    assert all(group["lr"] == pytest.approx(0.0005) for group in saved["optimizer"]["param_groups"])
+    for bad in ("lr_warmup=-1", "lr_warmup=2.5"):
+        with pytest.raises(ScrimpError, match="lr_warmup"):
+            tiny(tmp_path, bad)
+
+
 def test_a_time_limit_inside_an_iteration_is_discarded_and_redone_on_resume(tmp_path, monkeypatch):
     """The limit falls in the PPO epochs of iteration 2: the checkpoint is of the state after iteration 1,
     and the resumed run takes exactly the step of the uninterrupted one."""

@@ -95,6 +95,9 @@ class TrainConfig:
     comm_radius: float = field(default=0.0, metadata={"help": "local communication radius in cells; 0 = global"})
     # PPO (the authors' coefficients)
     learning_rate: float = field(default=1e-5, metadata={"help": "Adam learning rate (the authors: 1e-5)"})
+    lr_warmup: int = field(default=0, metadata={"help": (
+        "iterations over which the learning rate grows linearly to learning_rate at the start of a run (0 = none): a fine-tune from "
+        "init_weights starts with an empty Adam, whose first steps are about learning_rate per weight whatever the gradient's noise")})
     gamma: float = field(default=0.95, metadata={"help": "discount"})
     gae_lambda: float = field(default=0.95, metadata={"help": "GAE lambda"})
     clip: float = field(default=0.2, metadata={"help": "PPO ratio and value clip"})
@@ -141,6 +144,8 @@ class TrainConfig:
         for name in ("learning_rate", "clip", "grad_clip", "expert_time_limit"):
             if not getattr(self, name) > 0:
                 raise ScrimpError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not isinstance(self.lr_warmup, int) or isinstance(self.lr_warmup, bool) or self.lr_warmup < 0:
+            raise ScrimpError(f"TrainConfig.lr_warmup must be a non-negative integer (iterations), got {self.lr_warmup!r}")
         if not 0 <= self.max_minutes < math.inf:
             raise ScrimpError(f"TrainConfig.max_minutes must be >= 0 (0 = no limit), got {self.max_minutes!r}")
         if self.device != "auto":
@@ -195,7 +200,7 @@ def make_config(preset: str | None = None, toml_path: str | None = None, overrid
             raise ScrimpError(f"override {item!r} must look like key=value")
         if key not in known:
             raise ScrimpError(f"unknown config key {key!r}; known: {', '.join(known)}")
-        merged[key] = _parse_value(raw, type(getattr(TrainConfig(), key)))
+        merged[key] = _parse_value(raw, type(getattr(TrainConfig(), key)), key)
     unknown = set(merged) - set(known)
     if unknown:
         raise ScrimpError(f"unknown config keys {sorted(unknown)}; known: {', '.join(known)}")
@@ -208,15 +213,20 @@ def make_config(preset: str | None = None, toml_path: str | None = None, overrid
     return TrainConfig(**merged)
 
 
-def _parse_value(raw: str, kind: type):
+def _parse_value(raw: str, kind: type, key: str = "value"):
     try:
         if kind is bool:
+            if raw.lower() not in ("1", "true", "yes", "0", "false", "no"):
+                raise ValueError(raw)
             return raw.lower() in ("1", "true", "yes")
         if kind is int:
-            return int(float(raw)) if "e" in raw.lower() else int(raw)
+            number = float(raw) if "e" in raw.lower() else int(raw)
+            if number != int(number):
+                raise ValueError(raw)
+            return int(number)
         return kind(raw)
-    except ValueError:
-        raise ScrimpError(f"cannot read {raw!r} as {kind.__name__}") from None
+    except (ValueError, OverflowError):
+        raise ScrimpError(f"{key}: cannot read {raw!r} as {kind.__name__}") from None
 
 
 # ============================================================================================ the session clock
@@ -806,6 +816,13 @@ def set_learning_rate(optimizer, learning_rate: float) -> None:
         group["lr"] = learning_rate
 
 
+def learning_rate_at(config: TrainConfig, iteration: int) -> float:
+    """The step size of ``iteration``: ``learning_rate``, ramped up linearly over the first ``lr_warmup`` iterations."""
+    if config.lr_warmup and iteration < config.lr_warmup:
+        return config.learning_rate * (iteration + 1) / config.lr_warmup
+    return config.learning_rate
+
+
 # ============================================================================================ the loop
 def learner_device(name: str) -> torch.device:
     """The learner's device for ``TrainConfig.device`` ("auto": the GPU when torch sees one)."""
@@ -907,6 +924,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             if clock.limited:  # what a cut-short iteration goes back to
                 start_of_iteration = copy.deepcopy((net.state_dict(), optimizer.state_dict()))
             sync_policy()
+            set_learning_rate(optimizer, learning_rate_at(config, iteration))
             seed = iteration_seed(config.seed, iteration)
             rng = np.random.default_rng(seed)
             intrinsic = state["world_steps"] >= config.intrinsic_start
