@@ -183,7 +183,8 @@ class Inbox:
         self.goal: GoalAssignment | None = None
         self.control: Control | None = None
         self.tick = -1  # the latest step a paced fleet's manager let begin
-        # what the step loop's gather waits for: (kind, step, the agents still missing); while it waits,
+        # what the step loop's gather waits for: (kind, step, the agents still missing, those already
+        # known to have lost theirs); while it waits,
         # a message wakes it only when it ends the wait (the last one missing, or a later message of a
         # missing agent: that one lost its message). Every wake-up of the loop is a context switch, and
         # 16 agents on 2 cores hear 45 messages a step each.
