@@ -261,8 +261,8 @@ def test_the_fast_input_path_reads_what_the_checks_item_by_item_read(model, monk
         key = int(agent) if k % 2 else np.int64(agent)
         cell, goal = form(instance.starts[k]), form(instance.goals[k])
         observations[key] = AgentObservation(cell, goal) if k % 3 == 0 else (cell, goal)
-    fast = planner._plain_arrays(observations)
-    assert fast is not None
+    assert planner._plain_arrays(observations) is not None  # the fast path reads these
+    fast = planner._validate(observations)
     monkeypatch.setattr(Planner, "_plain_arrays", lambda self, observations: None)
     slow = planner._validate(observations)
     for a, b in zip(fast, slow):

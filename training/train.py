@@ -874,8 +874,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     checkpoint = run_dir / "checkpoint.pt"
     state = {"iteration": 0, "world_steps": 0, "wall_seconds": 0.0}
     if resume and checkpoint.exists():
-        state = load_checkpoint(checkpoint, net, optimizer)
-        set_learning_rate(optimizer, config.learning_rate)
+        state = load_checkpoint(checkpoint, net, optimizer)  # each iteration sets its own step size (learning_rate_at)
     elif resume:
         raise ScrimpError(f"--resume: no checkpoint at {checkpoint}")
     elif config.init_weights:

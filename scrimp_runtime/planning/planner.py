@@ -415,9 +415,29 @@ class Planner:
     def _validate(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not isinstance(observations, Mapping):
             raise PlannerInputError(f"observations must map agent id -> (cell, goal), got {type(observations).__name__}")
-        plain = self._plain_arrays(observations)
-        if plain is not None:
-            return plain
+        ids, cells, goals = self._plain_arrays(observations) or self._items(observations)
+        order = np.argsort(ids, kind="stable")
+        ids, cells, goals = ids[order], cells[order], goals[order]
+        if np.any(ids[1:] == ids[:-1]):
+            raise PlannerInputError("duplicate agent ids")  # possible with numpy and Python ints mixed
+        if len(ids):
+            flat = cells[:, 0] * self.grid.width + cells[:, 1]
+            unique, first, counts = np.unique(flat, return_index=True, return_counts=True)
+            if (counts > 1).any():
+                cell = flat[first[np.argmax(counts > 1)]]
+                pair = ids[flat == cell][:2]
+                shared = tuple(cells[flat == cell][0].tolist())
+                raise PlannerInputError(f"agents {int(pair[0])} and {int(pair[1])}: both report cell {shared}")
+            labels = self._components
+            reach = labels[cells[:, 0], cells[:, 1]] == labels[goals[:, 0], goals[:, 1]]
+            if not reach.all():
+                k = int(np.argmin(reach))
+                goal, cell = tuple(goals[k].tolist()), tuple(cells[k].tolist())
+                raise PlannerInputError(f"agent {int(ids[k])}: goal {goal} is unreachable from cell {cell}")
+        return ids, cells, goals
+
+    def _items(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each agent's id, cell and goal, checked item by item (the error names the agent and what is wrong)."""
         ids, cells, goals = [], [], []
         for agent, item in observations.items():
             if not isinstance(agent, (int, np.integer)) or isinstance(agent, (bool, np.bool_)) or not 0 <= int(agent) <= MAX_AGENT_ID:
@@ -431,34 +451,14 @@ class Planner:
             ids.append(int(agent))
             cells.append(self._cell(agent, "cell", cell))
             goals.append(self._cell(agent, "goal", goal))
-        if len(set(ids)) != len(ids):
-            raise PlannerInputError("duplicate agent ids")  # possible with numpy and Python ints mixed
-        order = np.argsort(ids, kind="stable")
-        ids_array = np.asarray(ids, dtype=np.int64)[order]
-        cells_array = np.asarray(cells, dtype=np.int64).reshape(-1, 2)[order]
-        goals_array = np.asarray(goals, dtype=np.int64).reshape(-1, 2)[order]
-        if len(ids_array):
-            flat = cells_array[:, 0] * self.grid.width + cells_array[:, 1]
-            unique, first, counts = np.unique(flat, return_index=True, return_counts=True)
-            if (counts > 1).any():
-                cell = flat[first[np.argmax(counts > 1)]]
-                pair = ids_array[flat == cell][:2]
-                shared = tuple(cells_array[flat == cell][0].tolist())
-                raise PlannerInputError(f"agents {int(pair[0])} and {int(pair[1])}: both report cell {shared}")
-            labels = self._components
-            reach = labels[cells_array[:, 0], cells_array[:, 1]] == labels[goals_array[:, 0], goals_array[:, 1]]
-            if not reach.all():
-                k = int(np.argmin(reach))
-                goal, cell = tuple(goals_array[k].tolist()), tuple(cells_array[k].tolist())
-                raise PlannerInputError(f"agent {int(ids_array[k])}: goal {goal} is unreachable from cell {cell}")
-        return ids_array, cells_array, goals_array
+        return (np.asarray(ids, dtype=np.int64), np.asarray(cells, dtype=np.int64).reshape(-1, 2),
+                np.asarray(goals, dtype=np.int64).reshape(-1, 2))
 
     def _plain_arrays(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The common case of ``_validate`` at numpy speed: integer ids (Python or numpy, not bool) mapped to
+        """``_items`` at numpy speed for the common case: integer ids (Python or numpy, not bool) mapped to
         ``(cell, goal)`` pairs of ``(row, col)`` tuples or lists of such integers (or ``AgentObservation``s
-        of them), every cell on the map, free and
-        its own, every goal free and reachable. ``None`` when anything is off: the item-by-item checks then
-        run and name what is wrong."""
+        of them), every cell and goal a free cell of the map. ``None`` when anything is off: ``_items``
+        then names what is wrong. The team's checks (shared cells, reachability) are ``_validate``'s."""
         flat: list[int] = []
         for agent, item in observations.items():
             if type(item) is AgentObservation:
@@ -482,15 +482,7 @@ class Planner:
         grid = self.grid
         if ids.min() < 0 or not (np.all((table[:, 1:] >= 0) & (table[:, 1:] < (grid.height, grid.width, grid.height, grid.width)))):
             return None
-        order = np.argsort(ids, kind="stable")
-        ids, cells, goals = ids[order], cells[order], goals[order]
-        flat_cells = cells[:, 0] * grid.width + cells[:, 1]
-        labels = self._components
         if grid.obstacles[cells[:, 0], cells[:, 1]].any() or grid.obstacles[goals[:, 0], goals[:, 1]].any():
-            return None
-        if len(np.unique(flat_cells)) != len(flat_cells) or np.any(ids[1:] == ids[:-1]):
-            return None
-        if np.any(labels[cells[:, 0], cells[:, 1]] != labels[goals[:, 0], goals[:, 1]]):
             return None
         return ids, cells, goals
 

@@ -556,12 +556,7 @@ def path_length_avoiding(
     blocked_id = int(index[blocked])
     if start_id == graph.num_cells or start_id == blocked_id:
         return None
-    if isinstance(heuristic, np.ndarray):
-        if _bfs is not None:
-            best, stamp, generation = graph.scratch()
-            return _bfs.avoiding(graph.neighbours, heuristic, start_id, blocked_id, int(bound), best, stamp, generation)
-        heuristic = heuristic.tolist()
-    return _avoiding_in_python(graph.adjacency(), heuristic, start_id, blocked_id, bound)
+    return _avoiding(graph, heuristic, start_id, blocked_id, int(bound))
 
 
 def lengths_avoiding(distances: DistanceCache, slots: np.ndarray, starts: np.ndarray, blocked: np.ndarray, bounds: np.ndarray) -> np.ndarray:
@@ -572,20 +567,27 @@ def lengths_avoiding(distances: DistanceCache, slots: np.ndarray, starts: np.nda
     start_ids = graph.index[starts[:, 0], starts[:, 1]].tolist()
     blocked_ids = graph.index[blocked[:, 0], blocked[:, 1]].tolist()
     out = np.full(len(start_ids), -1, dtype=np.int64)
-    lists: dict[int, list[int]] = {}
+    fields: dict[int, np.ndarray | list[int]] = {}  # per goal: the array for the extension, else a list once
     for p, (slot, start, block, bound) in enumerate(zip(np.asarray(slots).tolist(), start_ids, blocked_ids, np.asarray(bounds).tolist())):
         if start == k or start == block:
             continue
-        if _bfs is not None:
-            best, stamp, generation = graph.scratch()
-            length = _bfs.avoiding(graph.neighbours, distances.heuristic_field(slot), start, block, bound, best, stamp, generation)
-        else:
-            if slot not in lists:
-                lists[slot] = distances.heuristic(slot)
-            length = _avoiding_in_python(graph.adjacency(), lists[slot], start, block, bound)
+        if slot not in fields:
+            fields[slot] = distances.heuristic_field(slot) if _bfs is not None else distances.heuristic(slot)
+        length = _avoiding(graph, fields[slot], start, block, bound)
         if length is not None:
             out[p] = length
     return out
+
+
+def _avoiding(graph: FreeCellGraph, heuristic: np.ndarray | list[int], start_id: int, blocked_id: int, bound: int) -> int | None:
+    """One search of ``path_length_avoiding`` over compact ids: compiled for an array field where the
+    extension is built, else the Python A*."""
+    if isinstance(heuristic, np.ndarray):
+        if _bfs is not None:
+            best, stamp, generation = graph.scratch()
+            return _bfs.avoiding(graph.neighbours, heuristic, start_id, blocked_id, bound, best, stamp, generation)
+        heuristic = heuristic.tolist()
+    return _avoiding_in_python(graph.adjacency(), heuristic, start_id, blocked_id, bound)
 
 
 def _avoiding_in_python(adjacency: list[list[int]], heuristic: list[int], start_id: int, blocked_id: int, bound: int) -> int | None:
