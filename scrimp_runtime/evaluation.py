@@ -42,6 +42,7 @@ from .world.grid import GridMap, load_map
 from .world.keyed_random import keyed_hash
 from .world.metrics import COLUMNS, EpisodeMetrics, EpisodeRecorder, summarize
 from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
+from .planning.tie_breaking import holds_goals
 from .world.scenario import Instance, load_scenario, random_instance
 
 PAPER_TEAMS = ((8, 10), (16, 20), (32, 30), (64, 40), (128, 40), (256, 40))
@@ -87,16 +88,17 @@ def paper_cases() -> list[Case]:
 _WORKER: dict = {}
 
 
-def _init_worker(model_path, tie_break: str, greedy: bool, seed: int) -> None:
+def _init_worker(model_path, tie_break: str, greedy: bool, seed: int, hold_goals: bool | None = None) -> None:
     from .planning.model import load_model
 
-    _WORKER.update(model=load_model(model_path, threads=1), tie_break=tie_break, greedy=greedy, seed=seed)
+    _WORKER.update(model=load_model(model_path, threads=1), tie_break=tie_break, greedy=greedy, seed=seed, hold_goals=hold_goals)
 
 
 def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
     from .planning.planner import Planner
 
-    planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"])
+    planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"],
+                      hold_goals=_WORKER["hold_goals"])
     result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
     return result.metrics, result.seconds_per_step
 
@@ -182,6 +184,7 @@ def evaluate_cases(
     tie_break: str = DEFAULT_TIE_BREAK,
     greedy: bool = False,
     seed: int = 0,
+    hold_goals: bool | None = None,
     expert: bool = False,
     references: tuple[str, ...] = (),
     progress: bool = True,
@@ -193,6 +196,7 @@ def evaluate_cases(
     (``expert=True`` adds "expert"). ``workers`` processes run the episodes (default 1), or with
     ``ray_address`` (``distributed.connect``'s: "local", "auto", "HOST:PORT", "ray://HOST:PORT") that
     many Ray actors (default: one per CPU of the cluster); the rows are the same every way.
+    ``hold_goals`` is ``Planner``'s (None: the settling mode's default).
     """
     references = tuple(references) + (("expert",) if expert and "expert" not in references else ())
     for name in references:
@@ -200,7 +204,7 @@ def evaluate_cases(
     if ray_address is not None and model_path is not None:
         model_path = Path(model_path).absolute()  # the actors do not share this process's working folder
     tasks = [(k, instance) for k, (_, instances) in enumerate(cases) for instance in instances]
-    methods = [("SCRIMP", _run_planner, _init_worker, (model_path, tie_break, greedy, seed))]
+    methods = [("SCRIMP", _run_planner, _init_worker, (model_path, tie_break, greedy, seed, hold_goals))]
     methods += [(name, _run_reference, _init_reference, (name,)) for name in references]
     rows: list[dict] = []
     with connect(ray_address, num_cpus=workers) if ray_address is not None else nullcontext():
@@ -324,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
                         help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop (default {DEFAULT_TIE_BREAK})")
     parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
+    parser.add_argument("--hold-goals", choices=("on", "off"),
+                        help="on: an agent on its goal whose most likely action is stay stays instead of sampling; off: it samples"
+                             " (default: on with the pibt shield, off in the paper's modes)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances (= --reference expert)")
     parser.add_argument("--reference", action="append", default=[], metavar="NAME",
                         help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added)")
@@ -362,6 +369,7 @@ def _references(args) -> tuple[str, ...]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    hold_goals = None if args.hold_goals is None else args.hold_goals == "on"
     try:
         if args.episodes < 1 or (args.workers is not None and args.workers < 1):
             raise ScrimpError("--episodes and --workers must be >= 1")
@@ -388,14 +396,15 @@ def main(argv: list[str] | None = None) -> int:
                 for i, instance in enumerate(instances):
                     instance.save(folder / f"{case.agents}-{case.side}-{int(round(case.density * 100))}-{i:03d}")
         rows = evaluate_cases(
-            cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed,
+            cases, args.model, workers=args.workers, tie_break=args.tie_break, greedy=args.greedy, seed=args.seed, hold_goals=hold_goals,
             expert=args.expert, references=_references(args), progress=not args.no_progress, ray_address=args.ray,
         )
     except ScrimpError as error:
         print(f"scrimp-eval: error: {error}", file=sys.stderr)
         return 2
     table = markdown_table(rows)
-    result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy, "cases": rows}
+    result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy,
+              "hold_goals": holds_goals(args.tie_break) if hold_goals is None else hold_goals, "cases": rows}
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

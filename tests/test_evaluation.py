@@ -157,6 +157,21 @@ def test_two_workers_give_the_same_results_as_one(package):
     assert [{k: r[k] for k in keys} for r in one] == [{k: r[k] for k in keys} for r in two]
 
 
+def test_hold_goals_reaches_the_planner_and_the_report(capsys):
+    from scrimp_runtime.evaluation import evaluate_cases
+
+    case = Case(32, 20, 0.3)
+    cases = [(case, case.instances(3, 0))]
+    keys = ("EL", "MR", "sum_of_costs", "makespan")
+    default, held, sampled = (evaluate_cases(cases, None, tie_break="pibt", hold_goals=h, progress=False, references=())[0] for h in (None, True, False))
+    assert {k: default[k] for k in keys} == {k: held[k] for k in keys} != {k: sampled[k] for k in keys}
+    for flag, expected in ((["--hold-goals", "off"], False), ([], True)):
+        assert main(["--case", "4/8/0.0", "--episodes", "1", "--tie-break", "pibt", "--no-baseline", "--json", "--no-progress", *flag]) == 0
+        assert json.loads(capsys.readouterr().out)["hold_goals"] is expected
+    assert main(["--case", "4/8/0.0", "--episodes", "1", "--tie-break", "value", "--no-baseline", "--json", "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["hold_goals"] is False
+
+
 def test_bundled_model_loads_and_keeps_its_quality_floor():
     """A regression guard for the shipped model: measured 95% SR on this set when it was bundled."""
     from scrimp_runtime import GridMap, Planner, load_model

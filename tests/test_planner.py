@@ -422,3 +422,34 @@ def test_the_model_sessions_do_not_spin_between_runs():
         options = session.get_session_options()
         assert options.intra_op_num_threads == 2
         assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+
+
+def _leaves_of_goals(hold_goals, tie_break="pibt"):
+    """Steps where an agent on its goal moved: (whether stay was its most likely action, its conflict)."""
+    bundled = load_model(None)
+    leaves = []
+    for seed in range(3):
+        instance = random_instance(seed, 32, 20, 0.3)
+        planner = Planner(instance.grid, bundled, seed=seed, tie_break=tie_break, hold_goals=hold_goals)
+        cells = instance.starts.copy()
+        for _ in range(60):
+            decisions = planner.step(observations(instance, cells))
+            for k, d in decisions.items():
+                if tuple(cells[k]) == tuple(instance.goals[k]) and d.action != 0:
+                    leaves.append((int(np.argmax(d.probabilities)) == 0, str(d.conflict)))
+            cells = np.array([decisions[k].next_cell for k in range(32)])
+    return leaves
+
+
+def test_agents_hold_their_goals_under_the_shield():
+    """With the shield (hold_goals by default) an agent whose policy prefers to stay on its goal leaves
+    it only when pushed aside; sampling (hold_goals=False) lets such agents wander off now and then."""
+    held = [conflict for prefers_stay, conflict in _leaves_of_goals(None) if prefers_stay]
+    assert held and set(held) == {"pushed aside"}
+    sampled = [conflict for prefers_stay, conflict in _leaves_of_goals(False) if prefers_stay]
+    assert "none" in sampled
+    warehouse = GridMap.builtin("warehouse")
+    assert Planner(warehouse, tie_break="pibt").hold_goals and not Planner(warehouse, tie_break="value").hold_goals
+    assert Planner(warehouse, tie_break="value", hold_goals=True).hold_goals
+    with pytest.raises(ScrimpError, match="hold_goals must be True, False or None"):
+        Planner(warehouse, hold_goals="yes")

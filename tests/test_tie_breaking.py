@@ -18,6 +18,7 @@ from scrimp_runtime.planning.tie_breaking import (
     STOPPED,
     WON,
     draw_actions,
+    holds_goals,
     resolve_conflicts,
 )
 from scrimp_runtime.world.hypothesis import DecisionState, hypothetical_observations, hypothetical_observations_of
@@ -114,6 +115,22 @@ def test_keyed_draws_reproduce_and_depend_on_the_seed():
     assert np.array_equal(draw_actions(policies, 0, np.arange(50), 0, greedy=True), policies.argmax(1))
     # an agent's draw depends on its id, not on its position in the batch
     assert draw_actions(policies[10:11], 7, np.array([10]), 3)[0] == a[10]
+
+
+def test_held_agents_stay_only_where_stay_is_their_most_likely_action():
+    rng = np.random.default_rng(2)
+    policies = rng.dirichlet(np.full(5, 0.3), 400)
+    policies[:100] = [0.9, 0.025, 0.025, 0.025, 0.025]  # stay most likely, a move sometimes drawn
+    hold = rng.random(400) < 0.5
+    hold[:50] = True
+    free = draw_actions(policies, 7, np.arange(400), 3)
+    held = draw_actions(policies, 7, np.arange(400), 3, hold=hold)
+    keeps = hold & (policies.argmax(1) == STAY)
+    assert np.all(held[keeps] == STAY)
+    assert np.array_equal(held[~keeps], free[~keeps])  # every other agent draws as before
+    assert np.any(free[:50] != STAY)  # so holding changed something here
+    assert np.array_equal(draw_actions(policies, 7, np.arange(400), 3, greedy=True, hold=hold), policies.argmax(1))
+    assert holds_goals("pibt") and not any(holds_goals(m) for m in ("value", "random", "stop"))
 
 
 @settings(max_examples=60, deadline=None)

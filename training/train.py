@@ -52,7 +52,7 @@ from scrimp_runtime.world.rules import NUM_ACTIONS, STAY
 from scrimp_runtime.world.scenario import random_instance
 from scrimp_runtime.planning.pibt import DEFAULT_SHIELD_PRIORITY, next_counters, next_waits, own_priorities, settle_with_shield
 from scrimp_runtime.planning.planner import SETTLE_MODES
-from scrimp_runtime.planning.tie_breaking import draw_actions, resolve_conflicts
+from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
 
 from .demonstrations import DemonstrationStore
 from .expert import ExpertConfig, plan
@@ -310,7 +310,8 @@ class Agents:
         policies = torch.softmax(logits, dim=-1).numpy().astype(np.float64)
         values = (value_ex + weight * value_in).numpy().astype(np.float64)
         ids = np.arange(len(policies))
-        proposed = draw_actions(policies, seed, ids, step)
+        hold = np.all(env.positions == env.goals, axis=1) if holds_goals(cfg.tie_break) else None  # as Planner proposes
+        proposed = draw_actions(policies, seed, ids, step, hold=hold)
         if cfg.tie_break == "stop" or not tie_break:
             actions = proposed  # the environment's stop rule applies (and its collision reward)
         elif cfg.tie_break == "pibt":  # the collision shield, as Planner settles in deployment

@@ -47,7 +47,7 @@ from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
-from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, resolve_conflicts
+from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts
 
 SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
@@ -159,6 +159,9 @@ class Planner:
     - ``seed``: keys every random draw (policy samples, tie-breaking, episodic buffer); the same seed,
       ids and observations give the same decisions in any process;
     - ``greedy``: take each policy's most likely action instead of sampling it;
+    - ``hold_goals``: an agent on its goal whose most likely action is "stay" stays rather than sampling
+      (``tie_breaking.draw_actions``); ``None`` (default): on under the shield, off in the paper's modes
+      (``tie_breaking.holds_goals``, which gives the measurements);
     - ``tie_break``: how proposals become one joint move: ``"pibt"`` (the collision shield, default),
       ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its ablations);
     - ``shield_priority``: the shield's priority rule (``pibt.SHIELD_PRIORITIES``);
@@ -182,6 +185,7 @@ class Planner:
         *,
         seed: int | None = None,
         greedy: bool = False,
+        hold_goals: bool | None = None,
         tie_break: str = DEFAULT_TIE_BREAK,
         shield_priority: str = DEFAULT_SHIELD_PRIORITY,
         comm_radius: float | None = None,
@@ -194,6 +198,8 @@ class Planner:
             raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
         if tie_break not in SETTLE_MODES:
             raise ScrimpError(f"tie_break must be one of {', '.join(SETTLE_MODES)}, got {tie_break!r}")
+        if hold_goals is not None and not isinstance(hold_goals, (bool, np.bool_)):
+            raise ScrimpError(f"hold_goals must be True, False or None (the mode's default), got {hold_goals!r}")
         if shield_priority not in SHIELD_PRIORITIES:
             raise ScrimpError(f"shield_priority must be one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
         if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
@@ -206,6 +212,7 @@ class Planner:
         self.seed = 0 if seed is None else int(seed)
         self.greedy = greedy
         self.tie_break = tie_break
+        self.hold_goals = holds_goals(tie_break) if hold_goals is None else bool(hold_goals)
         self.shield_priority = shield_priority
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
@@ -322,7 +329,8 @@ class Planner:
         logits, value_ex, value_in, blocking, message = model.heads(feat, h_next, fused)
         policies = _softmax(logits.astype(np.float64))
         values = value_ex.astype(np.float64) + self.intrinsic_weight * value_in.astype(np.float64)
-        proposed = draw_actions(policies, self.seed, ids[rows], step, self.greedy)
+        hold = np.all(cells[rows] == goals[rows], axis=1) if self.hold_goals else None
+        proposed = draw_actions(policies, self.seed, ids[rows], step, self.greedy, hold)
         return Forward(proposed, policies, values, value_ex, value_in, blocking, message, h_next, c_next, fused)
 
     def settle(self, ids, cells, goals, team: Team, step: int) -> Settled:

@@ -88,11 +88,34 @@ class TieBreakResult:
     callback_calls: int
 
 
-def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False) -> np.ndarray:
-    """Each agent's preferred action: keyed draw from its policy by ``(seed, agent id, step)``, or argmax."""
+def holds_goals(mode: str) -> bool:
+    """Whether agents on their goals hold them by default under settling ``mode`` (see ``draw_actions``).
+
+    On under the collision shield ("pibt"), off in the paper's modes. Measured with the bundled model
+    (20 instances per case): under the shield, holding raised the summed SR of 256/40/15%, 128/40/30%
+    and 64/40/30% from 250 to 295 (seed 7) and, with 32/30/30% added, from 355 to 375 (seed 11), and
+    shortened solved episodes; with value tie-breaking it lowered 8/10/30%, 32/30/30%, 64/40/15% and
+    64/40/30% from 280 to 225 (seed 7). The shield moves an agent off its goal whenever another needs
+    the cell, so the policy's own rare draws off a goal only add traffic there; the paper's modes have
+    no such rule, and those draws are their way of letting others through.
+    """
+    return mode == "pibt"
+
+
+def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False,
+                 hold: np.ndarray | None = None) -> np.ndarray:
+    """Each agent's preferred action: keyed draw from its policy by ``(seed, agent id, step)``, or argmax.
+
+    ``hold`` (``(N,)`` bool, optional) marks agents on their goals: such an agent whose most likely
+    action is "stay" proposes "stay" instead of its draw. It still leaves when its policy prefers a
+    move, and the shield may push it aside.
+    """
     if greedy:
         return np.argmax(policies, axis=1).astype(np.int64)
-    return sample_categorical(policies, keyed_uniform(seed, int(Stream.ACTION), agent_ids, step))
+    actions = sample_categorical(policies, keyed_uniform(seed, int(Stream.ACTION), agent_ids, step))
+    if hold is not None:
+        actions = np.where(np.asarray(hold, dtype=bool) & (np.argmax(policies, axis=1) == STAY), STAY, actions)
+    return actions
 
 
 def resolve_conflicts(
