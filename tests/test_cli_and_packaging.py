@@ -150,6 +150,12 @@ def test_quality_families_sets_hold_the_families_they_name():
         if name.startswith("maze"):
             assert instance.grid.shape == (19, 19)
     assert [name for name, _ in module.families(1, 0, ("heldout",))] == [f"held-out {f} 32x32 / 64 agents" for f in module.FAMILIES]
+    module._init(None)  # every model row runs (the bundled model) with the settling it names
+    small = tasks[0][1]
+    for method, (tie_break, hold) in module.SCRIMP_METHODS.items():
+        family, name, solved, steps = module._run(("maze", method, small))
+        assert name == method and isinstance(solved, bool) and 0 < steps <= module.MAX_STEPS
+    assert module.SCRIMP_METHODS["SCRIMP pibt sampled"] == ("pibt", False)
 
 
 def test_the_repository_explains_itself():
