@@ -61,7 +61,7 @@ def _init(model_path) -> None:
 def _run(task) -> tuple[str, str, bool, int]:
     family, method, instance = task
     if method in ("pibt", "expert"):
-        paths, solved = load_reference(method)(instance, MAX_STEPS)
+        paths, solved = load_reference(method)(instance, MAX_STEPS)[:2]  # a reference may add its outcome and reason
         return family, method, bool(solved), len(paths) - 1
     tie_break, hold_goals = SCRIMP_METHODS[method]
     planner = Planner(instance.grid, _WORKER["model"], seed=0, tie_break=tie_break, hold_goals=hold_goals)

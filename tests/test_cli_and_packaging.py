@@ -156,6 +156,8 @@ def test_quality_families_sets_hold_the_families_they_name():
         family, name, solved, steps = module._run(("maze", method, small))
         assert name == method and isinstance(solved, bool) and 0 < steps <= module.MAX_STEPS
     assert module.SCRIMP_METHODS["SCRIMP pibt sampled"] == ("pibt", False)
+    for reference in ("pibt", "expert"):  # the expert answers with its outcome too (it once broke --expert)
+        assert module._run(("maze", reference, small))[:2] == ("maze", reference)
 
 
 def test_the_repository_explains_itself():

@@ -91,7 +91,9 @@ class TrainConfig:
     fov: int = field(default=3, metadata={"help": "field of view (odd, >= 3)"})
     max_episode_steps: int = field(default=256, metadata={"help": "episode limit"})
     rollout_steps: int = field(default=128, metadata={"help": "steps per world per PPO iteration"})
-    tie_break: str = field(default="value", metadata={"help": "value (the paper's), random or stop (its ablations), or pibt (the collision shield of deployment)"})
+    tie_break: str = field(default="value", metadata={"help": (
+        "value (the paper's), random or stop (its ablations), or pibt (the collision shield of deployment; agents on their goals "
+        "hold them as Planner's hold_goals does, and PPO's ratio is then of the action taken)")})
     comm_radius: float = field(default=0.0, metadata={"help": "local communication radius in cells; 0 = global"})
     # PPO (the authors' coefficients)
     learning_rate: float = field(default=1e-5, metadata={"help": "Adam learning rate (the authors: 1e-5)"})
