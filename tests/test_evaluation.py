@@ -185,6 +185,16 @@ def test_bundled_model_loads_and_keeps_its_quality_floor():
     assert row["SR"] >= 90.0
 
 
+def test_bundled_model_keeps_its_crowded_floor_under_the_shield():
+    """The shield's regression guard where it is most crowded: the first 10 instances of the paper's
+    256 / 40x40 / 15% set gave 80% solved with goals held (the default) and 50% with sampled goals."""
+    from scrimp_runtime.evaluation import evaluate_cases
+
+    case = Case(256, 40, 0.15)
+    (row,) = evaluate_cases([(case, case.instances(10, 0))], None, tie_break="pibt", progress=False)
+    assert row["SR"] >= 70.0
+
+
 def test_help_explains_the_columns(capsys):
     from scrimp_runtime.evaluation import main
 
