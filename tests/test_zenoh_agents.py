@@ -527,6 +527,41 @@ def test_a_proposal_with_a_bad_priority_is_refused(priority):
     assert raised.value.reason == "malformed"
 
 
+def _patched(payload: bytes, offset: int, fmt: str, *values) -> bytes:
+    return payload[:offset] + struct.pack(fmt, *values) + payload[offset + struct.calcsize(fmt):]
+
+
+# offsets in a proposal of CODEC (H = 4, M = 3): action 16, value 17, priority 25, policy 33, h 73, c 89,
+# fused 105, count 117, buffer 119
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda b: _patched(b, 16, "<B", 5), "action, value or priority out of range"),
+        (lambda b: _patched(b, 17, "<d", float("nan")), "action, value or priority out of range"),
+        (lambda b: _patched(b, 33 + 8, "<d", float("inf")), "non-finite policy"),
+        (lambda b: _patched(b, 33, "<dd", -0.1, 0.4), "policy is not a distribution"),
+        (lambda b: _patched(b, 33, "<d", 0.5), "policy is not a distribution"),
+        (lambda b: _patched(b, 73, "<f", float("nan")), "non-finite numbers"),  # h
+        (lambda b: _patched(b, 89 + 12, "<f", float("inf")), "non-finite numbers"),  # c
+        (lambda b: _patched(b, 105 + 8, "<f", float("nan")), "non-finite numbers"),  # fused
+        (lambda b: _patched(b, 117, "<H", 0), "buffer of 0 cells"),
+        (lambda b: _patched(b, 117, "<H", 9), "buffer of 9 cells"),
+        (lambda b: _patched(b, 119 + 4, "<hh", 10, 0), "buffer cell off the map"),
+        (lambda b: _patched(b, 119, "<hh", 0, -1), "buffer cell off the map"),
+        (lambda b: b[:-4], "body of"),
+    ],
+)
+def test_every_field_of_a_proposal_is_checked(mutate, message):
+    proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.arange(4, dtype=np.float32), np.ones(4, np.float32),
+                        np.full(3, 2, np.float32), np.array([[1, 2], [3, 4]]), priority=0.5)
+    good = CODEC.proposal(proposal)
+    decoded = CODEC.decode(good, key_agent=3)
+    assert decoded.h.tolist() == [0, 1, 2, 3] and decoded.c.tolist() == [1] * 4 and decoded.fused.tolist() == [2] * 3
+    with pytest.raises(ProtocolError, match=message) as raised:
+        CODEC.decode(mutate(good), key_agent=3)
+    assert raised.value.reason == "malformed"
+
+
 # ---------------------------------------------------------------------------- a fleet run by hand
 def fleet_command(*argv: str) -> list[str]:
     """``scrimp-fleet ARGV`` as a user would type it, in a process of its own."""

@@ -22,6 +22,7 @@ agent counts; it never trusts a field it has not checked.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass
@@ -246,22 +247,18 @@ class Codec:
             raise ProtocolError("malformed", f"buffer of {count} cells (1..{self.buffer_capacity})")
         _expect(body, fixed + _COUNT.size + 4 * count)
         action, value, priority = _PROPOSAL.unpack_from(body)
-        if action > 4 or not np.isfinite(value) or not np.isfinite(priority):
+        if action > 4 or not math.isfinite(value) or not math.isfinite(priority):
             raise ProtocolError("malformed", "action, value or priority out of range")
         offset = _PROPOSAL.size
         policy = np.frombuffer(body, dtype="<f8", count=5, offset=offset).astype(np.float64)
-        if not np.all(np.isfinite(policy)):
+        if not np.isfinite(policy).all():
             raise ProtocolError("malformed", "non-finite policy")
         offset += 40
-        h = _read_floats(body, offset, self.lstm_size)
-        offset += 4 * self.lstm_size
-        c = _read_floats(body, offset, self.lstm_size)
-        offset += 4 * self.lstm_size
-        fused = _read_floats(body, offset, self.message_size)
-        if np.any(policy < 0) or abs(float(policy.sum()) - 1.0) > 1e-3:
+        h, c, fused = np.split(_read_floats(body, offset, 2 * self.lstm_size + self.message_size), (self.lstm_size, 2 * self.lstm_size))
+        if policy.min() < 0 or abs(float(policy.sum()) - 1.0) > 1e-3:
             raise ProtocolError("malformed", "policy is not a distribution")
         cells = np.frombuffer(body, dtype="<i2", count=2 * count, offset=fixed + _COUNT.size).reshape(count, 2).astype(np.int64)
-        if np.any(cells < 0) or np.any(cells[:, 0] >= self.height) or np.any(cells[:, 1] >= self.width):
+        if cells.min() < 0 or cells[:, 0].max() >= self.height or cells[:, 1].max() >= self.width:
             raise ProtocolError("malformed", "buffer cell off the map")
         return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells, float(priority))
 
@@ -281,7 +278,7 @@ def _floats(values: np.ndarray, size: int) -> bytes:
 
 def _read_floats(body: memoryview, offset: int, count: int) -> np.ndarray:
     array = np.frombuffer(body, dtype="<f4", count=count, offset=offset).astype(np.float32)
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ProtocolError("malformed", "non-finite numbers")
     return array
 
