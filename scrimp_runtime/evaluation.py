@@ -404,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     table = markdown_table(rows)
     result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy,
-              "hold_goals": holds_goals(args.tie_break) if hold_goals is None else hold_goals, "cases": rows}
+              "hold_goals": holds_goals(args.tie_break, hold_goals), "cases": rows}
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

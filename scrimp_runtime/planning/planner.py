@@ -212,7 +212,7 @@ class Planner:
         self.seed = 0 if seed is None else int(seed)
         self.greedy = greedy
         self.tie_break = tie_break
-        self.hold_goals = holds_goals(tie_break) if hold_goals is None else bool(hold_goals)
+        self.hold_goals = holds_goals(tie_break, hold_goals)
         self.shield_priority = shield_priority
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break

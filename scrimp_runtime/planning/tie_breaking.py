@@ -88,10 +88,11 @@ class TieBreakResult:
     callback_calls: int
 
 
-def holds_goals(mode: str) -> bool:
-    """Whether agents on their goals hold them by default under settling ``mode`` (see ``draw_actions``).
+def holds_goals(mode: str, requested: bool | None = None) -> bool:
+    """Whether agents on their goals hold them (see ``draw_actions``): ``requested`` when given, else
+    the default of settling ``mode``.
 
-    On under the collision shield ("pibt"), off in the paper's modes. Measured with the bundled model
+    On by default under the collision shield ("pibt"), off in the paper's modes. Measured with the bundled model
     (20 instances per case): under the shield, holding raised the summed SR of 256/40/15%, 128/40/30%
     and 64/40/30% from 250 to 295 (seed 7) and, with 32/30/30% added, from 355 to 375 (seed 11), and
     shortened solved episodes; with value tie-breaking it lowered 8/10/30%, 32/30/30%, 64/40/15% and
@@ -99,7 +100,7 @@ def holds_goals(mode: str) -> bool:
     the cell, so the policy's own rare draws off a goal only add traffic there; the paper's modes have
     no such rule, and those draws are their way of letting others through.
     """
-    return mode == "pibt"
+    return mode == "pibt" if requested is None else bool(requested)
 
 
 def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False,
