@@ -307,6 +307,22 @@ def test_keyed_hash_matches_pure_python_splitmix_chain():
     assert keyed_hash(-1).tolist() == keyed_hash(np.uint64(MASK)).tolist() == [ref_hash(MASK)]
 
 
+def test_keyed_hash_of_mixed_scalar_and_array_words_matches_the_chain_per_element():
+    # scalars before, between and after array words (the scalar prefix is chained in Python ints)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        length = int(rng.integers(1, 6))
+        arrays = rng.random(length) < 0.5
+        words = [rng.integers(-(2**62), 2**62, size=3) if is_array else int(rng.integers(-(2**62), 2**62)) for is_array in arrays]
+        hashed = keyed_hash(*words)
+        assert hashed.shape == ((3,) if arrays.any() else (1,))
+        for e in range(len(hashed)):
+            assert int(hashed[e]) == ref_hash(*[int(w[e]) if isinstance(w, np.ndarray) else w for w in words])
+    # numpy integer scalars count as scalar words; an empty array word gives an empty hash
+    assert keyed_hash(np.int64(-3), np.uint8(4), np.arange(2), np.int32(5)).tolist() == [ref_hash(-3, 4, k, 5) for k in range(2)]
+    assert keyed_hash(3, np.zeros(0, np.int64), 4).shape == (0,)
+
+
 def test_keyed_uniform_is_a_pure_function_of_its_key():
     a = keyed_uniform(7, Stream.ACTION, 3, 100)
     keyed_uniform(99, 1, 2)  # drawing something else in between changes nothing

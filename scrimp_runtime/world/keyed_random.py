@@ -60,13 +60,23 @@ def _as_words(value: int | np.ndarray) -> np.ndarray:
 
 
 def keyed_hash(*key: int | np.ndarray) -> np.ndarray:
-    """64-bit hash of a key of integer words; array words broadcast against each other."""
-    words = [_as_words(word) for word in key]
-    shape = np.broadcast_shapes(*(w.shape for w in words))
-    state = np.zeros(shape, dtype=np.uint64)
-    for word in words:
-        state = _splitmix(state ^ word)
-    return state
+    """64-bit hash of a key of integer words; array words broadcast against each other.
+
+    The chain runs in Python integers over the leading scalar words (``(seed, stream)`` of most keys)
+    and in numpy from the first array word on: the same values as chaining every word as an array,
+    with a fraction of the numpy calls (a step draws a few dozen keys)."""
+    state, first = 0, 0
+    while first < len(key) and isinstance(key[first], (int, np.integer)):
+        state = _splitmix_int(state ^ (int(key[first]) & _MASK))
+        first += 1
+    if first == len(key):
+        return np.array([state], dtype=np.uint64)
+    words = [_as_words(word) for word in key[first:]]
+    shape = np.broadcast_shapes((1,), *(w.shape for w in words))
+    chained = _splitmix(words[0] ^ np.uint64(state))
+    for word in words[1:]:
+        chained = _splitmix(chained ^ word)
+    return chained if chained.shape == shape else np.broadcast_to(chained, shape).copy()
 
 
 def keyed_uniform(*key: int | np.ndarray) -> np.ndarray:
@@ -81,10 +91,7 @@ def keyed_uniforms(count: int, *key: int | np.ndarray) -> np.ndarray:
     equals ``keyed_uniform(*k, 0)``.
     """
     state = keyed_hash(*key)
-    out = np.empty(state.shape + (count,), dtype=np.float64)
-    for i in range(count):
-        out[..., i] = (_splitmix(state ^ np.uint64(i)) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
-    return out
+    return (_splitmix(state[..., None] ^ np.arange(count, dtype=np.uint64)) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
 def keyed_integers(high: int | np.ndarray, *key: int | np.ndarray) -> np.ndarray:
