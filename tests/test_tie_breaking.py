@@ -11,6 +11,7 @@ from scrimp_runtime import DistanceCache, EnvConfig, EpisodicBuffer, GridMap, Sc
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.world.rules import DOWN, LEFT, RIGHT, STAY, UP, check_joint_move
 from scrimp_runtime.world.scenario import Instance
+from scrimp_runtime.planning import tie_breaking
 from scrimp_runtime.planning.tie_breaking import (
     LOST_ALTERNATIVE,
     LOST_STAYED,
@@ -154,6 +155,37 @@ def test_result_is_conflict_free_and_batched_equals_naive(seed, agents, size, de
     assert np.array_equal(batched.outcome, naive.outcome)
     assert batched.evaluations <= naive.evaluations
     assert batched.callback_calls <= 5 * agents + 2
+
+
+def test_each_distinct_hypothetical_row_is_valued_once(monkeypatch):
+    """Rows that repeat (one agent seeing the same next state under several hypotheses) go to the
+    callback once; the decisions are those of the naive run, and ``evaluations`` counts what was asked."""
+    repeated = 0
+    for seed in range(12):
+        instance = random_instance(seed, 40, 9, 0.15)
+        n = instance.num_agents
+        policies = np.random.default_rng(seed).dirichlet(np.ones(5) * 0.5, n)
+        actions = draw_actions(policies, seed, np.arange(n), 0)
+        asked, hypotheses = [], []
+
+        def recording(agents, obs, vec):
+            asked.append(np.concatenate([agents[:, None], obs.reshape(len(obs), -1), vec], axis=1))
+            return rowwise_value(agents, obs, vec)
+
+        batched = run(instance, actions, values=recording, policies=policies, seed=seed)
+        naive = run(instance, actions, policies=policies, seed=seed, naive=True)
+        assert np.array_equal(batched.actions, naive.actions) and np.array_equal(batched.outcome, naive.outcome)
+        for rows in asked:
+            assert len(np.unique(rows, axis=0)) == len(rows)  # no row twice in one call
+        assert batched.evaluations == sum(len(rows) for rows in asked)
+
+        # without merging: one row per (hypothesis, affected agent), and the same decisions
+        monkeypatch.setattr(tie_breaking, "_distinct_rows", lambda agents, obs, vec: (np.arange(len(agents)), np.arange(len(agents))))
+        every = run(instance, actions, values=lambda a, o, v: hypotheses.append(len(a)) or rowwise_value(a, o, v), policies=policies, seed=seed)
+        monkeypatch.undo()
+        assert np.array_equal(every.actions, batched.actions)
+        repeated += sum(hypotheses) - batched.evaluations
+    assert repeated > 0  # crowded enough that rows did repeat, so the merging was exercised
 
 
 def test_batched_equals_naive_with_the_torch_network():

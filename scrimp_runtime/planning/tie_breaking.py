@@ -266,13 +266,15 @@ def _evaluate(state, requests, value_fn, naive, num_agents):
         joints = np.concatenate([joint for joint, _ in requests])
         viewers = [affected for joint, affected in requests for _ in range(len(joint))]
         obs, vec = hypothetical_observations_of(state, joints, viewers)
-        flat = np.asarray(value_fn(np.concatenate(viewers), obs, vec), dtype=np.float64)
+        agents = np.concatenate(viewers)
+        unique, back = _distinct_rows(agents, obs, vec)
+        flat = np.asarray(value_fn(agents[unique], obs[unique], vec[unique]), dtype=np.float64)[back]
         out, offset = [], 0
         for joint, affected in requests:
             size = len(joint) * len(affected)
             out.append(flat[offset : offset + size].reshape(len(joint), len(affected)))
             offset += size
-        return out, 1, len(flat)
+        return out, 1, len(unique)
     everyone = np.arange(num_agents)
     out, calls, used = [], 0, 0
     for joint, affected in requests:
@@ -288,3 +290,21 @@ def _evaluate(state, requests, value_fn, naive, num_agents):
             raise AssertionError("an agent outside the affected set changed its value between hypotheses")
         out.append(team[:, affected])
     return out, calls, used
+
+
+def _distinct_rows(agents: np.ndarray, obs: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The first of each set of equal ``(agent, observation, vector)`` rows, and each row's set.
+
+    An agent's value is a function of these alone (``ValueFn``), and one agent often sees the same
+    hypothetical next state under several hypotheses (of one conflict, or of two conflicts of a round):
+    at 128 agents under guided traffic 12% of the rows repeat. Each distinct row is valued once and the
+    value copied, bit for bit the value a separate row would get (the graphs value rows independently).
+    """
+    rows = np.concatenate([np.ascontiguousarray(part).reshape(len(agents), -1).view(np.uint8)
+                           for part in (agents.astype(np.int64), obs, vec)], axis=1)
+    keys = rows.view(np.dtype((np.void, rows.shape[1]))).ravel()
+    _, first, group = np.unique(keys, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # the distinct rows in their first order
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[group.ravel()]
