@@ -593,6 +593,9 @@ def test_blocking_counts_match_brute_force_on_random_maps(compiled, monkeypatch)
                 if after == BIG or after - before > threshold:
                     expected[i] += 1
         np.testing.assert_array_equal(got, expected)
+        some = rng.choice(num, size=int(rng.integers(0, num + 1)), replace=False)  # counted for these only
+        mine = blocking_counts(DistanceCache(grid), positions, goals, on_goal, threshold, of=some)
+        np.testing.assert_array_equal(mine, np.where(np.isin(np.arange(num), some), expected, 0))
 
 
 # ----------------------------------------------------------------------------- speed sanity

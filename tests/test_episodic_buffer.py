@@ -451,3 +451,33 @@ def test_sample_categorical_matches_probabilities():
     # different rows, one draw each
     rows = np.array([[1.0, 0, 0, 0, 0], [0, 0, 0, 0, 1.0], [0, 0.5, 0.5, 0, 0]])
     np.testing.assert_array_equal(sample_categorical(rows, np.array([0.7, 0.1, 0.6])), [0, 4, 2])
+
+
+def test_stepping_some_agents_equals_their_rows_of_stepping_all():
+    rng = np.random.default_rng(4)
+    config = EpisodicBufferConfig(capacity=6)
+    everyone, some = EpisodicBuffer(12, config), EpisodicBuffer(12, config)
+    starts = rng.integers(0, 20, size=(12, 2))
+    everyone.reset(starts)
+    some.reset(starts)
+    for _ in range(40):  # long enough that buffers fill and overwrite
+        cells = rng.integers(0, 20, size=(12, 2))
+        on_goal = rng.random(12) < 0.2
+        thresholds = everyone.draw_thresholds(rng.random(12))
+        slots = rng.random(12)
+        agents = np.sort(rng.choice(12, size=int(rng.integers(1, 13)), replace=False))
+        before_positions, before_sizes = some.positions.copy(), some.sizes.copy()
+        reward, nearest = some.step(cells[agents], on_goal[agents], thresholds[agents], slots[agents], agents=agents)
+        # the full step from the same memory gives the same rows; the other agents' memories do not change
+        reference = EpisodicBuffer(12, config)
+        reference.positions, reference.sizes = before_positions.copy(), before_sizes.copy()
+        full_reward, full_nearest = reference.step(cells, on_goal, thresholds, slots)
+        np.testing.assert_array_equal(reward, full_reward[agents])
+        np.testing.assert_array_equal(nearest, full_nearest[agents])
+        np.testing.assert_array_equal(some.positions[agents], reference.positions[agents])
+        np.testing.assert_array_equal(some.sizes[agents], reference.sizes[agents])
+        others = np.setdiff1d(np.arange(12), agents)
+        np.testing.assert_array_equal(some.positions[others], before_positions[others])
+        np.testing.assert_array_equal(some.sizes[others], before_sizes[others])
+        everyone.step(cells, on_goal, thresholds, slots)
+    assert (everyone.sizes == config.capacity).any()  # overwriting was exercised

@@ -15,6 +15,8 @@ from scrimp_runtime.world.scenario import random_instance_on
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.model import ModelError, load_model
 from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
+from scrimp_runtime.world.episodic_buffer import EpisodicBuffer
+from scrimp_runtime.world.rewards import blocking_counts
 from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
 
 torch = pytest.importorskip("torch")
@@ -393,6 +395,42 @@ def test_an_agent_held_back_by_its_executor_counts_as_having_stayed(model):
     unaware.step(held)
     assert np.array_equal(held_planner.h, told.h) and np.array_equal(held_planner.last_actions, told.last_actions)
     assert not np.array_equal(held_planner.h[0], unaware.h[0])
+
+
+@pytest.mark.parametrize("tie_break", ["pibt", "value"])
+def test_settling_one_row_gives_that_row_of_settling_the_team(model, tie_break):
+    """A Zenoh agent settles the team's joint move but asks for its own rewards and buffer only
+    (``settle(rows=[me])``): they must be that row of the team's, blocking and intrinsic terms included."""
+    from scrimp_runtime.planning.planner import Team
+
+    instance = random_instance(3, 24, 8, 0.2)
+    planner = Planner(instance.grid, model, seed=3, tie_break=tie_break)
+    planner.intrinsic_weight = 0.2  # the intrinsic reward in play (the random model was not trained for it)
+    cells, n, blocked = instance.starts.copy(), instance.num_agents, 0
+    for step in range(12):
+        ids = np.arange(n)
+        h, c, messages, buffer, histories, (counters, waits) = planner._carry_state(ids, cells, instance.goals)
+        out = planner.forward(ids, cells, instance.goals, messages, h, c, histories, ids, step)
+        priorities = planner.own_priorities(cells, instance.goals, out.values, counters, waits)
+
+        def settle(rows=None):
+            team_buffer = EpisodicBuffer(n)
+            team_buffer.positions, team_buffer.sizes = buffer.positions.copy(), buffer.sizes.copy()
+            team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, team_buffer, priorities)
+            return planner.settle(ids, cells, instance.goals, team, step, rows=rows), team_buffer
+
+        everyone, everyone_buffer = settle()
+        for k in range(n):
+            mine, my_buffer = settle(np.array([k]))
+            assert np.array_equal(mine.actions, everyone.actions) and np.array_equal(mine.targets, everyone.targets)
+            for name in ("reward_ex", "reward_in", "buffer_distance"):
+                assert getattr(mine, name).tolist() == [getattr(everyone, name)[k]], (step, k, name)
+            assert np.array_equal(my_buffer.positions[k], everyone_buffer.positions[k]) and my_buffer.sizes[k] == everyone_buffer.sizes[k]
+        on_goal = np.all(everyone.targets == instance.goals, axis=1)
+        blocked += int(blocking_counts(planner.distances, everyone.targets, instance.goals, on_goal).sum())
+        planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})
+        cells = planner.expected_cells.copy()
+    assert blocked > 0  # some agent on its goal was blocking, so the blocking term was compared too
 
 
 def test_decision_conflict_is_false_only_when_there_was_none():

@@ -775,7 +775,7 @@ class Agent:
             team.h_next[k], team.c_next[k], team.fused[k] = h, c, fused
             team.buffer.positions[k, : len(buffer)] = buffer
             team.buffer.sizes[k] = len(buffer)
-        return self.planner.settle(ids, cells, goals, team, step), team.buffer
+        return self.planner.settle(ids, cells, goals, team, step, rows=np.array([me])), team.buffer
 
     def _may_enter(self, target, step, states, commits, complete, ghosts) -> bool:
         """The entry rule: every commit heard, nobody else claims the cell, and whoever held it has left."""
@@ -808,7 +808,7 @@ class Agent:
         self.h, self.c = forward.h_next, forward.c_next
         self.message = forward.message[0].astype(np.float32)
         if target == tuple(int(v) for v in settled.targets[me]):  # as settled: what Planner.step stores
-            self.histories = [settled.reward_ex[me : me + 1], settled.reward_in[me : me + 1], settled.buffer_distance[me : me + 1], settled.executed[me : me + 1]]
+            self.histories = [settled.reward_ex, settled.reward_in, settled.buffer_distance, settled.executed[me : me + 1]]  # settle's rows: [me]
             self.buffer.positions[0], self.buffer.sizes[0] = team_buffer.positions[me], team_buffer.sizes[me]
         else:  # held back: the outcome of staying, by the same reward and buffer rules
             stay = np.array([STAY])

@@ -132,9 +132,9 @@ class Settled:
     actions: np.ndarray  # (N,) the conflict-free joint move
     executed: np.ndarray  # (N,) what each agent did (a bump into an obstacle is "stay")
     targets: np.ndarray  # (N, 2) where each agent ends
-    reward_ex: np.ndarray  # (N,) the step's rewards, inputs of the next observation
-    reward_in: np.ndarray
-    buffer_distance: np.ndarray
+    reward_ex: np.ndarray  # (R,) the step's rewards of settle's rows (default all N), inputs of the next observation
+    reward_in: np.ndarray  # (R,)
+    buffer_distance: np.ndarray  # (R,)
 
 
 @dataclass
@@ -333,13 +333,15 @@ class Planner:
         proposed = draw_actions(policies, self.seed, ids[rows], step, self.greedy, hold)
         return Forward(proposed, policies, values, value_ex, value_in, blocking, message, h_next, c_next, fused)
 
-    def settle(self, ids, cells, goals, team: Team, step: int) -> Settled:
+    def settle(self, ids, cells, goals, team: Team, step: int, rows: np.ndarray | None = None) -> Settled:
         """Resolve the team's proposals into a conflict-free joint move and what it earns each agent.
 
         Every input is the team's (sorted by id): the proposals and, for the value callback of the
         tie-breaking, each agent's recurrent state after this step's encoder and its fused message.
         A deterministic function of its inputs: agents that hear the same proposals settle alike.
-        ``team.buffer`` is stepped in place.
+        ``team.buffer`` is stepped in place. ``rows`` (indices, default all): the agents whose rewards
+        and episodic buffers are wanted; ``Settled``'s rewards and buffer distances are theirs (a Zenoh
+        agent asks for its own row: the joint move is the team's either way).
         """
         model, weight = self.model, self.intrinsic_weight
         draws = keyed_uniforms(2, self.seed, int(Stream.EPISODIC_BUFFER), ids, step)
@@ -363,10 +365,11 @@ class Planner:
             raise AssertionError("tie-breaking returned a joint move with a conflict")
         targets, hit = move_targets(self.grid, cells, actions)
         on_goal = np.all(targets == goals, axis=1)
-        blocked = blocking_counts(self.distances, targets, goals, on_goal, self.rewards.blocking_threshold)
-        reward_ex = extrinsic_rewards(self.rewards, actions, hit, on_goal, blocked)
-        reward_in, nearest = team.buffer.step(targets, on_goal, thresholds, draws[:, 1])
-        reward_in = (reward_in if weight > 0 else np.zeros(len(ids))).astype(np.float32)
+        rows = np.arange(len(ids)) if rows is None else np.asarray(rows, dtype=np.int64)
+        blocked = blocking_counts(self.distances, targets, goals, on_goal, self.rewards.blocking_threshold, of=rows)
+        reward_ex = extrinsic_rewards(self.rewards, actions[rows], hit[rows], on_goal[rows], blocked[rows])
+        reward_in, nearest = team.buffer.step(targets[rows], on_goal[rows], thresholds[rows], draws[rows, 1], agents=rows)
+        reward_in = (reward_in if weight > 0 else np.zeros(len(rows))).astype(np.float32)
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
 
     def own_priorities(self, cells: np.ndarray, goals: np.ndarray, values: np.ndarray, counters: np.ndarray, waits: np.ndarray) -> np.ndarray:

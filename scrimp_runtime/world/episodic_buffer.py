@@ -89,22 +89,24 @@ class EpisodicBuffer:
         return reward, nearest
 
     def step(
-        self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, slot_uniforms: np.ndarray
+        self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, slot_uniforms: np.ndarray, agents: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Score and store this step's cells; returns ``(intrinsic_reward (N,), min_distance (N,))``.
 
         ``thresholds (N,)`` are the drawn ``tau``; ``slot_uniforms (N,)`` in [0, 1) pick the slot to
-        overwrite when a buffer is full. ``min_distance`` is measured before the cell is stored.
+        overwrite when a buffer is full. ``min_distance`` is measured before the cell is stored. With
+        ``agents`` (indices) only their buffers step, and every array, inputs and outputs, is theirs.
         """
         config = self.config
+        rows = np.arange(len(self.sizes)) if agents is None else np.asarray(agents, dtype=np.int64)
         cells = np.asarray(cells, dtype=np.float64)
-        reward, nearest = self.score(cells, on_goal, thresholds)
+        reward, nearest = self.score(cells, on_goal, thresholds, None if agents is None else rows)
         store = ~np.asarray(on_goal, dtype=bool) & (nearest >= config.rho)
-        full = self.sizes >= config.capacity
-        slot = np.where(full, np.minimum((slot_uniforms * config.capacity).astype(np.int64), config.capacity - 1), self.sizes)
-        agents = np.flatnonzero(store)
-        self.positions[agents, slot[agents]] = cells[agents]
-        self.sizes[agents] = np.minimum(self.sizes[agents] + 1, config.capacity)
+        sizes = self.sizes[rows]
+        slot = np.where(sizes >= config.capacity, np.minimum((np.asarray(slot_uniforms) * config.capacity).astype(np.int64), config.capacity - 1), sizes)
+        stored = np.flatnonzero(store)
+        self.positions[rows[stored], slot[stored]] = cells[stored]
+        self.sizes[rows[stored]] = np.minimum(sizes[stored] + 1, config.capacity)
         return reward, nearest
 
     def draw_thresholds(self, uniforms: np.ndarray) -> np.ndarray:

@@ -60,9 +60,13 @@ def extrinsic_rewards(
 
 
 def blocking_counts(
-    distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray, threshold: int = 10
+    distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, on_goal: np.ndarray, threshold: int = 10,
+    of: np.ndarray | None = None,
 ) -> np.ndarray:
     """``(N,)`` int: for each agent on its goal, how many other agents it blocks (0 for the others).
+
+    ``of`` (agent indices, optional) counts for those agents only (0 for the rest): a Zenoh agent
+    needs its own count, not the team's.
 
     Agent ``i`` on its goal blocks agent ``j`` (off its goal) when removing ``i``'s cell from the map
     lengthens ``j``'s shortest path by more than ``threshold``, or cuts it off. Only pairs where ``i``'s
@@ -74,6 +78,8 @@ def blocking_counts(
     goals = np.asarray(goals, dtype=np.int64)
     counts = np.zeros(len(positions), dtype=np.int64)
     blockers = np.flatnonzero(on_goal)
+    if of is not None:
+        blockers = np.intersect1d(blockers, np.asarray(of, dtype=np.int64))
     walkers = np.flatnonzero(~np.asarray(on_goal, dtype=bool))
     if not len(blockers) or not len(walkers):
         return counts
