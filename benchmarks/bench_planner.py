@@ -11,7 +11,8 @@ and its ratio to the value mode's step (the reference measured in the same run).
 
 With ``--guided`` the policy's proposals are replaced by a goal-directed rule (keyed, so alike in
 every mode and thread count: 90% of the time a move one BFS step closer to the goal, else a uniform
-action), which makes conflicts as frequent as with a trained policy on random weights. ``--threads
+action), which makes conflicts as frequent as with a trained policy on random weights; the rule's own
+time is taken off each step's (it is the benchmark's, not the planner's). ``--threads
 1,2`` runs every case once per thread count (the planner's ``threads``: onnxruntime's and the distance
 searches'). Each case also reports ``forward_ms``: one batched forward pass of the team (encoder, comm,
 heads) alone, the floor a step sits on, and ``step_vs_forward``.
@@ -61,13 +62,17 @@ def guided_actions(planner: Planner, ids: np.ndarray, cells: np.ndarray, goals: 
     return np.where(u[:, 0] < 0.9, toward, np.minimum((u[:, 1] * 5).astype(np.int64), 4))
 
 
-def guide(planner: Planner) -> None:
-    """Replace the planner's proposals by ``guided_actions`` (the network still runs: its values settle conflicts)."""
+def guide(planner: Planner, spent: dict | None = None) -> None:
+    """Replace the planner's proposals by ``guided_actions`` (the network still runs: its values settle
+    conflicts); the rule's own time is added to ``spent["guide"]`` (the caller takes it off the step's)."""
     forward = planner.forward
 
     def guided_forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask=None):
         out = forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask)
+        start = time.perf_counter()
         out.proposed = guided_actions(planner, np.asarray(ids)[rows], cells[rows], goals[rows], step)
+        if spent is not None:
+            spent["guide"] += time.perf_counter() - start
         return out
 
     planner.forward = guided_forward
@@ -90,9 +95,9 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str =
              world: tuple = (None, 0.15)) -> dict:
     instance = instance_for(n, seed, *world)
     planner = Planner(instance.grid, model, seed=seed, naive_tie_break=naive, tie_break=tie_break, threads=threads)
+    spent = {"tie": 0.0, "guide": 0.0}
     if guided:
-        guide(planner)
-    spent = {"tie": 0.0}
+        guide(planner, spent)
     owner, name = (planner_module, "resolve_conflicts") if tie_break != "pibt" else (planner_module.Planner, "_shield")
     original = getattr(owner, name)
 
@@ -111,9 +116,10 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str =
         spent["tie"] = 0.0
         for _ in range(steps):
             request = {k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)}
+            spent["guide"] = 0.0
             start = time.perf_counter()
             decisions = planner.step(request)
-            latencies.append(time.perf_counter() - start)
+            latencies.append(time.perf_counter() - start - spent["guide"])  # the planner's time, not the guided rule's
             cells = np.array([decisions[k].next_cell for k in range(n)])
             conflicts += sum(d.conflict != "none" for d in decisions.values())
     finally:
