@@ -157,6 +157,30 @@ def test_result_is_conflict_free_and_batched_equals_naive(seed, agents, size, de
     assert batched.callback_calls <= 5 * agents + 2
 
 
+# Pinned decisions of a crowded round (40 agents on 9x9, several conflicts per round, 2-7 rounds):
+# refactoring the tie-breaking must not change what it decides (taken at 8334c76 and checked against
+# its code on 1,062 random cases in the three modes).
+PINNED = {
+    "value": ([1, 0, 2, 0, 2, 0, 3, 2, 1, 1, 2, 0, 3, 1, 2, 0, 1, 0, 2, 3, 0, 3, 0, 1, 4, 2, 2, 0, 0, 4, 2, 4, 4, 3, 4, 1, 3, 0, 3, 3],
+              [1, 3, 1, 3, 2, 0, 1, 0, 0, 1, 0, 3, 0, 2, 2, 0, 2, 1, 2, 2, 0, 0, 1, 2, 0, 0, 0, 0, 1, 2, 2, 2, 0, 2, 0, 0, 0, 3, 0, 1], 7),
+    "random": ([1, 4, 4, 2, 2, 0, 3, 2, 1, 4, 2, 4, 3, 4, 2, 0, 3, 0, 1, 3, 0, 3, 0, 2, 4, 2, 2, 0, 0, 3, 2, 4, 4, 1, 4, 1, 3, 0, 3, 3],
+               [1, 1, 2, 2, 2, 0, 1, 0, 0, 2, 0, 1, 0, 1, 2, 0, 0, 1, 2, 2, 0, 0, 1, 0, 0, 0, 0, 0, 1, 1, 2, 2, 0, 2, 0, 0, 0, 3, 0, 1], 5),
+    "stop": ([0, 4, 0, 0, 0, 0, 0, 2, 0, 0, 2, 0, 3, 0, 0, 0, 0, 0, 0, 0, 0, 3, 0, 0, 4, 2, 2, 0, 0, 0, 0, 0, 4, 4, 4, 1, 3, 0, 3, 3],
+             [4, 0, 4, 4, 4, 0, 4, 0, 4, 4, 0, 4, 0, 4, 4, 0, 4, 1, 4, 4, 0, 0, 1, 4, 0, 0, 0, 0, 1, 4, 4, 4, 0, 0, 0, 0, 0, 4, 0, 0], 2),
+}
+
+
+@pytest.mark.parametrize("mode", sorted(PINNED))
+def test_decisions_of_a_crowded_round_are_pinned(mode):
+    instance = random_instance(5, 40, 9, 0.15)
+    rng = np.random.default_rng(5)
+    policies = rng.dirichlet(np.ones(5) * 0.5, 40)
+    actions = draw_actions(policies, 5, np.arange(40), 0)
+    base = rng.normal(size=40)
+    result = resolve_conflicts(state_for(instance), actions, policies, base, rowwise_value, seed=5, step=3, mode=mode)
+    assert (result.actions.tolist(), result.outcome.tolist(), result.rounds) == PINNED[mode]
+
+
 def test_each_distinct_hypothetical_row_is_valued_once(monkeypatch):
     """Rows that repeat (one agent seeing the same next state under several hypotheses) go to the
     callback once; the decisions are those of the naive run, and ``evaluations`` counts what was asked."""

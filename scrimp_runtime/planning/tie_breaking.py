@@ -164,22 +164,26 @@ def resolve_conflicts(
         conflicts = _conflicts_of_round(report, positions, state.grid.width)
         decisions: list[tuple[np.ndarray, int | None, np.ndarray, bool]] = []  # (S, winner, alternatives, swap)
         pending = []  # value-mode conflicts waiting for the batched callback
-        for members, key_cells, swap in conflicts:
-            staying = members[np.all(report.targets[members] == positions[members], axis=1)]
-            if len(staying):  # a stayer keeps its cell; the others lose without a draw
-                alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps)
-                decisions.append((members, int(staying[0]), alternatives, swap))
-                continue
-            if mode == "stop":
+        stays = [members[np.all(report.targets[members] == positions[members], axis=1)] for members, _, _ in conflicts]
+        # The round's keyed draws at once (an agent is in one conflict of a round, so they are those of one
+        # call per conflict): the alternatives of every conflict a stayer decides or a winner is drawn for,
+        # and the uniform of each conflict whose winner is drawn.
+        drawing = [k for k, staying in enumerate(stays) if len(staying) or mode != "stop"]
+        swap_round = conflicts[0][2]  # a round settles vertex conflicts or, when there are none, swaps
+        alternatives_of = dict(zip(drawing, _alternatives_by_conflict([conflicts[k][0] for k in drawing], actions, policies, forbidden, attempts,
+                                                                      ids, seed, step, swap_round, bumps)))
+        contested = [k for k in drawing if not len(stays[k])]
+        keys = np.array([sequence_key(np.concatenate([np.sort(ids[conflicts[k][0]]), conflicts[k][1]])) for k in contested], dtype=np.uint64)
+        draws = dict(zip(contested, keyed_uniform(seed, int(Stream.CONFLICT), step, keys).tolist() if contested else []))
+        for k, (members, _, swap) in enumerate(conflicts):
+            if len(stays[k]):  # a stayer keeps its cell; the others lose without a draw
+                decisions.append((members, int(stays[k][0]), alternatives_of[k], swap))
+            elif mode == "stop":
                 decisions.append((members, None, np.full(len(members), STAY), swap))
-                continue
-            alternatives = _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps)
-            draw = float(keyed_uniform(seed, int(Stream.CONFLICT), step, sequence_key(np.concatenate([np.sort(ids[members]), key_cells])))[0])
-            if mode == "random":
-                winner = members[min(int(draw * len(members)), len(members) - 1)]
-                decisions.append((members, int(winner), alternatives, swap))
-                continue
-            pending.append((members, alternatives, swap, draw))
+            elif mode == "random":
+                decisions.append((members, int(members[min(int(draws[k] * len(members)), len(members) - 1)]), alternatives_of[k], swap))
+            else:
+                pending.append((members, alternatives_of[k], swap, draws[k]))
 
         if pending:
             requests = [_hypotheses(state, actions, report.targets, members, alternatives, radius) for members, alternatives, _, _ in pending]
@@ -223,6 +227,14 @@ def _conflicts_of_round(report, positions: np.ndarray, width: int) -> list[tuple
         order = np.argsort([c[0] * width + c[1] for c in cells], kind="stable")
         return [(groups[k], cells[k], False) for k in order]
     return [(pair, np.concatenate([positions[pair[0]], positions[pair[1]]]), True) for pair in report.swap_pairs]
+
+
+def _alternatives_by_conflict(groups, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps) -> list[np.ndarray]:
+    """``_alternatives`` of several conflicts of one round (disjoint member sets) in one call, split per conflict."""
+    if not groups:
+        return []
+    chosen = _alternatives(np.concatenate(groups), actions, policies, forbidden, attempts, ids, seed, step, swap, bumps)
+    return np.split(chosen, np.cumsum([len(g) for g in groups])[:-1])
 
 
 def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, step, swap, bumps) -> np.ndarray:
