@@ -158,8 +158,8 @@ def test_result_is_conflict_free_and_batched_equals_naive(seed, agents, size, de
 
 
 # Pinned decisions of a crowded round (40 agents on 9x9, several conflicts per round, 2-7 rounds):
-# refactoring the tie-breaking must not change what it decides (taken at 8334c76 and checked against
-# its code on 1,062 random cases in the three modes).
+# refactoring the tie-breaking must not change what it decides (the code of 8ea305a decides these, and
+# batching a round's draws kept its decisions on 1,062 random cases in the three modes).
 PINNED = {
     "value": ([1, 0, 2, 0, 2, 0, 3, 2, 1, 1, 2, 0, 3, 1, 2, 0, 1, 0, 2, 3, 0, 3, 0, 1, 4, 2, 2, 0, 0, 4, 2, 4, 4, 3, 4, 1, 3, 0, 3, 3],
               [1, 3, 1, 3, 2, 0, 1, 0, 0, 1, 0, 3, 0, 2, 2, 0, 2, 1, 2, 2, 0, 0, 1, 2, 0, 0, 0, 0, 1, 2, 2, 2, 0, 2, 0, 0, 0, 3, 0, 1], 7),
