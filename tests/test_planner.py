@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -456,10 +457,41 @@ def test_the_model_sessions_do_not_spin_between_runs():
     from scrimp_runtime import load_model
 
     model = load_model(None, threads=2)
-    for session in model.sessions.values():
-        options = session.get_session_options()
-        assert options.intra_op_num_threads == 2
-        assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert set(model.sessions) == set(model.parallel) == {"encoder", "comm", "heads"}
+    for sessions, threads in ((model.sessions, 1), (model.parallel, 2)):
+        for session in sessions.values():
+            options = session.get_session_options()
+            assert options.intra_op_num_threads == threads
+            assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert load_model(None).parallel == {}  # one thread: one session per graph
+
+
+def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, package):
+    """With threads > 1 each call runs on the one-thread session or on the pool's, as measured at load
+    (``parallel_from``); both give the same outputs bit for bit, so decisions never depend on it."""
+    from scrimp_runtime import load_model
+
+    two = load_model(package, threads=2)
+    assert all(v == math.inf or (isinstance(v, int) and v >= 1) for v in two.parallel_from.values()), two.parallel_from
+    rng = np.random.default_rng(0)
+    for rows in (1, 7, 64, 200):
+        feeds = {name: {k: (rng.standard_normal(v.shape).astype(v.dtype) if v.dtype == np.float32 else v) for k, v in graph.items()}
+                 for name, graph in two._feeds(rows).items()}
+        for name in ("encoder", "comm", "heads"):
+            one = two.sessions[name].run(None, feeds[name])
+            pool = two.parallel[name].run(None, feeds[name])
+            assert all(np.array_equal(a, b) for a, b in zip(one, pool)), (name, rows)
+    instance = random_instance(2, 40, 14, 0.2)
+    runs = []
+    for chosen in (two, model):  # two threads as calibrated, and one thread
+        planner = Planner(instance.grid, chosen, seed=2, tie_break="value")
+        cells, moves = instance.starts.copy(), []
+        for _ in range(8):
+            decisions = planner.step(observations(instance, cells))
+            cells = np.array([decisions[k].next_cell for k in range(instance.num_agents)])
+            moves.append(cells.copy())
+        runs.append(np.stack(moves))
+    assert np.array_equal(runs[0], runs[1])
 
 
 def _leaves_of_goals(hold_goals, tie_break="pibt"):

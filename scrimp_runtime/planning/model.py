@@ -3,13 +3,16 @@
 A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx`` and ``model.json``.
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
 layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
-it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default).
+it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
+``threads`` > 1 also a session per graph with a pool of threads, for the calls where it measured faster).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import time
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -21,6 +24,8 @@ from ..world.observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR
 from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
+PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph gains from the pool
+PARALLEL_FROM_SECONDS = 0.5e-3  # the pool is used for calls that take at least this long on one thread
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
@@ -68,14 +73,26 @@ class Model:
         import onnxruntime as ort  # the runtime's only heavy dependency, loaded when a model is
 
         self.info = _check_manifest(Path(path).expanduser())
+        self.threads = threads
+        self.sessions = self._load(ort, 1)  # one thread: every call of a small batch or a small graph
+        # With threads > 1 each graph also gets a session with a pool of that many threads, used for the
+        # calls where it pays (``parallel_from``): a pool's hand-offs cost more than they save on small
+        # work (the compact model's comm and heads graphs are slower on two threads at any team size).
+        self.parallel = self._load(ort, threads) if threads > 1 else {}
+        self.parallel_from: dict[str, float] = {}
+        self._check_sizes()
+        if self.parallel:
+            self._calibrate()
+
+    def _load(self, ort, threads: int) -> dict:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
-        # Each of the three sessions has its own pool of threads - 1 workers. Left spinning after each
-        # run (onnxruntime's default), they take the cores from the caller's numpy work and from each
+        # Each session has its own pool of threads - 1 workers. Left spinning after each run
+        # (onnxruntime's default), they take the cores from the caller's numpy work and from each
         # other: with threads=2 a 16-agent step of the compact model took 4x as long as with 1.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.sessions = {}
+        sessions = {}
         for name, spec in GRAPH_SPECS.items():
             file = self.info.path / f"{name}.onnx"
             try:
@@ -83,8 +100,39 @@ class Model:
             except Exception as error:  # onnxruntime raises its own exception types
                 raise ModelError(f"{file}: onnxruntime cannot load it: {error}") from None
             _check_graph(file, name, spec, session, self.info)
-            self.sessions[name] = session
-        self._check_sizes()
+            sessions[name] = session
+        return sessions
+
+    def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 5) -> None:
+        """For each graph, from which batch size on the pool of threads is used: measured once at load.
+
+        Both sessions run the graph on a ``rows``-agent batch (the fastest of ``repeats``). Where the pool is
+        not at least 10% faster there, it is never used; where it is, it is used for every call whose
+        one-thread time (the probe's time per agent, times the agents) is at least ``PARALLEL_FROM_SECONDS``.
+        Both sessions compute the same outputs bit for bit (onnxruntime splits the work, not the sums),
+        so the choice changes how fast a call is, never what it returns.
+        """
+        feeds = self._feeds(rows)
+        for name, single in self.sessions.items():
+            one = _fastest_seconds(single, feeds[name], repeats)
+            many = _fastest_seconds(self.parallel[name], feeds[name], repeats)
+            self.parallel_from[name] = math.ceil(PARALLEL_FROM_SECONDS / (one / rows)) if many < 0.9 * one else math.inf
+
+    def _feeds(self, rows: int) -> dict[str, dict[str, np.ndarray]]:
+        """Inputs of every graph for ``rows`` agents (zeros; everyone hears everyone)."""
+        info = self.info
+        state = np.zeros((rows, info.lstm_size), np.float32)
+        return {
+            "encoder": {"obs": np.zeros((rows, NUM_CHANNELS, info.fov, info.fov), np.float32), "vec": np.zeros((rows, VECTOR_SIZE), np.float32),
+                        "h": state, "c": state},
+            "comm": {"messages": np.zeros((rows, info.message_size), np.float32), "agent_index": np.arange(rows, dtype=np.int64) % info.agent_index_table,
+                     "mask": np.ones((rows, rows), bool)},
+            "heads": {"feat": np.zeros((rows, info.feature_size), np.float32), "h_next": state, "fused": np.zeros((rows, info.message_size), np.float32)},
+        }
+
+    def _run(self, name: str, feeds: dict, rows: int):
+        session = self.parallel[name] if rows >= self.parallel_from.get(name, math.inf) else self.sessions[name]
+        return session.run(None, feeds)
 
     def _check_sizes(self) -> None:
         """Run the three graphs once on one agent: every size of the manifest must fit the graphs.
@@ -124,13 +172,23 @@ class Model:
         raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")
 
     def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
-        return self.sessions["encoder"].run(None, {"obs": obs, "vec": vec, "h": h, "c": c})
+        return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c}, len(obs))
 
     def comm(self, messages: np.ndarray, agent_index: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return self.sessions["comm"].run(None, {"messages": messages, "agent_index": agent_index, "mask": mask})[0]
+        return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask}, len(messages))[0]
 
     def heads(self, feat: np.ndarray, h_next: np.ndarray, fused: np.ndarray):
-        return self.sessions["heads"].run(None, {"feat": feat, "h_next": h_next, "fused": fused})
+        return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused}, len(feat))
+
+
+def _fastest_seconds(session, feeds: dict, repeats: int) -> float:
+    """The fastest of ``repeats`` runs, after as many to warm up (first-run allocations, the pool's start)."""
+    times = []
+    for _ in range(2 * repeats):
+        start = time.perf_counter()
+        session.run(None, feeds)
+        times.append(time.perf_counter() - start)
+    return min(times[repeats:])
 
 
 def bundled_model_path() -> Path:
