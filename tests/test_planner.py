@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import shutil
 
 import numpy as np
@@ -467,12 +466,12 @@ def test_the_model_sessions_do_not_spin_between_runs():
 
 
 def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, package):
-    """With threads > 1 each call runs on the one-thread session or on the pool's, as measured at load
-    (``parallel_from``); both give the same outputs bit for bit, so decisions never depend on it."""
+    """With threads > 1 each graph runs on the one-thread session or on the pool's, as measured at load
+    (``pooled``); both give the same outputs bit for bit, so decisions never depend on it."""
     from scrimp_runtime import load_model
 
     two = load_model(package, threads=2)
-    assert all(v == math.inf or (isinstance(v, int) and v >= 1) for v in two.parallel_from.values()), two.parallel_from
+    assert two.pooled <= {"encoder", "comm", "heads"}
     rng = np.random.default_rng(0)
     for rows in (1, 7, 64, 200):
         feeds = {name: {k: (rng.standard_normal(v.shape).astype(v.dtype) if v.dtype == np.float32 else v) for k, v in graph.items()}
@@ -483,7 +482,9 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
             assert all(np.array_equal(a, b) for a, b in zip(one, pool)), (name, rows)
     instance = random_instance(2, 40, 14, 0.2)
     runs = []
-    for chosen in (two, model):  # two threads as calibrated, and one thread
+    everything = load_model(package, threads=2)
+    everything.pooled = frozenset(everything.parallel)  # every graph on the pool, whatever was measured
+    for chosen in (two, everything, model):  # two threads as calibrated, all on the pool, one thread
         planner = Planner(instance.grid, chosen, seed=2, tie_break="value")
         cells, moves = instance.starts.copy(), []
         for _ in range(8):
@@ -491,7 +492,7 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
             cells = np.array([decisions[k].next_cell for k in range(instance.num_agents)])
             moves.append(cells.copy())
         runs.append(np.stack(moves))
-    assert np.array_equal(runs[0], runs[1])
+    assert np.array_equal(runs[0], runs[2]) and np.array_equal(runs[1], runs[2])
 
 
 def _leaves_of_goals(hold_goals, tie_break="pibt"):

@@ -4,13 +4,12 @@ A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx``
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
 layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
 it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
-``threads`` > 1 also a session per graph with a pool of threads, for the calls where it measured faster).
+``threads`` > 1 also a session per graph with a pool of threads, used unless it measured slower).
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from dataclasses import dataclass
@@ -24,8 +23,7 @@ from ..world.observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR
 from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
-PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph gains from the pool
-PARALLEL_FROM_SECONDS = 0.5e-3  # the pool is used for calls that take at least this long on one thread
+PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph loses on the pool
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
@@ -75,14 +73,14 @@ class Model:
         self.info = _check_manifest(Path(path).expanduser())
         self.threads = threads
         self.sessions = self._load(ort, 1)  # one thread: every call of a small batch or a small graph
-        # With threads > 1 each graph also gets a session with a pool of that many threads, used for the
-        # calls where it pays (``parallel_from``): a pool's hand-offs cost more than they save on small
-        # work (the compact model's comm and heads graphs are slower on two threads at any team size).
+        # With threads > 1 each graph also gets a session with a pool of that many threads, used unless it
+        # measured slower at load (``pooled``): a pool's hand-offs cost more than they save on small work
+        # (the compact model's comm and heads graphs are slower on two threads at any team size).
         self.parallel = self._load(ort, threads) if threads > 1 else {}
-        self.parallel_from: dict[str, float] = {}
+        self.pooled: frozenset[str] = frozenset()
         self._check_sizes()
         if self.parallel:
-            self._calibrate()
+            self.pooled = self._calibrate()
 
     def _load(self, ort, threads: int) -> dict:
         options = ort.SessionOptions()
@@ -103,20 +101,30 @@ class Model:
             sessions[name] = session
         return sessions
 
-    def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 5) -> None:
-        """For each graph, from which batch size on the pool of threads is used: measured once at load.
+    def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 7, warm_up: int = 3) -> frozenset[str]:
+        """The graphs that run on the pool of threads: all but those it made slower, measured once at load.
 
-        Both sessions run the graph on a ``rows``-agent batch (the fastest of ``repeats``). Where the pool is
-        not at least 10% faster there, it is never used; where it is, it is used for every call whose
-        one-thread time (the probe's time per agent, times the agents) is at least ``PARALLEL_FROM_SECONDS``.
-        Both sessions compute the same outputs bit for bit (onnxruntime splits the work, not the sums),
-        so the choice changes how fast a call is, never what it returns.
+        Each graph runs on a ``rows``-agent batch, the one-thread session and the pool's in turn (so that
+        the machine's load weighs on both alike), ``repeats`` times each after ``warm_up`` turns; the pool
+        is dropped for a graph whose fastest run on it is over 10% slower than on one thread. On a
+        machine whose second core comes and goes (a shared VM), a graph whose gain is small may land on
+        either side from one load to the next. Both sessions compute the same outputs bit for bit
+        (onnxruntime splits the work, not the sums), so the choice changes how fast a call is, never
+        what it returns.
         """
-        feeds = self._feeds(rows)
+        feeds, pooled = self._feeds(rows), set()
         for name, single in self.sessions.items():
-            one = _fastest_seconds(single, feeds[name], repeats)
-            many = _fastest_seconds(self.parallel[name], feeds[name], repeats)
-            self.parallel_from[name] = math.ceil(PARALLEL_FROM_SECONDS / (one / rows)) if many < 0.9 * one else math.inf
+            fastest = {single: float("inf"), self.parallel[name]: float("inf")}
+            for turn in range(warm_up + repeats):
+                for session in fastest:
+                    start = time.perf_counter()
+                    session.run(None, feeds[name])
+                    if turn >= warm_up:
+                        fastest[session] = min(fastest[session], time.perf_counter() - start)
+            one, many = fastest.values()
+            if many <= 1.1 * one:
+                pooled.add(name)
+        return frozenset(pooled)
 
     def _feeds(self, rows: int) -> dict[str, dict[str, np.ndarray]]:
         """Inputs of every graph for ``rows`` agents (zeros; everyone hears everyone)."""
@@ -130,9 +138,8 @@ class Model:
             "heads": {"feat": np.zeros((rows, info.feature_size), np.float32), "h_next": state, "fused": np.zeros((rows, info.message_size), np.float32)},
         }
 
-    def _run(self, name: str, feeds: dict, rows: int):
-        session = self.parallel[name] if rows >= self.parallel_from.get(name, math.inf) else self.sessions[name]
-        return session.run(None, feeds)
+    def _run(self, name: str, feeds: dict):
+        return (self.parallel[name] if name in self.pooled else self.sessions[name]).run(None, feeds)
 
     def _check_sizes(self) -> None:
         """Run the three graphs once on one agent: every size of the manifest must fit the graphs.
@@ -172,23 +179,13 @@ class Model:
         raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")
 
     def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
-        return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c}, len(obs))
+        return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c})
 
     def comm(self, messages: np.ndarray, agent_index: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask}, len(messages))[0]
+        return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask})[0]
 
     def heads(self, feat: np.ndarray, h_next: np.ndarray, fused: np.ndarray):
-        return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused}, len(feat))
-
-
-def _fastest_seconds(session, feeds: dict, repeats: int) -> float:
-    """The fastest of ``repeats`` runs, after as many to warm up (first-run allocations, the pool's start)."""
-    times = []
-    for _ in range(2 * repeats):
-        start = time.perf_counter()
-        session.run(None, feeds)
-        times.append(time.perf_counter() - start)
-    return min(times[repeats:])
+        return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused})
 
 
 def bundled_model_path() -> Path:

@@ -166,9 +166,9 @@ class Planner:
       ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its ablations);
     - ``shield_priority``: the shield's priority rule (``pibt.SHIELD_PRIORITIES``);
     - ``comm_radius``: agents hear only those within this many cells (``None``: everyone);
-    - ``threads``: onnxruntime threads (used by the calls they speed up, as ``Model`` measures at
-      load: with the compact model, only the encoder's batches of about 25 agents or more) and distance
-      searches at once; ``distance_cache_bytes``: the bound of the distance fields' memory (default 1 GiB).
+    - ``threads``: onnxruntime threads (for the graphs they do not slow down, as ``Model`` measures at
+      load: with the compact model, the encoder only) and distance searches at once;
+      ``distance_cache_bytes``: the bound of the distance fields' memory (default 1 GiB).
 
     ``step(observations)`` takes ``{id: (cell, goal)}`` (or ``{id: AgentObservation}``) for every agent
     of the team and returns ``{id: Decision}``. Ids are integers in 0..2**63-1 and may change between
