@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents", type=int, default=16)
     parser.add_argument("--seed", type=int, default=1, help="warehouse instance and fleet seed (default 1)")
     parser.add_argument("--steps", type=int, default=256, help="step limit (default 256)")
-    parser.add_argument("--loss", type=float, default=0.05, help="lossy run: each outgoing message dropped with this probability (default 0.05; 0 = no lossy run)")
+    parser.add_argument("--loss", type=float, default=0.05, help="lossy run: each outgoing message dropped with this probability (default 0.05; no lossy run when it and --delay are 0)")
     parser.add_argument("--delay", type=float, default=0.05, help="lossy run: each outgoing message sent late with this probability (default 0.05)")
     parser.add_argument("--delay-seconds", type=float, default=0.5, help="lossy run: how late a late message may be (default 0.5 s)")
     parser.add_argument("--ask-after", type=float, help="the agents' --ask-after (default: theirs)")
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         "clean": clean,
         "reference_planner_step_ms": {"median": round(1000 * float(np.median(reference)), 2)},
         "ratio_fleet_to_planner": round(clean["step_interval_ms"]["median"] / (1000 * float(np.median(reference))), 2),
-        "target_median_ms": 50.0,
+        "target_median_ms": 30.0,
     }
     if args.loss > 0 or args.delay > 0:
         faults = ["--drop-outgoing", str(args.loss), "--delay-outgoing", str(args.delay), "--delay-seconds", str(args.delay_seconds)]

@@ -109,3 +109,26 @@ def test_every_relative_link_of_the_docs_exists():
             if not (path.parent / target).exists():
                 missing.append(f"{path.name}: {target}")
     assert missing == []
+
+
+def test_the_performance_tables_are_those_of_the_committed_runs():
+    """docs/performance.md quotes docs/evaluation/bench-planner-*.json: a rerun must update both."""
+    import json
+
+    text = (ROOT / "docs" / "performance.md").read_text()
+    runs = {}
+    for kind in ("policy", "guided", "bundled"):
+        cases = json.loads((ROOT / "docs" / "evaluation" / f"bench-planner-{kind}.json").read_text())["cases"]
+        runs[kind] = {(c["model"], c["agents"], c["threads"]): c for c in cases}
+    for n, world in ((16, "16 / 20x20"), (64, "64 / 40x40"), (128, "128 / 40x40")):
+        p, g, b = runs["policy"][("paper", n, 1)], runs["guided"][("paper", n, 1)], runs["bundled"][("default", n, 1)]
+        row = (f"| {world} | {p['forward_ms']:.1f} | {p['median_ms']:.1f} | {p['shield_median_ms']:.1f} | {g['median_ms']:.1f} | "
+               f"{g['shield_median_ms']:.1f} | {b['forward_ms']:.2f} | {b['median_ms']:.2f} | {b['shield_median_ms']:.2f} |")
+        assert row in text, row
+        c = runs["guided"][("compact", n, 1)]
+        row = (f"| {n} | {g['agents_in_conflicts_per_step']:.1f} | {g['step_vs_forward']:.2f}x | {g['shield_vs_forward']:.2f}x | "
+               f"{c['step_vs_forward']:.2f}x | {c['shield_vs_forward']:.2f}x |")
+        assert row in text, row
+        two = [runs[k][(m, n, 2)] for k, m in (("policy", "paper"), ("guided", "paper"), ("bundled", "default"))]
+        row = f"| {n} | " + " | ".join(f"{r['speedup_vs_1_thread']:.2f}x | {r['shield_speedup_vs_1_thread']:.2f}x" for r in two) + " |"
+        assert row in text, row
