@@ -68,12 +68,13 @@ class EpisodicBuffer:
 
         ``cells`` is ``(N, 2)``, or ``(len(agents), 2)`` for the agents listed in ``agents``.
         """
-        stored = self.positions if agents is None else self.positions[agents]
         sizes = self.sizes if agents is None else self.sizes[agents]
+        used = int(sizes.max()) if len(sizes) else 0  # the slots past every agent's size hold nothing
+        stored = self.positions[:, :used] if agents is None else self.positions[agents, :used]
         delta = stored - np.asarray(cells, dtype=np.float64)[:, None, :]
         squared = np.einsum("nmk,nmk->nm", delta, delta)
-        squared[self._slot_index >= sizes[:, None]] = np.inf
-        return np.sqrt(squared.min(axis=1))
+        squared[self._slot_index[:, :used] >= sizes[:, None]] = np.inf
+        return np.sqrt(squared.min(axis=1, initial=np.inf))
 
     def score(
         self, cells: np.ndarray, on_goal: np.ndarray, thresholds: np.ndarray, agents: np.ndarray | None = None
