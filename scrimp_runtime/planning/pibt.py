@@ -61,7 +61,7 @@ class CandidateOrder:
         self.num_cells = k
         self.distances = distances
         self.slots = distances.slots(np.asarray(goals, dtype=np.int64))[:, None]  # (N, 1): read right away in rank()
-        self.index = np.pad(graph.index, 1, constant_values=k)  # compact id of each cell, K off the map
+        self.index = graph.bordered_index  # compact id of each cell, K off the map
         self.cells = graph.cells
         self.seed = seed
         self.agents = np.arange(len(goals))

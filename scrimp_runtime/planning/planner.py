@@ -249,8 +249,10 @@ class Planner:
         """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
         info = self.model.info
         n = len(ids)
-        position_of = {int(i): k for k, i in enumerate(self.ids)}
-        old = np.array([position_of.get(int(i), -1) for i in ids], dtype=np.int64)
+        old = np.full(n, -1, dtype=np.int64)  # each agent's row in the last step's state (ids are sorted), -1: new
+        if len(self.ids):
+            found = np.minimum(np.searchsorted(self.ids, ids), len(self.ids) - 1)
+            old = np.where(self.ids[found] == ids, found, -1)
         same_goal = old >= 0
         same_goal[same_goal] = np.all(self.goals[old[same_goal]] == goals[same_goal], axis=1)
         keep, fresh = np.flatnonzero(same_goal), np.flatnonzero(~same_goal)

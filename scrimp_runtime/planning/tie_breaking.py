@@ -267,7 +267,7 @@ def _hypotheses(state, actions, targets, members, alternatives, radius):
     hypothetical_targets = move_targets(state.grid, np.tile(state.positions[members], (size, 1)), chosen.ravel())[0]
     cells = np.concatenate([state.positions[members], targets[members], hypothetical_targets])
     # agents (by their next cell, the same in every hypothesis unless they are in S) that can see a cell
-    near = np.any(np.abs(targets[:, None, :] - cells[None, :, :]).max(axis=2) <= radius, axis=1)
+    near = ((np.abs(targets[:, 0, None] - cells[None, :, 0]) <= radius) & (np.abs(targets[:, 1, None] - cells[None, :, 1]) <= radius)).any(axis=1)
     near[members] = True
     return joint, np.flatnonzero(near)
 

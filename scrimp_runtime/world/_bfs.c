@@ -29,6 +29,13 @@
  *     cannot be reached), so f grows by 0 or 2 per move and three buckets of f hold the open cells.
  *     ``best`` (int32) and ``stamp`` (uint32), K entries each, are the caller's scratch as in search.
  *     Keeps the GIL: it is short, and the caller's scratch is then never shared by two calls at once.
+ *
+ * avoiding_many(neighbours, heuristics, which, starts, blocked, bounds, best, stamp, generation, out)
+ *     avoiding for P pairs in one call: pair p searches from ``starts[p]`` with ``blocked[p]`` removed,
+ *     bounded at ``bounds[p]``, with the field ``heuristics[which[p]]`` (a sequence of int32 K
+ *     buffers), and writes its length, or -1, into ``out[p]`` (``which``, ``starts``, ``blocked``,
+ *     ``bounds`` and ``out`` int64 P buffers; a start of K, off the graph, or on its blocked cell gives
+ *     -1). Pair p uses the generations ``generation + 2p`` and one more. Keeps the GIL, like avoiding.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -242,6 +249,57 @@ done:
     return result;
 }
 
+/* One A* of avoiding: 0 with *length (-1: cut off or past bound), -1 out of memory, -2 when the
+ * heuristic is not the goal's field. The buckets are the caller's, emptied here (their room is kept). */
+static int avoid_one(const int64_t *neighbours, const int32_t *h, Py_ssize_t cells, Py_ssize_t start, Py_ssize_t blocked, Py_ssize_t bound,
+                     int32_t *best, uint32_t *stamp, uint32_t generation, Stack bucket[3], long long *length) {
+    const uint32_t seen = generation, closed = generation + 1;
+    *length = -1;
+    for (int b = 0; b < 3; b++) bucket[b].size = 0;
+    if (start == blocked || h[start] == INT32_MAX || h[start] > bound) return 0;
+    int64_t f = h[start];
+    best[start] = 0;
+    stamp[start] = seen;
+    if (push(&bucket[f % 3], (int32_t)start)) return -1;
+    Py_ssize_t waiting = 1;
+    while (waiting > 0) {
+        Stack *now = &bucket[f % 3];
+        if (now->size == 0) {
+            if (++f > bound) break;
+            continue;
+        }
+        const int32_t cell = now->items[--now->size];
+        waiting--;
+        const int32_t g = (int32_t)(f - h[cell]);
+        if (stamp[cell] == closed || best[cell] < g) continue; /* expanded already, or a stale entry */
+        stamp[cell] = closed;
+        if (h[cell] == 0) {
+            *length = g;
+            break;
+        }
+        for (int k = 0; k < 4; k++) {
+            const int64_t n = neighbours[4 * (int64_t)cell + k];
+            if (n < 0 || n >= cells || n == blocked || h[n] == INT32_MAX || stamp[n] == closed) continue;
+            const int32_t next = g + 1;
+            if (stamp[n] == seen && best[n] <= next) continue;
+            const int64_t fn = (int64_t)next + h[n];
+            if (fn < f || fn > f + 2) return -2;
+            if (fn > bound) continue;
+            stamp[n] = seen;
+            best[n] = next;
+            if (push(&bucket[fn % 3], (int32_t)n)) return -1;
+            waiting++;
+        }
+    }
+    return 0;
+}
+
+static int avoid_failed(int status) {
+    if (status == -1) PyErr_NoMemory();
+    else PyErr_SetString(PyExc_ValueError, "the heuristic is not the goal's distance field (f must grow by 0, 1 or 2 per move)");
+    return -1;
+}
+
 static PyObject *avoiding(PyObject *self, PyObject *args) {
     Py_buffer neighbour_buffer, heuristic_buffer, best_buffer, stamp_buffer;
     Py_ssize_t start, blocked, bound;
@@ -263,58 +321,11 @@ static PyObject *avoiding(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "start must be a cell of the graph, blocked a cell or K (none), and 0 < generation < 2**32 - 1");
         goto done;
     }
-    const int64_t *neighbours = (const int64_t *)neighbour_buffer.buf;
-    const int32_t *h = (const int32_t *)heuristic_buffer.buf;
-    int32_t *best = (int32_t *)best_buffer.buf;
-    uint32_t *stamp = (uint32_t *)stamp_buffer.buf;
-    const uint32_t seen = (uint32_t)generation, closed = (uint32_t)generation + 1;
-    long long length = -1;
-    int failed = 0, inconsistent = 0;
-    if (start != blocked && h[start] != INT32_MAX && h[start] <= bound) {
-        int64_t f = h[start];
-        best[start] = 0;
-        stamp[start] = seen;
-        failed |= push(&bucket[f % 3], (int32_t)start);
-        Py_ssize_t waiting = 1;
-        while (!failed && !inconsistent && waiting > 0) {
-            Stack *now = &bucket[f % 3];
-            if (now->size == 0) {
-                if (++f > bound) break;
-                continue;
-            }
-            const int32_t cell = now->items[--now->size];
-            waiting--;
-            const int32_t g = (int32_t)(f - h[cell]);
-            if (stamp[cell] == closed || best[cell] < g) continue; /* expanded already, or a stale entry */
-            stamp[cell] = closed;
-            if (h[cell] == 0) {
-                length = g;
-                break;
-            }
-            for (int k = 0; k < 4; k++) {
-                const int64_t n = neighbours[4 * (int64_t)cell + k];
-                if (n < 0 || n >= cells || n == blocked || h[n] == INT32_MAX || stamp[n] == closed) continue;
-                const int32_t next = g + 1;
-                if (stamp[n] == seen && best[n] <= next) continue;
-                const int64_t fn = (int64_t)next + h[n];
-                if (fn < f || fn > f + 2) {
-                    inconsistent = 1;
-                    break;
-                }
-                if (fn > bound) continue;
-                stamp[n] = seen;
-                best[n] = next;
-                failed |= push(&bucket[fn % 3], (int32_t)n);
-                waiting++;
-            }
-        }
-    }
-    if (failed) {
-        PyErr_NoMemory();
-        goto done;
-    }
-    if (inconsistent) {
-        PyErr_SetString(PyExc_ValueError, "the heuristic is not the goal's distance field (f must grow by 0, 1 or 2 per move)");
+    long long length;
+    const int status = avoid_one((const int64_t *)neighbour_buffer.buf, (const int32_t *)heuristic_buffer.buf, cells, start, blocked, bound,
+                                 (int32_t *)best_buffer.buf, (uint32_t *)stamp_buffer.buf, (uint32_t)generation, bucket, &length);
+    if (status != 0) {
+        avoid_failed(status);
         goto done;
     }
     if (length >= 0) {
@@ -332,11 +343,93 @@ done:
     return result;
 }
 
+static PyObject *avoiding_many(PyObject *self, PyObject *args) {
+    Py_buffer neighbour_buffer, which_buffer, start_buffer, blocked_buffer, bound_buffer, best_buffer, stamp_buffer, out_buffer;
+    PyObject *heuristics;
+    unsigned long generation;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*Oy*y*y*y*w*w*kw*", &neighbour_buffer, &heuristics, &which_buffer, &start_buffer, &blocked_buffer, &bound_buffer,
+                          &best_buffer, &stamp_buffer, &generation, &out_buffer))
+        return NULL;
+    PyObject *result = NULL;
+    Stack bucket[3] = {{0}};
+    Py_buffer *fields = NULL;
+    Py_ssize_t held = 0;
+    const Py_ssize_t cells = best_buffer.len / (Py_ssize_t)sizeof(int32_t);
+    const Py_ssize_t pairs = which_buffer.len / (Py_ssize_t)sizeof(int64_t);
+    PyObject *sequence = PySequence_Fast(heuristics, "heuristics must be a sequence of int32 fields");
+    if (sequence == NULL) goto done;
+    const Py_ssize_t count = PySequence_Fast_GET_SIZE(sequence);
+    if (best_buffer.len % (Py_ssize_t)sizeof(int32_t) != 0 || cells > INT32_MAX - 1 || neighbour_buffer.len != cells * 4 * (Py_ssize_t)sizeof(int64_t) ||
+        stamp_buffer.len != cells * (Py_ssize_t)sizeof(uint32_t) || which_buffer.len != pairs * (Py_ssize_t)sizeof(int64_t) ||
+        start_buffer.len != which_buffer.len || blocked_buffer.len != which_buffer.len || bound_buffer.len != which_buffer.len ||
+        out_buffer.len != which_buffer.len) {
+        PyErr_SetString(PyExc_ValueError, "neighbours must hold K*4 int64, best and stamp K 4-byte entries, which/starts/blocked/bounds/out P int64 each");
+        goto done;
+    }
+    if (generation == 0 || (unsigned long long)generation + 2 * (unsigned long long)pairs >= UINT32_MAX) {
+        PyErr_SetString(PyExc_ValueError, "0 < generation and generation + 2 * pairs < 2**32 - 1");
+        goto done;
+    }
+    fields = PyMem_RawCalloc((size_t)(count ? count : 1), sizeof(Py_buffer));
+    if (fields == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (; held < count; held++) {
+        if (PyObject_GetBuffer(PySequence_Fast_GET_ITEM(sequence, held), &fields[held], PyBUF_SIMPLE) != 0) goto done;
+        if (fields[held].len != cells * (Py_ssize_t)sizeof(int32_t)) {
+            held++;
+            PyErr_SetString(PyExc_ValueError, "every heuristic must hold K int32 values");
+            goto done;
+        }
+    }
+    const int64_t *which = (const int64_t *)which_buffer.buf, *starts = (const int64_t *)start_buffer.buf;
+    const int64_t *blocks = (const int64_t *)blocked_buffer.buf, *bounds = (const int64_t *)bound_buffer.buf;
+    int64_t *out = (int64_t *)out_buffer.buf;
+    for (Py_ssize_t p = 0; p < pairs; p++) {
+        if (which[p] < 0 || which[p] >= count || starts[p] < 0 || starts[p] > cells || blocks[p] < 0 || blocks[p] > cells) {
+            PyErr_SetString(PyExc_ValueError, "which must index heuristics, starts and blocked be cells or K (none)");
+            goto done;
+        }
+    }
+    for (Py_ssize_t p = 0; p < pairs; p++) {
+        out[p] = -1;
+        if (starts[p] == cells || starts[p] == blocks[p]) continue; /* off the graph, or standing on the removed cell */
+        long long length;
+        const int status = avoid_one((const int64_t *)neighbour_buffer.buf, (const int32_t *)fields[which[p]].buf, cells, starts[p], blocks[p],
+                                     bounds[p], (int32_t *)best_buffer.buf, (uint32_t *)stamp_buffer.buf, (uint32_t)(generation + 2 * p), bucket, &length);
+        if (status != 0) {
+            avoid_failed(status);
+            goto done;
+        }
+        out[p] = length;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int b = 0; b < 3; b++) PyMem_RawFree(bucket[b].items);
+    for (Py_ssize_t k = 0; k < held; k++) PyBuffer_Release(&fields[k]);
+    PyMem_RawFree(fields);
+    Py_XDECREF(sequence);
+    PyBuffer_Release(&neighbour_buffer);
+    PyBuffer_Release(&which_buffer);
+    PyBuffer_Release(&start_buffer);
+    PyBuffer_Release(&blocked_buffer);
+    PyBuffer_Release(&bound_buffer);
+    PyBuffer_Release(&best_buffer);
+    PyBuffer_Release(&stamp_buffer);
+    PyBuffer_Release(&out_buffer);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"fields", fields, METH_VARARGS, "fields(blocked, width, sources, out): BFS distance fields, one per source, into out."},
     {"search", search, METH_VARARGS, "search(blocked, tiles_wide, goal, anchors, margin, dist, stamp, generation) -> (complete, tiles)."},
     {"avoiding", avoiding, METH_VARARGS,
      "avoiding(neighbours, heuristic, start, blocked, bound, best, stamp, generation) -> shortest length avoiding blocked, or None."},
+    {"avoiding_many", avoiding_many, METH_VARARGS,
+     "avoiding_many(neighbours, heuristics, which, starts, blocked, bounds, best, stamp, generation, out): avoiding for P pairs into out."},
     {NULL, NULL, 0, NULL},
 };
 

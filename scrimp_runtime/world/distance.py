@@ -61,6 +61,7 @@ class FreeCellGraph:
         self.num_cells = len(self.cells)
         self.index = np.full(grid.shape, self.num_cells, dtype=np.int64)  # (H, W): compact id or K
         self.index[free] = np.arange(self.num_cells)
+        self.bordered_index = np.pad(self.index, 1, constant_values=self.num_cells)  # (H + 2, W + 2): K off the map too
         targets = self.cells[:, None, :] + _MOVES[None, :, :]  # (K, 4, 2)
         ok = grid.is_free(targets)
         rows = np.where(ok, targets[..., 0], 0)
@@ -77,15 +78,18 @@ class FreeCellGraph:
             self._adjacency = [[int(n) for n in row if n != k] for row in self.neighbours]
         return self._adjacency
 
-    def scratch(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """``(best, stamp, generation)`` for one compiled A* (``_bfs.avoiding``): K-entry buffers kept
-        between calls, never cleared (a cell is this call's when its stamp is ``generation`` or one more)."""
-        if self._scratch is None or self._generation >= 2**32 - 4:
+    def scratch(self, searches: int = 1) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(best, stamp, generation)`` for ``searches`` compiled A* (``_bfs.avoiding``, ``avoiding_many``):
+        K-entry buffers kept between calls, never cleared (a cell is search k's when its stamp is
+        ``generation + 2k`` or one more)."""
+        if self._scratch is None or self._generation + 2 * searches >= 2**32 - 4:
             self._scratch = (np.zeros(self.num_cells, dtype=np.int32), np.zeros(self.num_cells, dtype=np.uint32))
             self._generation = 1
         else:
             self._generation += 2
-        return (*self._scratch, self._generation)
+        generation = self._generation
+        self._generation += 2 * (searches - 1)
+        return (*self._scratch, generation)
 
 
 def bfs_fields(blocked: np.ndarray, sources: np.ndarray, chunk: int = 32, out: np.ndarray | None = None, compiled: bool = True) -> np.ndarray:
@@ -561,18 +565,27 @@ def path_length_avoiding(
 
 def lengths_avoiding(distances: DistanceCache, slots: np.ndarray, starts: np.ndarray, blocked: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     """``path_length_avoiding`` for many ``(goal slot, start cell, blocked cell, bound)`` at once:
-    ``(P,)`` int64 lengths, -1 where the goal is cut off or farther than the bound."""
+    ``(P,)`` int64 lengths, -1 where the goal is cut off or farther than the bound. With the extension
+    every search runs in one call (``_bfs.avoiding_many``), else one Python A* each."""
     graph = distances.graph
     k = graph.num_cells
+    if _bfs is not None and len(starts):  # every search in one call of the extension
+        goals, which = np.unique(np.asarray(slots, dtype=np.int64), return_inverse=True)
+        out = np.empty(len(starts), dtype=np.int64)
+        best, stamp, generation = graph.scratch(len(starts))
+        _bfs.avoiding_many(graph.neighbours, [distances.heuristic_field(int(g)) for g in goals], np.ascontiguousarray(which.ravel(), dtype=np.int64),
+                           np.ascontiguousarray(graph.index[starts[:, 0], starts[:, 1]]), np.ascontiguousarray(graph.index[blocked[:, 0], blocked[:, 1]]),
+                           np.ascontiguousarray(bounds, dtype=np.int64), best, stamp, generation, out)
+        return out
     start_ids = graph.index[starts[:, 0], starts[:, 1]].tolist()
     blocked_ids = graph.index[blocked[:, 0], blocked[:, 1]].tolist()
     out = np.full(len(start_ids), -1, dtype=np.int64)
-    fields: dict[int, np.ndarray | list[int]] = {}  # per goal: the array for the extension, else a list once
+    fields: dict[int, list[int]] = {}  # per goal, as a list once
     for p, (slot, start, block, bound) in enumerate(zip(np.asarray(slots).tolist(), start_ids, blocked_ids, np.asarray(bounds).tolist())):
         if start == k or start == block:
             continue
         if slot not in fields:
-            fields[slot] = distances.heuristic_field(slot) if _bfs is not None else distances.heuristic(slot)
+            fields[slot] = distances.heuristic(slot)
         length = _avoiding(graph, fields[slot], start, block, bound)
         if length is not None:
             out[p] = length
