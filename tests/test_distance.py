@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, path_length_avoiding
+from scrimp_runtime.world.distance import UNREACHABLE, DistanceCache, FreeCellGraph, bfs_fields, lengths_avoiding, path_length_avoiding
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.world.grid import GridMap
 from scrimp_runtime.world.rewards import blocking_counts
@@ -490,6 +490,67 @@ def test_compiled_avoiding_equals_bfs_without_the_cell(seed, height, width, dens
     expected = None if true == BIG or true > bound else int(true)
     for form in FORMS if distance_module._bfs is not None else FORMS[:1]:
         assert path_length_avoiding(cache.graph, field_for(cache, slot, form), tuple(start), tuple(blocked), bound) == expected, form
+
+
+@needs_compiled
+@pytest.mark.parametrize("seed", range(4))
+def test_lengths_avoiding_in_one_call_equal_one_search_each(seed, monkeypatch):
+    """``lengths_avoiding`` runs every pair in one ``_bfs.avoiding_many`` call: the lengths of one
+    Python A* per pair, including starts off the graph or on the removed cell, goals cut off, bounds
+    too short, and many pairs sharing few goals (so their scratch generations follow each other)."""
+    rng = np.random.default_rng(300 + seed)
+    obstacles = random_map(rng, 16, 16, 0.3)
+    grid = GridMap(obstacles)
+    cache = DistanceCache(grid)
+    free = free_cells(obstacles)
+    pairs = 400
+    goals = free[rng.integers(0, len(free), size=5)][rng.integers(0, 5, size=pairs)]
+    starts = free[rng.integers(0, len(free), size=pairs)]
+    blocked = free[rng.integers(0, len(free), size=pairs)]
+    blocked[:20] = starts[:20]  # standing on the removed cell
+    starts[20:30] = np.argwhere(obstacles)[:10] if obstacles.sum() >= 10 else starts[20:30]  # off the graph
+    bounds = rng.integers(-1, 40, size=pairs)
+    slots = cache.slots(goals)
+    compiled = lengths_avoiding(cache, slots, starts, blocked, bounds)
+    monkeypatch.setattr(distance_module, "_bfs", None)
+    python = lengths_avoiding(cache, slots, starts, blocked, bounds)
+    np.testing.assert_array_equal(compiled, python)
+    assert (compiled >= 0).sum() > 50 and (compiled < 0).sum() > 30  # both outcomes exercised
+
+
+@needs_compiled
+def test_compiled_avoiding_many_refuses_bad_buffers():
+    grid = GridMap.from_text("....\n....")
+    cache = DistanceCache(grid)
+    graph = cache.graph
+    field = cache.heuristic_field(int(cache.slots(np.array([[0, 3]]))[0]))
+    one = np.zeros(1, np.int64)
+
+    def call(heuristics=(field,), which=one, starts=one, blocked=one + 1, bounds=one + 10, generation=None, out=None):
+        best, stamp, fresh = graph.scratch(len(which))  # a fresh generation per call, as lengths_avoiding takes
+        out = np.zeros(len(which), np.int64) if out is None else out
+        distance_module._bfs.avoiding_many(graph.neighbours, list(heuristics), which, starts, blocked, bounds, best, stamp,
+                                           fresh if generation is None else generation, out)
+        return out
+
+    assert call().tolist() == [5]  # (0, 0) to (0, 3) with (0, 1) removed: down, right x 3, up
+    assert call(bounds=one + 4).tolist() == [-1]  # past the bound
+    with pytest.raises(ValueError, match="every heuristic"):
+        call(heuristics=(field[:-1],))
+    with pytest.raises(ValueError, match="which must index"):
+        call(which=one + 1)
+    with pytest.raises(ValueError, match="which must index"):
+        call(starts=one + graph.num_cells + 1)
+    with pytest.raises(ValueError, match="P int64"):
+        call(starts=np.zeros(2, np.int64))
+    with pytest.raises(ValueError, match="generation"):
+        call(generation=0)
+    with pytest.raises(ValueError, match="generation"):
+        call(generation=2**32 - 2)
+    with pytest.raises(ValueError, match="not the goal's distance field"):
+        call(heuristics=(np.ascontiguousarray(field * 3, dtype=np.int32),), bounds=one + 100)
+    with pytest.raises(TypeError):
+        call(heuristics=(None,))
 
 
 def test_free_cell_graph():
