@@ -153,6 +153,23 @@ def test_step_returns_a_decision_per_agent(model):
         assert abs(decision.next_cell[0] - instance.starts[k][0]) + abs(decision.next_cell[1] - instance.starts[k][1]) <= 1
 
 
+def test_decisions_are_frozen_dataclasses_like_those_built_by_their_constructor(model):
+    import dataclasses
+
+    from scrimp_runtime.planning.planner import Decision
+
+    instance = random_instance(1, 12, 12, 0.2)
+    for k, decision in Planner(instance.grid, model, seed=3).step(observations(instance)).items():
+        assert type(decision) is Decision
+        fields = {f.name: getattr(decision, f.name) for f in dataclasses.fields(Decision)}
+        built = Decision(**fields)
+        assert repr(built) == repr(decision) and vars(built).keys() == vars(decision).keys()
+        assert dataclasses.asdict(decision).keys() == fields.keys()
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            decision.action = 0
+        assert isinstance(decision.action, int) and isinstance(decision.value, float) and isinstance(decision.next_cell, tuple)
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["pibt", "value", "random", "stop"]))
 def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, density, mode):
