@@ -72,7 +72,7 @@ class Model:
 
         self.info = _check_manifest(Path(path).expanduser())
         self.threads = threads
-        self.sessions = self._load(ort, 1)  # one thread: every call of a small batch or a small graph
+        self.sessions = self._load(ort, 1)  # one thread: with threads=1, and for the graphs the pool does not speed up
         # With threads > 1 each graph also gets a session with a pool of that many threads, used unless it
         # measured slower at load (``pooled``): a pool's hand-offs cost more than they save on small work
         # (the compact model's comm and heads graphs are slower on two threads at any team size).
