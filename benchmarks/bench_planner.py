@@ -15,7 +15,8 @@ action), which makes conflicts as frequent as with a trained policy on random we
 time is taken off each step's (it is the benchmark's, not the planner's). ``--threads
 1,2`` runs every case once per thread count (the planner's ``threads``: onnxruntime's and the distance
 searches'). Each case also reports ``forward_ms``: one batched forward pass of the team (encoder, comm,
-heads) alone, the floor a step sits on, and ``step_vs_forward``.
+heads) alone, the floor a step sits on, timed after each step (so that the machine's load weighs on
+both alike; the median over the steps), and ``step_vs_forward``.
 
     python benchmarks/bench_planner.py --json
     python benchmarks/bench_planner.py --json --guided --threads 1,2 --sizes 16,64,128
@@ -78,17 +79,14 @@ def guide(planner: Planner, spent: dict | None = None) -> None:
     planner.forward = guided_forward
 
 
-def forward_ms(planner: Planner, cells: np.ndarray, goals: np.ndarray, repeats: int = 10) -> float:
-    """Median time of one batched forward pass (observations, encoder, comm, heads) for the whole team."""
+def forward_seconds(planner: Planner, cells: np.ndarray, goals: np.ndarray) -> float:
+    """The time of one batched forward pass (observations, encoder, comm, heads) for the whole team."""
     n = len(cells)
     ids = np.arange(n, dtype=np.int64)
     h, c, messages, _, histories, _ = planner._carry_state(ids, cells, goals)
-    times = []
-    for _ in range(repeats + 1):
-        start = time.perf_counter()
-        planner.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), 0)
-        times.append(time.perf_counter() - start)
-    return round(1000 * float(np.median(times[1:])), 3)
+    start = time.perf_counter()
+    planner.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), 0)
+    return time.perf_counter() - start
 
 
 def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str = "value", guided: bool = False, threads: int = 1,
@@ -110,7 +108,7 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str =
 
     setattr(owner, name, timed)
     cells = instance.starts.copy()
-    latencies, conflicts = [], 0
+    latencies, forwards, conflicts = [], [], 0
     try:
         planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})  # warm-up: fields, sessions
         spent["tie"] = 0.0
@@ -120,12 +118,14 @@ def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str =
             start = time.perf_counter()
             decisions = planner.step(request)
             latencies.append(time.perf_counter() - start - spent["guide"])  # the planner's time, not the guided rule's
+            spent["guide"] = 0.0  # the floor, beside each step (the machine's load alike), without the guided rule either
+            forwards.append(forward_seconds(planner, cells, instance.goals) - spent["guide"])
             cells = np.array([decisions[k].next_cell for k in range(n)])
             conflicts += sum(d.conflict != "none" for d in decisions.values())
     finally:
         setattr(owner, name, original)
     latencies = np.array(latencies) * 1000
-    floor = forward_ms(planner, cells, instance.goals)
+    floor = round(1000 * float(np.median(forwards)), 3)
     return {
         "median_ms": round(float(np.median(latencies)), 3),
         "forward_ms": floor,
