@@ -176,8 +176,8 @@ def main() -> int:
                     run = {"steps": args.steps, "seed": args.seed, "guided": args.guided, "threads": threads, "world": world}
                     side = world[0] or instance_for(n, args.seed).grid.height
                     case = {"model": name, "agents": n, "world": f"{side}x{side}/{world[1]:.0%}", "threads": threads} | run_case(model, n, naive=False, **run)
-                    if threads > 1:  # the graphs that ran on the pool of threads (measured at load)
-                        case["pooled"] = sorted(model.pooled)
+                    if threads > 1:  # the graphs that ran on the pool of threads, from which batch on (measured at load)
+                        case["pooled"] = dict(sorted(model.pooled.items()))
                     if n <= args.naive_max:
                         naive = run_case(model, n, naive=True, **run)  # the same steps, the same conflicts
                         case["naive_median_ms"] = naive["median_ms"]

@@ -474,12 +474,13 @@ def test_the_model_sessions_do_not_spin_between_runs():
 
     model = load_model(None, threads=2)
     assert set(model.sessions) == set(model.parallel) == {"encoder", "comm", "heads"}
+    assert set(model.pooled) <= set(model.parallel) and all(isinstance(rows, int) and rows >= 1 for rows in model.pooled.values())
     for sessions, threads in ((model.sessions, 1), (model.parallel, 2)):
         for session in sessions.values():
             options = session.get_session_options()
             assert options.intra_op_num_threads == threads
             assert options.get_session_config_entry("session.intra_op.allow_spinning") == "0"
-    assert load_model(None).parallel == {}  # one thread: one session per graph
+    assert load_model(None).parallel == {} == load_model(None).pooled  # one thread: one session per graph
 
 
 def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, package):
@@ -488,7 +489,7 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
     from scrimp_runtime import load_model
 
     two = load_model(package, threads=2)
-    assert two.pooled <= {"encoder", "comm", "heads"}
+    assert set(two.pooled) <= {"encoder", "comm", "heads"}
     rng = np.random.default_rng(0)
     for rows in (1, 7, 64, 200):
         feeds = {name: {k: (rng.standard_normal(v.shape).astype(v.dtype) if v.dtype == np.float32 else v) for k, v in graph.items()}
@@ -500,7 +501,7 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
     instance = random_instance(2, 40, 14, 0.2)
     runs = []
     everything = load_model(package, threads=2)
-    everything.pooled = frozenset(everything.parallel)  # every graph on the pool, whatever was measured
+    everything.pooled = {name: 1 for name in everything.parallel}  # every call on the pool, whatever was measured
     for chosen in (two, everything, model):  # two threads as calibrated, all on the pool, one thread
         planner = Planner(instance.grid, chosen, seed=2, tie_break="value")
         cells, moves = instance.starts.copy(), []

@@ -4,12 +4,13 @@ A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx``
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
 layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
 it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
-``threads`` > 1 also a session per graph with a pool of threads, used unless it measured slower).
+``threads`` > 1 also a session per graph with a pool of threads, used where it measured no slower).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -24,6 +25,7 @@ from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
 PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph loses on the pool
+POOL_FROM_SECONDS = 0.5e-3  # a pooled graph's calls run on the pool from this one-thread time on
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
@@ -73,11 +75,12 @@ class Model:
         self.info = _check_manifest(Path(path).expanduser())
         self.threads = threads
         self.sessions = self._load(ort, 1)  # one thread: with threads=1, and for the graphs the pool does not speed up
-        # With threads > 1 each graph also gets a session with a pool of that many threads, used unless it
-        # measured slower at load (``pooled``): a pool's hand-offs cost more than they save on small work
-        # (the compact model's comm and heads graphs are slower on two threads at any team size).
+        # With threads > 1 each graph also gets a session with a pool of that many threads, used for the
+        # graphs and batches it does not slow down, as measured at load (``pooled``): a pool's hand-offs
+        # cost more than they save on small work (the compact model's comm and heads graphs are slower on
+        # two threads at any team size).
         self.parallel = self._load(ort, threads) if threads > 1 else {}
-        self.pooled: frozenset[str] = frozenset()
+        self.pooled: dict[str, int] = {}  # graph -> the batch (agents) from which its calls run on the pool
         self._check_sizes()
         if self.parallel:
             self.pooled = self._calibrate()
@@ -101,18 +104,20 @@ class Model:
             sessions[name] = session
         return sessions
 
-    def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 7, warm_up: int = 3) -> frozenset[str]:
-        """The graphs that run on the pool of threads: all but those it made slower, measured once at load.
+    def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 7, warm_up: int = 3) -> dict[str, int]:
+        """Which graphs run on the pool of threads, and from which batch on: measured once at load.
 
         Each graph runs on a ``rows``-agent batch, the one-thread session and the pool's in turn (so that
-        the machine's load weighs on both alike), ``repeats`` times each after ``warm_up`` turns; the pool
-        is dropped for a graph whose fastest run on it is over 10% slower than on one thread. On a
-        machine whose second core comes and goes (a shared VM), a graph whose gain is small may land on
-        either side from one load to the next. Both sessions compute the same outputs bit for bit
-        (onnxruntime splits the work, not the sums), so the choice changes how fast a call is, never
-        what it returns.
+        the machine's load weighs on both alike), ``repeats`` times each after ``warm_up`` turns. The
+        pool is dropped for a graph whose fastest run on it is over 10% slower than on one thread; for
+        the others it takes the calls whose one-thread time (the probe's per agent, times the agents)
+        is at least ``POOL_FROM_SECONDS``: below that its hand-offs cost more than they save (the
+        compact encoder on 16 agents). On a machine whose second core comes and goes (a shared VM), a
+        graph whose gain is small may land on either side from one load to the next. Both sessions
+        compute the same outputs bit for bit (onnxruntime splits the work, not the sums), so the choice
+        changes how fast a call is, never what it returns.
         """
-        feeds, pooled = self._feeds(rows), set()
+        feeds, pooled = self._feeds(rows), {}
         for name, single in self.sessions.items():
             fastest = {single: float("inf"), self.parallel[name]: float("inf")}
             for turn in range(warm_up + repeats):
@@ -123,8 +128,8 @@ class Model:
                         fastest[session] = min(fastest[session], time.perf_counter() - start)
             one, many = fastest.values()
             if many <= 1.1 * one:
-                pooled.add(name)
-        return frozenset(pooled)
+                pooled[name] = max(1, math.ceil(POOL_FROM_SECONDS * rows / one))
+        return pooled
 
     def _feeds(self, rows: int) -> dict[str, dict[str, np.ndarray]]:
         """Inputs of every graph for ``rows`` agents (zeros; everyone hears everyone)."""
@@ -138,8 +143,9 @@ class Model:
             "heads": {"feat": np.zeros((rows, info.feature_size), np.float32), "h_next": state, "fused": np.zeros((rows, info.message_size), np.float32)},
         }
 
-    def _run(self, name: str, feeds: dict):
-        return (self.parallel[name] if name in self.pooled else self.sessions[name]).run(None, feeds)
+    def _run(self, name: str, feeds: dict, rows: int):
+        pooled = rows >= self.pooled.get(name, rows + 1)
+        return (self.parallel[name] if pooled else self.sessions[name]).run(None, feeds)
 
     def _check_sizes(self) -> None:
         """Run the three graphs once on one agent: every size of the manifest must fit the graphs.
@@ -179,13 +185,13 @@ class Model:
         raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")
 
     def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
-        return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c})
+        return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c}, len(obs))
 
     def comm(self, messages: np.ndarray, agent_index: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask})[0]
+        return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask}, len(messages))[0]
 
     def heads(self, feat: np.ndarray, h_next: np.ndarray, fused: np.ndarray):
-        return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused})
+        return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused}, len(feat))
 
 
 def bundled_model_path() -> Path:
