@@ -19,9 +19,10 @@ place (the paper's ablations).
 Only the agents whose observation a hypothesis can change are valued: the agents of ``S`` and those
 whose next cell lies within the field of view of a cell an agent of ``S`` occupies now or may occupy
 next. Every other agent's value is the same under every hypothesis of ``S`` and cancels in the softmax.
-All hypotheses of a round go to the value callback in one batch. ``naive=True`` values the whole team
-separately per hypothesis instead (the test oracle and the benchmark's reference), checks that the
-skipped agents really did not change, and must decide exactly the same.
+All hypotheses of a round go to the value callback in one batch, each distinct (agent, observation)
+row once. ``naive=True`` values the whole team separately per hypothesis instead (the test oracle and
+the benchmark's reference), checks that the skipped agents really did not change, and must decide
+exactly the same.
 
 Randomness is keyed (``keyed_random``): a loser's alternative by ``(seed, agent id, step, attempt)``,
 a conflict's winner by ``(seed, step, the conflict's agent ids and cells)``, so separate processes that
