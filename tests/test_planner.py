@@ -153,7 +153,7 @@ def test_step_returns_a_decision_per_agent(model):
         assert abs(decision.next_cell[0] - instance.starts[k][0]) + abs(decision.next_cell[1] - instance.starts[k][1]) <= 1
 
 
-def test_decisions_are_frozen_dataclasses_like_those_built_by_their_constructor(model):
+def test_decisions_are_frozen_dataclasses_like_those_built_by_their_constructor_and_compare(model):
     import dataclasses
 
     from scrimp_runtime.planning.planner import Decision
@@ -167,6 +167,11 @@ def test_decisions_are_frozen_dataclasses_like_those_built_by_their_constructor(
         assert dataclasses.asdict(decision).keys() == fields.keys()
         with pytest.raises(dataclasses.FrozenInstanceError):
             decision.action = 0
+        assert decision == built and not decision != built  # equal field by field, the policy array included
+        assert decision != dataclasses.replace(built, probabilities=built.probabilities + 0.1)
+        assert decision != dataclasses.replace(built, value=built.value + 1.0) and decision != "a decision"
+        with pytest.raises(TypeError):
+            hash(decision)
         assert isinstance(decision.action, int) and isinstance(decision.value, float) and isinstance(decision.next_cell, tuple)
 
 
@@ -542,3 +547,10 @@ def test_agents_hold_their_goals_under_the_shield():
     assert Planner(warehouse, tie_break="value", hold_goals=True).hold_goals
     with pytest.raises(ScrimpError, match="hold_goals must be True, False or None"):
         Planner(warehouse, hold_goals="yes")
+
+
+def test_the_same_seed_gives_equal_decisions_in_two_planners(model):
+    instance = random_instance(4, 10, 10, 0.2)
+    first, second = (Planner(instance.grid, model, seed=9).step(observations(instance)) for _ in range(2))
+    assert first == second  # Decision == Decision compares the policies too
+    assert first != Planner(instance.grid, model, seed=10).step(observations(instance))

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -94,6 +95,15 @@ class Decision:
     value_in: float
     blocking: float  # the network's estimate that this agent blocks another
     conflict: Conflict  # a str: "none" (false), "won", "lost: took an alternative", "lost: stayed", "stopped", "pushed aside"
+
+    def __eq__(self, other: object) -> bool:
+        """Field by field, the policy's five numbers included (the generated ``==`` raised on the array)."""
+        if type(other) is not Decision:
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) if f.name == "probabilities"
+                   else getattr(self, f.name) == getattr(other, f.name) for f in dataclasses.fields(Decision))
+
+    __hash__ = None  # a policy array has no hash (as before: hashing a Decision raised TypeError)
 
 
 @dataclass
