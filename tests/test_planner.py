@@ -554,3 +554,13 @@ def test_the_same_seed_gives_equal_decisions_in_two_planners(model):
     first, second = (Planner(instance.grid, model, seed=9).step(observations(instance)) for _ in range(2))
     assert first == second  # Decision == Decision compares the policies too
     assert first != Planner(instance.grid, model, seed=10).step(observations(instance))
+
+
+@pytest.mark.parametrize("threads", [0, -1, 2.5, True, "2", None])
+def test_a_bad_thread_count_is_refused_with_the_reason(package, threads):
+    from scrimp_runtime import load_model
+
+    with pytest.raises(ScrimpError, match="threads must be an integer >= 1"):
+        load_model(package, threads=threads)
+    with pytest.raises(ScrimpError, match="threads must be an integer >= 1"):
+        Planner(GridMap.builtin("empty-10"), package, threads=threads)

@@ -72,14 +72,16 @@ class Model:
     def __init__(self, path: str | os.PathLike, threads: int = 1) -> None:
         import onnxruntime as ort  # the runtime's only heavy dependency, loaded when a model is
 
+        if isinstance(threads, (bool, np.bool_)) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ScrimpError(f"threads must be an integer >= 1, got {threads!r}")
         self.info = _check_manifest(Path(path).expanduser())
-        self.threads = threads
+        self.threads = int(threads)
         self.sessions = self._load(ort, 1)  # one thread: with threads=1, and for the graphs the pool does not speed up
         # With threads > 1 each graph also gets a session with a pool of that many threads, used for the
         # graphs and batches it does not slow down, as measured at load (``pooled``): a pool's hand-offs
         # cost more than they save on small work (the compact model's comm and heads graphs are slower on
         # two threads at any team size).
-        self.parallel = self._load(ort, threads) if threads > 1 else {}
+        self.parallel = self._load(ort, self.threads) if self.threads > 1 else {}
         self.pooled: dict[str, int] = {}  # graph -> the batch (agents) from which its calls run on the pool
         self._check_sizes()
         if self.parallel:
