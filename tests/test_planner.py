@@ -564,3 +564,39 @@ def test_a_bad_thread_count_is_refused_with_the_reason(package, threads):
         load_model(package, threads=threads)
     with pytest.raises(ScrimpError, match="threads must be an integer >= 1"):
         Planner(GridMap.builtin("empty-10"), package, threads=threads)
+
+
+def test_the_pool_is_kept_for_the_graphs_it_does_not_slow_down_from_the_batch_of_half_a_millisecond(package):
+    """``Model._calibrate`` with sessions of known speed: a graph over 10% slower on the pool never uses
+    it; the others use it from the batch whose one-thread time reaches 0.5 ms."""
+    import time as clock
+
+    from scrimp_runtime import load_model
+    from scrimp_runtime.planning import model as model_module
+
+    class Timed:
+        def __init__(self, seconds):
+            self.seconds = seconds
+
+        def run(self, outputs, feeds):
+            end = clock.perf_counter() + self.seconds
+            while clock.perf_counter() < end:
+                pass
+            return []
+
+    two = load_model(package, threads=2)
+    rows = model_module.PROBE_ROWS
+    # encoder: 2 ms on one thread, 1 ms on the pool; comm: 0.4 ms against 0.6 ms; heads: 0.4 ms on both (no gain, no loss)
+    two.sessions = {"encoder": Timed(2e-3), "comm": Timed(0.4e-3), "heads": Timed(0.4e-3)}
+    two.parallel = {"encoder": Timed(1e-3), "comm": Timed(0.6e-3), "heads": Timed(0.4e-3)}
+    pooled = two._calibrate()
+    assert set(pooled) == {"encoder", "heads"}
+    assert abs(pooled["encoder"] - 0.5e-3 * rows / 2e-3) <= 1  # 16 agents: 0.5 ms at 2 ms per 64
+    assert abs(pooled["heads"] - 0.5e-3 * rows / 0.4e-3) <= 2  # 80 agents
+    two.pooled = pooled
+    calls = []
+    two.parallel["encoder"].run = lambda outputs, feeds: calls.append("pool") or []
+    two.sessions["encoder"].run = lambda outputs, feeds: calls.append("one") or []
+    two._run("encoder", {}, pooled["encoder"] - 1)
+    two._run("encoder", {}, pooled["encoder"])
+    assert calls == ["one", "pool"]
