@@ -436,12 +436,15 @@ def test_path_length_avoiding_start_cases(form):
     assert path_length_avoiding(cache.graph, field_for(cache, slot, form), (0, 0), (1, 0), 50) is None  # goal unreachable
 
 
+def _two_rows_to_the_corner():
+    """The free-cell graph of a 2x4 map and the field of its goal (0, 3), for the compiled searches' refusals."""
+    cache = DistanceCache(GridMap.from_text("....\n...."))
+    return cache.graph, cache.heuristic_field(int(cache.slots(np.array([[0, 3]]))[0]))
+
+
 @needs_compiled
 def test_compiled_avoiding_refuses_bad_buffers():
-    grid = GridMap.from_text("....\n....")
-    cache = DistanceCache(grid)
-    graph = cache.graph
-    field = cache.heuristic_field(int(cache.slots(np.array([[0, 3]]))[0]))
+    graph, field = _two_rows_to_the_corner()
     best, stamp, generation = graph.scratch()
     with pytest.raises(ValueError, match="heuristic must hold"):
         distance_module._bfs.avoiding(graph.neighbours, field[:-1], 0, 1, 10, best, stamp, generation)
@@ -520,10 +523,7 @@ def test_lengths_avoiding_in_one_call_equal_one_search_each(seed, monkeypatch):
 
 @needs_compiled
 def test_compiled_avoiding_many_refuses_bad_buffers():
-    grid = GridMap.from_text("....\n....")
-    cache = DistanceCache(grid)
-    graph = cache.graph
-    field = cache.heuristic_field(int(cache.slots(np.array([[0, 3]]))[0]))
+    graph, field = _two_rows_to_the_corner()
     one = np.zeros(1, np.int64)
 
     def call(heuristics=(field,), which=one, starts=one, blocked=one + 1, bounds=one + 10, generation=None, out=None):

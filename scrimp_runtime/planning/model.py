@@ -134,7 +134,8 @@ class Model:
         return pooled
 
     def _feeds(self, rows: int) -> dict[str, dict[str, np.ndarray]]:
-        """Inputs of every graph for ``rows`` agents (zeros; everyone hears everyone)."""
+        """Inputs of every graph for ``rows`` agents (zeros; everyone hears everyone): the probes of
+        ``_check_sizes`` and ``_calibrate``."""
         info = self.info
         state = np.zeros((rows, info.lstm_size), np.float32)
         return {
@@ -157,9 +158,7 @@ class Model:
         at the first step.
         """
         info = self.info
-        obs = np.zeros((1, NUM_CHANNELS, info.fov, info.fov), np.float32)
-        vec = np.zeros((1, VECTOR_SIZE), np.float32)
-        h = np.zeros((1, info.lstm_size), np.float32)
+        probe = self._feeds(1)
         expected = {"feat": (1, info.feature_size), "h_next": (1, info.lstm_size), "c_next": (1, info.lstm_size), "fused": (1, info.message_size),
                     "logits": (1, 5), "message": (1, info.message_size)}
         import onnxruntime as ort
@@ -168,9 +167,8 @@ class Model:
         quiet.log_severity_level = 4  # a failing probe is reported as a ModelError, not also printed by onnxruntime
         run = {name: (lambda feeds, s=session: s.run(None, feeds, quiet)) for name, session in self.sessions.items()}
         try:
-            feat, h_next, c_next = run["encoder"]({"obs": obs, "vec": vec, "h": h, "c": h})
-            (fused,) = run["comm"]({"messages": np.zeros((1, info.message_size), np.float32),
-                                    "agent_index": np.array([info.agent_index_table - 1], np.int64), "mask": np.ones((1, 1), bool)})
+            feat, h_next, c_next = run["encoder"](probe["encoder"])
+            (fused,) = run["comm"](probe["comm"] | {"agent_index": np.array([info.agent_index_table - 1], np.int64)})
             logits, _, _, _, message = run["heads"]({"feat": feat, "h_next": h_next, "fused": fused})
         except Exception as error:  # onnxruntime's own exception types
             raise ModelError(f"{info.path}: the graphs do not run with the manifest's sizes {_sizes(info)}: {str(error).splitlines()[0]}") from None
@@ -178,10 +176,8 @@ class Model:
             if tuple(array.shape) != expected[name]:
                 raise ModelError(f"{info.path}: output {name} has shape {tuple(array.shape)}, the manifest's sizes {_sizes(info)} say {expected[name]}")
         # the index table must be the graph's own: index agent_index_table must be out of its range
-        feeds = {"messages": np.zeros((1, info.message_size), np.float32), "agent_index": np.array([info.agent_index_table], np.int64),
-                 "mask": np.ones((1, 1), bool)}
         try:
-            run["comm"](feeds)
+            run["comm"](probe["comm"] | {"agent_index": np.array([info.agent_index_table], np.int64)})
         except Exception:
             return
         raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")

@@ -378,11 +378,12 @@ class Planner:
             raise AssertionError("tie-breaking returned a joint move with a conflict")
         targets, hit = move_targets(self.grid, cells, actions)
         on_goal = np.all(targets == goals, axis=1)
-        rows = np.arange(len(ids)) if rows is None else np.asarray(rows, dtype=np.int64)
+        rows = None if rows is None else np.asarray(rows, dtype=np.int64)
+        pick = slice(None) if rows is None else rows  # the whole team without copies (Planner.step)
         blocked = blocking_counts(self.distances, targets, goals, on_goal, self.rewards.blocking_threshold, of=rows)
-        reward_ex = extrinsic_rewards(self.rewards, actions[rows], hit[rows], on_goal[rows], blocked[rows])
-        reward_in, nearest = team.buffer.step(targets[rows], on_goal[rows], thresholds[rows], draws[rows, 1], agents=rows)
-        reward_in = (reward_in if weight > 0 else np.zeros(len(rows))).astype(np.float32)
+        reward_ex = extrinsic_rewards(self.rewards, actions[pick], hit[pick], on_goal[pick], blocked[pick])
+        reward_in, nearest = team.buffer.step(targets[pick], on_goal[pick], thresholds[pick], draws[pick, 1], agents=rows)
+        reward_in = (reward_in if weight > 0 else np.zeros(len(reward_ex))).astype(np.float32)
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
 
     def own_priorities(self, cells: np.ndarray, goals: np.ndarray, values: np.ndarray, counters: np.ndarray, waits: np.ndarray) -> np.ndarray:
