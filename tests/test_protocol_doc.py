@@ -26,6 +26,7 @@ from scrimp_runtime.fleet.protocol import (
     KIND_PROPOSAL,
     KIND_REQUEST,
     KIND_STATE,
+    SETTLING_MODES,
     Codec,
     Commit,
     Control,
@@ -115,12 +116,14 @@ def samples(codec: Codec, buffer_cells: int = 3) -> dict[str, tuple[int, object,
     state = State(3, 7, (1, 2), (9, 8), FLAG_ON_GOAL, (np.arange(M) * 0.5 - 1).astype(np.float32))
     proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.15, 0.25]), np.arange(H, dtype=np.float32) + 1,
                         -np.arange(H, dtype=np.float32) - 2, np.arange(M, dtype=np.float32) + 0.5,
-                        np.array([[1 + k % 5, 2 + k % 7] for k in range(buffer_cells)]), priority=12.625)
+                        np.array([[1 + k % 5, 2 + k % 7] for k in range(buffer_cells)]), priority=12.625, settling="value")
+    shield = Proposal(3, 7, 2, 0.75, np.array([0.05, 0.6, 0.1, 0.15, 0.1]), None, None, None, None, priority=-3.5, settling="pibt")
     commit, goal = Commit(3, 7, (5, 6)), GoalAssignment(3, 9, (7, 1))
     control, request = Control(0, 4, CONTROL_TICK), Request(3, 7, KIND_PROPOSAL, 5, lost=True)
     return {
         "state": (KIND_STATE, state, codec.state(state)),
-        "proposal": (KIND_PROPOSAL, proposal, codec.proposal(proposal)),
+        "proposal": (KIND_PROPOSAL, shield, codec.proposal(shield)),
+        "proposal-value": (KIND_PROPOSAL, proposal, codec.proposal(proposal)),
         "commit": (KIND_COMMIT, commit, codec.commit(commit)),
         "goal": (KIND_GOAL, goal, codec.goal(goal)),
         "control": (KIND_CONTROL, control, codec.control(control)),
@@ -150,6 +153,8 @@ def expected_body_value(message, field: str):
         return len(message.buffer)
     if field == "sequence":
         return message.step & 0xFFFFFFFF
+    if field == "settling":
+        return SETTLING_MODES.index(message.settling)
     return resolve(message, field)
 
 
@@ -169,13 +174,14 @@ def test_the_header_table_is_where_the_code_puts_each_field(codec_name):
 
 
 @pytest.mark.parametrize("codec_name", list(CODECS))
-@pytest.mark.parametrize("name", ["state", "proposal", "commit", "goal", "control", "request"])
+@pytest.mark.parametrize("name", ["state", "proposal", "proposal-value", "commit", "goal", "control", "request"])
 def test_each_body_table_matches_the_encoded_bytes(codec_name, name):
+    """Each table in turn from the header on (a proposal settling by value: the proposal's, then the state's)."""
     codec = CODECS[codec_name]
     kind, message, payload = samples(codec)[name]
-    rows = table(f"layout: {name}")
+    rows = table("layout: proposal") + table("layout: proposal-state") if name == "proposal-value" else table(f"layout: {name}")
     H, M = codec.lstm_size, codec.message_size
-    B = len(message.buffer) if name == "proposal" else 0
+    B = len(message.buffer) if name == "proposal-value" else 0
     position = HEADER.size
     for row in rows:
         field = _plain(row["field"])
@@ -194,15 +200,16 @@ def test_each_body_table_matches_the_encoded_bytes(codec_name, name):
 
 def test_the_sizes_table_gives_every_message_size():
     rows = {r["message"]: r for r in table("sizes")}
-    kinds = {"State": KIND_STATE, "Proposal": KIND_PROPOSAL, "Commit": KIND_COMMIT, "GoalAssignment": KIND_GOAL,
+    by_value = "Proposal, settling by value"
+    kinds = {"State": KIND_STATE, "Proposal": KIND_PROPOSAL, by_value: KIND_PROPOSAL, "Commit": KIND_COMMIT, "GoalAssignment": KIND_GOAL,
              "Control": KIND_CONTROL, "Request": KIND_REQUEST}
     assert set(rows) == set(kinds)
-    markers = {"State": "state", "Proposal": "proposal", "Commit": "commit", "GoalAssignment": "goal", "Control": "control",
-               "Request": "request"}
+    markers = {"State": "state", "Proposal": "proposal", by_value: "proposal-value", "Commit": "commit", "GoalAssignment": "goal",
+               "Control": "control", "Request": "request"}
     for codec in CODECS.values():
         for label, marker in markers.items():
             kind, message, payload = samples(codec)[marker]
-            B = len(message.buffer) if label == "Proposal" else 0
+            B = len(message.buffer) if label == by_value else 0
             assert int(rows[label]["kind"]) == kind
             assert evaluate(rows[label]["size in bytes"], codec.lstm_size, codec.message_size, B) == len(payload), label
     bundled = CODECS["bundled"]
@@ -212,7 +219,7 @@ def test_the_sizes_table_gives_every_message_size():
         for size, cells in stated:
             payload = samples(bundled, int(cells) if cells else 3)[marker][2]
             assert int(size) == len(payload), f"{label} with the bundled model"
-    assert any(int(c) == CAPACITY for _, c in re.findall(r"(\d+) \(B = (\d+)\)", rows["Proposal"]["bundled model"]))
+    assert any(int(c) == CAPACITY for _, c in re.findall(r"(\d+) \(B = (\d+)\)", rows[by_value]["bundled model"]))
 
 
 # ---------------------------------------------------------------------------- constants and reasons
@@ -334,7 +341,7 @@ def test_every_key_an_agent_and_the_manager_use_is_in_the_doc_with_its_message()
     info = agent.planner.model.info
     agent._send(KIND_STATE, 0, agent._state_payload(0, joining=False))
     H, M = info.lstm_size, info.message_size
-    proposal = Proposal(7, 0, 0, 0.0, np.eye(5)[0], np.zeros(H), np.zeros(H), np.zeros(M), np.array([[4, 10]]), 0.0)
+    proposal = Proposal(7, 0, 0, 0.0, np.eye(5)[0], np.zeros(H), np.zeros(H), np.zeros(M), np.array([[4, 10]]), 0.0, agent.planner.tie_break)
     agent._send(KIND_PROPOSAL, 0, agent.codec.proposal(proposal))
     agent._send(KIND_COMMIT, 0, agent.codec.commit(Commit(7, 0, (4, 10))))
     agent._ask(KIND_STATE, 0, {5})

@@ -17,6 +17,7 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 
 from scrimp_runtime import GridMap, Planner  # noqa: E402
+from scrimp_runtime.errors import ScrimpError  # noqa: E402
 from scrimp_runtime.fleet.agent import Agent, AgentConfig, ZenohOptions  # noqa: E402
 from scrimp_runtime.fleet.manager import LocalFleet, agent_command, collisions, free_port, launch, router_command  # noqa: E402
 from scrimp_runtime.fleet.protocol import (  # noqa: E402
@@ -531,24 +532,27 @@ def _patched(payload: bytes, offset: int, fmt: str, *values) -> bytes:
     return payload[:offset] + struct.pack(fmt, *values) + payload[offset + struct.calcsize(fmt):]
 
 
-# offsets in a proposal of CODEC (H = 4, M = 3): action 16, value 17, priority 25, policy 33, h 73, c 89,
-# fused 105, count 117, buffer 119
+# offsets in a proposal of CODEC (H = 4, M = 3): action 16, settling 17, value 18, priority 26, policy 34 (the
+# end of a proposal of any mode but value: 74), h 74, c 90, fused 106, count 118, buffer 120
 @pytest.mark.parametrize(
     "mutate, message",
     [
         (lambda b: _patched(b, 16, "<B", 5), "action, value or priority out of range"),
-        (lambda b: _patched(b, 17, "<d", float("nan")), "action, value or priority out of range"),
-        (lambda b: _patched(b, 33 + 8, "<d", float("inf")), "non-finite policy"),
-        (lambda b: _patched(b, 33, "<dd", -0.1, 0.4), "policy is not a distribution"),
-        (lambda b: _patched(b, 33, "<d", 0.5), "policy is not a distribution"),
-        (lambda b: _patched(b, 73, "<f", float("nan")), "non-finite numbers"),  # h
-        (lambda b: _patched(b, 89 + 12, "<f", float("inf")), "non-finite numbers"),  # c
-        (lambda b: _patched(b, 105 + 8, "<f", float("nan")), "non-finite numbers"),  # fused
-        (lambda b: _patched(b, 117, "<H", 0), "buffer of 0 cells"),
-        (lambda b: _patched(b, 117, "<H", 9), "buffer of 9 cells"),
-        (lambda b: _patched(b, 119 + 4, "<hh", 10, 0), "buffer cell off the map"),
-        (lambda b: _patched(b, 119, "<hh", 0, -1), "buffer cell off the map"),
+        (lambda b: _patched(b, 17, "<B", 4), "unknown settling mode 4"),
+        (lambda b: _patched(b, 18, "<d", float("nan")), "action, value or priority out of range"),
+        (lambda b: _patched(b, 34 + 8, "<d", float("inf")), "non-finite policy"),
+        (lambda b: _patched(b, 34, "<dd", -0.1, 0.4), "policy is not a distribution"),
+        (lambda b: _patched(b, 34, "<d", 0.5), "policy is not a distribution"),
+        (lambda b: _patched(b, 74, "<f", float("nan")), "non-finite numbers"),  # h
+        (lambda b: _patched(b, 90 + 12, "<f", float("inf")), "non-finite numbers"),  # c
+        (lambda b: _patched(b, 106 + 8, "<f", float("nan")), "non-finite numbers"),  # fused
+        (lambda b: _patched(b, 118, "<H", 0), "buffer of 0 cells"),
+        (lambda b: _patched(b, 118, "<H", 9), "buffer of 9 cells"),
+        (lambda b: _patched(b, 120 + 4, "<hh", 10, 0), "buffer cell off the map"),
+        (lambda b: _patched(b, 120, "<hh", 0, -1), "buffer cell off the map"),
         (lambda b: b[:-4], "body of"),
+        (lambda b: b[:74], "proposal too short"),  # the state cut off
+        (lambda b: _patched(b, 17, "<B", 0), "body of 112 bytes, expected 58"),  # says pibt, carries the state
     ],
 )
 def test_every_field_of_a_proposal_is_checked(mutate, message):
@@ -560,6 +564,43 @@ def test_every_field_of_a_proposal_is_checked(mutate, message):
     with pytest.raises(ProtocolError, match=message) as raised:
         CODEC.decode(mutate(good), key_agent=3)
     assert raised.value.reason == "malformed"
+
+
+@pytest.mark.parametrize("settling", ["pibt", "random", "stop"])
+def test_a_proposal_settling_by_anything_but_value_carries_no_state(settling):
+    proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.2, 0.2]), np.arange(4, dtype=np.float32), np.ones(4, np.float32),
+                        np.full(3, 2, np.float32), np.array([[1, 2], [3, 4]]), priority=0.5, settling=settling)
+    payload = CODEC.proposal(proposal)
+    assert len(payload) == 74  # header, action, settling, value, priority, policy: no h, c, fused or buffer
+    decoded = CODEC.decode(payload, key_agent=3)
+    assert (decoded.action, decoded.value, decoded.priority, decoded.settling) == (4, -0.25, 0.5, settling)
+    assert decoded.policy.tolist() == [0.1, 0.2, 0.3, 0.2, 0.2] and decoded.policy.dtype == np.float64
+    assert decoded.h is None and decoded.c is None and decoded.fused is None and decoded.buffer is None
+    with pytest.raises(ProtocolError, match="body of 62 bytes, expected 58"):
+        CODEC.decode(payload + bytes(4), key_agent=3)
+
+
+def test_an_agent_refuses_the_proposals_of_another_settling_mode():
+    value = CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), np.zeros(4), np.zeros(4), np.zeros(3), np.array([[1, 2]])))
+    shield = CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), None, None, None, None, settling="pibt"))
+    own = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8, settling="pibt")
+    assert own.decode(shield, key_agent=3).settling == "pibt"
+    with pytest.raises(ProtocolError, match="agent 3 settles by value, this agent by pibt") as raised:
+        own.decode(value, key_agent=3)
+    assert raised.value.reason == "settling"
+    with pytest.raises(ProtocolError, match="settles by pibt, this agent by value"):
+        Codec("test", 10, 10, 4, 3, 8, settling="value").decode(shield, key_agent=3)
+    with pytest.raises(ScrimpError, match="settling must be one of pibt, value, random, stop, got 'shield'"):
+        Codec("test", 10, 10, 4, 3, 8, settling="shield")
+    with pytest.raises(ScrimpError, match="a proposal's settling must be one of"):
+        CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), None, None, None, None, settling="shield"))
+
+
+def test_the_settling_codes_are_the_planners_modes():
+    from scrimp_runtime.fleet.protocol import SETTLING_MODES
+    from scrimp_runtime.planning.planner import SETTLE_MODES
+
+    assert set(SETTLING_MODES) == set(SETTLE_MODES)
 
 
 # ---------------------------------------------------------------------------- a fleet run by hand
@@ -713,6 +754,27 @@ def test_a_hostile_key_with_unicode_digits_is_dropped_not_raised():
     agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", goal=(10, 2)))
     agent._on_sample(_Sample("scrimp/test/agent/\u00b2/state", b"x"))
     assert agent.inbox.drops["bad key"] == 1
+
+
+def test_a_member_settling_differently_is_dropped_and_named_once(capsys):
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", goal=(10, 2)))  # the shield, the default
+    agent.members[5].add("zid5")
+    info = agent.planner.model.info
+    H, M = info.lstm_size, info.message_size
+    def by_value(sender):
+        return agent.codec.proposal(Proposal(sender, 0, 1, 0.0, np.full(5, 0.2), np.zeros(H), np.zeros(H), np.zeros(M), np.array([[2, 2]])))
+
+    for _ in range(3):
+        agent._on_sample(_Sample("scrimp/test/agent/5/proposal", by_value(5)))
+    agent._on_sample(_Sample("scrimp/test/agent/6/proposal", by_value(6)))  # not a member
+    assert agent.inbox.drops["settling"] == 4 and not agent.inbox.messages
+    err = capsys.readouterr().err
+    assert err.count("agent 3: settling: agent 5 settles by value, this agent by pibt") == 1  # once, and for members only
+    assert "every agent of a fleet must use the same --tie-break" in err and "agent 6" not in err
+    shield = agent.codec.proposal(Proposal(5, 0, 1, 0.0, np.full(5, 0.2), None, None, None, None, settling="pibt"))
+    agent.steps_done = 0
+    agent._on_sample(_Sample("scrimp/test/agent/5/proposal", shield))
+    assert agent.inbox.messages[(KIND_PROPOSAL, 0)][5].settling == "pibt"
 
 
 def test_a_goal_on_an_obstacle_or_out_of_reach_is_refused_and_the_agent_keeps_its_own(tmp_path, capsys):

@@ -8,8 +8,9 @@ a barrier with a deadline (``phase_timeout``):
 2. **proposal**: build its own observation from what it heard, run encoder, comm (over the messages
    received) and heads for itself, draw its action (keyed by fleet seed, agent id and step); put a
    ``Proposal(t)`` carrying what anybody needs to settle the step with it (policy, value, its own
-   priority for the shield (``Planner.own_priorities``, from its own waits and value), its recurrent
-   state after the encoder, its fused message, its episodic buffer); gather the others'.
+   priority for the shield (``Planner.own_priorities``, from its own waits and value), its settling
+   mode, and when that is value also its recurrent state after the encoder, its fused message and its
+   episodic buffer: the value tie-breaking runs the model on the others' hypotheses); gather the others'.
 3. **commit**: settle the team's proposals with the one settling implementation (``Planner.settle``,
    the same code ``Planner.step`` runs: the PIBT collision shield or value-based tie-breaking, as
    ``tie_break`` says; every agent of a fleet must use the same). It is a deterministic function of the
@@ -291,7 +292,8 @@ class Agent:
         self.grid: GridMap = load_map(config.map)
         self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=config.tie_break)
         info = self.planner.model.info
-        self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity)
+        self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity,
+                           settling=self.planner.tie_break)
         self.keys = keys(config.fleet)
         self.id = config.agent_id
         self.cell = self._checked_cell(config.start, "start")
@@ -317,6 +319,7 @@ class Agent:
         self._resent: dict[tuple[int, int], float] = {}  # (kind, step) -> when we last published it again
         self.resent = 0
         self.asked = 0
+        self._told_settling: set[int] = set()  # peers we said settle differently (once each, on stderr)
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -368,6 +371,10 @@ class Agent:
             message = self.codec.decode(payload, key_agent=agent)
         except ProtocolError as error:
             self.inbox.drops[error.reason] += 1
+            if error.reason == "settling" and self._live(agent) and agent not in self._told_settling:  # a fleet set up wrong
+                self._told_settling.add(agent)
+                print(f"agent {self.id}: {error}; its proposals are dropped (every agent of a fleet must use the same --tie-break)",
+                      file=sys.stderr, flush=True)
             return
         if _KIND_OF_LEAF.get(leaf) is not type(message):
             self.inbox.drops["malformed"] += 1
@@ -699,7 +706,7 @@ class Agent:
             KIND_PROPOSAL, step,
             self.codec.proposal(
                 Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells,
-                         priority)
+                         priority, self.planner.tie_break)
             ),
         )
         real = [int(a) for a in ids if a < GHOST_BASE and a != self.id]
@@ -772,9 +779,10 @@ class Agent:
                 continue  # a blocked cell, or a member whose proposal is missing: it stays (all on "stay": never pushed)
             action, policy, value, h, c, fused, buffer, priority = rows[agent]
             team.proposed[k], team.policies[k], team.values[k], team.priorities[k] = action, policy, value, priority
-            team.h_next[k], team.c_next[k], team.fused[k] = h, c, fused
-            team.buffer.positions[k, : len(buffer)] = buffer
-            team.buffer.sizes[k] = len(buffer)
+            if h is not None:  # the recurrent state and buffer travel only in a fleet settling by value (the only reader)
+                team.h_next[k], team.c_next[k], team.fused[k] = h, c, fused
+                team.buffer.positions[k, : len(buffer)] = buffer
+                team.buffer.sizes[k] = len(buffer)
         return self.planner.settle(ids, cells, goals, team, step, rows=np.array([me])), team.buffer
 
     def _may_enter(self, target, step, states, commits, complete, ghosts) -> bool:

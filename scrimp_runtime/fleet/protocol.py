@@ -6,7 +6,7 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 |---|---|---|
 | ``scrimp/<fleet>/alive/<id>/<zid>`` | each agent (liveliness token) | membership; ``<zid>`` is its Zenoh session id |
 | ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, the message of the previous step |
-| ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, value, shield priority, policy, recurrent state, fused message, episodic buffer |
+| ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, settling mode, value, shield priority, policy; in a fleet settling by value also the recurrent state, fused message and episodic buffer |
 | ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
 | ``scrimp/<fleet>/request/<id>/<asker>`` | agent ``<asker>``, when a phase waits for ``<id>`` | ``Request``: the kind and step of ``<id>``'s message it misses; ``<id>`` publishes it again |
 | ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
@@ -14,8 +14,8 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 
 Every message starts with the same 16-byte header, little-endian:
 ``magic b"SC" | version u8 | kind u8 | fleet tag u32 (CRC-32 of the fleet name) | agent id u32 | step i32``,
-followed by a body of a fixed size for its kind (the proposal's ends with its buffer, ``u16`` count
-then ``count`` cells). ``decode`` checks all of it (size, magic, version, kind, fleet, the agent id of
+followed by a body of a fixed size for its kind (a proposal of a fleet settling by value ends with
+its buffer, ``u16`` count then ``count`` cells). ``decode`` checks all of it (size, magic, version, kind, fleet, the agent id of
 the key, finite numbers, cells on the map) and raises ``ProtocolError`` with a short reason that the
 agent counts; it never trusts a field it has not checked.
 """
@@ -31,7 +31,9 @@ import numpy as np
 
 from ..errors import ScrimpError
 
-VERSION = 3  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages
+VERSION = 4  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages;
+# 4: the proposal says its settling mode and carries the recurrent state and buffer only when that is value
+SETTLING_MODES = ("pibt", "value", "random", "stop")  # a proposal's settling byte is the index here (Planner's SETTLE_MODES)
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
 HEADER = struct.Struct("<2sBBIIi")
@@ -40,7 +42,8 @@ STEP_KINDS = (KIND_STATE, KIND_PROPOSAL, KIND_COMMIT)  # the messages of a step'
 FLAG_JOINING, FLAG_ON_GOAL = 1, 2
 CONTROL_START, CONTROL_STOP, CONTROL_TICK = 1, 2, 3
 _STATE = struct.Struct("<hhhhB")
-_PROPOSAL = struct.Struct("<Bdd")
+_PROPOSAL = struct.Struct("<BBdd")  # action, settling, value, priority
+_POLICY = struct.Struct("<5d")
 _CELL = struct.Struct("<hh")
 _GOAL = struct.Struct("<hhI")
 _CONTROL = struct.Struct("<B")
@@ -99,16 +102,21 @@ class State:
 
 @dataclass
 class Proposal:
+    """What one agent proposes for a step. Only the value tie-breaking reads the other agents' recurrent
+    state, fused message and buffer (it values their hypothetical next observations), so a proposal
+    carries them when ``settling`` is ``"value"`` and they are None otherwise."""
+
     agent: int
     step: int
     action: int
     value: float
     policy: np.ndarray  # (5,) float64 (exact: every agent settles with the same numbers)
-    h: np.ndarray  # (H,)
-    c: np.ndarray  # (H,)
-    fused: np.ndarray  # (M,)
-    buffer: np.ndarray  # (B, 2) int cells, in slot order
+    h: np.ndarray | None  # (H,)
+    c: np.ndarray | None  # (H,)
+    fused: np.ndarray | None  # (M,)
+    buffer: np.ndarray | None  # (B, 2) int cells, in slot order
     priority: float = 0.0  # the agent's own priority this step (the collision shield's order: Planner.own_priorities)
+    settling: str = "value"  # the sender's settling mode (SETTLING_MODES; every agent of a fleet must share it)
 
 
 @dataclass
@@ -145,13 +153,22 @@ class Control:
 
 
 class Codec:
-    """Encode and decode the fleet's messages for one fleet, map and model size."""
+    """Encode and decode the fleet's messages for one fleet, map and model size.
 
-    def __init__(self, fleet: str, height: int, width: int, lstm_size: int, message_size: int, buffer_capacity: int) -> None:
+    ``settling`` (an agent's codec: its own settling mode) refuses the proposals of another mode as
+    ``settling``: agents that settle differently never reach the same joint move. None (the manager's)
+    decodes proposals of every mode."""
+
+    def __init__(self, fleet: str, height: int, width: int, lstm_size: int, message_size: int, buffer_capacity: int,
+                 settling: str | None = None) -> None:
         self.fleet = validate_fleet_name(fleet)
         self.tag = fleet_tag(fleet)
         self.height, self.width = height, width
         self.lstm_size, self.message_size, self.buffer_capacity = lstm_size, message_size, buffer_capacity
+        if settling is not None and settling not in SETTLING_MODES:
+            raise ScrimpError(f"settling must be one of {', '.join(SETTLING_MODES)}, got {settling!r}")
+        self.settling = settling
+        self._bounds = np.array([height, width])
 
     # ------------------------------------------------------------------ encoding
     def _header(self, kind: int, agent: int, step: int) -> bytes:
@@ -162,19 +179,23 @@ class Codec:
         return self._header(KIND_STATE, message.agent, message.step) + body + _floats(message.message, self.message_size)
 
     def proposal(self, message: Proposal) -> bytes:
-        buffer = np.asarray(message.buffer, dtype=np.int16).reshape(-1, 2)
-        return b"".join(
-            [
-                self._header(KIND_PROPOSAL, message.agent, message.step),
-                _PROPOSAL.pack(message.action, message.value, message.priority),
-                np.asarray(message.policy, dtype="<f8").reshape(5).tobytes(),
+        if message.settling not in SETTLING_MODES:
+            raise ScrimpError(f"a proposal's settling must be one of {', '.join(SETTLING_MODES)}, got {message.settling!r}")
+        parts = [
+            self._header(KIND_PROPOSAL, message.agent, message.step),
+            _PROPOSAL.pack(message.action, SETTLING_MODES.index(message.settling), message.value, message.priority),
+            np.asarray(message.policy, dtype="<f8").reshape(5).tobytes(),
+        ]
+        if message.settling == "value":  # the state the value tie-breaking values the others' hypotheses with
+            buffer = np.asarray(message.buffer, dtype=np.int16).reshape(-1, 2)
+            parts += [
                 _floats(message.h, self.lstm_size),
                 _floats(message.c, self.lstm_size),
                 _floats(message.fused, self.message_size),
                 _COUNT.pack(len(buffer)),
                 buffer.astype("<i2").tobytes(),
             ]
-        )
+        return b"".join(parts)
 
     def commit(self, message: Commit) -> bytes:
         return self._header(KIND_COMMIT, message.agent, message.step) + _CELL.pack(*message.target)
@@ -239,28 +260,38 @@ class Codec:
         return State(agent, step, self._cell((row, col), "cell"), self._cell((goal_row, goal_col), "goal"), flags, message)
 
     def _decode_proposal(self, agent: int, step: int, body: memoryview) -> Proposal:
-        fixed = _PROPOSAL.size + 8 * 5 + 4 * (2 * self.lstm_size + self.message_size)
+        short = _PROPOSAL.size + _POLICY.size  # every mode's part; a fleet settling by value appends the state
+        if len(body) < short:
+            raise ProtocolError("malformed", "proposal too short")
+        action, settling, value, priority = _PROPOSAL.unpack_from(body)
+        if settling >= len(SETTLING_MODES):
+            raise ProtocolError("malformed", f"unknown settling mode {settling}")
+        mode = SETTLING_MODES[settling]
+        if self.settling is not None and mode != self.settling:
+            raise ProtocolError("settling", f"agent {agent} settles by {mode}, this agent by {self.settling}")
+        if action > 4 or not math.isfinite(value) or not math.isfinite(priority):
+            raise ProtocolError("malformed", "action, value or priority out of range")
+        probabilities = _POLICY.unpack_from(body, _PROPOSAL.size)
+        if not all(map(math.isfinite, probabilities)):
+            raise ProtocolError("malformed", "non-finite policy")
+        if min(probabilities) < 0 or abs(sum(probabilities) - 1.0) > 1e-3:
+            raise ProtocolError("malformed", "policy is not a distribution")
+        policy = np.array(probabilities)
+        if mode != "value":
+            _expect(body, short)
+            return Proposal(agent, step, int(action), float(value), policy, None, None, None, None, float(priority), mode)
+        fixed = short + 4 * (2 * self.lstm_size + self.message_size)
         if len(body) < fixed + _COUNT.size:
             raise ProtocolError("malformed", "proposal too short")
         (count,) = _COUNT.unpack_from(body, fixed)
         if not 1 <= count <= self.buffer_capacity:
             raise ProtocolError("malformed", f"buffer of {count} cells (1..{self.buffer_capacity})")
         _expect(body, fixed + _COUNT.size + 4 * count)
-        action, value, priority = _PROPOSAL.unpack_from(body)
-        if action > 4 or not math.isfinite(value) or not math.isfinite(priority):
-            raise ProtocolError("malformed", "action, value or priority out of range")
-        offset = _PROPOSAL.size
-        policy = np.frombuffer(body, dtype="<f8", count=5, offset=offset).astype(np.float64)
-        if not np.isfinite(policy).all():
-            raise ProtocolError("malformed", "non-finite policy")
-        offset += 40
-        h, c, fused = np.split(_read_floats(body, offset, 2 * self.lstm_size + self.message_size), (self.lstm_size, 2 * self.lstm_size))
-        if policy.min() < 0 or abs(float(policy.sum()) - 1.0) > 1e-3:
-            raise ProtocolError("malformed", "policy is not a distribution")
+        h, c, fused = np.split(_read_floats(body, short, 2 * self.lstm_size + self.message_size), (self.lstm_size, 2 * self.lstm_size))
         cells = np.frombuffer(body, dtype="<i2", count=2 * count, offset=fixed + _COUNT.size).reshape(count, 2).astype(np.int64)
-        if cells.min() < 0 or cells[:, 0].max() >= self.height or cells[:, 1].max() >= self.width:
+        if cells.min() < 0 or (cells >= self._bounds).any():
             raise ProtocolError("malformed", "buffer cell off the map")
-        return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells, float(priority))
+        return Proposal(agent, step, int(action), float(value), policy, h, c, fused, cells, float(priority), mode)
 
     def _cell(self, cell: tuple[int, int], what: str) -> tuple[int, int]:
         row, col = int(cell[0]), int(cell[1])
