@@ -13,6 +13,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -564,6 +566,39 @@ def test_every_field_of_a_proposal_is_checked(mutate, message):
     with pytest.raises(ProtocolError, match=message) as raised:
         CODEC.decode(mutate(good), key_agent=3)
     assert raised.value.reason == "malformed"
+
+
+def _valid_messages() -> list[bytes]:
+    """One valid payload of every kind, the proposal in both layouts."""
+    policy = np.array([0.1, 0.2, 0.3, 0.2, 0.2])
+    return [
+        CODEC.state(State(3, 7, (1, 2), (9, 9), 2, np.array([0.5, -1.0, 2.0], np.float32))),
+        CODEC.proposal(Proposal(3, 7, 4, -0.25, policy, np.arange(4.0), np.ones(4), np.ones(3), np.array([[1, 2], [1, 3]]), 0.5)),
+        CODEC.proposal(Proposal(3, 7, 4, -0.25, policy, None, None, None, None, 0.5, "pibt")),
+        CODEC.commit(Commit(3, 7, (1, 3))), CODEC.goal(GoalAssignment(3, 2, (5, 5))),
+        CODEC.control(Control(0, 0, CONTROL_START)), CODEC.request(Request(3, 7, KIND_PROPOSAL, 5, lost=True)),
+    ]
+
+
+@settings(max_examples=400, deadline=None)
+@given(which=st.integers(0, 6), edits=st.lists(st.tuples(st.integers(0, 2000), st.integers(0, 255)), max_size=6),
+       cut=st.integers(0, 2000), tail=st.binary(max_size=40), kind=st.integers(0, 8))
+def test_decode_answers_any_bytes_with_a_message_or_a_protocol_error(which, edits, cut, tail, kind):
+    """Hostile payloads: a valid message of each kind with bytes changed, its kind byte changed, cut short
+    or lengthened. Decoding gives a message or a ProtocolError with a counted reason, never another error."""
+    payload = bytearray(_valid_messages()[which])
+    for offset, value in edits:
+        if offset >= 16:  # past the header, which is checked before anything else
+            payload[offset % len(payload)] = value
+    if kind:
+        payload[3] = kind
+    payload = bytes(payload[: max(cut, 16)]) + tail
+    try:
+        message = CODEC.decode(payload, key_agent=3)
+    except ProtocolError as error:
+        assert error.reason in {"malformed", "oversized", "version", "foreign", "settling"}
+        return
+    assert type(message).__name__ in {"State", "Proposal", "Commit", "GoalAssignment", "Control", "Request"}
 
 
 @pytest.mark.parametrize("settling", ["pibt", "random", "stop"])
