@@ -7,7 +7,9 @@ step including tie-breaking), each agent's own step time (median, p95), and byte
 per agent per step, and the CPU time one agent process spends per step (all its threads: the
 Zenoh runtime, decoding, inference, settling): over the whole run (``cpu_ms_per_agent``, the first
 step's warm-up included) and the median step's, of the process and of its stepping thread alone. The reference measured in the same run is ``Planner.step`` for the same 16 agents
-in one process (one onnxruntime thread), so the ratio says what distribution costs.
+in one process (one onnxruntime thread), so the ratio says what distribution costs. ``--tie-break``
+picks the fleet's settling mode (and the reference's): the collision shield by default; with
+``value`` the proposals also carry each agent's recurrent state, fused message and buffer.
 
 A second run of the same instance injects faults into every agent's outgoing messages (``--loss``
 dropped, ``--delay`` sent late by up to ``--delay-seconds``) and is compared with the clean run: steps
@@ -26,11 +28,12 @@ import numpy as np
 
 from scrimp_runtime import GridMap, Planner
 from scrimp_runtime.fleet.manager import launch
+from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.scenario import random_instance_on
 
 
-def planner_reference(grid: GridMap, instance, seed: int, steps: int) -> list[float]:
-    planner = Planner(grid, seed=seed)
+def planner_reference(grid: GridMap, instance, seed: int, steps: int, tie_break: str) -> list[float]:
+    planner = Planner(grid, seed=seed, tie_break=tie_break)
     cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(instance.num_agents)}
     goals = {k: tuple(int(v) for v in instance.goals[k]) for k in range(instance.num_agents)}
     times = []
@@ -42,8 +45,9 @@ def planner_reference(grid: GridMap, instance, seed: int, steps: int) -> list[fl
     return times
 
 
-def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str) -> dict:
-    result = launch(grid, "warehouse", instance.starts, instance.goals, fleet=fleet, seed=seed, max_steps=steps, timeout=900, agent_args=agent_args)
+def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str, tie_break: str) -> dict:
+    result = launch(grid, "warehouse", instance.starts, instance.goals, fleet=fleet, seed=seed, max_steps=steps, timeout=900, agent_args=agent_args,
+                    tie_break=tie_break)
     reports = [r for r in result.agent_reports if "steps" in r]
     intervals = np.diff(sorted(result.step_times))[: max(1, result.steps)] if len(result.step_times) > 1 else np.array([np.nan])
     return {
@@ -80,16 +84,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--delay", type=float, default=0.05, help="lossy run: each outgoing message sent late with this probability (default 0.05)")
     parser.add_argument("--delay-seconds", type=float, default=0.5, help="lossy run: how late a late message may be (default 0.5 s)")
     parser.add_argument("--ask-after", type=float, help="the agents' --ask-after (default: theirs)")
+    parser.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
+                        help=f"the fleet's settling mode, and the reference Planner's (default {DEFAULT_TIE_BREAK}; "
+                             "value: the proposals also carry the recurrent state)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     grid = GridMap.builtin("warehouse")
     instance = random_instance_on(grid, args.agents, args.seed)
     common = [] if args.ask_after is None else ["--ask-after", str(args.ask_after)]
-    clean = fleet_run(grid, instance, args.seed, args.steps, common, "bench")
-    reference = planner_reference(grid, instance, args.seed, max(1, clean["steps"]))
+    clean = fleet_run(grid, instance, args.seed, args.steps, common, "bench", args.tie_break)
+    reference = planner_reference(grid, instance, args.seed, max(1, clean["steps"]), args.tie_break)
     out = {
         "benchmark": "zenoh fleet, one process per agent, router on 127.0.0.1",
         "agents": args.agents,
+        "tie_break": args.tie_break,
         "clean": clean,
         "reference_planner_step_ms": {"median": round(1000 * float(np.median(reference)), 2)},
         "ratio_fleet_to_planner": round(clean["step_interval_ms"]["median"] / (1000 * float(np.median(reference))), 2),
@@ -97,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.loss > 0 or args.delay > 0:
         faults = ["--drop-outgoing", str(args.loss), "--delay-outgoing", str(args.delay), "--delay-seconds", str(args.delay_seconds)]
-        lossy = fleet_run(grid, instance, args.seed, args.steps, common + faults, "benchlossy")
+        lossy = fleet_run(grid, instance, args.seed, args.steps, common + faults, "benchlossy", args.tie_break)
         out["lossy"] = {"drop": args.loss, "delay": args.delay, "delay_seconds": args.delay_seconds} | lossy
         out["lossy_vs_clean"] = {
             "steps": round(lossy["steps"] / max(1, clean["steps"]), 3),

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -824,3 +825,21 @@ def test_a_goal_on_an_obstacle_or_out_of_reach_is_refused_and_the_agent_keeps_it
     assert "goal (1, 2) refused: it is on an obstacle" in err and "goal (1, 4) refused: it cannot be reached from (0, 0)" in err
     agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 3, (2, 1)))))  # a good one is taken
     assert agent.inbox.goal.goal == (2, 1)
+
+
+def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_less():
+    """benchmarks/bench_zenoh.py end to end on 4 agents: the fleet solves with no collision, the JSON names
+    the mode, and a fleet under the shield receives under half the bytes of one settling by value (its
+    proposals carry no recurrent state)."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_zenoh.py"
+    received = {}
+    for mode in ("pibt", "value"):
+        done = subprocess.run([sys.executable, str(script), "--json", "--agents", "4", "--steps", "200", "--loss", "0", "--delay", "0",
+                               "--tie-break", mode], capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+        out = json.loads(done.stdout)
+        clean = out["clean"]
+        assert out["tie_break"] == mode and clean["solved"] and clean["collisions"] == {"vertex": 0, "swap": 0}
+        assert "lossy" not in out and out["reference_planner_step_ms"]["median"] > 0
+        received[mode] = clean["bytes_per_agent_per_step"]["received"]
+    assert received["pibt"] < received["value"] / 2, received
