@@ -56,10 +56,13 @@ class DiesOnce(RolloutWorker):
 
     def rollout(self, *args, **kwargs):
         marker = Path(os.environ["SCRIMP_TEST_DIE_ONCE"])
-        if not marker.exists():
-            marker.write_text(str(os.getpid()))
-            os._exit(1)
-        return super().rollout(*args, **kwargs)
+        try:  # created atomically: of two actors that start their rollouts together, only one dies
+            fd = os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return super().rollout(*args, **kwargs)
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        os._exit(1)
 
 
 def test_an_actor_that_dies_mid_iteration_is_replaced_its_share_redone_and_training_goes_on(tmp_path, in_process, monkeypatch, capfd):
