@@ -630,6 +630,8 @@ def test_an_agent_refuses_the_proposals_of_another_settling_mode():
         Codec("test", 10, 10, 4, 3, 8, settling="shield")
     with pytest.raises(ScrimpError, match="a proposal's settling must be one of"):
         CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), None, None, None, None, settling="shield"))
+    with pytest.raises(ScrimpError, match="a proposal settling by value carries h, c, fused and buffer"):
+        CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), None, None, None, None))  # settling defaults to value
 
 
 def test_the_settling_codes_are_the_planners_modes():

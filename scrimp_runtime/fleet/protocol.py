@@ -187,6 +187,8 @@ class Codec:
             np.asarray(message.policy, dtype="<f8").reshape(5).tobytes(),
         ]
         if message.settling == "value":  # the state the value tie-breaking values the others' hypotheses with
+            if any(part is None for part in (message.h, message.c, message.fused, message.buffer)):
+                raise ScrimpError("a proposal settling by value carries h, c, fused and buffer; one of them is None")
             buffer = np.asarray(message.buffer, dtype=np.int16).reshape(-1, 2)
             parts += [
                 _floats(message.h, self.lstm_size),
