@@ -1,5 +1,9 @@
-"""The one compiled part: BFS distance fields (optional: without a C compiler the numpy form is used)."""
+"""The compiled parts: BFS distance fields and keyed hashing (optional: without a C compiler the numpy
+forms are used, with the same results)."""
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("scrimp_runtime.world._bfs", ["scrimp_runtime/world/_bfs.c"], optional=True)])
+setup(ext_modules=[
+    Extension("scrimp_runtime.world._bfs", ["scrimp_runtime/world/_bfs.c"], optional=True),
+    Extension("scrimp_runtime.world._keyed", ["scrimp_runtime/world/_keyed.c"], optional=True),
+])

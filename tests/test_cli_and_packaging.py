@@ -171,16 +171,18 @@ def test_the_repository_explains_itself():
         assert (ROOT / page).is_file()
 
 
-def test_the_compiled_distance_searches_are_built_where_a_compiler_is():
-    """The install builds ``_bfs`` when a C compiler is there; it is optional, so a failed build would
-    otherwise pass unnoticed (and large maps would fall back to numpy's whole fields)."""
+def test_the_compiled_parts_are_built_where_a_compiler_is():
+    """The install builds ``_bfs`` and ``_keyed`` when a C compiler is there; they are optional, so a
+    failed build would otherwise pass unnoticed (large maps would fall back to numpy's whole fields,
+    and every step's keyed draws to numpy's chain)."""
     import shutil
 
-    from scrimp_runtime.world import distance
+    from scrimp_runtime.world import distance, keyed_random
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler on this machine: the numpy forms are in use")
-    assert distance._bfs is not None, "the C extension was not built: reinstall (pip install -e .) and read its build log"
+    assert distance._bfs is not None, "the C extension _bfs was not built: reinstall (pip install -e .) and read its build log"
+    assert keyed_random._keyed is not None, "the C extension _keyed was not built: reinstall (pip install -e .) and read its build log"
 
 
 def test_the_demo_help_says_it_runs_scrimp(capsys):

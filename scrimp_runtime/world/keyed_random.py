@@ -6,7 +6,9 @@ Two processes that agree on the key draw the same number, whatever else either o
 that is what lets one Zenoh agent per robot reproduce exactly what the in-process ``Planner`` decides.
 
 The hash is SplitMix64 (Steele, Lea and Flood 2014), chained over the key's words, vectorized in numpy
-``uint64`` arithmetic (which wraps modulo 2**64 by definition).
+``uint64`` arithmetic (which wraps modulo 2**64 by definition). Where the optional extension ``_keyed``
+is built, keys whose array words are 8-byte integer arrays of one shape (the agent ids of a team: every
+key a step draws) are chained by it in one call, with the same 64 bits.
 """
 
 from __future__ import annotations
@@ -15,6 +17,11 @@ from collections.abc import Sequence
 from enum import IntEnum
 
 import numpy as np
+
+try:
+    from . import _keyed
+except ImportError:  # built without a C compiler: the numpy form
+    _keyed = None
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -63,25 +70,14 @@ def keyed_hash(*key: int | np.ndarray) -> np.ndarray:
     """64-bit hash of a key of integer words; array words broadcast against each other.
 
     The chain runs in Python integers over the leading scalar words (``(seed, stream)`` of most keys)
-    and in numpy from the first array word on: the same values as chaining every word as an array,
-    with a fraction of the numpy calls (a step draws a few dozen keys)."""
-    state, first = 0, 0
-    while first < len(key) and isinstance(key[first], (int, np.integer)):
-        state = _splitmix_int(state ^ (int(key[first]) & _MASK))
-        first += 1
-    if first == len(key):
-        return np.array([state], dtype=np.uint64)
-    words = [_as_words(word) for word in key[first:]]
-    shape = np.broadcast_shapes((1,), *(w.shape for w in words))
-    chained = _splitmix(words[0] ^ np.uint64(state))
-    for word in words[1:]:
-        chained = _splitmix(chained ^ word)
-    return chained if chained.shape == shape else np.broadcast_to(chained, shape).copy()
+    and in numpy (or ``_keyed``) from the first array word on: the same values as chaining every word as
+    an array, with a fraction of the numpy calls (a step draws a few dozen keys)."""
+    return _chain(key, 0)
 
 
 def keyed_uniform(*key: int | np.ndarray) -> np.ndarray:
     """Uniform float64 in [0, 1) for each broadcast key (53 random bits)."""
-    return (keyed_hash(*key) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+    return _chain(key, -1)
 
 
 def keyed_uniforms(count: int, *key: int | np.ndarray) -> np.ndarray:
@@ -90,8 +86,58 @@ def keyed_uniforms(count: int, *key: int | np.ndarray) -> np.ndarray:
     The i-th value is hashed from ``key + (i,)``'s chain state, so ``keyed_uniforms(1, *k)[..., 0]``
     equals ``keyed_uniform(*k, 0)``.
     """
-    state = keyed_hash(*key)
-    return (_splitmix(state[..., None] ^ np.arange(count, dtype=np.uint64)) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+    if count < 1:  # no draws: the keys' shape with an empty last axis
+        return np.empty(_chain(key, 0).shape + (0,), dtype=np.float64)
+    return _chain(key, count)
+
+
+def _chain(key: tuple, count: int) -> np.ndarray:
+    """The key's hashes (``count`` 0), uniforms (-1) or ``count`` uniforms per key (``count`` > 0)."""
+    state, first = 0, 0
+    while first < len(key) and isinstance(key[first], (int, np.integer)):
+        state = _splitmix_int(state ^ (int(key[first]) & _MASK))
+        first += 1
+    if first == len(key):
+        chained = np.array([state], dtype=np.uint64)
+    else:
+        compiled = _compiled_words(key[first:]) if _keyed is not None else None
+        if compiled is not None:
+            words, shape = compiled
+            out = np.empty(shape + ((count,) if count > 0 else ()), dtype=np.uint64 if count == 0 else np.float64)
+            _keyed.chain(state, words, out, count)
+            return out
+        words = [_as_words(word) for word in key[first:]]
+        shape = np.broadcast_shapes((1,), *(w.shape for w in words))
+        chained = _splitmix(words[0] ^ np.uint64(state))
+        for word in words[1:]:
+            chained = _splitmix(chained ^ word)
+        if chained.shape != shape:
+            chained = np.broadcast_to(chained, shape).copy()
+    if count == 0:
+        return chained
+    if count > 0:
+        chained = _splitmix(chained[..., None] ^ np.arange(count, dtype=np.uint64))
+    return (chained >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def _compiled_words(words: tuple) -> tuple[tuple, tuple[int, ...]] | None:
+    """The words for ``_keyed.chain`` and the key's shape, when every array word is a C-contiguous
+    array of 8-byte integers and all of them have one shape (nothing to broadcast); else None."""
+    shape, out = None, []
+    for word in words:
+        if isinstance(word, np.ndarray):
+            if word.dtype.kind not in "iu" or word.dtype.itemsize != 8 or not word.flags.c_contiguous:
+                return None
+            if shape is None:
+                shape = word.shape
+            elif word.shape != shape:
+                return None
+            out.append(word)
+        elif isinstance(word, (int, np.integer)):
+            out.append(int(word) & _MASK)
+        else:
+            return None
+    return tuple(out), (shape if shape != () else (1,))
 
 
 def keyed_integers(high: int | np.ndarray, *key: int | np.ndarray) -> np.ndarray:
