@@ -9,7 +9,9 @@ Zenoh runtime, decoding, inference, settling): over the whole run (``cpu_ms_per_
 step's warm-up included) and the median step's, of the process and of its stepping thread alone. The reference measured in the same run is ``Planner.step`` for the same 16 agents
 in one process (one onnxruntime thread), so the ratio says what distribution costs. ``--tie-break``
 picks the fleet's settling mode (and the reference's): the collision shield by default; with
-``value`` the proposals also carry each agent's recurrent state, fused message and buffer.
+``value`` the proposals also carry each agent's recurrent state, fused message and buffer. ``--sched``
+is the agents' CPU scheduling policy: ``batch`` (SCHED_BATCH, as ``scrimp-fleet launch`` runs them) by
+default, ``normal`` for the default policy.
 
 A second run of the same instance injects faults into every agent's outgoing messages (``--loss``
 dropped, ``--delay`` sent late by up to ``--delay-seconds``) and is compared with the clean run: steps
@@ -28,6 +30,7 @@ import numpy as np
 
 from scrimp_runtime import GridMap, Planner
 from scrimp_runtime.fleet.manager import launch
+from scrimp_runtime.fleet.scheduling import SCHED_POLICIES
 from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.scenario import random_instance_on
 
@@ -45,9 +48,9 @@ def planner_reference(grid: GridMap, instance, seed: int, steps: int, tie_break:
     return times
 
 
-def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str, tie_break: str) -> dict:
+def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str, tie_break: str, sched: str = "batch") -> dict:
     result = launch(grid, "warehouse", instance.starts, instance.goals, fleet=fleet, seed=seed, max_steps=steps, timeout=900, agent_args=agent_args,
-                    tie_break=tie_break)
+                    tie_break=tie_break, sched=sched)
     reports = [r for r in result.agent_reports if "steps" in r]
     intervals = np.diff(sorted(result.step_times))[: max(1, result.steps)] if len(result.step_times) > 1 else np.array([np.nan])
     return {
@@ -87,17 +90,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
                         help=f"the fleet's settling mode, and the reference Planner's (default {DEFAULT_TIE_BREAK}; "
                              "value: the proposals also carry the recurrent state)")
+    parser.add_argument("--sched", choices=SCHED_POLICIES, default="batch",
+                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch, as scrimp-fleet launch)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     grid = GridMap.builtin("warehouse")
     instance = random_instance_on(grid, args.agents, args.seed)
     common = [] if args.ask_after is None else ["--ask-after", str(args.ask_after)]
-    clean = fleet_run(grid, instance, args.seed, args.steps, common, "bench", args.tie_break)
+    clean = fleet_run(grid, instance, args.seed, args.steps, common, "bench", args.tie_break, args.sched)
     reference = planner_reference(grid, instance, args.seed, max(1, clean["steps"]), args.tie_break)
     out = {
         "benchmark": "zenoh fleet, one process per agent, router on 127.0.0.1",
         "agents": args.agents,
         "tie_break": args.tie_break,
+        "sched": args.sched,
         "clean": clean,
         "reference_planner_step_ms": {"median": round(1000 * float(np.median(reference)), 2)},
         "ratio_fleet_to_planner": round(clean["step_interval_ms"]["median"] / (1000 * float(np.median(reference))), 2),
@@ -105,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.loss > 0 or args.delay > 0:
         faults = ["--drop-outgoing", str(args.loss), "--delay-outgoing", str(args.delay), "--delay-seconds", str(args.delay_seconds)]
-        lossy = fleet_run(grid, instance, args.seed, args.steps, common + faults, "benchlossy", args.tie_break)
+        lossy = fleet_run(grid, instance, args.seed, args.steps, common + faults, "benchlossy", args.tie_break, args.sched)
         out["lossy"] = {"drop": args.loss, "delay": args.delay, "delay_seconds": args.delay_seconds} | lossy
         out["lossy_vs_clean"] = {
             "steps": round(lossy["steps"] / max(1, clean["steps"]), 3),

@@ -841,10 +841,39 @@ def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_les
         assert done.returncode == 0, done.stderr[-2000:]
         out = json.loads(done.stdout)
         clean = out["clean"]
-        assert out["tie_break"] == mode and clean["solved"] and clean["collisions"] == {"vertex": 0, "swap": 0}
+        assert out["tie_break"] == mode and out["sched"] == "batch" and clean["solved"] and clean["collisions"] == {"vertex": 0, "swap": 0}
         assert "lossy" not in out and out["reference_planner_step_ms"]["median"] > 0
         received[mode] = clean["bytes_per_agent_per_step"]["received"]
     assert received["pibt"] < received["value"] / 2, received
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
+def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_asked():
+    """Agents that share the machine's cores run under SCHED_BATCH (``LocalFleet``'s default): the agent
+    process sets it before it opens its Zenoh session, so Zenoh's and onnxruntime's threads have it too."""
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 2, seed=3)
+    for sched, policy in (("batch", os.SCHED_BATCH), ("normal", os.SCHED_OTHER)):
+        with LocalFleet(f"sched{sched}", "empty-10", grid, instance.starts, seed=3, agent_args=FAST, sched=sched) as local:
+            for agent in range(2):
+                local.spawn(agent)
+            local.manager.wait_for({0, 1}, timeout=60)
+            for process in local.processes.values():
+                threads = [int(tid) for tid in os.listdir(f"/proc/{process.pid}/task")]
+                assert len(threads) > 3  # the stepping thread, Zenoh's runtime, ...
+                assert {os.sched_getscheduler(tid) for tid in threads} == {policy}, sched
+    with pytest.raises(ScrimpError, match="sched must be one of normal, batch"):
+        LocalFleet("schedbad", "empty-10", grid, instance.starts, sched="fifo")
+
+
+def test_set_scheduling_refuses_an_unknown_policy_and_normal_changes_nothing():
+    from scrimp_runtime.fleet.scheduling import set_scheduling
+
+    before = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    set_scheduling("normal")
+    assert (os.sched_getscheduler(0) if before is not None else None) == before
+    with pytest.raises(ScrimpError, match="--sched must be one of normal, batch, got 'idle'"):
+        set_scheduling("idle")
 
 
 def test_a_fleet_set_up_with_two_settling_modes_holds_and_says_why():

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import ScrimpError
 from .protocol import validate_agent_id, validate_fleet_name
+from .scheduling import SCHED_POLICIES, set_scheduling
 
 
 def _cell(text: str) -> tuple[int, int]:
@@ -102,6 +103,10 @@ def agent_parser() -> argparse.ArgumentParser:
     faults.add_argument("--delay-outgoing", type=float, default=0.0, metavar="P", help="send each outgoing message late with probability P")
     faults.add_argument("--delay-seconds", type=float, default=1.0, help="how late a delayed message may be (default 1 s)")
     parser.add_argument("--paced", action="store_true", help="begin each step only on the manager's tick (fleet-sim --planner zenoh)")
+    parser.add_argument("--sched", choices=SCHED_POLICIES, default="normal",
+                        help="the process's CPU scheduling policy (Linux): 'batch' (SCHED_BATCH) keeps this agent's threads, when a "
+                             "message wakes them, from preempting the other processes of the machine; for agents that share a "
+                             "machine's cores, as scrimp-fleet launch runs them (default normal)")
     parser.add_argument("--json", action="store_true", help="print the agent's report as JSON when it stops")
     _zenoh_arguments(parser, "client", ["tcp/127.0.0.1:7447"])
     return parser
@@ -110,6 +115,7 @@ def agent_parser() -> argparse.ArgumentParser:
 def agent_main(argv: list[str] | None = None) -> int:
     args = agent_parser().parse_args(argv)
     try:
+        set_scheduling(args.sched)
         from .agent import Agent, AgentConfig
 
         config = AgentConfig(
@@ -186,6 +192,8 @@ def fleet_parser() -> argparse.ArgumentParser:
     launch.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds (default 600)")
     launch.add_argument("--json", action="store_true", help="print the result as JSON")
     launch.add_argument("--open", action="store_true", help="run the router without authentication and access control (default: generated credentials)")
+    launch.add_argument("--sched", choices=SCHED_POLICIES, default="batch",
+                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch: they share this machine's cores)")
     credentials = commands.add_parser(
         "credentials", help="write a fleet's Zenoh credentials and access-control rules into a folder, for a fleet run by hand",
         description="Generate one user and password per agent, one for the manager and one for the router, and write the Zenoh "
@@ -310,7 +318,7 @@ def fleet_main(argv: list[str] | None = None) -> int:
         map_spec = args.map if not args.scen or args.map.endswith(".map") else args.map
         result = launch(instance.grid, map_spec, instance.starts, instance.goals, fleet=args.fleet, seed=args.seed, model=args.model,
                         max_steps=args.max_steps, timeout=args.timeout, port=args.port, tie_break=args.tie_break,
-                        access_control=not args.open)
+                        access_control=not args.open, sched=args.sched)
     except ScrimpError as error:
         print(f"scrimp-fleet: error: {error}", file=sys.stderr)
         return 2

@@ -35,6 +35,7 @@ from .access import FleetCredentials
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
+from .scheduling import SCHED_POLICIES
 from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from ..world.grid import GridMap
 from ..world.metrics import EpisodeRecorder
@@ -329,12 +330,19 @@ class LocalFleet:
     credentials are for the ids ``agent_ids`` (default: one per start) and live in a private temporary
     folder removed on ``close``. ``access_control=False`` runs an open router (tests of the agents' own
     defences against traffic the router would refuse).
+
+    The agents share this machine's cores, so they run under ``sched`` (``scrimp-agent --sched``):
+    ``"batch"`` by default (SCHED_BATCH: an agent whose message wakes it does not preempt another agent
+    in the middle of its step; 16 agents on 2 cores step about 8% faster), ``"normal"`` for the
+    default policy.
     """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
                  port: int | None = None, agent_args: list[str] | None = None, access_control: bool = True,
-                 agent_ids=None) -> None:
-        self.fleet, self.map_spec, self.grid, self.seed, self.model = fleet, map_spec, grid, seed, model
+                 agent_ids=None, sched: str = "batch") -> None:
+        if sched not in SCHED_POLICIES:
+            raise ScrimpError(f"sched must be one of {', '.join(SCHED_POLICIES)}, got {sched!r}")
+        self.fleet, self.map_spec, self.grid, self.seed, self.model, self.sched = fleet, map_spec, grid, seed, model, sched
         self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"
         self.agent_args = agent_args or []
         self.starts = np.asarray(starts, dtype=np.int64)
@@ -380,7 +388,7 @@ class LocalFleet:
         start = self.starts[agent] if start is None else start
         secured = ["--zenoh-config", str(self.files.agent(agent))] if self.files is not None else []
         command = agent_command(self.fleet, agent, start, self.endpoint, map_spec=self.map_spec, seed=self.seed, model=self.model,
-                                extra=secured + self.agent_args + list(extra or []))
+                                extra=secured + ["--sched", self.sched] + self.agent_args + list(extra or []))
         env = dict(os.environ, OMP_NUM_THREADS="1")
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, preexec_fn=_die_with_parent)
         self.processes[agent] = process
@@ -419,8 +427,10 @@ class LocalFleet:
 
 def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, *, fleet: str = "launch", seed: int = 0,
            model: str | None = None, max_steps: int = 256, timeout: float = 600.0, port: int | None = None,
-           agent_args: list[str] | None = None, progress=None, tie_break: str | None = None, access_control: bool = True) -> LaunchResult:
-    """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report."""
+           agent_args: list[str] | None = None, progress=None, tie_break: str | None = None, access_control: bool = True,
+           sched: str = "batch") -> LaunchResult:
+    """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report
+    (``sched``: the agents' scheduling policy, ``LocalFleet``)."""
     import json
 
     agents = list(range(len(starts)))
@@ -430,7 +440,7 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
         agent_args = list(agent_args or []) + ["--tie-break", tie_break]
     began = time.monotonic()
     with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args,
-                    access_control=access_control) as local:
+                    access_control=access_control, sched=sched) as local:
         for agent in agents:
             local.spawn(agent)
         result = run_to_goals(local.manager, {a: tuple(goals[a]) for a in agents}, max_steps=max_steps, timeout=timeout,
