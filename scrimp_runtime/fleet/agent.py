@@ -90,6 +90,8 @@ SILENT_PHASES = 3  # a member that let this many phases in a row pass without a 
 LINGER = 0.25  # s a leaving agent waits before withdrawing its token (data and tokens travel apart)
 _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal": GoalAssignment}
 _LEAF_OF_KIND = {KIND_STATE: "state", KIND_PROPOSAL: "proposal", KIND_COMMIT: "commit"}
+_KIND_OF_TYPE = {State: KIND_STATE, Proposal: KIND_PROPOSAL, Commit: KIND_COMMIT}
+KEY_CACHE_SIZE = 4096  # agent keys parsed once each (a flood of made-up keys is parsed every time, never stored)
 
 
 @dataclass
@@ -320,6 +322,7 @@ class Agent:
         self.resent = 0
         self.asked = 0
         self._told_settling: set[int] = set()  # peers we said settle differently (once each, on stderr)
+        self._agent_keys: dict[str, tuple[int, str]] = {}  # agent key -> (agent id, leaf), as agent_of_key parsed it
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -362,7 +365,11 @@ class Agent:
         payload = sample.payload.to_bytes()
         self.inbox.received += 1
         self.inbox.bytes += len(payload)
-        parsed = agent_of_key(key, self.keys["agent"])
+        parsed = self._agent_keys.get(key)
+        if parsed is None:
+            parsed = agent_of_key(key, self.keys["agent"])
+            if parsed is not None and len(self._agent_keys) < KEY_CACHE_SIZE:
+                self._agent_keys[key] = parsed
         if parsed is None:
             self.inbox.drops["bad key"] += 1
             return
@@ -402,8 +409,7 @@ class Agent:
         if message.step > current + 1 and (not isinstance(message, State) or message.step > current + 1000):
             self.inbox.drops["future"] += 1
             return
-        kind = {State: KIND_STATE, Proposal: KIND_PROPOSAL, Commit: KIND_COMMIT}[type(message)]
-        self.inbox.put(kind, message)
+        self.inbox.put(_KIND_OF_TYPE[type(message)], message)
 
     def _on_request(self, sample) -> None:
         """A member asks us (``scrimp/<fleet>/request/<our id>/<asker>``) for a message it misses."""

@@ -77,10 +77,15 @@ def blocking_counts(
     positions = np.asarray(positions, dtype=np.int64)
     goals = np.asarray(goals, dtype=np.int64)
     counts = np.zeros(len(positions), dtype=np.int64)
-    blockers = np.flatnonzero(on_goal)
-    if of is not None:
-        blockers = np.intersect1d(blockers, np.asarray(of, dtype=np.int64))
-    walkers = np.flatnonzero(~np.asarray(on_goal, dtype=bool))
+    on_goal = np.asarray(on_goal, dtype=bool)
+    if of is None:
+        blockers = np.flatnonzero(on_goal)
+    else:
+        of = np.asarray(of, dtype=np.int64).reshape(-1)
+        blockers = of[on_goal[of]]
+        if len(blockers) > 1:
+            blockers = np.unique(blockers)  # sorted and distinct, as the whole team's
+    walkers = np.flatnonzero(~on_goal)
     if not len(blockers) or not len(walkers):
         return counts
     slots = distances.slots(goals[walkers])  # (W,)
