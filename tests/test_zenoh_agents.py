@@ -848,9 +848,10 @@ def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_les
 
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux's")
-def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_asked():
+def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_asked_and_zenoh_in_one_thread():
     """Agents that share the machine's cores run under SCHED_BATCH (``LocalFleet``'s default): the agent
-    process sets it before it opens its Zenoh session, so Zenoh's and onnxruntime's threads have it too."""
+    process sets it before it opens its Zenoh session, so Zenoh's and onnxruntime's threads have it too.
+    The agents and the router run Zenoh's runtime in one thread."""
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 2, seed=3)
     for sched, policy in (("batch", os.SCHED_BATCH), ("normal", os.SCHED_OTHER)):
@@ -858,12 +859,26 @@ def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_a
             for agent in range(2):
                 local.spawn(agent)
             local.manager.wait_for({0, 1}, timeout=60)
-            for process in local.processes.values():
+            for process in [*local.processes.values(), local.router]:
                 threads = [int(tid) for tid in os.listdir(f"/proc/{process.pid}/task")]
-                assert len(threads) > 3  # the stepping thread, Zenoh's runtime, ...
-                assert {os.sched_getscheduler(tid) for tid in threads} == {policy}, sched
+                names = {open(f"/proc/{process.pid}/task/{tid}/comm").read().strip() for tid in threads}
+                assert "app-0" in names and not names & {"rx-0", "rx-1", "tx-0", "net-0", "acc-0"}, names  # one Zenoh runtime thread
+                if process is not local.router:
+                    assert len(threads) > 2  # the stepping thread, Zenoh's runtime, its callbacks, ...
+                    assert {os.sched_getscheduler(tid) for tid in threads} == {policy}, sched
     with pytest.raises(ScrimpError, match="sched must be one of normal, batch"):
         LocalFleet("schedbad", "empty-10", grid, instance.starts, sched="fifo")
+
+
+def test_one_runtime_thread_is_asked_for_unless_the_environment_says_otherwise():
+    from scrimp_runtime.fleet.scheduling import ONE_RUNTIME_THREAD, one_runtime_thread
+
+    environ = {}
+    one_runtime_thread(environ)
+    assert environ == {"ZENOH_RUNTIME": ONE_RUNTIME_THREAD}
+    environ = {"ZENOH_RUNTIME": "()"}
+    one_runtime_thread(environ)
+    assert environ == {"ZENOH_RUNTIME": "()"}
 
 
 def test_set_scheduling_refuses_an_unknown_policy_and_normal_changes_nothing():

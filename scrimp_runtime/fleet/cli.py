@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import ScrimpError
 from .protocol import validate_agent_id, validate_fleet_name
-from .scheduling import SCHED_POLICIES, set_scheduling
+from .scheduling import SCHED_POLICIES, one_runtime_thread, set_scheduling
 
 
 def _cell(text: str) -> tuple[int, int]:
@@ -81,7 +81,10 @@ def _tie_break_argument(parser: argparse.ArgumentParser, note: str) -> None:
 
 # ------------------------------------------------------------------------------------ scrimp-agent
 def agent_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.fleet.agent).")
+    parser = argparse.ArgumentParser(
+        prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.fleet.agent).",
+        epilog="Zenoh's runtime runs in one thread (its receive, send and network work handed over to one worker) unless the "
+               "environment sets ZENOH_RUNTIME (ZENOH_RUNTIME='()' gives Zenoh's defaults).")
     parser.add_argument("--fleet", default="default", help="fleet name: key expressions live under scrimp/<fleet>/ (default 'default')")
     parser.add_argument("--id", type=int, required=True, help="this agent's id (unique in the fleet)")
     parser.add_argument("--start", type=_cell, required=True, help="the robot's cell ROW,COL")
@@ -116,6 +119,7 @@ def agent_main(argv: list[str] | None = None) -> int:
     args = agent_parser().parse_args(argv)
     try:
         set_scheduling(args.sched)
+        one_runtime_thread()
         from .agent import Agent, AgentConfig
 
         config = AgentConfig(

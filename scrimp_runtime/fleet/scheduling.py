@@ -1,4 +1,5 @@
-"""The CPU scheduling policy of an agent process (``scrimp-agent --sched``, ``LocalFleet(sched=)``)."""
+"""How an agent process uses the CPU: its scheduling policy (``scrimp-agent --sched``,
+``LocalFleet(sched=)``) and the threads of its Zenoh runtime (``one_runtime_thread``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,18 @@ import os
 from ..errors import ScrimpError
 
 SCHED_POLICIES = ("normal", "batch")
+
+# Zenoh's runtime in one thread: its receive, send, network and accept work handed over to its
+# application pool of one worker (by default five pools and six threads, rx with two). An agent hears
+# about 50 small messages a step; on few cores each hand-over between those threads is a context switch.
+ONE_RUNTIME_THREAD = "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"
+
+
+def one_runtime_thread(environ=None) -> None:
+    """Ask for Zenoh's runtime in one thread (``ZENOH_RUNTIME``, read when the process opens its first
+    session), unless the environment already says how to run it (``ZENOH_RUNTIME=()``: Zenoh's own
+    defaults)."""
+    (os.environ if environ is None else environ).setdefault("ZENOH_RUNTIME", ONE_RUNTIME_THREAD)
 
 
 def set_scheduling(policy: str) -> None:
