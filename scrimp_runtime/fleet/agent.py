@@ -768,7 +768,7 @@ class Agent:
         n, info = len(ids), self.planner.model.info
         team = Team(
             proposed=np.zeros(n, np.int64),
-            policies=np.tile(np.eye(5)[STAY], (n, 1)),
+            policies=np.zeros((n, 5)),
             values=np.zeros(n),
             h_next=np.zeros((n, info.lstm_size), np.float32),
             c_next=np.zeros((n, info.lstm_size), np.float32),
@@ -776,6 +776,7 @@ class Agent:
             buffer=EpisodicBuffer(n),
             priorities=np.zeros(n),
         )
+        team.policies[:, STAY] = 1.0
         team.buffer.reset(cells)
         rows = {self.id: (proposed, forward.policies[0], forward.values[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells, priority)}
         for agent, p in proposals.items():

@@ -87,8 +87,8 @@ class CandidateOrder:
             usable &= preference > 0
             usable[:, STAY] = True
             order = np.lexsort((draws, occupied, distance, -preference), axis=-1)
-        ranked = np.take_along_axis(ids, order, axis=1)
-        ranked = np.where(np.take_along_axis(usable, order, axis=1), ranked, -1).tolist()
+        rows = self.agents[:, None]  # (take_along_axis's index building costs more than the gather on small teams)
+        ranked = np.where(usable[rows, order], ids[rows, order], -1).tolist()
         occupant_list = occupant.tolist()
         occupant[position] = -1
         return [[cell for cell in row if cell >= 0] for row in ranked], occupant_list
@@ -253,7 +253,7 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     ids = np.asarray(agent_ids, dtype=np.int64)
     preference = np.array(policies, dtype=np.float64, copy=True)
     if sampled:  # p * exp(Gumbel noise): sorting by it samples without replacement (zeros stay zero)
-        u = np.clip(keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step, 1), 1e-300, 1.0 - 1e-16)
+        u = np.minimum(np.maximum(keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step, 1), 1e-300), 1.0 - 1e-16)  # clip
         preference = preference * np.exp(-np.log(-np.log(u)))
     preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
     order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)

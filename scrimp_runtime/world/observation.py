@@ -160,7 +160,7 @@ def build_observations(
 
     viewer, win_r, win_c = np.nonzero(others)
     seen = occupant[viewer, win_r, win_c]
-    projected = np.clip(all_goals[seen] - positions[viewer], -radius, radius) + radius
+    projected = np.minimum(np.maximum(all_goals[seen] - positions[viewer], -radius), radius) + radius  # np.clip's wrapper costs more
     obs[viewer, 7, projected[:, 0], projected[:, 1]] = 1.0
 
     vec = np.zeros((num, VECTOR_SIZE), dtype=np.float32)
