@@ -55,6 +55,8 @@ def test_keys_that_broadcast_or_hold_other_integer_types_take_the_numpy_form_wit
     assert np.array_equal(keyed.keyed_hash(7, ids.astype(np.int32)), keyed.keyed_hash(7, ids))  # the same words as int64
     assert np.array_equal(keyed.keyed_hash(7, ids[::2]), keyed.keyed_hash(7, ids[::2].copy()))  # not contiguous
     assert keyed.keyed_uniforms(0, 7, ids).shape == (6, 0)
+    long_key = (7, *([ids] * 20))  # more array words than the extension takes
+    assert np.array_equal(keyed.keyed_hash(*long_key), _numpy_form(keyed.keyed_hash, *long_key))
 
 
 def test_uniforms_are_the_hash_bits_and_the_ith_draw_is_the_key_extended_by_i():
