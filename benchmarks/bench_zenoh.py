@@ -30,7 +30,7 @@ import numpy as np
 
 from scrimp_runtime import GridMap, Planner
 from scrimp_runtime.fleet.manager import launch
-from scrimp_runtime.fleet.scheduling import SCHED_POLICIES
+from scrimp_runtime.fleet.scheduling import SCHED_POLICIES, shared_cores_policy
 from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.scenario import random_instance_on
 
@@ -48,7 +48,7 @@ def planner_reference(grid: GridMap, instance, seed: int, steps: int, tie_break:
     return times
 
 
-def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str, tie_break: str, sched: str = "batch") -> dict:
+def fleet_run(grid: GridMap, instance, seed: int, steps: int, agent_args: list[str], fleet: str, tie_break: str, sched: str | None = None) -> dict:
     result = launch(grid, "warehouse", instance.starts, instance.goals, fleet=fleet, seed=seed, max_steps=steps, timeout=900, agent_args=agent_args,
                     tie_break=tie_break, sched=sched)
     reports = [r for r in result.agent_reports if "steps" in r]
@@ -90,8 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
                         help=f"the fleet's settling mode, and the reference Planner's (default {DEFAULT_TIE_BREAK}; "
                              "value: the proposals also carry the recurrent state)")
-    parser.add_argument("--sched", choices=SCHED_POLICIES, default="batch",
-                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch, as scrimp-fleet launch)")
+    parser.add_argument("--sched", choices=SCHED_POLICIES, default=shared_cores_policy(),
+                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch on Linux, as scrimp-fleet launch)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     grid = GridMap.builtin("warehouse")

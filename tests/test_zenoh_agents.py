@@ -881,6 +881,16 @@ def test_one_runtime_thread_is_asked_for_unless_the_environment_says_otherwise()
     assert environ == {"ZENOH_RUNTIME": "()"}
 
 
+def test_agents_sharing_cores_default_to_batch_only_where_linux_has_it(monkeypatch):
+    from scrimp_runtime.fleet import scheduling
+
+    assert scheduling.shared_cores_policy() == ("batch" if hasattr(os, "SCHED_BATCH") else "normal")
+    monkeypatch.delattr(scheduling.os, "SCHED_BATCH", raising=False)
+    assert scheduling.shared_cores_policy() == "normal"
+    with pytest.raises(ScrimpError, match="needs Linux"):
+        scheduling.set_scheduling("batch")
+
+
 def test_set_scheduling_refuses_an_unknown_policy_and_normal_changes_nothing():
     from scrimp_runtime.fleet.scheduling import set_scheduling
 

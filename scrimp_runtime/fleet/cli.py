@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import ScrimpError
 from .protocol import validate_agent_id, validate_fleet_name
-from .scheduling import SCHED_POLICIES, one_runtime_thread, set_scheduling
+from .scheduling import SCHED_POLICIES, one_runtime_thread, set_scheduling, shared_cores_policy
 
 
 def _cell(text: str) -> tuple[int, int]:
@@ -196,8 +196,8 @@ def fleet_parser() -> argparse.ArgumentParser:
     launch.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds (default 600)")
     launch.add_argument("--json", action="store_true", help="print the result as JSON")
     launch.add_argument("--open", action="store_true", help="run the router without authentication and access control (default: generated credentials)")
-    launch.add_argument("--sched", choices=SCHED_POLICIES, default="batch",
-                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch: they share this machine's cores)")
+    launch.add_argument("--sched", choices=SCHED_POLICIES, default=shared_cores_policy(),
+                        help="the agents' CPU scheduling policy (scrimp-agent --sched; default batch on Linux: they share this machine's cores)")
     credentials = commands.add_parser(
         "credentials", help="write a fleet's Zenoh credentials and access-control rules into a folder, for a fleet run by hand",
         description="Generate one user and password per agent, one for the manager and one for the router, and write the Zenoh "

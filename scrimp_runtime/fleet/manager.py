@@ -35,7 +35,7 @@ from .access import FleetCredentials
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
-from .scheduling import SCHED_POLICIES, one_runtime_thread
+from .scheduling import SCHED_POLICIES, one_runtime_thread, shared_cores_policy
 from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from ..world.grid import GridMap
 from ..world.metrics import EpisodeRecorder
@@ -332,14 +332,15 @@ class LocalFleet:
     defences against traffic the router would refuse).
 
     The agents share this machine's cores, so they run under ``sched`` (``scrimp-agent --sched``):
-    ``"batch"`` by default (SCHED_BATCH: an agent whose message wakes it does not preempt another agent
-    in the middle of its step), ``"normal"`` for the default policy. The router runs Zenoh's runtime in
+    ``"batch"`` by default where Linux has it (SCHED_BATCH: an agent whose message wakes it does not
+    preempt another agent in the middle of its step), ``"normal"`` for the default policy. The router runs Zenoh's runtime in
     one thread, as every agent does (``scheduling.one_runtime_thread``), unless ``ZENOH_RUNTIME`` is set.
     """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
                  port: int | None = None, agent_args: list[str] | None = None, access_control: bool = True,
-                 agent_ids=None, sched: str = "batch") -> None:
+                 agent_ids=None, sched: str | None = None) -> None:
+        sched = shared_cores_policy() if sched is None else sched
         if sched not in SCHED_POLICIES:
             raise ScrimpError(f"sched must be one of {', '.join(SCHED_POLICIES)}, got {sched!r}")
         self.fleet, self.map_spec, self.grid, self.seed, self.model, self.sched = fleet, map_spec, grid, seed, model, sched
@@ -430,7 +431,7 @@ class LocalFleet:
 def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, *, fleet: str = "launch", seed: int = 0,
            model: str | None = None, max_steps: int = 256, timeout: float = 600.0, port: int | None = None,
            agent_args: list[str] | None = None, progress=None, tie_break: str | None = None, access_control: bool = True,
-           sched: str = "batch") -> LaunchResult:
+           sched: str | None = None) -> LaunchResult:
     """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report
     (``sched``: the agents' scheduling policy, ``LocalFleet``)."""
     import json

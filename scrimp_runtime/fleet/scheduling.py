@@ -22,6 +22,11 @@ def one_runtime_thread(environ=None) -> None:
     (os.environ if environ is None else environ).setdefault("ZENOH_RUNTIME", ONE_RUNTIME_THREAD)
 
 
+def shared_cores_policy() -> str:
+    """The policy for agents that share a machine's cores: ``batch`` where Linux's SCHED_BATCH exists."""
+    return "batch" if hasattr(os, "SCHED_BATCH") else "normal"
+
+
 def set_scheduling(policy: str) -> None:
     """Give this process (and the threads it starts from now on) the CPU scheduling ``policy``.
 
