@@ -833,6 +833,8 @@ def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_les
     """benchmarks/bench_zenoh.py end to end on 4 agents: the fleet solves with no collision, the JSON names
     the mode, and a fleet under the shield receives under half the bytes of one settling by value (its
     proposals carry no recurrent state)."""
+    from scrimp_runtime.fleet.scheduling import shared_cores_policy
+
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_zenoh.py"
     received = {}
     for mode in ("pibt", "value"):
@@ -841,7 +843,7 @@ def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_les
         assert done.returncode == 0, done.stderr[-2000:]
         out = json.loads(done.stdout)
         clean = out["clean"]
-        assert out["tie_break"] == mode and out["sched"] == "batch" and clean["solved"] and clean["collisions"] == {"vertex": 0, "swap": 0}
+        assert out["tie_break"] == mode and out["sched"] == shared_cores_policy() and clean["solved"] and clean["collisions"] == {"vertex": 0, "swap": 0}
         assert "lossy" not in out and out["reference_planner_step_ms"]["median"] > 0
         received[mode] = clean["bytes_per_agent_per_step"]["received"]
     assert received["pibt"] < received["value"] / 2, received
