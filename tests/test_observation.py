@@ -8,6 +8,8 @@ from collections import deque
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from scrimp_runtime.world.distance import DistanceCache
 from scrimp_runtime.errors import ScrimpError
@@ -512,3 +514,55 @@ def test_two_agents_on_one_cell_of_a_hypothesis_show_the_later_one(dense, monkey
     monkeypatch.setattr(observation, "DENSE_OCCUPANCY_CELLS", 0 if dense else 1 << 30)
     other = build_observations(grid, cache, positions, goals, 3, viewers=np.array([0, 1, 0, 1]), layers=np.array([0, 0, 1, 1]))
     np.testing.assert_array_equal(small[0], other[0])  # the two lookups agree
+
+
+@pytest.mark.skipif(__import__("scrimp_runtime.world.observation", fromlist=["_observe"])._observe is None,
+                    reason="the compiled observation channels were not built here")
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([3, 5, 7, 9]), st.integers(1, 4), st.booleans())
+def test_the_compiled_channels_equal_the_numpy_form(seed, fov, layers, crowd):
+    """``_observe.channels`` against the numpy form, bit for bit: random maps, teams, viewers and
+    layers, with agents of a layer sharing cells (``crowd``: as a hypothesis may put them)."""
+    import scrimp_runtime.world.observation as observation
+
+    rng = np.random.default_rng(seed)
+    grid = GridMap(rng.random((int(rng.integers(3, 16)), int(rng.integers(3, 16)))) < rng.uniform(0, 0.4))
+    free = np.argwhere(~grid.obstacles)
+    if len(free) == 0:
+        return
+    team = int(rng.integers(1, 12))
+    pick = (lambda: free[rng.integers(0, len(free), team)]) if crowd or team > len(free) else (lambda: free[rng.choice(len(free), team, replace=False)])
+    positions = np.stack([pick() for _ in range(layers)])
+    goals = free[rng.integers(0, len(free), team)]
+    viewers = rng.integers(0, team, int(rng.integers(0, 2 * team + 1)))
+    kwargs = dict(viewers=viewers, layers=rng.integers(0, layers, len(viewers)), reward_ex_prev=rng.normal(size=len(viewers)))
+    cache = DistanceCache(grid)
+    compiled = build_observations(grid, cache, positions, goals, fov, **kwargs)
+    saved, observation._observe = observation._observe, None
+    try:
+        reference = build_observations(grid, cache, positions, goals, fov, **kwargs)
+    finally:
+        observation._observe = saved
+    np.testing.assert_array_equal(compiled[0], reference[0])
+    np.testing.assert_array_equal(compiled[1], reference[1])
+
+
+@pytest.mark.skipif(__import__("scrimp_runtime.world.observation", fromlist=["_observe"])._observe is None,
+                    reason="the compiled observation channels were not built here")
+def test_the_extension_refuses_buffers_that_disagree_and_cells_off_the_map():
+    from scrimp_runtime.world import _observe
+
+    padded = np.zeros(5 * 5, np.uint8)  # a 3x3 map with a border of one cell
+    dist = np.zeros((1, 5, 5), np.int32)
+    goals = np.array([[1, 1]], np.int64)
+    one = np.zeros(1, np.int64)
+    obs = np.zeros((1, 8, 3, 3), np.float32)
+    _observe.channels(dist, padded, 5, np.array([[[1, 1]]], np.int64), goals, one, one, 3, 2**31 - 1, obs)  # fine
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _observe.channels(dist, padded, 5, np.array([[[1, 1]]], np.int64), goals, one, one, 3, 2**31 - 1, np.zeros((1, 8, 3, 2), np.float32))
+    with pytest.raises(ValueError, match="off the map"):
+        _observe.channels(dist, padded, 5, np.array([[[3, 1]]], np.int64), goals, one, one, 3, 2**31 - 1, obs)
+    with pytest.raises(IndexError, match="out of range"):
+        _observe.channels(dist, padded, 5, np.array([[[1, 1]]], np.int64), goals, np.ones(1, np.int64), one, 3, 2**31 - 1, obs)
+    with pytest.raises(ValueError, match="fov must be odd"):
+        _observe.channels(dist, padded, 5, np.array([[[1, 1]]], np.int64), goals, one, one, 4, 2**31 - 1, obs)

@@ -19,11 +19,20 @@ grows downward), ``d = hypot(dx, dy)``; ``dx/d = dy/d = 0`` on the goal. The dis
 ``d / (d + DISTANCE_SCALE)``, not the raw ``d`` the authors' code feeds: it is monotonic, keeps its
 resolution near the goal where decisions are made, and stays in ``[0, 1)`` on any map, so a policy
 trained on 40x40 worlds sees familiar values on a 256x256 one.
+
+Where the optional extension ``_observe`` is built, the eight channels are written by it in one call
+(the numpy form ``_channels`` stays for maps whose occupancy lookup is not dense, and as the reference
+the tests hold it equal to); the distance windows and ``vec`` are numpy's either way.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+try:
+    from . import _observe
+except ImportError:  # built without a C compiler: the numpy form
+    _observe = None
 
 from .distance import UNREACHABLE, DistanceCache
 from ..errors import ScrimpError
@@ -87,6 +96,39 @@ def _occupants(flat: np.ndarray, query: np.ndarray, cells: int) -> np.ndarray:
     return np.where(sorted_keys[at] == query, who[at], -1)
 
 
+def _channels(obs, dist, padded, width, layered, all_goals, me, layer, positions, goals, radius) -> None:
+    """The eight channels into ``obs``, in numpy (``_observe.channels`` gives the same in one call)."""
+    num, fov = len(obs), 2 * radius + 1
+    centre = dist[:, 1:-1, 1:-1]
+    one_closer = np.where(centre == UNREACHABLE, -2, centre - 1)  # -2 never matches a distance
+    np.equal(dist[:, :-2, 1:-1], one_closer, out=obs[:, 0], casting="unsafe")  # up
+    np.equal(dist[:, 2:, 1:-1], one_closer, out=obs[:, 1], casting="unsafe")  # down
+    np.equal(dist[:, 1:-1, :-2], one_closer, out=obs[:, 2], casting="unsafe")  # left
+    np.equal(dist[:, 1:-1, 2:], one_closer, out=obs[:, 3], casting="unsafe")  # right
+
+    # Obstacles and agents from the map padded by the window (padding = obstacle / no agent).
+    pad = radius
+    cells = padded.size
+    all_flat = (layered[..., 0] + pad) * width + layered[..., 1] + pad  # (L, N)
+    centre_flat = all_flat[layer, me]
+    inner = _window_offsets(radius, width)  # (F^2,)
+    window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
+    obs[:, 4] = padded.reshape(-1)[window].reshape(num, fov, fov)
+    occupant = _occupants(all_flat, window + cells * layer[:, None], cells).reshape(num, fov, fov)
+    others = occupant >= 0
+    others[:, radius, radius] = False  # the agent itself
+    obs[:, 5] = others
+
+    offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
+    agents = np.flatnonzero(np.all(np.abs(offset_to_goal) <= radius, axis=1))
+    obs[agents, 6, offset_to_goal[agents, 0] + radius, offset_to_goal[agents, 1] + radius] = 1.0
+
+    viewer, win_r, win_c = np.nonzero(others)
+    seen = occupant[viewer, win_r, win_c]
+    projected = np.minimum(np.maximum(all_goals[seen] - positions[viewer], -radius), radius) + radius  # np.clip's wrapper costs more
+    obs[viewer, 7, projected[:, 0], projected[:, 1]] = 1.0
+
+
 def build_observations(
     grid: GridMap,
     distances: DistanceCache,
@@ -133,35 +175,15 @@ def build_observations(
     span = np.arange(-radius - 1, radius + 2)
     dist = distances.at(slots[:, None, None], positions[:, 0, None, None] + span[None, :, None],
                         positions[:, 1, None, None] + span[None, None, :])  # (N, F+2, F+2)
-    centre = dist[:, 1:-1, 1:-1]
-    one_closer = np.where(centre == UNREACHABLE, -2, centre - 1)  # -2 never matches a distance
-    np.equal(dist[:, :-2, 1:-1], one_closer, out=obs[:, 0], casting="unsafe")  # up
-    np.equal(dist[:, 2:, 1:-1], one_closer, out=obs[:, 1], casting="unsafe")  # down
-    np.equal(dist[:, 1:-1, :-2], one_closer, out=obs[:, 2], casting="unsafe")  # left
-    np.equal(dist[:, 1:-1, 2:], one_closer, out=obs[:, 3], casting="unsafe")  # right
-
-    # Obstacles and agents from the map padded by the window (padding = obstacle / no agent).
     pad = radius
     height, width = grid.height + 2 * pad, grid.width + 2 * pad
     cells = height * width
-    all_flat = (layered[..., 0] + pad) * width + layered[..., 1] + pad  # (L, N)
-    centre_flat = all_flat[layer, me]
-    inner = _window_offsets(radius, width)  # (F^2,)
-    window = centre_flat[:, None] + inner  # (N, F^2) flat cells of the padded map
-    obs[:, 4] = grid.padded(pad).reshape(-1)[window].reshape(num, fov, fov)
-    occupant = _occupants(all_flat, window + cells * layer[:, None], cells).reshape(num, fov, fov)
-    others = occupant >= 0
-    others[:, radius, radius] = False  # the agent itself
-    obs[:, 5] = others
-
+    if _observe is not None and len(layered) * cells <= DENSE_OCCUPANCY_CELLS:  # one call of the extension
+        _observe.channels(np.ascontiguousarray(dist, dtype=np.int32), grid.padded(pad).view(np.uint8), width, np.ascontiguousarray(layered),
+                          np.ascontiguousarray(all_goals), np.ascontiguousarray(me), np.ascontiguousarray(layer), fov, int(UNREACHABLE), obs)
+    else:
+        _channels(obs, dist, grid.padded(pad), width, layered, all_goals, me, layer, positions, goals, radius)
     offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
-    agents = np.flatnonzero(np.all(np.abs(offset_to_goal) <= radius, axis=1))
-    obs[agents, 6, offset_to_goal[agents, 0] + radius, offset_to_goal[agents, 1] + radius] = 1.0
-
-    viewer, win_r, win_c = np.nonzero(others)
-    seen = occupant[viewer, win_r, win_c]
-    projected = np.minimum(np.maximum(all_goals[seen] - positions[viewer], -radius), radius) + radius  # np.clip's wrapper costs more
-    obs[viewer, 7, projected[:, 0], projected[:, 1]] = 1.0
 
     vec = np.zeros((num, VECTOR_SIZE), dtype=np.float32)
     d_col = offset_to_goal[:, 1].astype(np.float64)
