@@ -16,7 +16,7 @@ fi
 pip=("$venv/bin/python" -m pip --disable-pip-version-check --quiet)
 
 stamp="$venv/.scrimp-installed-${extras:-core}"
-if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt setup.py ] && [ "$stamp" -nt scrimp_runtime/world/_bfs.c ] && [ "$stamp" -nt scrimp_runtime/world/_keyed.c ] && [ "$stamp" -nt scrimp_runtime/world/_observe.c ]; then
+if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt setup.py ] && [ "$stamp" -nt scrimp_runtime/world/_bfs.c ] && [ "$stamp" -nt scrimp_runtime/world/_keyed.c ] && [ "$stamp" -nt scrimp_runtime/world/_observe.c ] && [ "$stamp" -nt scrimp_runtime/planning/_pibt.c ]; then
   exit 0  # nothing changed since the last install
 fi
 

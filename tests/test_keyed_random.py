@@ -7,17 +7,15 @@ from hypothesis import strategies as st
 
 import scrimp_runtime.world.keyed_random as keyed
 
+from .forms import reference_form
+
 needs_compiled = pytest.mark.skipif(keyed._keyed is None, reason="the compiled keyed hashing was not built here")
 
 _words = st.integers(-(2**70), 2**70)
 
 
 def _numpy_form(function, *args):
-    saved, keyed._keyed = keyed._keyed, None
-    try:
-        return function(*args)
-    finally:
-        keyed._keyed = saved
+    return reference_form(keyed, "_keyed", function, *args)
 
 
 @st.composite

@@ -25,6 +25,8 @@ from scrimp_runtime.world.observation import (
     validate_fov,
 )
 
+from .forms import reference_form
+
 UP, DOWN, LEFT, RIGHT, OBST, AGENTS, GOAL, OTHER_GOALS = range(8)
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right (channels 0-3)
 
@@ -538,11 +540,7 @@ def test_the_compiled_channels_equal_the_numpy_form(seed, fov, layers, crowd):
     kwargs = dict(viewers=viewers, layers=rng.integers(0, layers, len(viewers)), reward_ex_prev=rng.normal(size=len(viewers)))
     cache = DistanceCache(grid)
     compiled = build_observations(grid, cache, positions, goals, fov, **kwargs)
-    saved, observation._observe = observation._observe, None
-    try:
-        reference = build_observations(grid, cache, positions, goals, fov, **kwargs)
-    finally:
-        observation._observe = saved
+    reference = reference_form(observation, "_observe", build_observations, grid, cache, positions, goals, fov, **kwargs)
     np.testing.assert_array_equal(compiled[0], reference[0])
     np.testing.assert_array_equal(compiled[1], reference[1])
 

@@ -16,6 +16,8 @@ from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.pibt import run_pibt, shield, solve_reference
 from scrimp_runtime.world.rules import STAY, check_joint_move, rotation_cycles
 
+from .forms import reference_form
+
 
 @st.composite
 def dense_states(draw):
@@ -59,6 +61,56 @@ def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by
     wanted = instance.starts[top] + ACTION_DELTAS[first[top]]
     if first[top] == STAY or not np.any(np.all(instance.starts == wanted, axis=1)):
         assert actions[top] == first[top]
+
+
+@pytest.mark.skipif(__import__("scrimp_runtime.planning.pibt", fromlist=["_pibt"])._pibt is None,
+                    reason="the compiled shield was not built here")
+@settings(max_examples=200, deadline=None)
+@given(dense_states(), st.sampled_from(["dirichlet", "ties", "zeros", "uniform"]), st.booleans())
+def test_the_compiled_shield_equals_the_python_form(state, kind, equal_priorities):
+    """``_pibt.shield`` against the Python ranking and ``joint_move``: the same joint move and first
+    choices, with preferences that tie (exactly equal entries, zeros that are not candidates) and
+    priorities that tie (the order then goes by id)."""
+    import scrimp_runtime.planning.pibt as pibt
+
+    instance, preference, priorities, ids, frozen, seed = state
+    rng = np.random.default_rng(seed + 1)
+    if kind == "ties":
+        preference = np.round(preference * 2) / 2  # many equal entries, some zero
+        preference[:, STAY] = np.maximum(preference[:, STAY], 0.5)
+    elif kind == "zeros":
+        preference = preference * (rng.random(preference.shape) < 0.5)
+    elif kind == "uniform":  # every move ties on preference: distance, then a free cell, then the draw decide
+        preference = np.ones_like(preference)
+    if kind != "uniform":
+        preference[np.arange(len(preference)), rng.integers(0, 5, len(preference))] = np.inf  # a proposal first, as the shield ranks it
+    if equal_priorities:
+        priorities = np.floor(priorities)
+    distances = DistanceCache(instance.grid)
+    args = (distances, instance.starts, instance.goals, preference, priorities)
+    compiled = shield(*args, seed=seed, step=5, agent_ids=ids)
+    reference = reference_form(pibt, "_pibt", shield, *args, seed=seed, step=5, agent_ids=ids)
+    np.testing.assert_array_equal(compiled[0], reference[0])
+    np.testing.assert_array_equal(compiled[1], reference[1])
+
+
+@pytest.mark.skipif(__import__("scrimp_runtime.planning.pibt", fromlist=["_pibt"])._pibt is None,
+                    reason="the compiled shield was not built here")
+def test_the_compiled_shield_refuses_buffers_that_disagree_and_cells_out_of_range():
+    from scrimp_runtime.planning import _pibt
+
+    here, order = np.array([0, 1], np.int64), np.array([1, 0], np.int64)
+    cells, distance = np.array([[0, 1, 2, 2, 2], [1, 0, 2, 2, 2]], np.int64), np.zeros((2, 5), np.int64)
+    draws, preference = np.zeros((2, 5)), np.ones((2, 5))
+    target, first = np.empty(2, np.int64), np.empty(2, np.int64)
+    _pibt.shield(here, cells, distance, draws, preference, order, 2, 2**31 - 1, target, first)
+    assert set(target.tolist()) <= {0, 1} and len(set(target.tolist())) == 2
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _pibt.shield(here, cells[:1], distance, draws, preference, order, 2, 2**31 - 1, target, first)
+    with pytest.raises(IndexError, match="out of range"):
+        _pibt.shield(np.array([0, 5], np.int64), cells, distance, draws, preference, order, 2, 2**31 - 1, target, first)
+    with pytest.raises(IndexError, match="next cell"):
+        _pibt.shield(here, cells + 3, distance, draws, preference, order, 2, 2**31 - 1, target, first)
 
 
 def _usable(instance, preference):

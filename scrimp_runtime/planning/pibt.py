@@ -37,6 +37,12 @@ from ..world.keyed_random import Stream, keyed_uniform, keyed_uniforms
 from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
 from .tie_breaking import LOST_ALTERNATIVE, LOST_STAYED, NO_CONFLICT, PUSHED
 
+try:
+    from . import _pibt
+except ImportError:  # built without a C compiler: the Python form
+    _pibt = None
+COMPILED_MAX_AGENTS = 4096  # the compiled shield recurses once per agent on the C stack; larger teams take the Python form
+
 SHIELD_PRIORITIES = ("distance", "value", "pibt")
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 
@@ -68,17 +74,23 @@ class CandidateOrder:
         self.ids = self.agents if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
         self._occupant = np.full(k + 1, -1, dtype=np.int64)
 
-    def rank(self, position: np.ndarray, step: int, preference: np.ndarray | None = None) -> tuple[list[list[int]], list[int]]:
-        """``(candidates, occupant)``: per agent its ranked next cells; per cell (and the sentinel) its agent or -1."""
-        occupant = self._occupant
-        occupant[position] = self.agents
+    def keys(self, position: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(cells, distance, draws)``, each ``(N, 5)`` in action order: the agents' next cells (compact
+        ids, K where blocked or off the map), their BFS distances to the goal (int64) and keyed draws."""
         here = self.cells[position]  # (N, 2)
         wanted = here[:, None, :] + ACTION_DELTAS[None, :, :]  # (N, 5, 2), at most one cell off the map
         distance = self.distances.at(self.slots, wanted[..., 0], wanted[..., 1]).astype(np.int64)
         ids = self.index[wanted[..., 0] + 1, wanted[..., 1] + 1]  # (N, 5), K where blocked or off the map
+        draws = keyed_uniforms(NUM_ACTIONS, self.seed, int(Stream.PIBT), self.ids, step)  # (N, 5)
+        return ids, distance, draws
+
+    def rank(self, position: np.ndarray, step: int, preference: np.ndarray | None = None) -> tuple[list[list[int]], list[int]]:
+        """``(candidates, occupant)``: per agent its ranked next cells; per cell (and the sentinel) its agent or -1."""
+        ids, distance, draws = self.keys(position, step)
+        occupant = self._occupant
+        occupant[position] = self.agents
         occupied = occupant[ids] >= 0
         occupied[:, STAY] = False
-        draws = keyed_uniforms(NUM_ACTIONS, self.seed, int(Stream.PIBT), self.ids, step)  # (N, 5)
         usable = distance < int(UNREACHABLE)
         if preference is None:
             order = np.lexsort((draws, occupied, distance), axis=-1)
@@ -198,10 +210,18 @@ def shield(
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
     here = graph.index[positions[:, 0], positions[:, 1]]
-    candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
-    with deep_recursion(n):
-        target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
-    firsts = np.array([row[0] for row in candidates], dtype=np.int64)
+    ranking = CandidateOrder(distances, goals, seed, ids)
+    if _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS:  # the same step in one call of the extension
+        cells, distance, draws = ranking.keys(here, step)
+        target, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        _pibt.shield(np.ascontiguousarray(here, dtype=np.int64), np.ascontiguousarray(cells, dtype=np.int64), np.ascontiguousarray(distance),
+                     np.ascontiguousarray(draws), np.ascontiguousarray(preference, dtype=np.float64),
+                     np.asarray(decision_order(priorities, ids), dtype=np.int64), ranking.num_cells, int(UNREACHABLE), target, firsts)
+    else:
+        candidates, occupant = ranking.rank(here, step, preference)
+        with deep_recursion(n):
+            target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
+        firsts = np.array([row[0] for row in candidates], dtype=np.int64)
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
 
