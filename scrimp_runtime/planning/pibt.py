@@ -72,7 +72,13 @@ class CandidateOrder:
         self.seed = seed
         self.agents = np.arange(len(goals))
         self.ids = self.agents if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
-        self._occupant = np.full(k + 1, -1, dtype=np.int64)
+        self._occupant_table = None  # rank's (K + 1,) occupant table, made on first use (the compiled shield needs none)
+
+    @property
+    def _occupant(self) -> np.ndarray:
+        if self._occupant_table is None:
+            self._occupant_table = np.full(self.num_cells + 1, -1, dtype=np.int64)
+        return self._occupant_table
 
     def keys(self, position: np.ndarray, step: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(cells, distance, draws)``, each ``(N, 5)`` in action order: the agents' next cells (compact

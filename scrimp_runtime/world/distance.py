@@ -210,6 +210,7 @@ class DistanceCache:
 
     def _reset_store(self) -> None:
         self._slot_map = np.full(self.grid.height * self.grid.width, -1, dtype=np.int64)  # flat goal cell -> slot
+        self._shape_u64 = np.array(self.grid.shape, dtype=np.uint64)  # slots' bounds check
         self._goal_of = np.zeros(0, dtype=np.int64)  # slot -> flat goal cell
         self._table = np.zeros((0, len(self._template)), dtype=np.int32)  # slot -> pool index of each tile
         self._complete = np.zeros(0, dtype=bool)  # slot -> every tile known
@@ -261,9 +262,9 @@ class DistanceCache:
         """The slot of each goal of an ``(N, 2)`` array (new goals get one; nothing is computed yet)."""
         goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
         flat = goals[:, 0] * self.grid.width + goals[:, 1]
-        inside = self.grid.in_bounds(goals)
+        inside = (goals.view(np.uint64) < self._shape_u64).all(axis=1)  # in bounds (a negative word is huge as unsigned)
         slots = self._slot_map[np.where(inside, flat, 0)]
-        if not inside.all() or np.any(slots < 0):
+        if not inside.all() or (slots < 0).any():
             free = self.grid.is_free(goals)
             if not free.all():
                 bad = goals[np.argmin(free)]
