@@ -853,7 +853,7 @@ def test_bench_zenoh_runs_a_fleet_of_each_settling_mode_and_the_shield_sends_les
 def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_asked_and_zenoh_in_one_thread():
     """Agents that share the machine's cores run under SCHED_BATCH (``LocalFleet``'s default): the agent
     process sets it before it opens its Zenoh session, so Zenoh's and onnxruntime's threads have it too.
-    The agents and the router run Zenoh's runtime in one thread."""
+    The agents run Zenoh's runtime in one thread."""
     grid = GridMap.builtin("empty-10")
     instance = random_instance_on(grid, 2, seed=3)
     for sched, policy in (("batch", os.SCHED_BATCH), ("normal", os.SCHED_OTHER)):
@@ -861,13 +861,12 @@ def test_a_local_fleet_runs_its_agents_under_sched_batch_in_every_thread_or_as_a
             for agent in range(2):
                 local.spawn(agent)
             local.manager.wait_for({0, 1}, timeout=60)
-            for process in [*local.processes.values(), local.router]:
+            for process in local.processes.values():
                 threads = [int(tid) for tid in os.listdir(f"/proc/{process.pid}/task")]
                 names = {open(f"/proc/{process.pid}/task/{tid}/comm").read().strip() for tid in threads}
                 assert "app-0" in names and not names & {"rx-0", "rx-1", "tx-0", "net-0", "acc-0"}, names  # one Zenoh runtime thread
-                if process is not local.router:
-                    assert len(threads) > 2  # the stepping thread, Zenoh's runtime, its callbacks, ...
-                    assert {os.sched_getscheduler(tid) for tid in threads} == {policy}, sched
+                assert len(threads) > 2  # the stepping thread, Zenoh's runtime, its callbacks, ...
+                assert {os.sched_getscheduler(tid) for tid in threads} == {policy}, sched
     with pytest.raises(ScrimpError, match="sched must be one of normal, batch"):
         LocalFleet("schedbad", "empty-10", grid, instance.starts, sched="fifo")
 

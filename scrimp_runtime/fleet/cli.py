@@ -119,7 +119,6 @@ def agent_main(argv: list[str] | None = None) -> int:
     args = agent_parser().parse_args(argv)
     try:
         set_scheduling(args.sched)
-        one_runtime_thread()
         from .agent import Agent, AgentConfig
 
         config = AgentConfig(
@@ -132,6 +131,7 @@ def agent_main(argv: list[str] | None = None) -> int:
         agent = Agent(config)
         signal.signal(signal.SIGTERM, lambda *_: agent.stop())
         signal.signal(signal.SIGINT, lambda *_: agent.stop())
+        one_runtime_thread()  # before the session opens (and only once the agent is set up: nothing else to run here)
         report = agent.run()
     except ScrimpError as error:
         print(f"scrimp-agent: error: {error}", file=sys.stderr)

@@ -35,7 +35,7 @@ from .access import FleetCredentials
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
-from .scheduling import SCHED_POLICIES, one_runtime_thread, shared_cores_policy
+from .scheduling import SCHED_POLICIES, shared_cores_policy
 from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from ..world.grid import GridMap
 from ..world.metrics import EpisodeRecorder
@@ -333,8 +333,9 @@ class LocalFleet:
 
     The agents share this machine's cores, so they run under ``sched`` (``scrimp-agent --sched``):
     ``"batch"`` by default where Linux has it (SCHED_BATCH: an agent whose message wakes it does not
-    preempt another agent in the middle of its step), ``"normal"`` for the default policy. The router runs Zenoh's runtime in
-    one thread, as every agent does (``scheduling.one_runtime_thread``), unless ``ZENOH_RUNTIME`` is set.
+    preempt another agent in the middle of its step), ``"normal"`` for the default policy. Every agent runs Zenoh's runtime in
+    one thread (``scheduling.one_runtime_thread``); the router keeps Zenoh's default pools (in one thread
+    it stalled the fleet for seconds under a flood of oversized messages).
     """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
@@ -353,9 +354,7 @@ class LocalFleet:
             self.credentials = FleetCredentials.generate(fleet, range(len(self.starts)) if agent_ids is None else agent_ids)
             self._folder = tempfile.TemporaryDirectory(prefix=f"scrimp-{fleet}-")
             self.files = self.credentials.write(self._folder.name)
-        router_env = dict(os.environ)
-        one_runtime_thread(router_env)  # it shares the cores with the agents as well
-        self.router = subprocess.Popen(router_command(self.endpoint, self.files and self.files.router), stdout=subprocess.DEVNULL, env=router_env,
+        self.router = subprocess.Popen(router_command(self.endpoint, self.files and self.files.router), stdout=subprocess.DEVNULL,
                                        stderr=subprocess.PIPE, preexec_fn=_die_with_parent)
         try:
             self.session = self._connect(timeout=30.0)
