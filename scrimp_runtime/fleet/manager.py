@@ -333,9 +333,9 @@ class LocalFleet:
 
     The agents share this machine's cores, so they run under ``sched`` (``scrimp-agent --sched``):
     ``"batch"`` by default where Linux has it (SCHED_BATCH: an agent whose message wakes it does not
-    preempt another agent in the middle of its step), ``"normal"`` for the default policy. Every agent runs Zenoh's runtime in
-    one thread (``scheduling.one_runtime_thread``); the router keeps Zenoh's default pools (in one thread
-    it stalled the fleet for seconds under a flood of oversized messages).
+    preempt another agent in the middle of its step), ``"normal"`` for the default policy. Every agent
+    runs Zenoh's runtime in one thread (``scheduling.one_runtime_thread``); the router keeps Zenoh's
+    default pools (in one thread it stalled the fleet for seconds under a flood of oversized messages).
     """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
