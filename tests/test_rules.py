@@ -500,8 +500,20 @@ def joint_moves(draw):
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(joint_moves())
-def test_rules_match_brute_force_and_stop_rule_is_safe(case):
+@given(joint_moves(), st.booleans())
+def test_rules_match_brute_force_and_stop_rule_is_safe(case, sorted_form):
+    """(with ``sorted_form``, the sorted lookups ``check_joint_move`` uses on large maps, on these small ones)"""
+    import scrimp_runtime.world.rules as rules
+
+    limit = rules.DENSE_JOINT_MOVE_CELLS
+    rules.DENSE_JOINT_MOVE_CELLS = 0 if sorted_form else limit
+    try:
+        _rules_match_brute_force_and_stop_rule_is_safe(case)
+    finally:
+        rules.DENSE_JOINT_MOVE_CELLS = limit
+
+
+def _rules_match_brute_force_and_stop_rule_is_safe(case):
     obstacles, starts, actions = case
     grid = GridMap(obstacles)
     positions = np.array(starts, dtype=np.int64)
