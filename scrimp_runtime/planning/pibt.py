@@ -139,8 +139,13 @@ def next_priorities(previous: np.ndarray, on_goal: np.ndarray, fractions: np.nda
 
 def decision_order(priorities: np.ndarray, agent_ids: np.ndarray | None = None) -> list[int]:
     """Agents by decreasing priority, equal priorities by increasing id (a total, shared order)."""
+    return _decision_indices(priorities, agent_ids).tolist()
+
+
+def _decision_indices(priorities: np.ndarray, agent_ids: np.ndarray | None = None) -> np.ndarray:
+    """``decision_order`` as an int64 array (what the compiled shield reads)."""
     ids = np.arange(len(priorities)) if agent_ids is None else np.asarray(agent_ids)
-    return np.lexsort((ids, -np.asarray(priorities, dtype=np.float64))).tolist()
+    return np.lexsort((ids, -np.asarray(priorities, dtype=np.float64))).astype(np.int64, copy=False)
 
 
 def joint_move(here: list[int], order: list[int], candidates: list[list[int]], occupant: list[int], target: list[int], rotations: bool = True) -> list[int]:
@@ -226,7 +231,7 @@ def shield(
         target, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         _pibt.shield(np.ascontiguousarray(here, dtype=np.int64), np.ascontiguousarray(cells, dtype=np.int64), np.ascontiguousarray(distance),
                      np.ascontiguousarray(draws), np.ascontiguousarray(preference, dtype=np.float64),
-                     np.asarray(decision_order(priorities, ids), dtype=np.int64), ranking.num_cells, int(UNREACHABLE), target, firsts)
+                     _decision_indices(priorities, ids), ranking.num_cells, int(UNREACHABLE), target, firsts)
     else:
         candidates, occupant = ranking.rank(here, step, preference)
         with deep_recursion(n):

@@ -8,7 +8,8 @@
  *     (int64 or uint64: the same 64 bits), N the same for every buffer word. ``out`` receives, per
  *     element: with count == 0 the hash (N uint64); with count == -1 the uniform (h >> 11) * 2**-53
  *     (N float64, keyed_uniform); with count > 0 the uniforms of splitmix(h ^ k) for k < count
- *     (N * count float64, row-major: keyed_uniforms). The first word must be a buffer.
+ *     (N * count float64, row-major: keyed_uniforms). The first word must be a buffer; at most
+ *     MAX_WORDS words (the module's constant of that name).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -104,4 +105,11 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_keyed", "Compiled keyed hashing (scrimp_runtime.world.keyed_random).", -1, methods};
 
-PyMODINIT_FUNC PyInit__keyed(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__keyed(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m != NULL && PyModule_AddIntConstant(m, "MAX_WORDS", MAX_WORDS) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -22,7 +22,6 @@ try:
     from . import _keyed
 except ImportError:  # built without a C compiler: the numpy form
     _keyed = None
-_COMPILED_MAX_WORDS = 16  # _keyed.chain's limit (MAX_WORDS in _keyed.c)
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -124,7 +123,7 @@ def _chain(key: tuple, count: int) -> np.ndarray:
 def _compiled_words(words: tuple) -> tuple[tuple, tuple[int, ...]] | None:
     """The words for ``_keyed.chain`` and the key's shape, when every array word is a C-contiguous
     array of 8-byte integers and all of them have one shape (nothing to broadcast); else None."""
-    if len(words) > _COMPILED_MAX_WORDS:
+    if len(words) > _keyed.MAX_WORDS:  # the extension's own limit
         return None
     shape, out = None, []
     for word in words:

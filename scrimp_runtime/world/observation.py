@@ -96,7 +96,7 @@ def _occupants(flat: np.ndarray, query: np.ndarray, cells: int) -> np.ndarray:
     return np.where(sorted_keys[at] == query, who[at], -1)
 
 
-def _channels(obs, dist, padded, width, layered, all_goals, me, layer, positions, goals, radius) -> None:
+def _channels(obs, dist, padded, width, layered, all_goals, me, layer, positions, offset_to_goal, radius) -> None:
     """The eight channels into ``obs``, in numpy (``_observe.channels`` gives the same in one call)."""
     num, fov = len(obs), 2 * radius + 1
     centre = dist[:, 1:-1, 1:-1]
@@ -119,7 +119,6 @@ def _channels(obs, dist, padded, width, layered, all_goals, me, layer, positions
     others[:, radius, radius] = False  # the agent itself
     obs[:, 5] = others
 
-    offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
     agents = np.flatnonzero(np.all(np.abs(offset_to_goal) <= radius, axis=1))
     obs[agents, 6, offset_to_goal[agents, 0] + radius, offset_to_goal[agents, 1] + radius] = 1.0
 
@@ -178,12 +177,12 @@ def build_observations(
     pad = radius
     height, width = grid.height + 2 * pad, grid.width + 2 * pad
     cells = height * width
+    offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
     if _observe is not None and len(layered) * cells <= DENSE_OCCUPANCY_CELLS:  # one call of the extension
         _observe.channels(np.ascontiguousarray(dist, dtype=np.int32), grid.padded(pad).view(np.uint8), width, np.ascontiguousarray(layered),
                           np.ascontiguousarray(all_goals), np.ascontiguousarray(me), np.ascontiguousarray(layer), fov, int(UNREACHABLE), obs)
     else:
-        _channels(obs, dist, grid.padded(pad), width, layered, all_goals, me, layer, positions, goals, radius)
-    offset_to_goal = goals - positions  # (N, 2) as (d_row, d_col)
+        _channels(obs, dist, grid.padded(pad), width, layered, all_goals, me, layer, positions, offset_to_goal, radius)
 
     vec = np.zeros((num, VECTOR_SIZE), dtype=np.float32)
     d_col = offset_to_goal[:, 1].astype(np.float64)
