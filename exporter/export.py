@@ -99,7 +99,8 @@ def export_package(
     """Write and verify the model package of ``net`` at ``out``; returns the verification report.
 
     ``precision`` fp16 or int8 stores the weights that way (fp16 keeps float32 inputs and outputs;
-    int8 is onnxruntime's dynamic quantization); the package is then verified against torch with the
+    int8 is onnxruntime's dynamic quantization, with 7-bit weights so that CPUs without VNNI do not
+    saturate); the package is then verified against torch with the
     precision's tolerance and must agree on the argmax action for ``min_agreement`` of random inputs
     run through all three graphs.
     """
@@ -168,7 +169,10 @@ def _convert(path: Path, precision: str, metadata: dict) -> None:
         from onnxruntime.quantization import QuantType, quantize_dynamic
 
         quantized = path.with_name(path.stem + ".int8.onnx")
-        quantize_dynamic(str(path), str(quantized), weight_type=QuantType.QInt8)
+        # 7-bit weights (reduce_range): on x86 CPUs without VNNI (AVX2 only) onnxruntime's u8 x s8 kernels
+        # add pairs of products in saturating 16-bit lanes, and full 8-bit weights overflowed there (the
+        # compact encoder differed from torch by 0.63); with 7 bits no pair can, so every CPU computes alike
+        quantize_dynamic(str(path), str(quantized), weight_type=QuantType.QInt8, reduce_range=True)
         model = onnx.load(str(quantized))
         quantized.unlink()
     del model.metadata_props[:]
