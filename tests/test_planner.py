@@ -477,10 +477,14 @@ def test_the_model_sessions_do_not_spin_between_runs():
     """Spinning pools (onnxruntime's default) made threads=2 up to 4x slower than 1 (bench_planner --threads 1,2)."""
     from scrimp_runtime import load_model
 
+    from scrimp_runtime.planning.model import SplitBatch
+
     model = load_model(None, threads=2)
     assert set(model.sessions) == set(model.parallel) == {"encoder", "comm", "heads"}
     assert set(model.pooled) <= set(model.parallel) and all(isinstance(rows, int) and rows >= 1 for rows in model.pooled.values())
-    for sessions, threads in ((model.sessions, 1), (model.parallel, 2)):
+    split = model.parallel["encoder"]  # the encoder's batch is split over the one-thread session
+    assert isinstance(split, SplitBatch) and split.session is model.sessions["encoder"] and split.parts == 2
+    for sessions, threads in ((model.sessions, 1), ({name: model.parallel[name] for name in ("comm", "heads")}, 2)):
         for session in sessions.values():
             options = session.get_session_options()
             assert options.intra_op_num_threads == threads
@@ -488,12 +492,20 @@ def test_the_model_sessions_do_not_spin_between_runs():
     assert load_model(None).parallel == {} == load_model(None).pooled  # one thread: one session per graph
 
 
+def everything_at_once(model):
+    """``model`` with every call on its parallel form, whatever was measured at load."""
+    model.pooled = {name: 1 for name in model.parallel}
+    return model
+
+
 def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, package):
-    """With threads > 1 each graph runs on the one-thread session or on the pool's, as measured at load
-    (``pooled``); both give the same outputs bit for bit, so decisions never depend on it."""
+    """With threads > 1 each graph runs on the one-thread session or on its parallel form (the pool's
+    session; for the encoder its batch split into chunks, beside the comm graph), as measured at load
+    (``pooled``); all give the same outputs bit for bit, so decisions never depend on it."""
     from scrimp_runtime import load_model
 
     two = load_model(package, threads=2)
+    everything = everything_at_once(load_model(package, threads=2))
     assert set(two.pooled) <= {"encoder", "comm", "heads"}
     rng = np.random.default_rng(0)
     for rows in (1, 7, 64, 200):
@@ -503,19 +515,56 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
             one = two.sessions[name].run(None, feeds[name])
             pool = two.parallel[name].run(None, feeds[name])
             assert all(np.array_equal(a, b) for a, b in zip(one, pool)), (name, rows)
+        # the encoder's chunks with the comm graph beside them (every batch, whatever was measured)
+        (feat, h_next, c_next), fused = everything.encoder_and_comm(*feeds["encoder"].values(), *feeds["comm"].values())
+        alone = two.sessions["encoder"].run(None, feeds["encoder"]) + two.sessions["comm"].run(None, feeds["comm"])
+        assert all(np.array_equal(a, b) for a, b in zip((feat, h_next, c_next, fused), alone)), rows
     instance = random_instance(2, 40, 14, 0.2)
     runs = []
-    everything = load_model(package, threads=2)
-    everything.pooled = {name: 1 for name in everything.parallel}  # every call on the pool, whatever was measured
-    for chosen in (two, everything, model):  # two threads as calibrated, all on the pool, one thread
+    for chosen in (two, everything, model):  # two threads as calibrated, all on the parallel forms, one thread
         planner = Planner(instance.grid, chosen, seed=2, tie_break="value")
-        cells, moves = instance.starts.copy(), []
+        cells, steps = instance.starts.copy(), []
         for _ in range(8):
             decisions = planner.step(observations(instance, cells))
             cells = np.array([decisions[k].next_cell for k in range(instance.num_agents)])
-            moves.append(cells.copy())
-        runs.append(np.stack(moves))
-    assert np.array_equal(runs[0], runs[2]) and np.array_equal(runs[1], runs[2])
+            steps.append(decisions)
+        runs.append(steps)
+    assert runs[0] == runs[2] and runs[1] == runs[2]  # every decision, its policy and values included
+
+
+def test_shared_calls_run_at_once_in_order_and_raise_what_a_call_raised():
+    """``run_shared``: the caller and the workers take the calls in turn; results come back in the calls'
+    order whichever thread ran them, and a call's exception reaches the caller after the others end."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from scrimp_runtime.planning.model import run_shared
+
+    workers = ThreadPoolExecutor(1, thread_name_prefix="test-shared")
+    started = threading.Event()
+
+    def waits_for_the_other():  # returns only if another thread runs the next call meanwhile
+        assert started.wait(10), "the calls did not run at once"
+        return "first", threading.current_thread().name
+
+    def lets_the_first_end():
+        started.set()
+        return "second", threading.current_thread().name
+
+    calls = [waits_for_the_other, lets_the_first_end] + [lambda k=k: (k, threading.current_thread().name) for k in range(6)]
+    results = run_shared(calls, workers, 2)
+    assert [r[0] for r in results] == ["first", "second", *range(6)]
+    assert {results[0][1], results[1][1]} == {threading.current_thread().name, "test-shared_0"}
+    assert run_shared([lambda: 1], workers, 2) == [1]  # one call: the caller alone
+
+    def fails():
+        raise ValueError("a bad chunk")
+
+    ran = []
+    with pytest.raises(ValueError, match="a bad chunk"):
+        run_shared([fails] + [lambda k=k: ran.append(k) for k in range(4)], workers, 2)
+    assert sorted(ran) == list(range(4))  # the other thread drained the rest before the error came back
+    workers.shutdown()
 
 
 def _leaves_of_goals(hold_goals, tie_break="pibt"):

@@ -4,7 +4,9 @@ A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx``
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
 layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
 it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
-``threads`` > 1 also a session per graph with a pool of threads, used where it measured no slower).
+``threads`` > 1 each graph also gets a parallel form, used where it measured no slower: a session with
+a pool of threads, or, for the encoder, its batch split into chunks run at once on the one-thread
+session, beside the comm graph).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import json
 import math
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -25,7 +28,7 @@ from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
 PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph loses on the pool
-POOL_FROM_SECONDS = 0.5e-3  # a pooled graph's calls run on the pool from this one-thread time on
+POOL_FROM_SECONDS = 0.5e-3  # a pooled graph's calls run on its parallel form from this one-thread time on
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
@@ -77,14 +80,20 @@ class Model:
         self.info = _check_manifest(Path(path).expanduser())
         self.threads = int(threads)
         self.sessions = self._load(ort, 1)  # one thread: with threads=1, and for the graphs the pool does not speed up
-        # With threads > 1 each graph also gets a session with a pool of that many threads, used for the
-        # graphs and batches it does not slow down, as measured at load (``pooled``): a pool's hand-offs
-        # cost more than they save on small work (the compact model's comm and heads graphs are slower on
-        # two threads at any team size).
-        self.parallel = self._load(ort, self.threads) if self.threads > 1 else {}
-        self.pooled: dict[str, int] = {}  # graph -> the batch (agents) from which its calls run on the pool
+        # With threads > 1 each graph also gets a parallel form, used for the graphs and batches it does
+        # not slow down, as measured at load (``pooled``): hand-offs between threads cost more than they
+        # save on small work (the compact model's comm and heads graphs are slower on two threads at any
+        # team size). The comm and heads graphs get a session with a pool of that many threads
+        # (onnxruntime splits each operator). The encoder gets ``SplitBatch``: its batch cut into chunks
+        # run at once on the one-thread session. That is about as fast as the pool (the compact encoder
+        # of 128 agents: 2.5 ms split, 2.7 ms pooled, 4.4 ms on one thread), and it lets the comm graph
+        # run beside the encoder's chunks (``encoder_and_comm``).
+        self.parallel: dict = {}  # graph -> its parallel form (a session or a SplitBatch: anything with run(None, feeds))
+        self.pooled: dict[str, int] = {}  # graph -> the batch (agents) from which its calls run on the parallel form
         self._check_sizes()
-        if self.parallel:
+        if self.threads > 1:
+            self._workers = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="scrimp-model")
+            self.parallel = self._load(ort, self.threads) | {"encoder": SplitBatch(self.sessions["encoder"], self.threads, self._workers)}
             self.pooled = self._calibrate()
 
     def _load(self, ort, threads: int) -> dict:
@@ -107,27 +116,28 @@ class Model:
         return sessions
 
     def _calibrate(self, rows: int = PROBE_ROWS, repeats: int = 7, warm_up: int = 3) -> dict[str, int]:
-        """Which graphs run on the pool of threads, and from which batch on: measured once at load.
+        """Which graphs run on their parallel form, and from which batch on: measured once at load.
 
-        Each graph runs on a ``rows``-agent batch, the one-thread session and the pool's in turn (so that
-        the machine's load weighs on both alike), ``repeats`` times each after ``warm_up`` turns. The
-        pool is dropped for a graph whose fastest run on it is over 10% slower than on one thread; for
-        the others it takes the calls whose one-thread time (the probe's per agent, times the agents)
-        is at least ``POOL_FROM_SECONDS``: below that its hand-offs cost more than they save (the
-        compact encoder on 16 agents). On a machine whose second core comes and goes (a shared VM), a
-        graph whose gain is small may land on either side from one load to the next. Both sessions
-        compute the same outputs bit for bit (onnxruntime splits the work, not the sums), so the choice
-        changes how fast a call is, never what it returns.
+        Each graph runs on a ``rows``-agent batch, on the one-thread session and on its parallel form in
+        turn (so that the machine's load weighs on both alike), ``repeats`` times each after ``warm_up``
+        turns. The parallel form is dropped for a graph whose fastest run on it is over 10% slower than
+        on one thread; for the others it takes the calls whose one-thread time (the probe's per agent,
+        times the agents) is at least ``POOL_FROM_SECONDS``: below that its hand-offs cost more than they
+        save (the compact encoder on 16 agents). On a machine whose second core comes and goes (a shared
+        VM), a graph whose gain is small may land on either side from one load to the next. Both forms
+        compute the same outputs bit for bit (onnxruntime's pool splits the work, not the sums; a split
+        batch runs each row as the whole batch would), so the choice changes how fast a call is, never
+        what it returns.
         """
         feeds, pooled = self._feeds(rows), {}
         for name, single in self.sessions.items():
             fastest = {single: float("inf"), self.parallel[name]: float("inf")}
             for turn in range(warm_up + repeats):
-                for session in fastest:
+                for form in fastest:
                     start = time.perf_counter()
-                    session.run(None, feeds[name])
+                    form.run(None, feeds[name])
                     if turn >= warm_up:
-                        fastest[session] = min(fastest[session], time.perf_counter() - start)
+                        fastest[form] = min(fastest[form], time.perf_counter() - start)
             one, many = fastest.values()
             if many <= 1.1 * one:
                 pooled[name] = max(1, math.ceil(POOL_FROM_SECONDS * rows / one))
@@ -185,11 +195,74 @@ class Model:
     def encoder(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray):
         return self._run("encoder", {"obs": obs, "vec": vec, "h": h, "c": c}, len(obs))
 
+    def encoder_and_comm(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray, messages: np.ndarray,
+                         agent_index: np.ndarray, mask: np.ndarray):
+        """``encoder(obs, vec, h, c)`` and ``comm(messages, agent_index, mask)`` (the two do not depend
+        on each other): ``(feat, h_next, c_next), fused``. Where the encoder's calls split the batch
+        (with threads > 1, from the batch ``pooled`` names), the comm runs at once with its chunks, cut
+        in twice as many chunks as threads so that the threads share the work evenly: the compact
+        model's comm takes about a sixth of a forward pass, which the other threads would otherwise
+        wait out. The same outputs as the two calls one after the other, bit for bit."""
+        encoder_feeds = {"obs": obs, "vec": vec, "h": h, "c": c}
+        comm_feeds = {"messages": messages, "agent_index": agent_index, "mask": mask}
+        if len(obs) < self.pooled.get("encoder", len(obs) + 1):
+            return self._run("encoder", encoder_feeds, len(obs)), self._run("comm", comm_feeds, len(messages))[0]
+        chunks = self.parallel["encoder"].calls(None, encoder_feeds, 2 * self.threads)
+        comm = self.sessions["comm"]  # on one thread: the other threads take the encoder's chunks meanwhile
+        results = run_shared([lambda: comm.run(None, comm_feeds)] + chunks, self._workers, self.threads)
+        return joined(results[1:]), results[0][0]
+
     def comm(self, messages: np.ndarray, agent_index: np.ndarray, mask: np.ndarray) -> np.ndarray:
         return self._run("comm", {"messages": messages, "agent_index": agent_index, "mask": mask}, len(messages))[0]
 
     def heads(self, feat: np.ndarray, h_next: np.ndarray, fused: np.ndarray):
         return self._run("heads", {"feat": feat, "h_next": h_next, "fused": fused}, len(feat))
+
+
+class SplitBatch:
+    """A row-wise graph's batch cut into ``parts`` chunks run at once on one one-thread session
+    (``run_shared``: the caller and ``parts - 1`` workers; onnxruntime lets go of the GIL while it
+    runs), the outputs joined in order. Each row's outputs are those of the whole batch bit for bit
+    (onnxruntime computes every row of these graphs alike whatever the batch: the Zenoh agent, which
+    runs its own row alone, relies on that too)."""
+
+    def __init__(self, session, parts: int, workers: ThreadPoolExecutor) -> None:
+        self.session, self.parts, self.workers = session, parts, workers
+
+    def calls(self, outputs, feeds: dict[str, np.ndarray], parts: int) -> list:
+        """The batch's chunks (up to ``parts``), each as a call of the session."""
+        rows = len(next(iter(feeds.values())))
+        bounds = [rows * k // parts for k in range(parts + 1)]
+        return [lambda chunk={key: value[lo:hi] for key, value in feeds.items()}: self.session.run(outputs, chunk)
+                for lo, hi in zip(bounds, bounds[1:]) if hi > lo]
+
+    def run(self, outputs, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+        return joined(run_shared(self.calls(outputs, feeds, self.parts), self.workers, self.parts))
+
+
+def run_shared(calls: list, workers: ThreadPoolExecutor, threads: int) -> list:
+    """The results of the zero-argument ``calls``, in order, computed by the caller and ``threads - 1``
+    of ``workers`` at once, each thread taking the next call no thread has taken (so that calls of
+    unequal length share out evenly). An exception of a call is raised here."""
+    results: list = [None] * len(calls)
+    untaken = iter(range(len(calls)))  # next() on it is atomic under the GIL
+
+    def drain() -> None:
+        for index in untaken:
+            results[index] = calls[index]()
+
+    helpers = [workers.submit(drain) for _ in range(min(threads, len(calls)) - 1)]
+    try:
+        drain()
+    finally:
+        for helper in helpers:
+            helper.result()
+    return results
+
+
+def joined(parts: list[list[np.ndarray]]) -> list[np.ndarray]:
+    """The outputs of a batch's chunks (each a list of arrays), joined output by output."""
+    return parts[0] if len(parts) == 1 else [np.concatenate(column) for column in zip(*parts)]
 
 
 def bundled_model_path() -> Path:

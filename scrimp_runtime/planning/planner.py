@@ -335,10 +335,10 @@ class Planner:
             self.grid, self.distances, cells, goals, self.fov, viewers=rows,
             reward_ex_prev=reward_ex, reward_in_prev=reward_in, buffer_distance_prev=buffer_distance, last_actions=last_actions,
         )
-        feat, h_next, c_next = model.encoder(obs, vec, h, c)
         rank = np.arange(len(ids), dtype=np.int64) % model.info.agent_index_table
         mask = self._comm_mask(cells) if comm_mask is None else comm_mask
-        fused = model.comm(messages, rank, mask)[rows]
+        (feat, h_next, c_next), fused = model.encoder_and_comm(obs, vec, h, c, messages, rank, mask)
+        fused = fused[rows]
         logits, value_ex, value_in, blocking, message = model.heads(feat, h_next, fused)
         policies = _softmax(logits.astype(np.float64))
         values = value_ex.astype(np.float64) + self.intrinsic_weight * value_in.astype(np.float64)
