@@ -13,10 +13,12 @@ With ``--guided`` the policy's proposals are replaced by a goal-directed rule (k
 every mode and thread count: 90% of the time a move one BFS step closer to the goal, else a uniform
 action), which makes conflicts as frequent as with a trained policy on random weights; the rule's own
 time is taken off each step's (it is the benchmark's, not the planner's). ``--threads
-1,2`` runs every case once per thread count (the planner's ``threads``: onnxruntime's and the distance
-searches'). Each case also reports ``forward_ms``: one batched forward pass of the team (encoder, comm,
-heads) alone, the floor a step sits on, timed after each step (so that the machine's load weighs on
-both alike; the median over the steps), and ``step_vs_forward``.
+1,2`` runs every case on each thread count (the planner's ``threads``: onnxruntime's and the distance
+searches'), one planner per thread count stepped in turn on the same instance, so that the machine's
+load weighs on all alike (the planners must decide alike: the run stops if they do not). Each case
+also reports ``forward_ms``: one batched forward pass of the team (observations, encoder, comm,
+heads) alone, the floor a step sits on, timed after each step (the median over the steps), and
+``step_vs_forward`` (``shield_vs_forward`` for the shield's run).
 
     python benchmarks/bench_planner.py --json
     python benchmarks/bench_planner.py --json --guided --threads 1,2 --sizes 16,64,128
@@ -89,51 +91,73 @@ def forward_seconds(planner: Planner, cells: np.ndarray, goals: np.ndarray) -> f
     return time.perf_counter() - start
 
 
-def run_case(model, n: int, steps: int, seed: int, naive: bool, tie_break: str = "value", guided: bool = False, threads: int = 1,
-             world: tuple = (None, 0.15)) -> dict:
+def run_case(models: dict, n: int, steps: int, seed: int, naive: bool, tie_break: str = "value", guided: bool = False,
+             world: tuple = (None, 0.15)) -> dict[int, dict]:
+    """One case on every thread count of ``models`` (``{threads: Model}``) at once: a planner per thread
+    count on the same instance, stepped in turn, each step followed by that planner's forward pass
+    alone, so that the machine's load (which drifts on a shared VM) weighs on every thread count alike.
+    The planners must decide alike (checked at every step); the agents move as they decided."""
     instance = instance_for(n, seed, *world)
-    planner = Planner(instance.grid, model, seed=seed, naive_tie_break=naive, tie_break=tie_break, threads=threads)
-    spent = {"tie": 0.0, "guide": 0.0}
-    if guided:
-        guide(planner, spent)
+    planners, spent = {}, {}
+    for threads, model in models.items():
+        planners[threads] = Planner(instance.grid, model, seed=seed, naive_tie_break=naive, tie_break=tie_break, threads=threads)
+        spent[threads] = {"tie": 0.0, "guide": 0.0}
+        if guided:
+            guide(planners[threads], spent[threads])
     owner, name = (planner_module, "resolve_conflicts") if tie_break != "pibt" else (planner_module.Planner, "_shield")
     original = getattr(owner, name)
+    stepping = [next(iter(models))]  # the thread count whose planner steps now
 
     def timed(*args, **kwargs):
         start = time.perf_counter()
         try:
             return original(*args, **kwargs)
         finally:
-            spent["tie"] += time.perf_counter() - start
+            spent[stepping[0]]["tie"] += time.perf_counter() - start
 
     setattr(owner, name, timed)
     cells = instance.starts.copy()
-    latencies, forwards, conflicts = [], [], 0
+    latencies = {threads: [] for threads in models}
+    forwards = {threads: [] for threads in models}
+    conflicts = 0
     try:
-        planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})  # warm-up: fields, sessions
-        spent["tie"] = 0.0
-        for _ in range(steps):
+        for turn in range(steps + 1):  # turn 0 warms up: fields, sessions
             request = {k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)}
-            spent["guide"] = 0.0
-            start = time.perf_counter()
-            decisions = planner.step(request)
-            latencies.append(time.perf_counter() - start - spent["guide"])  # the planner's time, not the guided rule's
-            spent["guide"] = 0.0  # the floor, beside each step (the machine's load alike), without the guided rule either
-            forwards.append(forward_seconds(planner, cells, instance.goals) - spent["guide"])
-            cells = np.array([decisions[k].next_cell for k in range(n)])
-            conflicts += sum(d.conflict != "none" for d in decisions.values())
+            decided = {}
+            for threads, planner in planners.items():
+                stepping[0] = threads
+                budget = spent[threads]
+                budget["guide"] = 0.0
+                start = time.perf_counter()
+                decided[threads] = planner.step(request)
+                elapsed = time.perf_counter() - start - budget["guide"]  # the planner's time, not the guided rule's
+                budget["guide"] = 0.0  # the floor, beside each step (the machine's load alike), without the guided rule either
+                floor = forward_seconds(planner, cells, instance.goals) - budget["guide"]
+                if turn == 0:
+                    budget["tie"] = 0.0
+                else:
+                    latencies[threads].append(elapsed)
+                    forwards[threads].append(floor)
+            first = next(iter(decided.values()))
+            if any(other != first for other in decided.values()):
+                raise AssertionError(f"the thread counts {sorted(models)} decided differently at step {turn}")
+            cells = np.array([first[k].next_cell for k in range(n)])
+            conflicts += sum(d.conflict != "none" for d in first.values()) if turn else 0
     finally:
         setattr(owner, name, original)
-    latencies = np.array(latencies) * 1000
-    floor = round(1000 * float(np.median(forwards)), 3)
-    return {
-        "median_ms": round(float(np.median(latencies)), 3),
-        "forward_ms": floor,
-        "step_vs_forward": round(float(np.median(latencies)) / floor, 2),
-        "p95_ms": round(float(np.percentile(latencies, 95)), 3),
-        "tie_breaking_share": round(float(spent["tie"] / (latencies.sum() / 1000)), 3),
-        "agents_in_conflicts_per_step": round(conflicts / steps, 2),
-    }
+    results = {}
+    for threads in models:
+        times = np.array(latencies[threads]) * 1000
+        floor = round(1000 * float(np.median(forwards[threads])), 3)
+        results[threads] = {
+            "median_ms": round(float(np.median(times)), 3),
+            "forward_ms": floor,
+            "step_vs_forward": round(float(np.median(times)) / floor, 2),
+            "p95_ms": round(float(np.percentile(times, 95)), 3),
+            "tie_breaking_share": round(float(spent[threads]["tie"] / (times.sum() / 1000)), 3),
+            "agents_in_conflicts_per_step": round(conflicts / steps, 2),
+        }
+    return results
 
 
 def main() -> int:
@@ -170,24 +194,25 @@ def main() -> int:
         results = []
         for path in paths:
             name = Path(path).name
-            for threads in thread_counts:
-                model = load_model(path, threads=threads)
-                for n, world in worlds:
-                    run = {"steps": args.steps, "seed": args.seed, "guided": args.guided, "threads": threads, "world": world}
-                    side = world[0] or instance_for(n, args.seed).grid.height
-                    case = {"model": name, "agents": n, "world": f"{side}x{side}/{world[1]:.0%}", "threads": threads} | run_case(model, n, naive=False, **run)
-                    if threads > 1:  # the graphs that ran on the pool of threads, from which batch on (measured at load)
+            models = {threads: load_model(path, threads=threads) for threads in thread_counts}
+            for n, world in worlds:
+                run = {"steps": args.steps, "seed": args.seed, "guided": args.guided, "world": world}
+                side = world[0] or instance_for(n, args.seed).grid.height
+                value = run_case(models, n, naive=False, **run)
+                naive = run_case(models, n, naive=True, **run) if n <= args.naive_max else {}  # the same steps, the same conflicts
+                shield = run_case(models, n, naive=False, tie_break="pibt", **run)
+                for threads, model in models.items():
+                    case = {"model": name, "agents": n, "world": f"{side}x{side}/{world[1]:.0%}", "threads": threads} | value[threads]
+                    if threads > 1:  # the graphs that ran on their parallel form, from which batch on (measured at load)
                         case["pooled"] = dict(sorted(model.pooled.items()))
-                    if n <= args.naive_max:
-                        naive = run_case(model, n, naive=True, **run)  # the same steps, the same conflicts
-                        case["naive_median_ms"] = naive["median_ms"]
-                        case["batched_speedup_vs_naive"] = round(naive["median_ms"] / case["median_ms"], 2)
-                    shield = run_case(model, n, naive=False, tie_break="pibt", **run)
-                    case["shield_median_ms"] = shield["median_ms"]
-                    case["shield_share"] = shield["tie_breaking_share"]
-                    case["shield_agents_settled_per_step"] = shield["agents_in_conflicts_per_step"]
-                    case["shield_vs_value"] = round(shield["median_ms"] / case["median_ms"], 3)
-                    case["shield_vs_forward"] = round(shield["median_ms"] / case["forward_ms"], 2)
+                    if naive:
+                        case["naive_median_ms"] = naive[threads]["median_ms"]
+                        case["batched_speedup_vs_naive"] = round(naive[threads]["median_ms"] / case["median_ms"], 2)
+                    case["shield_median_ms"] = shield[threads]["median_ms"]
+                    case["shield_share"] = shield[threads]["tie_breaking_share"]
+                    case["shield_agents_settled_per_step"] = shield[threads]["agents_in_conflicts_per_step"]
+                    case["shield_vs_value"] = round(shield[threads]["median_ms"] / case["median_ms"], 3)
+                    case["shield_vs_forward"] = round(shield[threads]["median_ms"] / shield[threads]["forward_ms"], 2)
                     results.append(case)
                     if not args.json:
                         print(case, flush=True)

@@ -29,6 +29,7 @@ from ..world.rules import ACTION_NAMES
 MODEL_FORMAT_VERSION = 1
 PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph loses on the pool
 POOL_FROM_SECONDS = 0.5e-3  # a pooled graph's calls run on its parallel form from this one-thread time on
+SHARED_CHUNK_ROWS = 16  # encoder_and_comm cuts the encoder's batch in chunks of about this many agents
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
@@ -199,15 +200,19 @@ class Model:
                          agent_index: np.ndarray, mask: np.ndarray):
         """``encoder(obs, vec, h, c)`` and ``comm(messages, agent_index, mask)`` (the two do not depend
         on each other): ``(feat, h_next, c_next), fused``. Where the encoder's calls split the batch
-        (with threads > 1, from the batch ``pooled`` names), the comm runs at once with its chunks, cut
-        in twice as many chunks as threads so that the threads share the work evenly: the compact
-        model's comm takes about a sixth of a forward pass, which the other threads would otherwise
-        wait out. The same outputs as the two calls one after the other, bit for bit."""
+        (with threads > 1, from the batch ``pooled`` names), the comm runs at once with its chunks: of
+        ``SHARED_CHUNK_ROWS`` agents, at least twice and at most four times as many as threads, so that
+        the threads share the work evenly (the comm takes about a sixth of a forward pass, which the
+        other threads would otherwise wait out). Measured on two threads: the paper-size network's
+        encoder and comm for 128 agents took 53.7 ms in 4 chunks and 46.7 ms in 8 (82 ms one after the
+        other on one thread); the compact one's for 16 agents 0.57 ms in 4 chunks and 0.78 ms in 8. The
+        same outputs as the two calls one after the other, bit for bit."""
         encoder_feeds = {"obs": obs, "vec": vec, "h": h, "c": c}
         comm_feeds = {"messages": messages, "agent_index": agent_index, "mask": mask}
         if len(obs) < self.pooled.get("encoder", len(obs) + 1):
             return self._run("encoder", encoder_feeds, len(obs)), self._run("comm", comm_feeds, len(messages))[0]
-        chunks = self.parallel["encoder"].calls(None, encoder_feeds, 2 * self.threads)
+        parts = min(4 * self.threads, max(2 * self.threads, len(obs) // SHARED_CHUNK_ROWS))
+        chunks = self.parallel["encoder"].calls(None, encoder_feeds, parts)
         comm = self.sessions["comm"]  # on one thread: the other threads take the encoder's chunks meanwhile
         results = run_shared([lambda: comm.run(None, comm_feeds)] + chunks, self._workers, self.threads)
         return joined(results[1:]), results[0][0]
