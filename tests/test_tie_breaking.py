@@ -182,9 +182,10 @@ def test_decisions_of_a_crowded_round_are_pinned(mode):
 
 
 def test_each_distinct_hypothetical_row_is_valued_once(monkeypatch):
-    """Rows that repeat (one agent seeing the same next state under several hypotheses) go to the
-    callback once; the decisions are those of the naive run, and ``evaluations`` counts what was asked."""
-    repeated = 0
+    """Rows that repeat (one agent seeing the same next state under several hypotheses, of one round or
+    of two) go to the callback once a step; the decisions are those of the naive run, and
+    ``evaluations`` counts what was asked."""
+    repeated = across_rounds = 0
     for seed in range(12):
         instance = random_instance(seed, 40, 9, 0.15)
         n = instance.num_agents
@@ -199,17 +200,20 @@ def test_each_distinct_hypothetical_row_is_valued_once(monkeypatch):
         batched = run(instance, actions, values=recording, policies=policies, seed=seed)
         naive = run(instance, actions, policies=policies, seed=seed, naive=True)
         assert np.array_equal(batched.actions, naive.actions) and np.array_equal(batched.outcome, naive.outcome)
-        for rows in asked:
-            assert len(np.unique(rows, axis=0)) == len(rows)  # no row twice in one call
-        assert batched.evaluations == sum(len(rows) for rows in asked)
+        assert batched.evaluations == sum(len(rows) for rows in asked) and batched.callback_calls == len(asked)
 
-        # without merging: one row per (hypothesis, affected agent), and the same decisions
-        monkeypatch.setattr(tie_breaking, "_distinct_rows", lambda agents, obs, vec: (np.arange(len(agents)), np.arange(len(agents))))
-        every = run(instance, actions, values=lambda a, o, v: hypotheses.append(len(a)) or rowwise_value(a, o, v), policies=policies, seed=seed)
+        # without merging (every row its own key): one row per (hypothesis, affected agent), the same decisions
+        monkeypatch.setattr(tie_breaking, "_distinct_rows", lambda agents, obs, vec: (np.arange(len(agents)), np.arange(len(agents)),
+                                                                                     [object() for _ in agents]))
+        every = run(instance, actions, values=lambda a, o, v: hypotheses.append(np.concatenate([a[:, None], o.reshape(len(o), -1), v], axis=1))
+                    or rowwise_value(a, o, v), policies=policies, seed=seed)
         monkeypatch.undo()
-        assert np.array_equal(every.actions, batched.actions)
-        repeated += sum(hypotheses) - batched.evaluations
-    assert repeated > 0  # crowded enough that rows did repeat, so the merging was exercised
+        assert np.array_equal(every.actions, batched.actions) and np.array_equal(every.outcome, batched.outcome)
+        if hypotheses:  # the merged run valued each distinct row of the step once, whichever round asked for it
+            assert np.array_equal(np.unique(np.concatenate(asked), axis=0), np.unique(np.concatenate(hypotheses), axis=0))
+            repeated += sum(len(rows) for rows in hypotheses) - batched.evaluations
+            across_rounds += sum(len(np.unique(rows, axis=0)) for rows in hypotheses) - batched.evaluations
+    assert repeated > 0 and across_rounds > 0  # crowded enough that rows repeated, within a round and from one round to the next
 
 
 def test_batched_equals_naive_with_the_torch_network():

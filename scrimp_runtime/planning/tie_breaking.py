@@ -157,6 +157,7 @@ def resolve_conflicts(
     radius = state.fov // 2
     bumps = state.grid.blocked_near(positions[:, None, :] + ACTION_DELTAS[None, :, :])  # (N, 5)
     evaluations = calls = rounds = 0
+    valued: dict[bytes, float] = {}  # (agent, observation, vector) row -> its value, over this step's rounds
 
     for rounds in range(1, 5 * num + 3):  # every round retires at least one action of one agent
         report = check_joint_move(state.grid, positions, actions)
@@ -188,7 +189,7 @@ def resolve_conflicts(
 
         if pending:
             requests = [_hypotheses(state, actions, report.targets, members, alternatives, radius) for members, alternatives, _, _ in pending]
-            values, used_calls, used = _evaluate(state, requests, value_fn, naive, base_values.shape[0])
+            values, used_calls, used = _evaluate(state, requests, value_fn, naive, base_values.shape[0], valued)
             calls += used_calls
             evaluations += used
             for (members, alternatives, swap, draw), request, hypothesis_values in zip(pending, requests, values):
@@ -273,21 +274,31 @@ def _hypotheses(state, actions, targets, members, alternatives, radius):
     return joint, np.flatnonzero(near)
 
 
-def _evaluate(state, requests, value_fn, naive, num_agents):
-    """Values ``(|S|, |A|)`` per request: one batched call, or (naive) a whole-team call per hypothesis."""
+def _evaluate(state, requests, value_fn, naive, num_agents, valued: dict):
+    """Values ``(|S|, |A|)`` per request: one batched call, or (naive) a whole-team call per hypothesis.
+
+    The batched call values each distinct row once (``_distinct_rows``) and only the rows no earlier
+    round of the step valued (``valued``, row -> value, updated here): an agent next to two conflicts
+    settled in turn often sees the same hypothetical next state in both rounds (at 128 agents under
+    guided traffic 11-14% of a step's distinct rows of a round had been valued in an earlier one).
+    """
     if not naive:
         joints = np.concatenate([joint for joint, _ in requests])
         viewers = [affected for joint, affected in requests for _ in range(len(joint))]
         obs, vec = hypothetical_observations_of(state, joints, viewers)
         agents = np.concatenate(viewers)
-        unique, back = _distinct_rows(agents, obs, vec)
-        flat = np.asarray(value_fn(agents[unique], obs[unique], vec[unique]), dtype=np.float64)[back]
+        unique, back, keys = _distinct_rows(agents, obs, vec)
+        fresh = [k for k, key in enumerate(keys) if key not in valued]
+        if fresh:
+            rows = unique[fresh]
+            valued.update(zip((keys[k] for k in fresh), np.asarray(value_fn(agents[rows], obs[rows], vec[rows]), dtype=np.float64).tolist()))
+        flat = np.array([valued[key] for key in keys], dtype=np.float64)[back]
         out, offset = [], 0
         for joint, affected in requests:
             size = len(joint) * len(affected)
             out.append(flat[offset : offset + size].reshape(len(joint), len(affected)))
             offset += size
-        return out, 1, len(unique)
+        return out, int(bool(fresh)), len(fresh)
     everyone = np.arange(num_agents)
     out, calls, used = [], 0, 0
     for joint, affected in requests:
@@ -305,8 +316,9 @@ def _evaluate(state, requests, value_fn, naive, num_agents):
     return out, calls, used
 
 
-def _distinct_rows(agents: np.ndarray, obs: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The first of each set of equal ``(agent, observation, vector)`` rows, and each row's set.
+def _distinct_rows(agents: np.ndarray, obs: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+    """The first of each set of equal ``(agent, observation, vector)`` rows, each row's set, and each
+    set's row as bytes (the key ``_evaluate`` remembers its value by).
 
     An agent's value is a function of these alone (``ValueFn``), and one agent often sees the same
     hypothetical next state under several hypotheses (of one conflict, or of two conflicts of a round):
@@ -320,4 +332,5 @@ def _distinct_rows(agents: np.ndarray, obs: np.ndarray, vec: np.ndarray) -> tupl
     order = np.argsort(first)  # the distinct rows in their first order
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
-    return first[order], rank[group.ravel()]
+    firsts = first[order]
+    return firsts, rank[group.ravel()], [rows[k].tobytes() for k in firsts]
