@@ -615,9 +615,9 @@ def test_a_bad_thread_count_is_refused_with_the_reason(package, threads):
         Planner(GridMap.builtin("empty-10"), package, threads=threads)
 
 
-def test_the_pool_is_kept_for_the_graphs_it_does_not_slow_down_from_the_batch_of_half_a_millisecond(package):
+def test_the_pool_is_kept_for_the_graphs_it_does_not_slow_down_from_the_batch_of_a_millisecond(package):
     """``Model._calibrate`` with sessions of known speed: a graph over 10% slower on the pool never uses
-    it; the others use it from the batch whose one-thread time reaches 0.5 ms."""
+    it; the others use it from the batch whose one-thread time reaches ``POOL_FROM_SECONDS`` (1 ms)."""
     import time as clock
 
     from scrimp_runtime import load_model
@@ -640,8 +640,9 @@ def test_the_pool_is_kept_for_the_graphs_it_does_not_slow_down_from_the_batch_of
     two.parallel = {"encoder": Timed(1e-3), "comm": Timed(0.6e-3), "heads": Timed(0.4e-3)}
     pooled = two._calibrate()
     assert set(pooled) == {"encoder", "heads"}
-    assert abs(pooled["encoder"] - 0.5e-3 * rows / 2e-3) <= 1  # 16 agents: 0.5 ms at 2 ms per 64
-    assert abs(pooled["heads"] - 0.5e-3 * rows / 0.4e-3) <= 2  # 80 agents
+    start = model_module.POOL_FROM_SECONDS
+    assert abs(pooled["encoder"] - start * rows / 2e-3) <= 1  # 32 agents: 1 ms at 2 ms per 64
+    assert abs(pooled["heads"] - start * rows / 0.4e-3) <= 4  # 160 agents
     two.pooled = pooled
     calls = []
     two.parallel["encoder"].run = lambda outputs, feeds: calls.append("pool") or []

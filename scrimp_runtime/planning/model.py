@@ -28,7 +28,9 @@ from ..world.rules import ACTION_NAMES
 
 MODEL_FORMAT_VERSION = 1
 PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1, whether a graph loses on the pool
-POOL_FROM_SECONDS = 0.5e-3  # a pooled graph's calls run on its parallel form from this one-thread time on
+# a pooled graph's calls run on its parallel form from this one-thread time on: on two threads the compact
+# encoder split for 16 agents (0.6-0.9 ms) made a step slower (0.89x), for 32 no faster, for 64 1.15x faster
+POOL_FROM_SECONDS = 1e-3
 SHARED_CHUNK_ROWS = 16  # encoder_and_comm cuts the encoder's batch in chunks of about this many agents
 ACTION_ORDER = ",".join(ACTION_NAMES)
 GRAPH_SPECS = {
