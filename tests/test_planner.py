@@ -534,7 +534,8 @@ def test_two_threads_decide_what_one_does_whichever_session_runs_a_call(model, p
 
 def test_shared_calls_run_at_once_in_order_and_raise_what_a_call_raised():
     """``run_shared``: the caller and the workers take the calls in turn; results come back in the calls'
-    order whichever thread ran them, and a call's exception reaches the caller after the others end."""
+    order whichever thread ran them; a call's exception reaches the caller once no call runs any more;
+    and a worker that is busy elsewhere never holds the caller up."""
     import threading
     from concurrent.futures import ThreadPoolExecutor
 
@@ -563,7 +564,19 @@ def test_shared_calls_run_at_once_in_order_and_raise_what_a_call_raised():
     ran = []
     with pytest.raises(ValueError, match="a bad chunk"):
         run_shared([fails] + [lambda k=k: ran.append(k) for k in range(4)], workers, 2)
-    assert sorted(ran) == list(range(4))  # the other thread drained the rest before the error came back
+    done = sorted(ran)
+    threading.Event().wait(0.05)
+    assert sorted(ran) == done and set(done) <= set(range(4))  # no call runs after the error came back
+
+    # a worker that never comes (busy elsewhere; or gone, in a forked process): the caller runs every call
+    release = threading.Event()
+    busy = workers.submit(release.wait, 30)
+    try:
+        assert run_shared([lambda k=k: (k, threading.current_thread().name) for k in range(5)], workers, 2) == [
+            (k, threading.current_thread().name) for k in range(5)]
+    finally:
+        release.set()
+    assert busy.result() is True
     workers.shutdown()
 
 

@@ -250,7 +250,10 @@ class SplitBatch:
 def run_shared(calls: list, workers: ThreadPoolExecutor, threads: int) -> list:
     """The results of the zero-argument ``calls``, in order, computed by the caller and ``threads - 1``
     of ``workers`` at once, each thread taking the next call no thread has taken (so that calls of
-    unequal length share out evenly). An exception of a call is raised here."""
+    unequal length share out evenly). An exception of a call is raised here. A helper that has not
+    started when the caller has run out of calls is cancelled, not waited for: a worker busy with
+    another caller's calls, or gone (a process forked from one whose pool had started), never holds
+    the caller up."""
     results: list = [None] * len(calls)
     untaken = iter(range(len(calls)))  # next() on it is atomic under the GIL
 
@@ -263,7 +266,8 @@ def run_shared(calls: list, workers: ThreadPoolExecutor, threads: int) -> list:
         drain()
     finally:
         for helper in helpers:
-            helper.result()
+            if not helper.cancel():  # it started: it is running the last calls it took
+                helper.result()
     return results
 
 

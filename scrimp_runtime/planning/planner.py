@@ -374,9 +374,10 @@ class Planner:
                 seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
             )
         actions = result.actions
-        if not check_joint_move(self.grid, cells, actions).conflict_free:  # the tie-breaking guarantees this
+        report = check_joint_move(self.grid, cells, actions)
+        if not report.conflict_free:  # the tie-breaking guarantees this
             raise AssertionError("tie-breaking returned a joint move with a conflict")
-        targets, hit = move_targets(self.grid, cells, actions)
+        targets, hit = report.targets, report.hit_obstacle  # move_targets' (the check computes them)
         on_goal = np.all(targets == goals, axis=1)
         rows = None if rows is None else np.asarray(rows, dtype=np.int64)
         pick = slice(None) if rows is None else rows  # the whole team without copies (Planner.step)
