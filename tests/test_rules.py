@@ -530,6 +530,8 @@ def _rules_match_brute_force_and_stop_rule_is_safe(case):
     assert all(i < j for i, j in report.swap_pairs.tolist())
     ids = sorted(set(report.vertex_group.tolist()) - {-1})
     assert ids == list(range(len(groups)))  # dense numbering, one id per contested cell
+    cells = [tuple(report.targets[report.vertex_group == g][0].tolist()) for g in ids]
+    assert cells == sorted(cells)  # numbered by the contested cell, in row-major order
     assert report.conflict_free == (not groups and not swaps)
     in_conflict = {a for g in groups for a in g} | {a for p in swaps for a in p}
     assert set(np.flatnonzero(report.in_conflict).tolist()) == in_conflict

@@ -106,19 +106,23 @@ def check_joint_move(grid: GridMap, positions: np.ndarray, actions: np.ndarray) 
     position_flat = positions[:, 0] * width + positions[:, 1]
     dense = grid.height * width <= DENSE_JOINT_MOVE_CELLS
 
-    # vertex conflicts: two or more agents ending in one cell
+    # vertex conflicts: two or more agents ending in one cell; a group's id is its cell's rank among the
+    # contested cells (ascending)
+    vertex_group = np.full(num, -1, dtype=np.int64)
     if dense:
-        contested = np.bincount(target_flat, minlength=grid.height * width)[target_flat] > 1
+        shared = np.bincount(target_flat, minlength=grid.height * width) > 1
+        contested = shared[target_flat]
+        if contested.any():  # the rank by a running count over the map (np.unique's inverse, without its sort)
+            vertex_group[contested] = np.cumsum(shared)[target_flat[contested]] - 1
     else:
         order = np.argsort(target_flat, kind="stable")
         same = target_flat[order[1:]] == target_flat[order[:-1]]
         contested = np.zeros(num, dtype=bool)
         contested[order[1:][same]] = True
         contested[order[:-1][same]] = True
-    vertex_group = np.full(num, -1, dtype=np.int64)
-    if contested.any():
-        _, group = np.unique(target_flat[contested], return_inverse=True)
-        vertex_group[contested] = group
+        if contested.any():
+            _, group = np.unique(target_flat[contested], return_inverse=True)
+            vertex_group[contested] = group
 
     # swaps: i moves into j's cell while j moves into i's cell (j: the agent standing on i's target)
     if dense:
@@ -134,7 +138,8 @@ def check_joint_move(grid: GridMap, positions: np.ndarray, actions: np.ndarray) 
     i_idx = np.flatnonzero((j >= 0) & (target_flat != position_flat))
     j_idx = j[i_idx]
     swapping = (target_flat[j_idx] == position_flat[i_idx]) & (i_idx < j_idx)
-    swap_pairs = np.stack([i_idx[swapping], j_idx[swapping]], axis=1)
+    swap_pairs = np.empty((int(np.count_nonzero(swapping)), 2), dtype=np.int64)  # (np.stack's wrapper cost more)
+    swap_pairs[:, 0], swap_pairs[:, 1] = i_idx[swapping], j_idx[swapping]
     return JointMoveReport(targets=targets, hit_obstacle=hit, vertex_group=vertex_group, swap_pairs=swap_pairs)
 
 
