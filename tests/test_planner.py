@@ -245,6 +245,7 @@ def test_join_leave_and_goal_change(model):
         ({0: ((True, False), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
         ({0: ((1, 0), (True, 1))}, "agent 0: goal must be a (row, col) pair"),
         ({0: ((0, 0), (1, 1)), 1: ((0, 0), (2, 2))}, "agents 0 and 1: both report cell"),
+        ({7: ((3, 3), (1, 1)), 2: ((3, 3), (2, 2)), 5: ((1, 1), (2, 2)), 9: ((1, 1), (4, 4))}, "agents 5 and 9: both report cell (1, 1)"),
         ({0: ((10, 0), (1, 1))}, "agent 0: cell (10, 0) is outside"),
         ({3: ((0, 0), (0, 2))}, "agent 3: goal (0, 2) is on an obstacle"),
         ({3: ((0, 2), (0, 0))}, "agent 3: cell (0, 2) is on an obstacle"),

@@ -448,9 +448,10 @@ class Planner:
             raise PlannerInputError("duplicate agent ids")  # possible with numpy and Python ints mixed
         if len(ids):
             flat = cells[:, 0] * self.grid.width + cells[:, 1]
-            unique, first, counts = np.unique(flat, return_index=True, return_counts=True)
-            if (counts > 1).any():
-                cell = flat[first[np.argmax(counts > 1)]]
+            ordered = np.sort(flat)  # (np.unique with counts cost three times as much)
+            shared_flat = ordered[1:][ordered[1:] == ordered[:-1]]
+            if len(shared_flat):
+                cell = shared_flat[0]  # the first shared cell in row-major order
                 pair = ids[flat == cell][:2]
                 shared = tuple(cells[flat == cell][0].tolist())
                 raise PlannerInputError(f"agents {int(pair[0])} and {int(pair[1])}: both report cell {shared}")
