@@ -85,8 +85,8 @@ class Model:
         self.sessions = self._load(ort, 1)  # one thread: with threads=1, and for the graphs the pool does not speed up
         # With threads > 1 each graph also gets a parallel form, used for the graphs and batches it does
         # not slow down, as measured at load (``pooled``): hand-offs between threads cost more than they
-        # save on small work (the compact model's comm and heads graphs are slower on two threads at any
-        # team size). The comm and heads graphs get a session with a pool of that many threads
+        # save on small work (the compact model's comm and heads graphs gain nothing on two threads at
+        # teams of up to 128 agents). The comm and heads graphs get a session with a pool of that many threads
         # (onnxruntime splits each operator). The encoder gets ``SplitBatch``: its batch cut into chunks
         # run at once on the one-thread session. That is about as fast as the pool (the compact encoder
         # of 128 agents: 2.5 ms split, 2.7 ms pooled, 4.4 ms on one thread), and it lets the comm graph
@@ -204,8 +204,8 @@ class Model:
         on each other): ``(feat, h_next, c_next), fused``. Where the encoder's calls split the batch
         (with threads > 1, from the batch ``pooled`` names), the comm runs at once with its chunks: of
         ``SHARED_CHUNK_ROWS`` agents, at least twice and at most four times as many as threads, so that
-        the threads share the work evenly (the comm takes about a sixth of a forward pass, which the
-        other threads would otherwise wait out). Measured on two threads: the paper-size network's
+        the threads share the work evenly (the comm takes a tenth to a fifth of a forward pass, which
+        the other threads would otherwise wait out). Measured on two threads: the paper-size network's
         encoder and comm for 128 agents took 53.7 ms in 4 chunks and 46.7 ms in 8 (82 ms one after the
         other on one thread); the compact one's for 16 agents 0.57 ms in 4 chunks and 0.78 ms in 8. The
         same outputs as the two calls one after the other, bit for bit."""
