@@ -477,7 +477,6 @@ def test_decision_conflict_is_false_only_when_there_was_none():
 def test_the_model_sessions_do_not_spin_between_runs():
     """Spinning pools (onnxruntime's default) made threads=2 up to 4x slower than 1 (bench_planner --threads 1,2)."""
     from scrimp_runtime import load_model
-
     from scrimp_runtime.planning.model import SplitBatch
 
     model = load_model(None, threads=2)

@@ -96,10 +96,12 @@ class Model:
         self._check_sizes()
         if self.threads > 1:
             self._workers = ThreadPoolExecutor(self.threads - 1, thread_name_prefix="scrimp-model")
-            self.parallel = self._load(ort, self.threads) | {"encoder": SplitBatch(self.sessions["encoder"], self.threads, self._workers)}
+            split = SplitBatch(self.sessions["encoder"], self.threads, self._workers)  # the encoder needs no pooled session
+            self.parallel = {"encoder": split} | self._load(ort, self.threads, ("comm", "heads"))
             self.pooled = self._calibrate()
 
-    def _load(self, ort, threads: int) -> dict:
+    def _load(self, ort, threads: int, names=tuple(GRAPH_SPECS)) -> dict:
+        """A session of each graph of ``names``, with ``threads`` intra-op threads."""
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.inter_op_num_threads = 1
@@ -108,7 +110,8 @@ class Model:
         # other: with threads=2 a 16-agent step of the compact model took 4x as long as with 1.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         sessions = {}
-        for name, spec in GRAPH_SPECS.items():
+        for name in names:
+            spec = GRAPH_SPECS[name]
             file = self.info.path / f"{name}.onnx"
             try:
                 session = ort.InferenceSession(str(file), options, providers=["CPUExecutionProvider"])
