@@ -242,6 +242,37 @@ def test_batched_equals_naive_with_the_torch_network():
         assert np.array_equal(a.actions, b.actions), seed
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 40), size=st.integers(5, 14), radius=st.integers(0, 3))
+def test_a_rounds_hypotheses_at_once_equal_their_definition_conflict_by_conflict(seed, agents, size, radius):
+    """``_hypotheses`` builds every conflict of a round at once: per conflict, hypothesis ``h`` keeps
+    member ``h``'s action and gives the other members their alternatives (everyone else keeps the drawn
+    action), and the deciding agents are the members and those whose next cell is within ``radius``
+    (Chebyshev) of a cell some hypothesis gives a member, or of a member's cell now."""
+    rng = np.random.default_rng(seed)
+    instance = random_instance(seed, min(agents, size * size // 3), size, 0.15)
+    state = state_for(instance)
+    n = instance.num_agents
+    actions = rng.integers(0, 5, n)
+    targets = check_joint_move(instance.grid, instance.starts, actions).targets
+    groups = np.array_split(rng.permutation(n), rng.integers(1, n + 1))
+    pending = [(np.sort(g), rng.integers(0, 5, len(g)), False, 0.5) for g in groups if len(g) >= 2]
+    if not pending:
+        return
+    got = tie_breaking._hypotheses(state, actions, targets, pending, radius)
+    assert len(got) == len(pending)
+    for (members, alternatives, _, _), (joint, affected) in zip(pending, got):
+        expected_joint = np.tile(actions, (len(members), 1))
+        cells = [tuple(c) for c in instance.starts[members]]
+        for h in range(len(members)):
+            for j, agent in enumerate(members):
+                expected_joint[h, agent] = actions[agent] if h == j else alternatives[j]
+            cells += [tuple(c) for c in check_joint_move(instance.grid, instance.starts, expected_joint[h]).targets[members]]
+        expected = [k for k in range(n) if k in members or any(max(abs(targets[k][0] - r), abs(targets[k][1] - c)) <= radius for r, c in cells)]
+        np.testing.assert_array_equal(joint, expected_joint)
+        np.testing.assert_array_equal(affected, expected)
+
+
 def test_hypotheses_in_one_batch_equal_one_call_each():
     """``hypothetical_observations_of`` (every hypothesis of a round at once) gives the rows of one
     ``hypothetical_observations`` call per joint move, buffers and rewards included."""

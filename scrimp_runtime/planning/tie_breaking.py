@@ -166,7 +166,8 @@ def resolve_conflicts(
         conflicts = _conflicts_of_round(report, positions, state.grid.width)
         decisions: list[tuple[np.ndarray, int | None, np.ndarray, bool]] = []  # (S, winner, alternatives, swap)
         pending = []  # value-mode conflicts waiting for the batched callback
-        stays = [members[np.all(report.targets[members] == positions[members], axis=1)] for members, _, _ in conflicts]
+        staying = np.all(report.targets == positions, axis=1)  # (N,): the agent keeps its cell (it stays or bumps)
+        stays = [members[staying[members]] for members, _, _ in conflicts]
         # The round's keyed draws at once (an agent is in one conflict of a round, so they are those of one
         # call per conflict): the alternatives of every conflict a stayer decides or a winner is drawn for,
         # and the uniform of each conflict whose winner is drawn.
@@ -188,26 +189,29 @@ def resolve_conflicts(
                 pending.append((members, alternatives_of[k], swap, draws[k]))
 
         if pending:
-            requests = [_hypotheses(state, actions, report.targets, members, alternatives, radius) for members, alternatives, _, _ in pending]
+            requests = _hypotheses(state, actions, report.targets, pending, radius)
             values, used_calls, used = _evaluate(state, requests, value_fn, naive, base_values.shape[0], valued)
             calls += used_calls
             evaluations += used
-            for (members, alternatives, swap, draw), request, hypothesis_values in zip(pending, requests, values):
-                affected = request[1]
+            probabilities = np.zeros((len(pending), max(len(members) for members, *_ in pending)))  # a row per conflict, 0-padded
+            for k, ((members, _, _, _), (_, affected), hypothesis_values) in enumerate(zip(pending, requests, values)):
                 diff = hypothesis_values.sum(axis=1) - base_values[affected].sum()  # (|S|,)
                 d = distance_to_goal[members]
                 total = d.sum()
                 priority = diff + (mu * d / total if total > 0 else 0.0)
-                probabilities = np.exp(priority - priority.max())
-                winner = members[int(sample_categorical(probabilities[None, :], np.array([draw]))[0])]
-                decisions.append((members, int(winner), alternatives, swap))
+                probabilities[k, : len(members)] = np.exp(priority - priority.max())
+            # one draw per conflict at once: the zeros after a row's own entries leave its cumulative sums
+            # and total as they are, so each pick is the row's own draw (clipped to its members)
+            picks = sample_categorical(probabilities, np.array([draw for *_, draw in pending]))
+            for (members, alternatives, swap, _), pick in zip(pending, picks.tolist()):
+                decisions.append((members, int(members[min(pick, len(members) - 1)]), alternatives, swap))
 
         for members, winner, alternatives, swap in decisions:
             for agent, alternative in zip(members, alternatives):
                 if agent == winner:
                     outcome[agent] = WON if outcome[agent] in (NO_CONFLICT, WON) else outcome[agent]
                     continue
-                if np.all(report.targets[agent] == positions[agent]):
+                if staying[agent]:
                     continue  # it already stays in its cell: nothing to give up
                 forbidden[agent, actions[agent]] = True
                 if swap:
@@ -260,18 +264,32 @@ def _alternatives(members, actions, policies, forbidden, attempts, ids, seed, st
     return np.where(drawing, sample_categorical(weights, u), STAY)
 
 
-def _hypotheses(state, actions, targets, members, alternatives, radius):
-    """The joint moves of the hypotheses of one conflict, and the agents whose values decide it."""
-    size = len(members)
-    chosen = np.where(np.eye(size, dtype=bool), actions[members][None, :], np.asarray(alternatives)[None, :])  # (|S|, |S|)
-    joint = np.repeat(actions[None, :], size, axis=0)  # (|S|, N): hypothesis h, winner members[h]
-    joint[:, members] = chosen
-    hypothetical_targets = move_targets(state.grid, np.tile(state.positions[members], (size, 1)), chosen.ravel())[0]
-    cells = np.concatenate([state.positions[members], targets[members], hypothetical_targets])
-    # agents (by their next cell, the same in every hypothesis unless they are in S) that can see a cell
-    near = ((np.abs(targets[:, 0, None] - cells[None, :, 0]) <= radius) & (np.abs(targets[:, 1, None] - cells[None, :, 1]) <= radius)).any(axis=1)
-    near[members] = True
-    return joint, np.flatnonzero(near)
+def _hypotheses(state, actions, targets, pending, radius) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The joint moves of the hypotheses of each conflict of ``pending`` (``(members, alternatives, ...)``,
+    disjoint member sets), and the agents whose values decide it, for all the round's conflicts at once.
+
+    Hypothesis ``h`` of a conflict: ``members[h]`` keeps its action, the other members take their
+    alternatives. The agents that decide it: the members, and every agent whose next cell (the same in
+    every hypothesis, for a non-member) lies within ``radius`` of a cell a member occupies now, would
+    occupy with its action, or with its alternative (the cells any hypothesis can change)."""
+    members = np.concatenate([m for m, *_ in pending])
+    alternatives = np.concatenate([np.asarray(a, dtype=np.int64) for _, a, *_ in pending])
+    sizes = np.array([len(m) for m, *_ in pending])
+    starts = np.cumsum(sizes) - sizes
+    positions = state.positions[members]
+    cells = np.stack([positions, targets[members], move_targets(state.grid, positions, alternatives)[0]], axis=1).reshape(-1, 2)
+    # (N, 3M), each member's three cells in turn (two comparisons: a max over an axis of two is slower)
+    near = (np.abs(targets[:, 0, None] - cells[None, :, 0]) <= radius) & (np.abs(targets[:, 1, None] - cells[None, :, 1]) <= radius)
+    near = np.logical_or.reduceat(near, 3 * starts, axis=1)  # (N, conflicts)
+    conflict = np.repeat(np.arange(len(sizes)), sizes)  # of each member
+    near[members, conflict] = True
+    # row i of the round is the hypothesis that member i keeps its action: the other members of its conflict
+    # take their alternatives, everyone else (members of other conflicts too) their drawn action
+    chosen = np.where(conflict[:, None] == conflict[None, :], alternatives[None, :], actions[members][None, :])  # (M, M)
+    np.fill_diagonal(chosen, actions[members])
+    joints = np.repeat(actions[None, :], len(members), axis=0)
+    joints[:, members] = chosen
+    return [(joints[start : start + n], np.flatnonzero(near[:, k])) for k, (start, n) in enumerate(zip(starts.tolist(), sizes.tolist()))]
 
 
 def _evaluate(state, requests, value_fn, naive, num_agents, valued: dict):
