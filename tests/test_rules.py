@@ -526,6 +526,9 @@ def _rules_match_brute_force_and_stop_rule_is_safe(case):
     assert [tuple(t) for t in report.targets.tolist()] == targets
     assert report.hit_obstacle.tolist() == hits
     assert groups_as_sets(report) == groups
+    # group ids follow the contested cells' row-major order (tie-breaking settles them in that order)
+    firsts = [report.targets[g[0]].tolist() for g in report.vertex_groups]
+    assert firsts == sorted(firsts)
     assert pairs_as_set(report) == swaps
     assert all(i < j for i, j in report.swap_pairs.tolist())
     ids = sorted(set(report.vertex_group.tolist()) - {-1})

@@ -163,7 +163,7 @@ def resolve_conflicts(
         report = check_joint_move(state.grid, positions, actions)
         if report.conflict_free:
             return TieBreakResult(actions, outcome, rounds - 1, evaluations, calls)
-        conflicts = _conflicts_of_round(report, positions, state.grid.width)
+        conflicts = _conflicts_of_round(report, positions)
         decisions: list[tuple[np.ndarray, int | None, np.ndarray, bool]] = []  # (S, winner, alternatives, swap)
         pending = []  # value-mode conflicts waiting for the batched callback
         staying = np.all(report.targets == positions, axis=1)  # (N,): the agent keeps its cell (it stays or bumps)
@@ -225,13 +225,11 @@ def resolve_conflicts(
     raise AssertionError("tie-breaking did not converge; this is a bug")  # pragma: no cover
 
 
-def _conflicts_of_round(report, positions: np.ndarray, width: int) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+def _conflicts_of_round(report, positions: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, bool]]:
     """This round's conflicts as ``(members, key cells, is_swap)``: vertex ones by cell, else swaps."""
-    groups = report.vertex_groups
+    groups = report.vertex_groups  # by group id: the contested cell's rank in row-major order (check_joint_move)
     if groups:
-        cells = [report.targets[g[0]] for g in groups]
-        order = np.argsort([c[0] * width + c[1] for c in cells], kind="stable")
-        return [(groups[k], cells[k], False) for k in order]
+        return [(group, report.targets[group[0]], False) for group in groups]
     return [(pair, np.concatenate([positions[pair[0]], positions[pair[1]]]), True) for pair in report.swap_pairs]
 
 

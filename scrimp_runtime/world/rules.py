@@ -48,7 +48,7 @@ class JointMoveReport:
     - ``targets (N, 2)``: where each agent would end, obstacle and edge bumps already undone.
     - ``hit_obstacle (N,)``: the agent's move ran into an obstacle or off the map.
     - ``vertex_group (N,)``: for agents in a vertex conflict, the id of their group (a dense 0..G-1
-      numbering, one group per contested cell); -1 for the others.
+      numbering, one group per contested cell, in the cells' row-major order); -1 for the others.
     - ``swap_pairs (S, 2)``: agent pairs ``(i, j)``, ``i < j``, that would exchange cells.
     """
 
