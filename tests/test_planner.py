@@ -294,6 +294,49 @@ def test_the_fast_input_path_reads_what_the_checks_item_by_item_read(model, monk
         assert a.dtype == b.dtype == np.int64 and np.array_equal(a, b)
 
 
+_COORDINATES = st.one_of(
+    st.integers(-2, 12), st.integers(2**63 - 2, 2**64 + 1), st.sampled_from([np.int64(3), np.int32(4), np.uint8(5), np.uint64(6), True,
+                                                                            np.bool_(False), 2.0, np.float64(1.0), "3", None]))
+_CELLS = st.one_of(st.tuples(_COORDINATES, _COORDINATES), st.lists(_COORDINATES, min_size=1, max_size=3),
+                   st.tuples(_COORDINATES, _COORDINATES).map(np.array), st.just((1, 2, 3)), st.just(None))
+_ITEMS = st.one_of(st.tuples(_CELLS, _CELLS), st.lists(_CELLS, min_size=1, max_size=3), st.builds(AgentObservation, _CELLS, _CELLS),
+                   st.just("cell"), st.builds(lambda c, g: {"cell": c, "goal": g}, _CELLS, _CELLS))
+_IDS = st.one_of(st.integers(-3, 2**64), st.sampled_from([np.int64(7), np.int16(8), np.uint32(9), np.uint64(10), False, 1.0, "4"]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(observations=st.dictionaries(_IDS, _ITEMS, max_size=6), plain=st.dictionaries(st.integers(0, 50), st.tuples(
+    st.tuples(st.integers(0, 9), st.integers(0, 9)), st.tuples(st.integers(0, 9), st.integers(0, 9))), max_size=6))
+def test_the_compiled_input_reading_reads_exactly_what_the_python_one_reads(model, observations, plain):
+    """``_plain_arrays``' compiled form (``_inputs.plain_table``) accepts exactly the inputs its Python
+    form accepts, and reads the same arrays from them: hostile ids, items and coordinates included."""
+    import scrimp_runtime.planning.planner as planner_module
+
+    if planner_module._inputs is None:
+        pytest.skip("the compiled extension is not built")
+    planner = Planner(GridMap.from_text("\n".join(["..........", ".#........"] + [".........."] * 8)), model, seed=0)
+    for case in (observations, plain, {**plain, **observations}):
+        compiled = planner._plain_arrays(case)
+        extension, planner_module._inputs = planner_module._inputs, None
+        try:
+            python = planner._plain_arrays(case)
+        finally:
+            planner_module._inputs = extension
+        assert (compiled is None) == (python is None), case
+        if python is not None:
+            assert all(a.dtype == b.dtype == np.int64 and np.array_equal(a, b) for a, b in zip(compiled, python)), case
+
+
+def test_the_compiled_input_reading_refuses_a_wrong_output_buffer():
+    import scrimp_runtime.planning.planner as planner_module
+
+    if planner_module._inputs is None:
+        pytest.skip("the compiled extension is not built")
+    with pytest.raises(ValueError, match="len\\(observations\\) \\* 5"):
+        planner_module._inputs.plain_table({1: ((0, 0), (1, 1))}, planner_module._PLAIN_INTS, planner_module._PAIRS, AgentObservation,
+                                           np.empty(4, dtype=np.int64))
+
+
 @pytest.mark.parametrize(
     "starts, goals, max_steps, message",
     [

@@ -43,6 +43,11 @@ from ..world.grid import GridMap
 from ..world.keyed_random import Stream, keyed_uniforms
 from ..world.metrics import EpisodeMetrics, EpisodeRecorder
 from .model import Model, load_model
+
+try:
+    from . import _inputs
+except ImportError:  # built without a C compiler: _plain_arrays reads the inputs in Python
+    _inputs = None
 from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
@@ -486,6 +491,11 @@ class Planner:
         ``(cell, goal)`` pairs of ``(row, col)`` tuples or lists of such integers (or ``AgentObservation``s
         of them), every cell and goal a free cell of the map. ``None`` when anything is off: ``_items``
         then names what is wrong. The team's checks (shared cells, reachability) are ``_validate``'s."""
+        if _inputs is not None and type(observations) is dict:  # the same reading, compiled
+            table = np.empty((len(observations), 5), dtype=np.int64)
+            if not len(table) or not _inputs.plain_table(observations, _PLAIN_INTS, _PAIRS, AgentObservation, table):
+                return None
+            return self._plain_table(table)
         flat: list[int] = []
         for agent, item in observations.items():
             if type(item) is AgentObservation:
@@ -505,6 +515,11 @@ class Planner:
             table = np.array(flat, dtype=np.int64).reshape(-1, 5)
         except OverflowError:  # an id or a cell beyond int64
             return None
+        return self._plain_table(table)
+
+    def _plain_table(self, table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``_plain_arrays``' ranges: ``(ids, cells, goals)`` of an ``(N, 5)`` table, ``None`` unless every id
+        is non-negative and every cell and goal a free cell of the map."""
         ids, cells, goals = table[:, 0], table[:, 1:3], table[:, 3:5]
         grid = self.grid
         if ids.min() < 0 or not (np.all((table[:, 1:] >= 0) & (table[:, 1:] < (grid.height, grid.width, grid.height, grid.width)))):

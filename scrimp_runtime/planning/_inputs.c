@@ -1,0 +1,112 @@
+/* Compiled reading of Planner.step's observations (an optional extension: without a C compiler the
+ * Python form of Planner._plain_arrays is used, with the same results; tests compare the two).
+ *
+ * plain_table(observations, plain_ints, pairs, observation_type, out) -> bool
+ *     For a dict ``{id: (cell, goal)}`` whose ids and coordinates are all of a type in the frozenset
+ *     ``plain_ints`` (integers that fit int64 exactly), each item an ``observation_type`` (its ``cell``
+ *     and ``goal`` attributes) or a pair whose type is in ``pairs``, and every cell and goal a pair of
+ *     such a type: writes ``(id, cell row, cell col, goal row, goal col)`` per item, in the dict's
+ *     order, into ``out`` (int64 N*5, N = len(observations)) and returns True. Returns False at the
+ *     first item that is anything else (the caller then checks item by item and names what is wrong);
+ *     raises only when ``out`` has the wrong size. Ranges (negative ids, cells off the map) are the
+ *     caller's checks.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+
+/* ``*value`` from a plain integer (its type in ``plain_ints``); 0 when it is not one or exceeds int64. */
+static int plain_int(PyObject *obj, PyObject *plain_ints, int64_t *value) {
+    int known = PySet_Contains(plain_ints, (PyObject *)Py_TYPE(obj));
+    if (known <= 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    PyObject *index = PyNumber_Index(obj);
+    if (!index) {
+        PyErr_Clear();
+        return 0;
+    }
+    int overflow = 0;
+    long long v = PyLong_AsLongLongAndOverflow(index, &overflow);
+    Py_DECREF(index);
+    if (overflow || (v == -1 && PyErr_Occurred())) {
+        PyErr_Clear();
+        return 0;
+    }
+    *value = (int64_t)v;
+    return 1;
+}
+
+/* The two entries of a tuple or list of length 2 whose type is in ``pairs`` (borrowed); 0 otherwise. */
+static int pair_of(PyObject *obj, PyObject *pairs, PyObject **first, PyObject **second) {
+    int known = PySet_Contains(pairs, (PyObject *)Py_TYPE(obj));
+    if (known <= 0) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (PyTuple_CheckExact(obj) && PyTuple_GET_SIZE(obj) == 2) {
+        *first = PyTuple_GET_ITEM(obj, 0);
+        *second = PyTuple_GET_ITEM(obj, 1);
+        return 1;
+    }
+    if (PyList_CheckExact(obj) && PyList_GET_SIZE(obj) == 2) {
+        *first = PyList_GET_ITEM(obj, 0);
+        *second = PyList_GET_ITEM(obj, 1);
+        return 1;
+    }
+    return 0;
+}
+
+/* A (row, col) pair of plain integers into ``out[0..1]``; 0 otherwise. */
+static int plain_cell(PyObject *obj, PyObject *plain_ints, PyObject *pairs, int64_t *out) {
+    PyObject *row, *col;
+    return pair_of(obj, pairs, &row, &col) && plain_int(row, plain_ints, &out[0]) && plain_int(col, plain_ints, &out[1]);
+}
+
+static PyObject *plain_table(PyObject *self, PyObject *args) {
+    PyObject *observations, *plain_ints, *pairs, *observation_type;
+    Py_buffer out;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!Ow*", &PyDict_Type, &observations, &PyFrozenSet_Type, &plain_ints, &PyFrozenSet_Type, &pairs,
+                          &observation_type, &out))
+        return NULL;
+    const Py_ssize_t n = PyDict_GET_SIZE(observations);
+    if (out.len != n * 5 * (Py_ssize_t)sizeof(int64_t)) {
+        PyBuffer_Release(&out);
+        PyErr_SetString(PyExc_ValueError, "out must hold len(observations) * 5 int64");
+        return NULL;
+    }
+    int64_t *row = (int64_t *)out.buf;
+    Py_ssize_t position = 0;
+    PyObject *agent, *item;
+    int plain = 1;
+    while (plain && PyDict_Next(observations, &position, &agent, &item)) {
+        PyObject *cell = NULL, *goal = NULL;
+        if (!plain_int(agent, plain_ints, &row[0])) {
+            plain = 0;
+        } else if ((PyObject *)Py_TYPE(item) == observation_type) {
+            cell = PyObject_GetAttrString(item, "cell");
+            goal = cell ? PyObject_GetAttrString(item, "goal") : NULL;
+            plain = cell && goal && plain_cell(cell, plain_ints, pairs, &row[1]) && plain_cell(goal, plain_ints, pairs, &row[3]);
+            PyErr_Clear();
+            Py_XDECREF(cell);
+            Py_XDECREF(goal);
+        } else {
+            plain = pair_of(item, pairs, &cell, &goal) && plain_cell(cell, plain_ints, pairs, &row[1]) && plain_cell(goal, plain_ints, pairs, &row[3]);
+        }
+        row += 5;
+    }
+    PyBuffer_Release(&out);
+    return PyBool_FromLong(plain);
+}
+
+static PyMethodDef methods[] = {
+    {"plain_table", plain_table, METH_VARARGS,
+     "plain_table(observations, plain_ints, pairs, observation_type, out): Planner.step's plain inputs into out (N*5 int64); False if not plain."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_inputs", "Compiled reading of Planner.step's observations.", -1, methods};
+
+PyMODINIT_FUNC PyInit__inputs(void) { return PyModule_Create(&module); }
