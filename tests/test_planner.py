@@ -463,6 +463,33 @@ def test_an_agent_held_back_by_its_executor_counts_as_having_stayed(model):
     assert not np.array_equal(held_planner.h[0], unaware.h[0])
 
 
+def test_carrying_the_same_team_equals_the_general_carry(model, monkeypatch):
+    """``_carry_everyone`` (the team and goals of the last step) carries what the general rule carries,
+    agents held back by their executors included (their last action reads "stay")."""
+    instance = random_instance(5, 20, 10, 0.2)
+    planner = Planner(instance.grid, model, seed=5)
+    n, ids, rng = instance.num_agents, np.arange(instance.num_agents), np.random.default_rng(5)
+    cells, held_back = instance.starts.copy(), 0
+    for step in range(10):
+        planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})
+        previous, cells = cells, planner.expected_cells.copy()
+        for k in np.flatnonzero(rng.random(n) < 0.3):  # held back, where no one else enters its cell
+            if not any(np.array_equal(previous[k], cells[j]) for j in range(n) if j != k):
+                cells[k], held_back = previous[k], held_back + 1
+        assert planner._same_team(ids, instance.goals)
+        fast = planner._carry_state(ids, cells, instance.goals)
+        with monkeypatch.context() as patch:
+            patch.setattr(planner, "_same_team", lambda ids, goals: False)
+            general = planner._carry_state(ids, cells, instance.goals)
+        h, c, messages, buffer, histories, (counters, waits) = fast
+        h2, c2, messages2, buffer2, histories2, (counters2, waits2) = general
+        for a, b in [(h, h2), (c, c2), (messages, messages2), (buffer.positions, buffer2.positions), (buffer.sizes, buffer2.sizes),
+                     (counters, counters2), (waits, waits2), *zip(histories, histories2)]:
+            assert a.dtype == b.dtype and np.array_equal(a, b), step
+        assert h is not planner.h and buffer.positions is not planner.buffer.positions  # copies: nothing is committed yet
+    assert held_back > 0 and np.any(planner.last_actions != 0)
+
+
 @pytest.mark.parametrize("tie_break", ["pibt", "value"])
 def test_settling_one_row_gives_that_row_of_settling_the_team(model, tie_break):
     """A Zenoh agent settles the team's joint move but asks for its own rewards and buffer only

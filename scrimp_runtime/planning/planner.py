@@ -262,6 +262,8 @@ class Planner:
 
     def _carry_state(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray):
         """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
+        if self._same_team(ids, goals):
+            return self._carry_everyone(cells, goals)  # the common step
         info = self.model.info
         n = len(ids)
         old = np.full(n, -1, dtype=np.int64)  # each agent's row in the last step's state (ids are sorted), -1: new
@@ -290,6 +292,20 @@ class Planner:
         held = keep[np.any(cells[keep] != self.expected_cells[old[keep]], axis=1)]
         histories[3][held] = STAY
         return h, c, messages, buffer, histories, (counters, waits)
+
+    def _same_team(self, ids: np.ndarray, goals: np.ndarray) -> bool:
+        """The team and its goals are the last step's."""
+        return len(ids) == len(self.ids) and np.array_equal(ids, self.ids) and np.array_equal(goals, self.goals)
+
+    def _carry_everyone(self, cells: np.ndarray, goals: np.ndarray):
+        """``_carry_state`` when the team and its goals are the last step's: every agent keeps its state
+        (copies: the step commits nothing until it has decided)."""
+        buffer = EpisodicBuffer(0, self.buffer.config)
+        buffer.positions, buffer.sizes = self.buffer.positions.copy(), self.buffer.sizes.copy()
+        histories = [self.reward_ex.copy(), self.reward_in.copy(), self.buffer_distance.copy(), self.last_actions.copy()]
+        counters = next_counters(self.counters, np.all(cells == goals, axis=1))
+        histories[3][np.any(cells != self.expected_cells, axis=1)] = STAY  # held back by its executor: it did not move
+        return self.h.copy(), self.c.copy(), self.messages.copy(), buffer, histories, (counters, self.waits.copy())
 
     # ------------------------------------------------------------------ the step
     def step(self, observations: Mapping) -> dict:
