@@ -621,27 +621,34 @@ def test_blocking_threshold_boundary_is_exclusive():
     assert counts(grid, [(0, 1), (0, 0)], [(0, 1), (0, 2)], threshold=11) == [1, 0]
 
 
-@pytest.mark.parametrize("compiled", [True, False])
-def test_blocking_counts_match_brute_force_on_random_maps(compiled, monkeypatch):
-    if compiled and distance_module._bfs is None:
+@pytest.mark.parametrize("form", ["whole fields", "searches", "python"])
+def test_blocking_counts_match_brute_force_on_random_maps(form, monkeypatch):
+    """Each form: the whole compiled count on whole fields (``_bfs.blocking``), the numpy filter with
+    the compiled A* per pair (``avoiding_many``), and the Python A*."""
+    import scrimp_runtime.world.rewards as rewards_module
+
+    if form != "python" and distance_module._bfs is None:
         pytest.skip("the compiled searches were not built here")
-    if not compiled:
+    if form == "searches":
+        monkeypatch.setattr(rewards_module, "blocking_on_whole_fields", lambda *args: None)
+    if form == "python":
         monkeypatch.setattr(distance_module, "_bfs", None)  # the Python A* decides every pair
     rng = np.random.default_rng(8)
-    for _ in range(10):
-        obstacles = random_map(rng, 12, 12, 0.3)
+    blocked = 0
+    for _ in range(30):
+        obstacles = random_map(rng, 12, 12, 0.35)
         grid = GridMap(obstacles)
         labels = grid.components()
         biggest = np.argmax(np.bincount(labels[labels >= 0]))
         cells = np.argwhere(labels == biggest)
         if len(cells) < 12:
             continue
-        num = 8
+        num = 10
         picks = cells[rng.choice(len(cells), size=2 * num, replace=False)]
         positions, goals = picks[:num].copy(), picks[num:].copy()
-        on_goal = rng.random(num) < 0.4
+        on_goal = rng.random(num) < 0.5
         goals[on_goal] = positions[on_goal]
-        threshold = int(rng.integers(0, 12))
+        threshold = int(rng.integers(0, 6))
         got = blocking_counts(DistanceCache(grid), positions, goals, on_goal, threshold)
         expected = np.zeros(num, dtype=np.int64)
         for i in np.flatnonzero(on_goal):
@@ -654,9 +661,11 @@ def test_blocking_counts_match_brute_force_on_random_maps(compiled, monkeypatch)
                 if after == BIG or after - before > threshold:
                     expected[i] += 1
         np.testing.assert_array_equal(got, expected)
+        blocked += int(expected.sum())
         some = rng.choice(num, size=int(rng.integers(0, num + 1)), replace=False)  # counted for these only
         mine = blocking_counts(DistanceCache(grid), positions, goals, on_goal, threshold, of=some)
         np.testing.assert_array_equal(mine, np.where(np.isin(np.arange(num), some), expected, 0))
+    assert blocked >= 20  # the maps had blocking agents to count
 
 
 # ----------------------------------------------------------------------------- speed sanity
@@ -678,6 +687,38 @@ def test_padding_below_one_is_refused():
     for bad in (0, 33, 2.5, True):
         with pytest.raises(ScrimpError, match="padding must be an integer in 1..32"):
             DistanceCache(GridMap.from_text("...\n..."), padding=bad)
+
+
+def test_the_compiled_blocking_count_refuses_buffers_that_do_not_fit():
+    if distance_module._bfs is None:
+        pytest.skip("the compiled searches were not built here")
+    bfs = distance_module._bfs
+    pool = np.full(2 * 25, np.iinfo(np.int32).max, dtype=np.int32)  # two 5x5 fields
+    one = np.array([6], dtype=np.int64)
+    counts = np.zeros(1, dtype=np.int64)
+    with pytest.raises(IndexError, match="outside the pool"):
+        bfs.blocking(pool, 5, 25, np.array([26], dtype=np.int64), one, one, 10, counts)  # its field runs past the pool
+    with pytest.raises(IndexError, match="outside the pool"):
+        bfs.blocking(pool, 5, 25, np.array([0], dtype=np.int64), np.array([25], dtype=np.int64), one, 10, counts)
+    with pytest.raises(IndexError, match="blocker's cell is outside"):
+        bfs.blocking(pool, 5, 25, np.array([0], dtype=np.int64), one, np.array([-1], dtype=np.int64), 10, counts)
+    with pytest.raises(ValueError, match="offsets and walkers"):
+        bfs.blocking(pool, 5, 25, np.array([0, 0], dtype=np.int64), one, one, 10, counts)  # two offsets, one walker
+    with pytest.raises(ValueError, match="offsets and walkers"):
+        bfs.blocking(pool, 5, 24, np.array([0], dtype=np.int64), one, one, 10, counts)  # not a grid of that width
+    with pytest.raises(ValueError, match="offsets and walkers"):
+        bfs.blocking(pool, 5, 25, np.array([0], dtype=np.int64), one, one, -1, counts)
+
+
+def test_whole_fields_are_read_in_place_on_small_maps_only():
+    small = DistanceCache(GridMap.from_text("....\n.@..\n...."))
+    slots = small.slots(np.array([[0, 0], [2, 3]]))
+    pool, offsets, (height, width), border = small.whole_fields(slots)
+    for slot, offset, goal in zip(slots, offsets, [(0, 0), (2, 3)]):
+        field = pool[offset : offset + height * width].reshape(height, width)[border:-border, border:-border]
+        np.testing.assert_array_equal(field, small.field(goal))
+    large = DistanceCache(_large_map())
+    assert large.whole_fields(large.slots(np.argwhere(~large.grid.obstacles)[:2])) is None
 
 
 def test_a_walker_already_cut_off_is_not_counted_as_blocked():

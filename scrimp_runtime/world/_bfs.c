@@ -36,6 +36,16 @@
  *     buffers), and writes its length, or -1, into ``out[p]`` (``which``, ``starts``, ``blocked``,
  *     ``bounds`` and ``out`` int64 P buffers; a start of K, off the graph, or on its blocked cell gives
  *     -1). Pair p uses the generations ``generation + 2p`` and one more. Keeps the GIL, like avoiding.
+ *
+ * blocking(pool, width, cells, offsets, walkers, blockers, threshold, counts)
+ *     rewards.blocking_counts on whole fields: each walker's goal field is the ``cells`` int32 values
+ *     of ``pool`` from ``offsets[w]`` on (a row-major grid ``width`` wide with a blocked outer ring,
+ *     INT32_MAX where the goal cannot be reached); ``walkers`` (W int64) and ``blockers`` (B int64)
+ *     are cells of that grid. Writes into ``counts[b]`` (B int64) how many walkers blocker b blocks:
+ *     those whose goal it sits on, and those for which it lies on a shortest path (Manhattan distance
+ *     to it plus its distance to the goal at most the walker's own) and removing its cell leaves no
+ *     path within the walker's distance plus ``threshold`` (the grid form of avoiding's A*). Walkers
+ *     already cut off count for no one. Keeps the GIL; its scratch is its own.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -250,9 +260,12 @@ done:
 }
 
 /* One A* of avoiding: 0 with *length (-1: cut off or past bound), -1 out of memory, -2 when the
- * heuristic is not the goal's field. The buckets are the caller's, emptied here (their room is kept). */
-static int avoid_one(const int64_t *neighbours, const int32_t *h, Py_ssize_t cells, Py_ssize_t start, Py_ssize_t blocked, Py_ssize_t bound,
-                     int32_t *best, uint32_t *stamp, uint32_t generation, Stack bucket[3], long long *length) {
+ * heuristic is not the goal's field. The buckets are the caller's, emptied here (their room is kept).
+ * The cells are a free-cell graph (``neighbours`` K*4), or, with ``neighbours`` NULL, a row-major grid
+ * ``width`` wide whose outer ring reads INT32_MAX in ``h`` (a cell's neighbours: -width, +width, -1, +1). */
+static int avoid_one(const int64_t *neighbours, Py_ssize_t width, const int32_t *h, Py_ssize_t cells, Py_ssize_t start, Py_ssize_t blocked,
+                     Py_ssize_t bound, int32_t *best, uint32_t *stamp, uint32_t generation, Stack bucket[3], long long *length) {
+    const int64_t step[4] = {-(int64_t)width, (int64_t)width, -1, 1};
     const uint32_t seen = generation, closed = generation + 1;
     *length = -1;
     for (int b = 0; b < 3; b++) bucket[b].size = 0;
@@ -278,7 +291,7 @@ static int avoid_one(const int64_t *neighbours, const int32_t *h, Py_ssize_t cel
             break;
         }
         for (int k = 0; k < 4; k++) {
-            const int64_t n = neighbours[4 * (int64_t)cell + k];
+            const int64_t n = neighbours ? neighbours[4 * (int64_t)cell + k] : cell + step[k];
             if (n < 0 || n >= cells || n == blocked || h[n] == INT32_MAX || stamp[n] == closed) continue;
             const int32_t next = g + 1;
             if (stamp[n] == seen && best[n] <= next) continue;
@@ -322,7 +335,7 @@ static PyObject *avoiding(PyObject *self, PyObject *args) {
         goto done;
     }
     long long length;
-    const int status = avoid_one((const int64_t *)neighbour_buffer.buf, (const int32_t *)heuristic_buffer.buf, cells, start, blocked, bound,
+    const int status = avoid_one((const int64_t *)neighbour_buffer.buf, 0, (const int32_t *)heuristic_buffer.buf, cells, start, blocked, bound,
                                  (int32_t *)best_buffer.buf, (uint32_t *)stamp_buffer.buf, (uint32_t)generation, bucket, &length);
     if (status != 0) {
         avoid_failed(status);
@@ -397,7 +410,7 @@ static PyObject *avoiding_many(PyObject *self, PyObject *args) {
         out[p] = -1;
         if (starts[p] == cells || starts[p] == blocks[p]) continue; /* off the graph, or standing on the removed cell */
         long long length;
-        const int status = avoid_one((const int64_t *)neighbour_buffer.buf, (const int32_t *)fields[which[p]].buf, cells, starts[p], blocks[p],
+        const int status = avoid_one((const int64_t *)neighbour_buffer.buf, 0, (const int32_t *)fields[which[p]].buf, cells, starts[p], blocks[p],
                                      bounds[p], (int32_t *)best_buffer.buf, (uint32_t *)stamp_buffer.buf, (uint32_t)(generation + 2 * p), bucket, &length);
         if (status != 0) {
             avoid_failed(status);
@@ -423,6 +436,90 @@ done:
     return result;
 }
 
+static PyObject *blocking(PyObject *self, PyObject *args) {
+    Py_buffer pool_buffer, offset_buffer, walker_buffer, blocker_buffer, count_buffer;
+    Py_ssize_t width, cells, threshold;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*nny*y*y*nw*", &pool_buffer, &width, &cells, &offset_buffer, &walker_buffer, &blocker_buffer, &threshold,
+                          &count_buffer))
+        return NULL;
+    PyObject *result = NULL;
+    Stack bucket[3] = {{0}};
+    int32_t *best = NULL;
+    uint32_t *stamp = NULL;
+    const Py_ssize_t walkers = offset_buffer.len / (Py_ssize_t)sizeof(int64_t), blockers = count_buffer.len / (Py_ssize_t)sizeof(int64_t);
+    const Py_ssize_t pool_cells = pool_buffer.len / (Py_ssize_t)sizeof(int32_t);
+    if (offset_buffer.len % (Py_ssize_t)sizeof(int64_t) != 0 || count_buffer.len % (Py_ssize_t)sizeof(int64_t) != 0 ||
+        walker_buffer.len != offset_buffer.len || blocker_buffer.len != count_buffer.len || width < 3 || cells < 3 * width ||
+        cells % width != 0 || cells > INT32_MAX - 1 || threshold < 0 || threshold > INT32_MAX / 2) {
+        PyErr_SetString(PyExc_ValueError,
+                        "offsets and walkers must hold W int64, blockers and counts B int64, the field a bordered grid of cells = H*W, 0 <= threshold");
+        goto done;
+    }
+    const int32_t *pool = (const int32_t *)pool_buffer.buf;
+    const int64_t *offsets = (const int64_t *)offset_buffer.buf, *walker = (const int64_t *)walker_buffer.buf;
+    const int64_t *blocker = (const int64_t *)blocker_buffer.buf;
+    int64_t *counts = (int64_t *)count_buffer.buf;
+    for (Py_ssize_t w = 0; w < walkers; w++)
+        if (offsets[w] < 0 || offsets[w] > pool_cells - cells || walker[w] < 0 || walker[w] >= cells) {
+            PyErr_SetString(PyExc_IndexError, "a field offset or a walker's cell is outside the pool");
+            goto done;
+        }
+    for (Py_ssize_t b = 0; b < blockers; b++)
+        if (blocker[b] < 0 || blocker[b] >= cells) {
+            PyErr_SetString(PyExc_IndexError, "a blocker's cell is outside the field");
+            goto done;
+        }
+    best = PyMem_RawMalloc((size_t)cells * sizeof(int32_t));
+    stamp = PyMem_RawCalloc((size_t)cells, sizeof(uint32_t));
+    if (best == NULL || stamp == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    uint32_t generation = 1;
+    for (Py_ssize_t b = 0; b < blockers; b++) {
+        counts[b] = 0;
+        const int64_t rb = blocker[b] / width, cb = blocker[b] % width;
+        for (Py_ssize_t w = 0; w < walkers; w++) {
+            const int32_t *h = pool + offsets[w];
+            const int32_t own = h[walker[w]], at = h[blocker[b]];
+            if (own == INT32_MAX || at == INT32_MAX) continue; /* the walker is cut off already, or the blocker's cell is */
+            const int64_t rw = walker[w] / width, cw = walker[w] % width;
+            const int64_t manhattan = (rb > rw ? rb - rw : rw - rb) + (cb > cw ? cb - cw : cw - cb);
+            if (manhattan + at > own) continue; /* the blocker's cell is on no shortest path of the walker */
+            if (at == 0) { /* it sits on the walker's goal: cut off */
+                counts[b]++;
+                continue;
+            }
+            if (generation >= UINT32_MAX - 2) { /* (a search takes two generations) */
+                memset(stamp, 0, (size_t)cells * sizeof(uint32_t));
+                generation = 1;
+            }
+            long long length;
+            const int status = avoid_one(NULL, width, h, cells, walker[w], blocker[b], (Py_ssize_t)own + threshold, best, stamp, generation, bucket,
+                                         &length);
+            generation += 2;
+            if (status != 0) {
+                avoid_failed(status);
+                goto done;
+            }
+            counts[b] += length < 0;
+        }
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    for (int b = 0; b < 3; b++) PyMem_RawFree(bucket[b].items);
+    PyMem_RawFree(best);
+    PyMem_RawFree(stamp);
+    PyBuffer_Release(&pool_buffer);
+    PyBuffer_Release(&offset_buffer);
+    PyBuffer_Release(&walker_buffer);
+    PyBuffer_Release(&blocker_buffer);
+    PyBuffer_Release(&count_buffer);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"fields", fields, METH_VARARGS, "fields(blocked, width, sources, out): BFS distance fields, one per source, into out."},
     {"search", search, METH_VARARGS, "search(blocked, tiles_wide, goal, anchors, margin, dist, stamp, generation) -> (complete, tiles)."},
@@ -430,6 +527,8 @@ static PyMethodDef methods[] = {
      "avoiding(neighbours, heuristic, start, blocked, bound, best, stamp, generation) -> shortest length avoiding blocked, or None."},
     {"avoiding_many", avoiding_many, METH_VARARGS,
      "avoiding_many(neighbours, heuristics, which, starts, blocked, bounds, best, stamp, generation, out): avoiding for P pairs into out."},
+    {"blocking", blocking, METH_VARARGS,
+     "blocking(pool, width, cells, offsets, walkers, blockers, threshold, counts): how many walkers each blocker blocks, on whole fields."},
     {NULL, NULL, 0, NULL},
 };
 

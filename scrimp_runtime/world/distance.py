@@ -325,6 +325,20 @@ class DistanceCache:
         out.setflags(write=False)
         return out
 
+    def whole_fields(self, slots: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[int, int], int] | None:
+        """The whole fields of ``slots`` where the map keeps whole fields (else ``None``), read in place:
+        ``(pool, offsets, shape, border)``, the field of ``slots[k]`` being the ``shape[0] * shape[1]``
+        ``pool`` entries from ``offsets[k]`` on, row-major over the map with a blocked border of ``border``
+        cells (INT32_MAX where the goal cannot be reached). Valid until the cache next computes a field."""
+        if self._lazy:
+            return None
+        slots = np.asarray(slots, dtype=np.int64)
+        if not self._complete[slots].all():
+            self._fill_whole(np.unique(slots[~self._complete[slots]]))
+        self._tick += 1
+        self._last_read[slots] = self._tick
+        return self._pool.reshape(-1), self._table[slots, 0].astype(np.int64) * self._tile_cells, (self._tile_h, self._tile_w), self._border
+
     def heuristic_field(self, slot: int) -> np.ndarray:
         """The whole field of ``slot`` over the compact free-cell ids, ``(K,)`` int32 (read-only, kept)."""
         values = self._heuristics.get(slot)
@@ -562,6 +576,20 @@ def path_length_avoiding(
     if start_id == graph.num_cells or start_id == blocked_id:
         return None
     return _avoiding(graph, heuristic, start_id, blocked_id, int(bound))
+
+
+def blocking_on_whole_fields(distances: DistanceCache, slots: np.ndarray, walkers: np.ndarray, blockers: np.ndarray, threshold: int) -> np.ndarray | None:
+    """``rewards.blocking_counts``' counts for the cells ``blockers (B, 2)`` and the walkers on ``walkers
+    (W, 2)`` whose goals are ``slots``: one call of the extension over the whole fields in place
+    (``_bfs.blocking``), or ``None`` where it is not built or the map keeps partial fields."""
+    whole = distances.whole_fields(slots) if _bfs is not None else None
+    if whole is None:
+        return None
+    pool, offsets, (height, width), border = whole
+    counts = np.zeros(len(blockers), dtype=np.int64)
+    flat = lambda at: np.ascontiguousarray((at[:, 0] + border) * width + at[:, 1] + border, dtype=np.int64)
+    _bfs.blocking(pool, width, height * width, offsets, flat(walkers), flat(blockers), int(threshold), counts)
+    return counts
 
 
 def lengths_avoiding(distances: DistanceCache, slots: np.ndarray, starts: np.ndarray, blocked: np.ndarray, bounds: np.ndarray) -> np.ndarray:

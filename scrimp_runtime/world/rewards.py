@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .distance import UNREACHABLE, DistanceCache, lengths_avoiding
+from .distance import UNREACHABLE, DistanceCache, blocking_on_whole_fields, lengths_avoiding
 from .rules import STAY
 
 
@@ -89,6 +89,10 @@ def blocking_counts(
     if not len(blockers) or not len(walkers):
         return counts
     slots = distances.slots(goals[walkers])  # (W,)
+    compiled = blocking_on_whole_fields(distances, slots, positions[walkers], positions[blockers], threshold)
+    if compiled is not None:
+        counts[blockers] = compiled
+        return counts
     own = distances.at(slots, positions[walkers, 0], positions[walkers, 1])  # D_j(p_j), (W,)
     at_blocker = distances.at(slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None])  # (B, W)
     rows, cols = positions[:, 0], positions[:, 1]  # (a sum over an axis of two costs more than the two terms)
