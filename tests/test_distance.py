@@ -710,6 +710,17 @@ def test_the_compiled_blocking_count_refuses_buffers_that_do_not_fit():
         bfs.blocking(pool, 5, 25, np.array([0], dtype=np.int64), one, one, -1, counts)
 
 
+def test_a_threshold_the_compiled_count_does_not_take_gets_the_numpy_count(monkeypatch):
+    import scrimp_runtime.world.rewards as rewards_module
+
+    grid = GridMap.from_text(".....\n.###.\n.....")
+    positions, goals, on_goal = np.array([[0, 2], [0, 0]]), np.array([[0, 2], [0, 4]]), np.array([True, False])
+    compiled = blocking_counts(DistanceCache(grid), positions, goals, on_goal, -1)
+    monkeypatch.setattr(rewards_module, "blocking_on_whole_fields", lambda *args: None)
+    np.testing.assert_array_equal(compiled, blocking_counts(DistanceCache(grid), positions, goals, on_goal, -1))
+    np.testing.assert_array_equal(compiled, [1, 0])  # any detour is longer than -1 extra moves
+
+
 def test_whole_fields_are_read_in_place_on_small_maps_only():
     small = DistanceCache(GridMap.from_text("....\n.@..\n...."))
     slots = small.slots(np.array([[0, 0], [2, 3]]))

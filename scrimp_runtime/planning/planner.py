@@ -43,17 +43,17 @@ from ..world.grid import GridMap
 from ..world.keyed_random import Stream, keyed_uniforms
 from ..world.metrics import EpisodeMetrics, EpisodeRecorder
 from .model import Model, load_model
-
-try:
-    from . import _inputs
-except ImportError:  # built without a C compiler: _plain_arrays reads the inputs in Python
-    _inputs = None
 from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
 from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts
+
+try:
+    from . import _inputs
+except ImportError:  # built without a C compiler: _plain_arrays reads the inputs in Python
+    _inputs = None
 
 SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)

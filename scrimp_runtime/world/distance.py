@@ -581,8 +581,9 @@ def path_length_avoiding(
 def blocking_on_whole_fields(distances: DistanceCache, slots: np.ndarray, walkers: np.ndarray, blockers: np.ndarray, threshold: int) -> np.ndarray | None:
     """``rewards.blocking_counts``' counts for the cells ``blockers (B, 2)`` and the walkers on ``walkers
     (W, 2)`` whose goals are ``slots``: one call of the extension over the whole fields in place
-    (``_bfs.blocking``), or ``None`` where it is not built or the map keeps partial fields."""
-    whole = distances.whole_fields(slots) if _bfs is not None else None
+    (``_bfs.blocking``), or ``None`` where it is not built, the map keeps partial fields or the
+    threshold is outside ``0..2**30``."""
+    whole = distances.whole_fields(slots) if _bfs is not None and 0 <= threshold <= 1 << 30 else None
     if whole is None:
         return None
     pool, offsets, (height, width), border = whole

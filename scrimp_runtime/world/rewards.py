@@ -72,7 +72,8 @@ def blocking_counts(
     lengthens ``j``'s shortest path by more than ``threshold``, or cuts it off. Only pairs where ``i``'s
     cell can lie on a shortest path of ``j`` (``|p_j - p_i|_1 + D_j(p_i) <= D_j(p_j)``, checked
     vectorized) need a search; for those, an A* bounded at ``D_j(p_j) + threshold`` whose heuristic is
-    ``j``'s own distance field decides.
+    ``j``'s own distance field decides. On maps whose fields are kept whole the extension does the
+    filter and the searches in one call (``distance.blocking_on_whole_fields``), with the same counts.
     """
     positions = np.asarray(positions, dtype=np.int64)
     goals = np.asarray(goals, dtype=np.int64)
