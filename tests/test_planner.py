@@ -19,6 +19,8 @@ from scrimp_runtime.world.episodic_buffer import EpisodicBuffer
 from scrimp_runtime.world.rewards import blocking_counts
 from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
 
+from .forms import reference_form
+
 torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 from exporter.export import export_package  # noqa: E402
@@ -317,11 +319,7 @@ def test_the_compiled_input_reading_reads_exactly_what_the_python_one_reads(mode
     planner = Planner(GridMap.from_text("\n".join(["..........", ".#........"] + [".........."] * 8)), model, seed=0)
     for case in (observations, plain, {**plain, **observations}):
         compiled = planner._plain_arrays(case)
-        extension, planner_module._inputs = planner_module._inputs, None
-        try:
-            python = planner._plain_arrays(case)
-        finally:
-            planner_module._inputs = extension
+        python = reference_form(planner_module, "_inputs", planner._plain_arrays, case)
         assert (compiled is None) == (python is None), case
         if python is not None:
             assert all(a.dtype == b.dtype == np.int64 and np.array_equal(a, b) for a, b in zip(compiled, python)), case
