@@ -481,3 +481,15 @@ def test_stepping_some_agents_equals_their_rows_of_stepping_all():
         np.testing.assert_array_equal(some.sizes[others], before_sizes[others])
         everyone.step(cells, on_goal, thresholds, slots)
     assert (everyone.sizes == config.capacity).any()  # overwriting was exercised
+
+
+def test_a_copy_has_the_same_memories_and_its_own():
+    buffer = EpisodicBuffer(3, EpisodicBufferConfig(capacity=4))
+    buffer.reset(np.array([[0, 0], [5, 5], [9, 9]]))
+    buffer.step(np.array([[4, 0], [5, 5], [9, 3]]), np.zeros(3, dtype=bool), np.ones(3), np.zeros(3))
+    twin = buffer.copy()
+    assert twin.config == buffer.config
+    np.testing.assert_array_equal(twin.positions, buffer.positions)
+    np.testing.assert_array_equal(twin.sizes, buffer.sizes)
+    twin.step(np.array([[8, 0], [0, 5], [0, 3]]), np.zeros(3, dtype=bool), np.ones(3), np.zeros(3))
+    assert twin.sizes.tolist() == [3, 2, 3] and buffer.sizes.tolist() == [2, 1, 2]  # the original did not move

@@ -15,7 +15,6 @@ from scrimp_runtime.world.scenario import random_instance_on
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.model import ModelError, load_model
 from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
-from scrimp_runtime.world.episodic_buffer import EpisodicBuffer
 from scrimp_runtime.world.rewards import blocking_counts
 from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
 
@@ -505,8 +504,7 @@ def test_settling_one_row_gives_that_row_of_settling_the_team(model, tie_break):
         priorities = planner.own_priorities(cells, instance.goals, out.values, counters, waits)
 
         def settle(rows=None):
-            team_buffer = EpisodicBuffer(n)
-            team_buffer.positions, team_buffer.sizes = buffer.positions.copy(), buffer.sizes.copy()
+            team_buffer = buffer.copy()
             team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, team_buffer, priorities)
             return planner.settle(ids, cells, instance.goals, team, step, rows=rows), team_buffer
 

@@ -300,8 +300,7 @@ class Planner:
     def _carry_everyone(self, cells: np.ndarray, goals: np.ndarray):
         """``_carry_state`` when the team and its goals are the last step's: every agent keeps its state
         (copies: the step commits nothing until it has decided)."""
-        buffer = EpisodicBuffer(0, self.buffer.config)
-        buffer.positions, buffer.sizes = self.buffer.positions.copy(), self.buffer.sizes.copy()
+        buffer = self.buffer.copy()
         histories = [self.reward_ex.copy(), self.reward_in.copy(), self.buffer_distance.copy(), self.last_actions.copy()]
         counters = next_counters(self.counters, np.all(cells == goals, axis=1))
         histories[3][np.any(cells != self.expected_cells, axis=1)] = STAY  # held back by its executor: it did not move

@@ -333,8 +333,9 @@ class DistanceCache:
         if self._lazy:
             return None
         slots = np.asarray(slots, dtype=np.int64)
-        if not self._complete[slots].all():
-            self._fill_whole(np.unique(slots[~self._complete[slots]]))
+        missing = ~self._complete[slots]
+        if missing.any():
+            self._fill_whole(np.unique(slots[missing]))
         self._tick += 1
         self._last_read[slots] = self._tick
         return self._pool.reshape(-1), self._table[slots, 0].astype(np.int64) * self._tile_cells, (self._tile_h, self._tile_w), self._border

@@ -56,6 +56,12 @@ class EpisodicBuffer:
     def __len__(self) -> int:
         return len(self.sizes)
 
+    def copy(self) -> "EpisodicBuffer":
+        """A buffer with the same settings and its own copy of the memories."""
+        twin = EpisodicBuffer(0, self.config)
+        twin.positions, twin.sizes = self.positions.copy(), self.sizes.copy()
+        return twin
+
     def reset(self, starts: np.ndarray, agents: np.ndarray | None = None) -> None:
         """Start an episode for ``agents`` (default: all) with their start cells as the only memory."""
         index = np.arange(len(self.sizes)) if agents is None else np.asarray(agents, dtype=np.int64)
