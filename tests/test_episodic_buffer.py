@@ -8,9 +8,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import scrimp_runtime.world.episodic_buffer as buffer_module
 from scrimp_runtime.world.episodic_buffer import EpisodicBuffer, EpisodicBufferConfig
 from scrimp_runtime.errors import ScrimpError
+from .forms import reference_form
 from scrimp_runtime.world.keyed_random import (
     Stream,
     keyed_hash,
@@ -36,6 +40,63 @@ def stored(buffer: EpisodicBuffer, agent: int) -> list[tuple[float, float]]:
 
 
 # ============================================================================= episodic buffer
+
+
+compiled_buffer = pytest.mark.skipif(buffer_module._buffer is None, reason="the compiled episodic buffer was not built here")
+
+
+@compiled_buffer
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 12), st.integers(1, 6), st.integers(0, 2**31), st.integers(1, 30), st.booleans())
+def test_the_compiled_buffer_equals_the_numpy_form(num_agents, capacity, seed, steps, some_agents):
+    """``_buffer.step`` and ``min_distance`` against the numpy form over many steps: the same rewards,
+    distances, memories and sizes, with full buffers (slots overwritten), agents on their goals, several
+    thresholds and rho, and steps of some agents only (listed in any order)."""
+    rng = np.random.default_rng(seed)
+    config = EpisodicBufferConfig(capacity=capacity, rho=float(rng.choice([1.0, 1.5, 3.0])))
+    compiled, numpy_form = EpisodicBuffer(num_agents, config), EpisodicBuffer(num_agents, config)
+    starts = rng.integers(0, 8, (num_agents, 2))
+    compiled.reset(starts)
+    numpy_form.reset(starts)
+    for _ in range(steps):
+        agents = rng.permutation(num_agents)[: int(rng.integers(1, num_agents + 1))] if some_agents else None
+        count = num_agents if agents is None else len(agents)
+        cells = rng.integers(0, 8, (count, 2))
+        on_goal, uniforms = rng.random(count) < 0.2, rng.random(count)
+        thresholds = compiled.draw_thresholds(rng.random(count))
+        np.testing.assert_array_equal(compiled.min_distance(cells, agents),
+                                      reference_form(buffer_module, "_buffer", numpy_form.min_distance, cells, agents))
+        got = compiled.step(cells, on_goal, thresholds, uniforms, agents)
+        want = reference_form(buffer_module, "_buffer", numpy_form.step, cells, on_goal, thresholds, uniforms, agents)
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(compiled.positions, numpy_form.positions)
+        np.testing.assert_array_equal(compiled.sizes, numpy_form.sizes)
+
+
+@compiled_buffer
+def test_the_compiled_buffer_refuses_buffers_that_disagree_rows_out_of_range_and_bad_uniforms():
+    from scrimp_runtime.world import _buffer
+
+    buffer = EpisodicBuffer(2, EpisodicBufferConfig(capacity=2))
+    rows, cells, out = np.array([0, 1], np.int64), np.zeros((2, 2)), np.empty(2)
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _buffer.min_distance(buffer.positions, buffer.sizes, 3, rows, cells, out)  # the wrong capacity
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _buffer.min_distance(buffer.positions, buffer.sizes, 2, rows, cells[:1], out)
+    with pytest.raises(IndexError, match="out of range"):
+        _buffer.min_distance(buffer.positions, buffer.sizes, 2, np.array([0, 2], np.int64), cells, out)
+    buffer.sizes[1] = 3  # more than the capacity
+    with pytest.raises(IndexError, match="exceeds the capacity"):
+        _buffer.min_distance(buffer.positions, buffer.sizes, 2, rows, cells, out)
+    buffer.sizes[:] = 2  # full: the next stored cell overwrites the slot its uniform picks
+    args = (buffer.positions, buffer.sizes, 2, rows, np.array([[5.0, 5.0], [6.0, 6.0]]), np.zeros(2, bool), np.ones(2))
+    with pytest.raises(ValueError, match=r"slot_uniforms must lie in \[0, 1\)"):
+        _buffer.step(*args, np.array([0.5, float("nan")]), 3.0, 0.2, 0.0, np.empty(2), np.empty(2))
+    with pytest.raises(ValueError, match="slot_uniforms"):
+        _buffer.step(*args, np.array([0.5, 1.0]), 3.0, 0.2, 0.0, np.empty(2), np.empty(2))
+    assert buffer.positions.tolist() == [[[0.0, 0.0]] * 2] * 2 and buffer.sizes.tolist() == [2, 2]  # nothing stored
 def test_default_config_is_the_papers():
     config = EpisodicBufferConfig()
     assert (config.capacity, config.rho, config.phi, config.beta, config.thresholds) == (80, 3.0, 0.2, 1.0, (1, 2, 3))

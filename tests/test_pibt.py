@@ -68,9 +68,11 @@ def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by
 @settings(max_examples=200, deadline=None)
 @given(dense_states(), st.sampled_from(["dirichlet", "ties", "zeros", "uniform"]), st.booleans())
 def test_the_compiled_shield_equals_the_python_form(state, kind, equal_priorities):
-    """``_pibt.shield`` against the Python ranking and ``joint_move``: the same joint move and first
-    choices, with preferences that tie (exactly equal entries, zeros that are not candidates) and
-    priorities that tie (the order then goes by id)."""
+    """Both compiled forms against the Python ranking and ``joint_move``: ``_pibt.shield_on_fields``
+    (the map keeps whole fields) and ``_pibt.shield`` (the next cells and distances read in numpy, as on
+    maps with partial fields) give the same joint move and first choices, with preferences that tie
+    (exactly equal entries, zeros that are not candidates) and priorities that tie (the order then goes
+    by id)."""
     import scrimp_runtime.planning.pibt as pibt
 
     instance, preference, priorities, ids, frozen, seed = state
@@ -88,10 +90,14 @@ def test_the_compiled_shield_equals_the_python_form(state, kind, equal_prioritie
         priorities = np.floor(priorities)
     distances = DistanceCache(instance.grid)
     args = (distances, instance.starts, instance.goals, preference, priorities)
-    compiled = shield(*args, seed=seed, step=5, agent_ids=ids)
+    on_fields = shield(*args, seed=seed, step=5, agent_ids=ids)
+    partial = DistanceCache(instance.grid)
+    partial.whole_fields = lambda slots: None  # as a map with partial fields answers
+    compiled = shield(partial, *args[1:], seed=seed, step=5, agent_ids=ids)
     reference = reference_form(pibt, "_pibt", shield, *args, seed=seed, step=5, agent_ids=ids)
-    np.testing.assert_array_equal(compiled[0], reference[0])
-    np.testing.assert_array_equal(compiled[1], reference[1])
+    for form in (on_fields, compiled):
+        np.testing.assert_array_equal(form[0], reference[0])
+        np.testing.assert_array_equal(form[1], reference[1])
 
 
 @pytest.mark.skipif(__import__("scrimp_runtime.planning.pibt", fromlist=["_pibt"])._pibt is None,
@@ -111,6 +117,43 @@ def test_the_compiled_shield_refuses_buffers_that_disagree_and_cells_out_of_rang
         _pibt.shield(np.array([0, 5], np.int64), cells, distance, draws, preference, order, 2, 2**31 - 1, target, first)
     with pytest.raises(IndexError, match="next cell"):
         _pibt.shield(here, cells + 3, distance, draws, preference, order, 2, 2**31 - 1, target, first)
+
+
+@pytest.mark.skipif(__import__("scrimp_runtime.planning.pibt", fromlist=["_pibt"])._pibt is None,
+                    reason="the compiled shield was not built here")
+def test_the_shield_on_fields_refuses_buffers_that_disagree_and_reads_out_of_range():
+    from scrimp_runtime.planning import _pibt
+
+    grid = GridMap.from_text("....\n.#..\n....\n")
+    distances = DistanceCache(grid)
+    positions, goals = np.array([[0, 0], [2, 3]], np.int64), np.array([[2, 3], [0, 0]], np.int64)
+    pool, offsets, (_, width), border = distances.whole_fields(distances.slots(goals))
+    index = distances.graph.bordered_index
+    k = distances.graph.num_cells
+    draws, preference, order = np.zeros((2, 5)), np.ones((2, 5)), np.array([1, 0], np.int64)
+    actions, first = np.empty(2, np.int64), np.empty(2, np.int64)
+
+    def call(**change):
+        given = dict(positions=positions, pool=pool, offsets=offsets, width=width, border=border, index=index, index_width=index.shape[1],
+                     draws=draws, preference=preference, order=order, k=k, unreachable=2**31 - 1, actions=actions, first=first) | change
+        _pibt.shield_on_fields(*given.values())
+
+    call()
+    assert actions.tolist() == first.tolist() == [2, 1]  # both step toward their goals: down and up (nothing in the way)
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        call(draws=draws[:1])
+    with pytest.raises(ValueError, match="border >= 1"):
+        call(border=0)
+    with pytest.raises(IndexError, match="outside the map"):
+        call(positions=np.array([[0, 0], [3, 3]], np.int64))
+    with pytest.raises(IndexError, match="outside the map"):
+        call(positions=np.array([[0, 0], [-1, 3]], np.int64))
+    with pytest.raises(IndexError, match="outside the pool"):
+        call(offsets=offsets + len(pool))
+    with pytest.raises(IndexError, match="out of range"):  # an agent on an obstacle: no compact cell
+        call(positions=np.array([[1, 1], [2, 3]], np.int64))
+    with pytest.raises(IndexError, match="out of range"):
+        call(order=np.array([2, 0], np.int64))
 
 
 def _usable(instance, preference):

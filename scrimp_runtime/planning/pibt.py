@@ -224,6 +224,16 @@ def shield(
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
+    if _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS:
+        fields = distances.whole_fields(distances.slots(np.asarray(goals, dtype=np.int64)))
+        if fields is not None:  # the step, the reading of next cells and distances included, in one call
+            pool, offsets, (_, width), border = fields
+            actions, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+            index = graph.bordered_index
+            _pibt.shield_on_fields(np.ascontiguousarray(positions), pool, offsets, width, border, index, index.shape[1],
+                                   keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step), np.ascontiguousarray(preference, dtype=np.float64),
+                                   _decision_indices(priorities, ids), graph.num_cells, int(UNREACHABLE), actions, firsts)
+            return actions, firsts
     here = graph.index[positions[:, 0], positions[:, 1]]
     ranking = CandidateOrder(distances, goals, seed, ids)
     if _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS:  # the same step in one call of the extension

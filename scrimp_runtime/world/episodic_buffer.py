@@ -12,6 +12,10 @@ that keeps the minimum-distance input of the observation finite from the first s
 
 The random threshold and slot are inputs (``thresholds``, ``slot_uniforms``), drawn by the caller from
 keyed randomness so that separate processes reproduce the same rewards.
+
+``min_distance`` and ``step`` also have a compiled form, the optional extension ``_buffer`` (the same
+numbers: the squared distances are of whole cells, exact; ``tests/test_episodic_buffer.py`` holds the
+two forms equal).
 """
 
 from __future__ import annotations
@@ -21,6 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScrimpError
+
+try:
+    from . import _buffer
+except ImportError:  # built without a C compiler: the numpy form
+    _buffer = None
 
 
 @dataclass(frozen=True)
@@ -74,6 +83,11 @@ class EpisodicBuffer:
 
         ``cells`` is ``(N, 2)``, or ``(len(agents), 2)`` for the agents listed in ``agents``.
         """
+        if _buffer is not None:
+            rows = self._rows(agents)
+            nearest = np.empty(len(rows))
+            _buffer.min_distance(self.positions, self.sizes, self.config.capacity, rows, _cells(cells), nearest)
+            return nearest
         sizes = self.sizes if agents is None else self.sizes[agents]
         used = int(sizes.max()) if len(sizes) else 0  # the slots past every agent's size hold nothing
         stored = self.positions[:, :used] if agents is None else self.positions[agents, :used]
@@ -105,7 +119,13 @@ class EpisodicBuffer:
         ``agents`` (indices) only their buffers step, and every array, inputs and outputs, is theirs.
         """
         config = self.config
-        rows = np.arange(len(self.sizes)) if agents is None else np.asarray(agents, dtype=np.int64)
+        rows = self._rows(agents)
+        if _buffer is not None:
+            reward, nearest = np.empty(len(rows)), np.empty(len(rows))
+            _buffer.step(self.positions, self.sizes, config.capacity, rows, _cells(cells), np.ascontiguousarray(on_goal, dtype=bool),
+                         np.ascontiguousarray(thresholds, dtype=np.float64), np.ascontiguousarray(slot_uniforms, dtype=np.float64),
+                         float(config.rho), config.phi * config.beta, config.phi * (config.beta - 1.0), reward, nearest)
+            return reward, nearest
         cells = np.asarray(cells, dtype=np.float64)
         reward, nearest = self.score(cells, on_goal, thresholds, None if agents is None else rows)
         store = ~np.asarray(on_goal, dtype=bool) & (nearest >= config.rho)
@@ -116,7 +136,16 @@ class EpisodicBuffer:
         self.sizes[rows[stored]] = np.minimum(sizes[stored] + 1, config.capacity)
         return reward, nearest
 
+    def _rows(self, agents: np.ndarray | None) -> np.ndarray:
+        """The agents' indices as int64 (all agents for ``None``)."""
+        return np.arange(len(self.sizes)) if agents is None else np.ascontiguousarray(agents, dtype=np.int64).reshape(-1)
+
     def draw_thresholds(self, uniforms: np.ndarray) -> np.ndarray:
         """Map uniforms in [0, 1) to thresholds drawn uniformly from ``config.thresholds``."""
         choices = np.asarray(self.config.thresholds, dtype=np.float64)
         return choices[np.minimum((np.asarray(uniforms) * len(choices)).astype(np.int64), len(choices) - 1)]
+
+
+def _cells(cells: np.ndarray) -> np.ndarray:
+    """Cells as the extension reads them: a contiguous float64 ``(R, 2)``."""
+    return np.ascontiguousarray(cells, dtype=np.float64).reshape(-1, 2)
