@@ -70,8 +70,8 @@ def guide(planner: Planner, spent: dict | None = None) -> None:
     conflicts); the rule's own time is added to ``spent["guide"]`` (the caller takes it off the step's)."""
     forward = planner.forward
 
-    def guided_forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask=None):
-        out = forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask)
+    def guided_forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask=None, encoded=None):
+        out = forward(ids, cells, goals, messages, h, c, histories, rows, step, comm_mask, encoded)
         start = time.perf_counter()
         out.proposed = guided_actions(planner, np.asarray(ids)[rows], cells[rows], goals[rows], step)
         if spent is not None:

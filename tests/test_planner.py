@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from scrimp_runtime import GridMap, random_instance
 from scrimp_runtime.world.scenario import random_instance_on
 from scrimp_runtime.errors import ScrimpError
+import scrimp_runtime.planning.planner as planner_module
 from scrimp_runtime.planning.model import ModelError, load_model
 from scrimp_runtime.planning.planner import AgentObservation, Planner, PlannerInputError
 from scrimp_runtime.world.rewards import blocking_counts
@@ -201,9 +202,58 @@ def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, densit
 def test_batched_tie_breaking_decides_like_the_naive_one(model):
     for seed in range(4):
         instance = random_instance(seed, 40, 12, 0.2)
-        fast = Planner(instance.grid, model, seed=seed).solve(instance.starts, instance.goals, max_steps=12)
-        naive = Planner(instance.grid, model, seed=seed, naive_tie_break=True).solve(instance.starts, instance.goals, max_steps=12)
+        fast = Planner(instance.grid, model, seed=seed, tie_break="value").solve(instance.starts, instance.goals, max_steps=12)
+        naive = Planner(instance.grid, model, seed=seed, tie_break="value", naive_tie_break=True).solve(instance.starts, instance.goals, max_steps=12)
         assert np.array_equal(fast.actions, naive.actions)
+
+
+def test_rows_the_tie_breaking_encoded_are_taken_at_the_next_step_with_the_same_decisions(model, monkeypatch):
+    """``Planner.step`` takes rows of its forward pass from the last step's hypotheses (``EncodedRows``)
+    and decides exactly as without them, values and policies included, while agents leave, join and
+    change goals (their recurrent state then differs from the one encoded, and the row is encoded again)."""
+    instance = random_instance(3, 48, 14, 0.2)
+    reused = Planner(instance.grid, model, seed=2, tie_break="value")
+    plain = Planner(instance.grid, model, seed=2, tie_break="value")
+    cells, goals, found = instance.starts.copy(), instance.goals.copy(), 0
+    for step in range(16):
+        team = [k for k in range(len(cells)) if not (step in (5, 6) and k % 7 == 0)]  # some leave for two steps
+        if step == 9:
+            goals[::5] = goals[::-1][::5]  # some change goals
+        request = {k: (tuple(cells[k].tolist()), tuple(goals[k].tolist())) for k in team}
+        with_rows = reused.step(request)
+        found += reused.last_encoded_rows
+        monkeypatch.setattr(planner_module.EncodedRows, "find", lambda *args: None)
+        without = plain.step(request)
+        monkeypatch.undo()
+        assert with_rows == without
+        assert plain.last_encoded_rows == 0
+        for k in team:
+            cells[k] = with_rows[k].next_cell
+    assert found > 100  # most steps find some (about a third of the rows a step here)
+
+
+def test_encoded_rows_are_found_only_with_the_same_bytes_of_all_four_inputs():
+    rng = np.random.default_rng(0)
+    obs, vec = rng.random((4, 8, 3, 3)).astype(np.float32), rng.random((4, 7)).astype(np.float32)
+    h, c = rng.random((4, 6)).astype(np.float32), rng.random((4, 6)).astype(np.float32)
+    feat, h_next, c_next = (rng.random((4, 5)).astype(np.float32) for _ in range(3))
+    rows = planner_module.EncodedRows()
+    assert not rows and rows.find(obs, vec, h, c) is None
+    rows.add(obs[:2], vec[:2], h[:2], c[:2], feat[:2], h_next[:2], c_next[:2])
+    rows.add(obs[2:3], vec[2:3], h[2:3], c[2:3], feat[2:3], h_next[2:3], c_next[2:3])
+    assert len(rows) == 3
+    asked_h, asked_c = h[[2, 3, 0, 1]].copy(), c[[2, 3, 0, 1]].copy()
+    asked_c[3, 0] += 1e-7  # row 1 with another cell state
+    found, (f, hn, cn) = rows.find(obs[[2, 3, 0, 1]], vec[[2, 3, 0, 1]], asked_h, asked_c)
+    assert found.tolist() == [True, False, True, False]
+    np.testing.assert_array_equal(f, feat[[2, 0]])
+    np.testing.assert_array_equal(hn, h_next[[2, 0]])
+    np.testing.assert_array_equal(cn, c_next[[2, 0]])
+    zero = np.zeros((1, 6), np.float32)
+    rows.add(obs[3:], vec[3:], zero, zero, feat[3:], h_next[3:], c_next[3:])
+    assert rows.find(obs[3:], vec[3:], zero, zero)[0].tolist() == [True]
+    assert rows.find(obs[3:], vec[3:], -zero, zero)[0].tolist() == [False]  # -0.0 is other bytes: encoded again
+    assert rows.find(obs[3:], vec[3:] + 1, zero, zero) is None
 
 
 def test_seeded_reproducibility(model):
