@@ -382,6 +382,13 @@ def test_the_compiled_input_reading_refuses_a_wrong_output_buffer():
     with pytest.raises(ValueError, match="len\\(observations\\) \\* 5"):
         planner_module._inputs.plain_table({1: ((0, 0), (1, 1))}, planner_module._PLAIN_INTS, planner_module._PAIRS, AgentObservation,
                                            np.empty(4, dtype=np.int64))
+    table, obstacles = np.array([[0, 1, 1, 0, 0]], np.int64), np.zeros((2, 3), np.uint8)
+    assert planner_module._inputs.on_free_cells(table, obstacles, 2, 3)
+    assert not planner_module._inputs.on_free_cells(table, obstacles, 1, 6)  # the same bytes, another shape: row 1 is off the map
+    with pytest.raises(ValueError, match="N \\* 5 int64"):
+        planner_module._inputs.on_free_cells(table[:, :4], obstacles, 2, 3)
+    with pytest.raises(ValueError, match="height \\* width bytes"):
+        planner_module._inputs.on_free_cells(table, obstacles, 3, 3)
 
 
 @pytest.mark.parametrize(

@@ -9,7 +9,12 @@
  *     order, into ``out`` (int64 N*5, N = len(observations)) and returns True. Returns False at the
  *     first item that is anything else (the caller then checks item by item and names what is wrong);
  *     raises only when ``out`` has the wrong size. Ranges (negative ids, cells off the map) are the
- *     caller's checks.
+ *     caller's checks (``on_free_cells``).
+ *
+ * on_free_cells(table, obstacles, height, width) -> bool
+ *     Planner._plain_table's ranges for such a table (int64 N*5): True when every id is non-negative and
+ *     every cell and goal lies on the ``height`` x ``width`` map (``obstacles``, uint8 row-major, nonzero
+ *     on an obstacle) and off its obstacles.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -101,9 +106,37 @@ static PyObject *plain_table(PyObject *self, PyObject *args) {
     return PyBool_FromLong(plain);
 }
 
+static PyObject *on_free_cells(PyObject *self, PyObject *args) {
+    Py_buffer table, obstacles;
+    Py_ssize_t height, width;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*nn", &table, &obstacles, &height, &width)) return NULL;
+    PyObject *result = NULL;
+    if (table.len % (5 * (Py_ssize_t)sizeof(int64_t)) != 0 || height < 1 || width < 1 || obstacles.len != height * width) {
+        PyErr_SetString(PyExc_ValueError, "table must hold N * 5 int64 and obstacles height * width bytes");
+        goto done;
+    }
+    const int64_t *row = (const int64_t *)table.buf;
+    const uint8_t *blocked = (const uint8_t *)obstacles.buf;
+    const Py_ssize_t n = table.len / (5 * (Py_ssize_t)sizeof(int64_t));
+    int free = 1;
+    for (Py_ssize_t i = 0; free && i < n; i++, row += 5) {
+        if (row[0] < 0) free = 0;
+        for (int k = 1; free && k < 5; k += 2)
+            free = row[k] >= 0 && row[k] < height && row[k + 1] >= 0 && row[k + 1] < width && !blocked[row[k] * width + row[k + 1]];
+    }
+    result = PyBool_FromLong(free);
+done:
+    PyBuffer_Release(&table);
+    PyBuffer_Release(&obstacles);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"plain_table", plain_table, METH_VARARGS,
      "plain_table(observations, plain_ints, pairs, observation_type, out): Planner.step's plain inputs into out (N*5 int64); False if not plain."},
+    {"on_free_cells", on_free_cells, METH_VARARGS,
+     "on_free_cells(table, obstacles, height, width): every id non-negative, every cell and goal a free cell of the map."},
     {NULL, NULL, 0, NULL},
 };
 
