@@ -205,6 +205,33 @@ def test_max_fields_bound_one_goal_at_a_time():
         assert len(cache) <= 3
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31), st.integers(1, 5), st.booleans())
+def test_remembered_slots_always_name_their_goals_across_renumbering(seed, max_fields, tiled):
+    """``slots`` remembers the answers for recent goal arrays; whatever the requests (repeated, new,
+    more than ``max_fields``, so that slots are dropped and renumbered) every answer names its goals'
+    slots now, reads their fields, and a caller changing an answer changes no later one."""
+    rng = np.random.default_rng(seed)
+    obstacles = random_map(rng, 40, 40, 0.2)
+    grid = GridMap(obstacles)
+    whole = distance_module.FULL_FIELD_CELLS
+    distance_module.FULL_FIELD_CELLS = 16 if tiled else whole  # the tiled layout of large maps, on a small one
+    try:
+        cache = DistanceCache(grid, max_fields=max_fields)
+    finally:
+        distance_module.FULL_FIELD_CELLS = whole
+    assert cache._lazy == (tiled and distance_module._bfs is not None)
+    free = free_cells(obstacles)
+    arrays = [free[rng.choice(len(free), size=int(rng.integers(1, 4)))] for _ in range(6)]
+    for _ in range(30):
+        goals = arrays[int(rng.integers(len(arrays)))]
+        slots = cache.slots(goals)
+        np.testing.assert_array_equal(cache._goal_of[slots], goals[:, 0] * grid.width + goals[:, 1])
+        k = int(rng.integers(len(goals)))
+        np.testing.assert_array_equal(cache.at(slots[k], free[:, 0], free[:, 1]), ref_field(obstacles, goals[k])[free[:, 0], free[:, 1]])
+        slots[:] = -7  # the caller's own copy
+
+
 def test_max_fields_a_request_larger_than_the_bound_is_still_served():
     grid = GridMap.from_text("\n".join(["....."] * 4))
     cache = DistanceCache(grid, max_fields=2)
