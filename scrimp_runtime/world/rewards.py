@@ -89,7 +89,7 @@ def blocking_counts(
     walkers = np.flatnonzero(~on_goal)
     if not len(blockers) or not len(walkers):
         return counts
-    slots = distances.slots(goals[walkers])  # (W,)
+    slots = distances.slots(goals)[walkers]  # (W,): the team's goals, which the cache remembers from the step's other reads
     compiled = blocking_on_whole_fields(distances, slots, positions[walkers], positions[blockers], threshold)
     if compiled is not None:
         counts[blockers] = compiled
