@@ -119,13 +119,13 @@ static PyObject *on_free_cells(PyObject *self, PyObject *args) {
     const int64_t *row = (const int64_t *)table.buf;
     const uint8_t *blocked = (const uint8_t *)obstacles.buf;
     const Py_ssize_t n = table.len / (5 * (Py_ssize_t)sizeof(int64_t));
-    int free = 1;
-    for (Py_ssize_t i = 0; free && i < n; i++, row += 5) {
-        if (row[0] < 0) free = 0;
-        for (int k = 1; free && k < 5; k += 2)
-            free = row[k] >= 0 && row[k] < height && row[k + 1] >= 0 && row[k + 1] < width && !blocked[row[k] * width + row[k + 1]];
+    int ok = 1;
+    for (Py_ssize_t i = 0; ok && i < n; i++, row += 5) {
+        if (row[0] < 0) ok = 0;
+        for (int k = 1; ok && k < 5; k += 2)
+            ok = row[k] >= 0 && row[k] < height && row[k + 1] >= 0 && row[k + 1] < width && !blocked[row[k] * width + row[k + 1]];
     }
-    result = PyBool_FromLong(free);
+    result = PyBool_FromLong(ok);
 done:
     PyBuffer_Release(&table);
     PyBuffer_Release(&obstacles);

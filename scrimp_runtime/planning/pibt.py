@@ -7,8 +7,10 @@ Three users share it:
 - the centralized expert's fallback (``training.expert``), also by distance.
 
 The shield's step (a preference, no rotations) also has a compiled form, the optional extension
-``_pibt`` (``shield`` calls it for teams of up to ``COMPILED_MAX_AGENTS``); it ranks and decides
-exactly as ``CandidateOrder.rank`` and ``joint_move`` do, and ``tests/test_pibt.py`` holds the two equal.
+``_pibt`` (``shield`` calls it for teams of up to ``COMPILED_MAX_AGENTS``; where the map keeps whole
+distance fields it also reads the next cells and their distances itself, ``shield_on_fields``); it ranks
+and decides exactly as ``CandidateOrder.rank`` and ``joint_move`` do, and ``tests/test_pibt.py`` holds
+the forms equal.
 
 One step: agents decide in order of priority. An agent takes its first candidate cell that is free;
 when that cell holds an agent that has not decided yet, that agent inherits the priority and must move

@@ -150,8 +150,8 @@ class EncodedRows:
     recurrent state the tie-breaking already encoded. ``Planner.step`` then takes that row's encoder
     outputs from here instead of encoding it again. A row is taken only when all four inputs are the
     same bytes, so its outputs are the encoder's own for it, bit for bit (the graphs encode rows
-    independently of the batch). Under guided traffic on 40x40 / 30% about a third of the rows of a
-    128-agent step (a seventh at 16 agents) are found.
+    independently of the batch). Under guided traffic on 30% obstacles about a third of the rows of a
+    128-agent step are found, an eighth at 16 agents (paper-size network, ``docs/performance.md``).
     """
 
     def __init__(self) -> None:

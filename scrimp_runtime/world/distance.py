@@ -26,8 +26,10 @@ except ImportError:  # pragma: no cover - exercised where no compiler was availa
     _bfs = None
 
 UNREACHABLE = np.int32(np.iinfo(np.int32).max)
-RECENT_GOAL_ARRAYS = 4  # DistanceCache.slots remembers the slots of this many goal arrays
 """Distance value of obstacle cells and of cells from which the goal cannot be reached."""
+
+RECENT_GOAL_ARRAYS = 4
+"""``DistanceCache.slots`` remembers its answers for this many goal arrays (until slots are renumbered)."""
 
 DEFAULT_MAX_BYTES = 1 << 30
 """Default memory bound of a ``DistanceCache`` (1 GiB: about 250 whole fields of a 1024x1024 map,
@@ -265,7 +267,7 @@ class DistanceCache:
 
         The answers for the last few goal arrays are remembered until slots are renumbered (``_compact``,
         ``clear``): a planner's step asks for the same team's goals three or four times (its observations,
-        priorities, shield), 2-3 us each time instead of 12-17 us."""
+        priorities, shield): 1.4-1.7 us a call instead of 12.5-14 us for 16 to 64 goals."""
         goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
         key = goals.tobytes()
         known = self._recent_slots.get(key)
