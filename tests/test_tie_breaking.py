@@ -149,6 +149,8 @@ def test_result_is_conflict_free_and_batched_equals_naive(seed, agents, size, de
     naive = run(instance, actions, policies=policies, base=base, seed=seed, naive=True)
     report = check_joint_move(instance.grid, instance.starts, batched.actions)
     assert report.conflict_free
+    for field in ("targets", "hit_obstacle", "vertex_group", "swap_pairs"):  # the report it hands to Planner.settle is that check
+        assert np.array_equal(getattr(batched.report, field), getattr(report, field))
     moved = np.any(report.targets != instance.starts, axis=1)
     assert not np.any(moved & report.hit_obstacle)  # nobody moves into an obstacle
     assert np.array_equal(batched.actions, naive.actions)

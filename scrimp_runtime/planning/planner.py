@@ -470,7 +470,7 @@ class Planner:
                 seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
             )
         actions = result.actions
-        report = check_joint_move(self.grid, cells, actions)
+        report = result.report if result.report is not None else check_joint_move(self.grid, cells, actions)  # (the last round's check)
         if not report.conflict_free:  # the tie-breaking guarantees this
             raise AssertionError("tie-breaking returned a joint move with a conflict")
         targets, hit = report.targets, report.hit_obstacle  # move_targets' (the check computes them)

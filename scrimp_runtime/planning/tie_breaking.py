@@ -43,7 +43,7 @@ import numpy as np
 from ..errors import ScrimpError
 from ..world.hypothesis import DecisionState, hypothetical_observations, hypothetical_observations_of
 from ..world.keyed_random import Stream, keyed_uniform, sample_categorical, sequence_key
-from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY, check_joint_move, move_targets
+from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY, JointMoveReport, check_joint_move, move_targets
 
 ValueFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """``value_fn(agents (B,), obs (B, 8, F, F), vec (B, 7)) -> (B,)`` team-value terms ``V_ex + w V_in``
@@ -87,6 +87,7 @@ class TieBreakResult:
     rounds: int
     evaluations: int  # (hypothesis, agent) values asked of the callback
     callback_calls: int
+    report: JointMoveReport | None = None  # check_joint_move of ``actions`` where the settling made it (its last round)
 
 
 def holds_goals(mode: str, requested: bool | None = None) -> bool:
@@ -162,7 +163,7 @@ def resolve_conflicts(
     for rounds in range(1, 5 * num + 3):  # every round retires at least one action of one agent
         report = check_joint_move(state.grid, positions, actions)
         if report.conflict_free:
-            return TieBreakResult(actions, outcome, rounds - 1, evaluations, calls)
+            return TieBreakResult(actions, outcome, rounds - 1, evaluations, calls, report)
         conflicts = _conflicts_of_round(report, positions)
         decisions: list[tuple[np.ndarray, int | None, np.ndarray, bool]] = []  # (S, winner, alternatives, swap)
         pending = []  # value-mode conflicts waiting for the batched callback
