@@ -48,7 +48,8 @@ from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
-from .tie_breaking import NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts
+from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
+                           row_keys)
 
 try:
     from . import _inputs
@@ -165,7 +166,7 @@ class EncodedRows:
     def add(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray, feat: np.ndarray, h_next: np.ndarray, c_next: np.ndarray) -> None:
         """Remember one encoder call's rows: its inputs ``obs, vec, h, c`` and outputs ``feat, h_next, c_next``."""
         start = sum(len(chunk[0]) for chunk in self._chunks)
-        for k, key in enumerate(_row_bytes(obs, vec)):
+        for k, key in enumerate(row_keys(obs, vec).tolist()):
             self._rows.setdefault(key, start + k)
         self._chunks.append((h, c, feat, h_next, c_next))
         self._arrays = None
@@ -174,7 +175,7 @@ class EncodedRows:
         """``(found, (feat, h_next, c_next))``: which rows of the batch were encoded with these very
         inputs, and their outputs (rows of the found ones, in order); ``None`` when none was."""
         get = self._rows.get
-        at = [get(key, -1) for key in _row_bytes(obs, vec)]
+        at = [get(key, -1) for key in row_keys(obs, vec).tolist()]
         if max(at, default=-1) < 0:
             return None
         if self._arrays is None:
@@ -187,12 +188,6 @@ class EncodedRows:
         found[found] = same(known_h, h) & same(known_c, c)
         rows = at[found]
         return found, tuple(output[rows] for output in outputs)
-
-
-def _row_bytes(*parts: np.ndarray) -> list[bytes]:
-    """Each row of the arrays ``parts`` (the same number of rows), their bytes one after the other."""
-    rows = np.concatenate([np.ascontiguousarray(part).reshape(len(part), -1).view(np.uint8) for part in parts], axis=1)
-    return rows.view(np.dtype((np.void, rows.shape[1]))).ravel().tolist()  # (a void row's item is its bytes)
 
 
 @dataclass
@@ -414,10 +409,12 @@ class Planner:
         )
         rank = np.arange(len(ids), dtype=np.int64) % model.info.agent_index_table
         mask = self._comm_mask(cells) if comm_mask is None else comm_mask
-        found, known = np.zeros(len(obs), dtype=bool), None
-        if encoded:
-            found, known = encoded.find(obs, vec, h, c) or (found, None)
-        if found.any():  # the rows found are not encoded again
+        hit = encoded.find(obs, vec, h, c) if encoded else None
+        if hit is None or not hit[0].any():
+            (feat, h_next, c_next), fused = model.encoder_and_comm(obs, vec, h, c, messages, rank, mask)
+            reused = 0
+        else:  # the rows found are not encoded again
+            found, known = hit
             feat, h_next, c_next = (np.empty((len(obs),) + part.shape[1:], dtype=part.dtype) for part in known)
             for whole, part in zip((feat, h_next, c_next), known):
                 whole[found] = part
@@ -428,15 +425,14 @@ class Planner:
                     whole[miss] = part
             else:
                 fused = model.comm(messages, rank, mask)
-        else:
-            (feat, h_next, c_next), fused = model.encoder_and_comm(obs, vec, h, c, messages, rank, mask)
+            reused = len(obs) - len(miss)
         fused = fused[rows]
         logits, value_ex, value_in, blocking, message = model.heads(feat, h_next, fused)
         policies = _softmax(logits.astype(np.float64))
         values = value_ex.astype(np.float64) + self.intrinsic_weight * value_in.astype(np.float64)
         hold = np.all(cells[rows] == goals[rows], axis=1) if self.hold_goals else None
         proposed = draw_actions(policies, self.seed, ids[rows], step, self.greedy, hold)
-        return Forward(proposed, policies, values, value_ex, value_in, blocking, message, h_next, c_next, fused, int(found.sum()))
+        return Forward(proposed, policies, values, value_ex, value_in, blocking, message, h_next, c_next, fused, reused)
 
     def settle(self, ids, cells, goals, team: Team, step: int, rows: np.ndarray | None = None, encoded: EncodedRows | None = None) -> Settled:
         """Resolve the team's proposals into a conflict-free joint move and what it earns each agent.

@@ -342,12 +342,17 @@ def _distinct_rows(agents: np.ndarray, obs: np.ndarray, vec: np.ndarray) -> tupl
     at 128 agents under guided traffic 12% of the rows repeat. Each distinct row is valued once and the
     value copied, bit for bit the value a separate row would get (the graphs value rows independently).
     """
-    rows = np.concatenate([np.ascontiguousarray(part).reshape(len(agents), -1).view(np.uint8)
-                           for part in (agents.astype(np.int64), obs, vec)], axis=1)
-    keys = rows.view(np.dtype((np.void, rows.shape[1]))).ravel()
+    keys = row_keys(agents.astype(np.int64), obs, vec)
     _, first, group = np.unique(keys, return_index=True, return_inverse=True)
     order = np.argsort(first)  # the distinct rows in their first order
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     firsts = first[order]
-    return firsts, rank[group.ravel()], [rows[k].tobytes() for k in firsts]
+    return firsts, rank[group.ravel()], keys[firsts].tolist()
+
+
+def row_keys(*parts: np.ndarray) -> np.ndarray:
+    """Each row of the arrays ``parts`` (the same number of rows) as one key: its bytes in every part,
+    one after the other, as a numpy void item (sortable; ``.tolist()`` gives them as ``bytes``)."""
+    rows = np.concatenate([np.ascontiguousarray(part).reshape(len(part), -1).view(np.uint8) for part in parts], axis=1)
+    return rows.view(np.dtype((np.void, rows.shape[1]))).ravel()
