@@ -1,6 +1,6 @@
-"""The compiled parts: BFS distance fields, keyed hashing, observation channels, the episodic buffer, the collision
-shield's step and the reading of Planner.step's inputs (optional: without a C compiler the numpy and
-Python forms are used, with the same results)."""
+"""The compiled parts: BFS distance fields, keyed hashing, observation channels, the episodic buffer, the
+joint-move check, the collision shield's step and the reading of Planner.step's inputs (optional: without
+a C compiler the numpy and Python forms are used, with the same results)."""
 
 from setuptools import Extension, setup
 
@@ -9,6 +9,7 @@ setup(ext_modules=[
     Extension("scrimp_runtime.world._keyed", ["scrimp_runtime/world/_keyed.c"], optional=True),
     Extension("scrimp_runtime.world._observe", ["scrimp_runtime/world/_observe.c"], optional=True),
     Extension("scrimp_runtime.world._buffer", ["scrimp_runtime/world/_buffer.c"], optional=True),
+    Extension("scrimp_runtime.world._rules", ["scrimp_runtime/world/_rules.c"], optional=True),
     Extension("scrimp_runtime.planning._pibt", ["scrimp_runtime/planning/_pibt.c"], optional=True),
     Extension("scrimp_runtime.planning._inputs", ["scrimp_runtime/planning/_inputs.c"], optional=True),
 ])

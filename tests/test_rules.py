@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import scrimp_runtime.world.rules as rules_module
 from scrimp_runtime import (
     ACTION_DELTAS,
     ACTION_NAMES,
@@ -24,6 +25,8 @@ from scrimp_runtime import (
     valid_action_mask,
 )
 from scrimp_runtime.world.rules import OPPOSITE_ACTION, rotation_cycles, validate_actions
+
+from .forms import reference_form
 
 S, U, D, L, R = 0, 1, 2, 3, 4
 
@@ -500,17 +503,21 @@ def joint_moves(draw):
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(joint_moves(), st.booleans())
-def test_rules_match_brute_force_and_stop_rule_is_safe(case, sorted_form):
-    """(with ``sorted_form``, the sorted lookups ``check_joint_move`` uses on large maps, on these small ones)"""
-    import scrimp_runtime.world.rules as rules
-
-    limit = rules.DENSE_JOINT_MOVE_CELLS
-    rules.DENSE_JOINT_MOVE_CELLS = 0 if sorted_form else limit
+@given(joint_moves(), st.sampled_from(["compiled", "dense", "sorted"]))
+def test_rules_match_brute_force_and_stop_rule_is_safe(case, form):
+    """Each form of ``check_joint_move``: the compiled one (``_rules``, where it was built), the numpy
+    one with map-sized tables, and the numpy one with the sorted lookups it uses on large maps (here on
+    these small ones)."""
+    rules = rules_module
+    if form == "compiled" and rules._rules is None:
+        return  # (not built here: the numpy forms are what runs)
+    limit, compiled = rules.DENSE_JOINT_MOVE_CELLS, rules._rules
+    rules.DENSE_JOINT_MOVE_CELLS = 0 if form == "sorted" else limit
+    rules._rules = compiled if form == "compiled" else None
     try:
         _rules_match_brute_force_and_stop_rule_is_safe(case)
     finally:
-        rules.DENSE_JOINT_MOVE_CELLS = limit
+        rules.DENSE_JOINT_MOVE_CELLS, rules._rules = limit, compiled
 
 
 def _rules_match_brute_force_and_stop_rule_is_safe(case):
@@ -618,3 +625,88 @@ def test_a_two_by_two_rotation_is_a_cycle_and_a_train_is_not():
     positions = np.array([[0, 0], [0, 1], [1, 1], [1, 0], [3, 0], [3, 1], [3, 2]])
     actions = np.array([R, D, L, U, R, R, R])  # a rotation, and a train of three heading right
     assert rotation_cycles(grid, positions, actions).tolist() == [True] * 4 + [False] * 3
+
+
+# ------------------------------------------------------------------------------ the compiled check
+compiled_rules = pytest.mark.skipif(rules_module._rules is None, reason="the compiled joint-move check was not built here")
+
+
+def assert_same_report(got, want) -> None:
+    for name in ("targets", "hit_obstacle", "vertex_group", "swap_pairs"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@compiled_rules
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 40), st.integers(0, 120), st.integers(0, 2**31), st.booleans())
+def test_the_compiled_check_equals_the_numpy_forms(height, width, agents, seed, aim):
+    """Teams of up to 120 agents on maps up to 40x40 (crowded, most moves aimed at a neighbour when
+    ``aim``): the same arrays, dtypes and shapes as the numpy form with map-sized tables and with the
+    sorted lookups."""
+    rng = np.random.default_rng(seed)
+    obstacles = rng.random((height, width)) < rng.choice([0.0, 0.2, 0.4])
+    free = np.argwhere(~obstacles)
+    positions = free[rng.permutation(len(free))[: min(agents, len(free))]].astype(np.int64)
+    actions = rng.integers(0, NUM_ACTIONS, len(positions))
+    if aim and len(positions):  # towards a neighbouring agent: swaps, trains and contested cells
+        occupied = {tuple(p) for p in positions.tolist()}
+        for i, (r, c) in enumerate(positions.tolist()):
+            towards = [a for a in range(1, 5) if (r + ACTION_DELTAS[a][0], c + ACTION_DELTAS[a][1]) in occupied]
+            if towards and rng.random() < 0.7:
+                actions[i] = towards[rng.integers(len(towards))]
+    grid = GridMap(obstacles)
+    got = check_joint_move(grid, positions, actions)
+    assert_same_report(got, reference_form(rules_module, "_rules", check_joint_move, grid, positions, actions))
+    limit = rules_module.DENSE_JOINT_MOVE_CELLS
+    rules_module.DENSE_JOINT_MOVE_CELLS = 0
+    try:
+        assert_same_report(got, reference_form(rules_module, "_rules", check_joint_move, grid, positions, actions))
+    finally:
+        rules_module.DENSE_JOINT_MOVE_CELLS = limit
+
+
+@compiled_rules
+@pytest.mark.parametrize("positions, actions", [
+    (cells((0, 0), (1, 1)), acts(5, 0)),  # an action out of range
+    (cells((0, 0), (1, 1)), acts(-1, 0)),  # (numpy reads -1 as the last action)
+    (cells((0, 0), (3, 1)), acts(0, 0)),  # a position off the map
+    (cells((0, 0), (1, -1)), acts(1, 0)),
+    (cells((1, 1), (1, 1)), acts(0, 2)),  # two agents on one cell
+    (cells((1, 1), (0, 1), (1, 1)), acts(1, 2, 0)),
+])
+def test_the_compiled_check_leaves_what_the_rules_do_not_define_to_the_numpy_form(positions, actions):
+    """Inputs outside the rules' preconditions get the numpy form's answer, a report or an error alike."""
+    def outcome(function):
+        try:
+            return function()
+        except Exception as error:  # noqa: BLE001 - the error itself is the answer compared
+            return type(error)
+
+    got = outcome(lambda: check_joint_move(OPEN_3X3, positions, actions))
+    want = outcome(lambda: reference_form(rules_module, "_rules", check_joint_move, OPEN_3X3, positions, actions))
+    if isinstance(want, type):
+        assert got is want
+    else:
+        assert_same_report(got, want)
+
+
+@compiled_rules
+def test_the_compiled_check_refuses_buffers_that_disagree():
+    from scrimp_runtime.world import _rules
+
+    padded = OPEN_3X3._padded.view(np.uint8)
+    positions, actions = cells((0, 0), (1, 1), (2, 2)), acts(0, 2, 0)
+    out = lambda n, pairs: (np.empty((n, 2), np.int64), np.empty(n, np.uint8), np.empty(n, np.int64), np.empty((pairs, 2), np.int64))  # noqa: E731
+    assert _rules.check_joint_move(positions, actions, padded, 3, 3, *out(3, 1)) == 0
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _rules.check_joint_move(positions, actions[:2], padded, 3, 3, *out(3, 1))  # fewer actions than agents
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _rules.check_joint_move(positions, actions, padded, 3, 4, *out(3, 1))  # the padded grid of another map
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _rules.check_joint_move(positions, actions, padded, 3, 3, *out(2, 1))
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _rules.check_joint_move(positions, actions, padded, 3, 3, *out(3, 0))  # no room for a swap pair
+    with pytest.raises(ValueError, match="buffer sizes disagree"):
+        _rules.check_joint_move(positions, actions, padded, 0, 3, *out(3, 1))
