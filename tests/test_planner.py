@@ -371,7 +371,54 @@ def test_the_compiled_input_reading_reads_exactly_what_the_python_one_reads(mode
         python = reference_form(planner_module, "_inputs", planner._plain_arrays, case)
         assert (compiled is None) == (python is None), case
         if python is not None:
-            assert all(a.dtype == b.dtype == np.int64 and np.array_equal(a, b) for a, b in zip(compiled, python)), case
+            assert compiled.dtype == python.dtype == np.int64 and np.array_equal(compiled, python), case
+
+
+@settings(max_examples=300, deadline=None)
+@given(team=st.dictionaries(st.integers(0, 12), st.tuples(st.tuples(st.integers(0, 4), st.integers(0, 5)), st.tuples(st.integers(0, 4), st.integers(0, 5))),
+                            min_size=1, max_size=8), ascending=st.booleans())
+def test_the_compiled_team_checks_decide_as_the_numpy_ones(model, team, ascending):
+    """``_validate`` with the compiled team checks (``_inputs.ordered_team``) returns the same arrays, or
+    refuses with the same message, as with the numpy ones: ids in any order, shared cells, goals in
+    another region of the map, cells on its obstacles."""
+    import scrimp_runtime.planning.planner as planner_module
+
+    if planner_module._inputs is None:
+        pytest.skip("the compiled extension is not built")
+    planner = Planner(GridMap.from_text("......\n.#....\n######\n......\n..#..."), model, seed=0)  # two regions
+    case = dict(sorted(team.items())) if ascending else team
+
+    def outcome(validate):
+        try:
+            return validate(case)
+        except PlannerInputError as error:
+            return str(error)
+
+    compiled, numpy_form = outcome(planner._validate), outcome(lambda c: reference_form(planner_module, "_inputs", planner._validate, c))
+    if isinstance(numpy_form, str):
+        assert compiled == numpy_form
+    else:
+        assert all(a.dtype == b.dtype == np.int64 and a.flags.c_contiguous and np.array_equal(a, b) for a, b in zip(compiled, numpy_form))
+
+
+def test_the_compiled_team_checks_refuse_what_the_planner_sorts_or_refuses():
+    import scrimp_runtime.planning.planner as planner_module
+
+    if planner_module._inputs is None:
+        pytest.skip("the compiled extension is not built")
+    labels = np.array([[0, 0, 0], [-1, -1, -1], [1, 1, 1]], np.int64)
+    check = lambda *rows: planner_module._inputs.ordered_team(np.array(rows, np.int64).reshape(-1, 5), labels, 3)  # noqa: E731
+    assert check([1, 0, 0, 0, 2], [4, 2, 0, 2, 1])
+    assert check()  # no agent
+    assert not check([4, 0, 0, 0, 2], [1, 2, 0, 2, 1])  # ids descending: the planner sorts them
+    assert not check([1, 0, 0, 0, 2], [1, 2, 0, 2, 1])  # one id twice
+    assert not check([1, 0, 0, 0, 2], [4, 0, 0, 0, 1])  # one cell twice
+    assert not check([1, 0, 0, 2, 2], [4, 2, 0, 2, 1])  # a goal in the other region
+    assert not check([1, 0, 0, 0, 3], [4, 2, 0, 2, 1])  # a goal off the map
+    with pytest.raises(ValueError, match="N \\* 5 int64"):
+        planner_module._inputs.ordered_team(np.zeros(4, np.int64), labels, 3)
+    with pytest.raises(ValueError, match="height \\* width int64"):
+        planner_module._inputs.ordered_team(np.zeros(5, np.int64), labels, 4)
 
 
 def test_the_compiled_input_reading_refuses_a_wrong_output_buffer():

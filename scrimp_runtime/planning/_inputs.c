@@ -19,6 +19,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <stdint.h>
+#include <stdlib.h>
 
 /* ``*value`` from a plain integer (its type in ``plain_ints``); 0 when it is not one or exceeds int64. */
 static int plain_int(PyObject *obj, PyObject *plain_ints, int64_t *value) {
@@ -132,11 +133,57 @@ done:
     return result;
 }
 
+static int by_value(const void *a, const void *b) {
+    const int64_t x = *(const int64_t *)a, y = *(const int64_t *)b;
+    return (x > y) - (x < y);
+}
+
+static PyObject *ordered_team(PyObject *self, PyObject *args) {
+    Py_buffer table, labels;
+    Py_ssize_t width;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*n", &table, &labels, &width)) return NULL;
+    PyObject *result = NULL;
+    int64_t *cells = NULL;
+    const Py_ssize_t n = table.len / (5 * (Py_ssize_t)sizeof(int64_t)), size = labels.len / (Py_ssize_t)sizeof(int64_t);
+    if (table.len % (5 * (Py_ssize_t)sizeof(int64_t)) != 0 || labels.len % (Py_ssize_t)sizeof(int64_t) != 0 || width < 1 ||
+        size % width != 0) {
+        PyErr_SetString(PyExc_ValueError, "table must hold N * 5 int64 and labels height * width int64");
+        goto done;
+    }
+    const int64_t *row = (const int64_t *)table.buf, *label = (const int64_t *)labels.buf;
+    const int64_t height = size / width;
+    int ok = 1;
+    cells = (int64_t *)malloc(sizeof(int64_t) * (size_t)(n + 1));
+    if (cells == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t i = 0; ok && i < n; i++) {
+        const int64_t *agent = row + 5 * i;
+        for (int k = 1; ok && k < 5; k += 2) ok = agent[k] >= 0 && agent[k] < height && agent[k + 1] >= 0 && agent[k + 1] < width;
+        ok = ok && (i == 0 || agent[0] > agent[-5]) && label[agent[1] * width + agent[2]] == label[agent[3] * width + agent[4]];
+        cells[i] = agent[1] * width + agent[2];
+    }
+    if (ok) {
+        qsort(cells, (size_t)n, sizeof(int64_t), by_value);
+        for (Py_ssize_t i = 1; ok && i < n; i++) ok = cells[i] != cells[i - 1];
+    }
+    result = PyBool_FromLong(ok);
+done:
+    free(cells);
+    PyBuffer_Release(&table);
+    PyBuffer_Release(&labels);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"plain_table", plain_table, METH_VARARGS,
      "plain_table(observations, plain_ints, pairs, observation_type, out): Planner.step's plain inputs into out (N*5 int64); False if not plain."},
     {"on_free_cells", on_free_cells, METH_VARARGS,
      "on_free_cells(table, obstacles, height, width): every id non-negative, every cell and goal a free cell of the map."},
+    {"ordered_team", ordered_team, METH_VARARGS,
+     "ordered_team(table, labels, width): ids ascending, no shared cell, every goal in its agent's region."},
     {NULL, NULL, 0, NULL},
 };
 

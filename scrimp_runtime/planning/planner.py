@@ -533,7 +533,10 @@ class Planner:
     def _validate(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not isinstance(observations, Mapping):
             raise PlannerInputError(f"observations must map agent id -> (cell, goal), got {type(observations).__name__}")
-        ids, cells, goals = self._plain_arrays(observations) or self._items(observations)
+        table = self._plain_arrays(observations)
+        if table is not None and _inputs is not None and _inputs.ordered_team(table, self._components, self.grid.width):
+            return table[:, 0].copy(), table[:, 1:3].copy(), table[:, 3:5].copy()  # in order, no shared cell, every goal reachable
+        ids, cells, goals = (table[:, 0], table[:, 1:3], table[:, 3:5]) if table is not None else self._items(observations)
         order = np.argsort(ids, kind="stable")
         ids, cells, goals = ids[order], cells[order], goals[order]
         if np.any(ids[1:] == ids[:-1]):
@@ -573,11 +576,14 @@ class Planner:
         return (np.asarray(ids, dtype=np.int64), np.asarray(cells, dtype=np.int64).reshape(-1, 2),
                 np.asarray(goals, dtype=np.int64).reshape(-1, 2))
 
-    def _plain_arrays(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    def _plain_arrays(self, observations: Mapping) -> np.ndarray | None:
         """``_items`` at numpy speed for the common case: integer ids (Python or numpy, not bool) mapped to
         ``(cell, goal)`` pairs of ``(row, col)`` tuples or lists of such integers (or ``AgentObservation``s
-        of them), every cell and goal a free cell of the map. ``None`` when anything is off: ``_items``
-        then names what is wrong. The team's checks (shared cells, reachability) are ``_validate``'s."""
+        of them), every cell and goal a free cell of the map: the ``(N, 5)`` int64 table of ``(id, cell
+        row, cell col, goal row, goal col)`` in the mapping's order. ``None`` when anything is off:
+        ``_items`` then names what is wrong. The team's checks (order, shared cells, reachability) are
+        ``_validate``'s; with the extension one call (``_inputs.ordered_team``) passes a team that is in
+        id order and meets them (the whole ``_validate`` took 8 against 33 us for 16 agents, 31 against 57 us for 128)."""
         if _inputs is not None and type(observations) is dict:  # the same reading, compiled
             table = np.empty((len(observations), 5), dtype=np.int64)
             if not len(table) or not _inputs.plain_table(observations, _PLAIN_INTS, _PAIRS, AgentObservation, table):
@@ -604,18 +610,18 @@ class Planner:
             return None
         return self._plain_table(table)
 
-    def _plain_table(self, table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """``_plain_arrays``' ranges: ``(ids, cells, goals)`` of an ``(N, 5)`` table, ``None`` unless every id
-        is non-negative and every cell and goal a free cell of the map."""
-        ids, cells, goals = table[:, 0], table[:, 1:3], table[:, 3:5]
+    def _plain_table(self, table: np.ndarray) -> np.ndarray | None:
+        """``_plain_arrays``' ranges: the ``(N, 5)`` table, or ``None`` unless every id is non-negative and
+        every cell and goal a free cell of the map."""
         grid = self.grid
         if _inputs is not None:  # the same checks in one call
-            return (ids, cells, goals) if _inputs.on_free_cells(table, grid.obstacles.view(np.uint8), grid.height, grid.width) else None
-        if ids.min() < 0 or not (np.all((table[:, 1:] >= 0) & (table[:, 1:] < (grid.height, grid.width, grid.height, grid.width)))):
+            return table if _inputs.on_free_cells(table, grid.obstacles.view(np.uint8), grid.height, grid.width) else None
+        cells, goals = table[:, 1:3], table[:, 3:5]
+        if table[:, 0].min() < 0 or not (np.all((table[:, 1:] >= 0) & (table[:, 1:] < (grid.height, grid.width, grid.height, grid.width)))):
             return None
         if grid.obstacles[cells[:, 0], cells[:, 1]].any() or grid.obstacles[goals[:, 0], goals[:, 1]].any():
             return None
-        return ids, cells, goals
+        return table
 
     def _cell(self, agent, field: str, value) -> tuple[int, int]:
         try:
