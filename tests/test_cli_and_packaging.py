@@ -172,21 +172,23 @@ def test_the_repository_explains_itself():
 
 
 def test_the_compiled_parts_are_built_where_a_compiler_is():
-    """The install builds ``_bfs``, ``_keyed``, ``_observe`` and ``_pibt`` when a C compiler is there;
-    they are optional, so a failed build would otherwise pass unnoticed (large maps would fall back to
-    numpy's whole fields, every step's keyed draws to numpy's chain, its observations to numpy's
-    channels, the shield to Python's PIBT)."""
+    """The install builds every extension ``setup.py`` lists when a C compiler is there; they are
+    optional, so a failed build would otherwise pass unnoticed (large maps would fall back to numpy's
+    whole fields, every step's keyed draws to numpy's chain, its observations to numpy's channels, the
+    shield to Python's PIBT, the joint-move check to numpy's)."""
+    import importlib
+    import re
     import shutil
-
-    from scrimp_runtime.planning import pibt
-    from scrimp_runtime.world import distance, keyed_random, observation
 
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler on this machine: the numpy forms are in use")
-    assert distance._bfs is not None, "the C extension _bfs was not built: reinstall (pip install -e .) and read its build log"
-    assert keyed_random._keyed is not None, "the C extension _keyed was not built: reinstall (pip install -e .) and read its build log"
-    assert observation._observe is not None, "the C extension _observe was not built: reinstall (pip install -e .) and read its build log"
-    assert pibt._pibt is not None, "the C extension _pibt was not built: reinstall (pip install -e .) and read its build log"
+    names = re.findall(r'Extension\("([\w.]+)"', (ROOT / "setup.py").read_text())
+    assert len(names) == 7, names
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pytest.fail(f"the C extension {name} was not built: reinstall (pip install -e .) and read its build log")
 
 
 def test_the_demo_help_says_it_runs_scrimp(capsys):
