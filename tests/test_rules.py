@@ -675,6 +675,12 @@ def test_the_compiled_check_equals_the_numpy_forms(height, width, agents, seed, 
     (cells((0, 0), (1, -1)), acts(1, 0)),
     (cells((1, 1), (1, 1)), acts(0, 2)),  # two agents on one cell
     (cells((1, 1), (0, 1), (1, 1)), acts(1, 2, 0)),
+    (cells((0, 0), (1, 1)), np.array([1.0, 2.0])),  # actions that are not integers
+    (cells((0, 0), (1, 1)), np.array([True, False])),
+    (cells((0, 0), (1, 1)), acts(1, 2).reshape(2, 1)),  # of another shape
+    (cells((0, 0), (1, 1)), acts(1, 2, 0)),  # one more than the agents
+    (cells((0, 0), (1, 1)), np.array([2**63 + 1, 0], dtype=np.uint64)),  # beyond int64
+    (np.array([0, 0, 1, 1]), acts(1, 2)),  # positions of another shape
 ])
 def test_the_compiled_check_leaves_what_the_rules_do_not_define_to_the_numpy_form(positions, actions):
     """Inputs outside the rules' preconditions get the numpy form's answer, a report or an error alike."""

@@ -102,12 +102,14 @@ def check_joint_move(grid: GridMap, positions: np.ndarray, actions: np.ndarray) 
 
     ``positions`` is ``(N, 2)`` of distinct free cells, ``actions`` ``(N,)`` in 0..4 (validated by the
     callers at their edge; see ``validate_actions``). The optional extension ``_rules`` makes the same
-    report in one call (11 against 70 us for 16 agents, 16 against 59 us for 128); inputs outside these rules go to the
-    numpy form below.
+    report in one call (11 against 70 us for 16 agents, 16 against 59 us for 128); anything outside
+    these rules (actions that are not integers of shape ``(N,)``, a cell off the map, two agents on
+    one cell) goes to the numpy form below, which answers it as it always has.
     """
     positions = np.asarray(positions, dtype=np.int64)
     num = len(positions)
-    if _rules is not None:
+    actions = np.asarray(actions)
+    if _rules is not None and positions.shape == (num, 2) and actions.shape == (num,) and actions.dtype.kind in "iu":
         positions = np.ascontiguousarray(positions)
         targets, hit = np.empty((num, 2), dtype=np.int64), np.empty(num, dtype=bool)
         vertex_group, swaps = np.empty(num, dtype=np.int64), np.empty((num // 2, 2), dtype=np.int64)
