@@ -702,7 +702,7 @@ def test_the_compiled_check_leaves_what_the_rules_do_not_define_to_the_numpy_for
 def test_the_compiled_check_refuses_buffers_that_disagree():
     from scrimp_runtime.world import _rules
 
-    padded = OPEN_3X3._padded.view(np.uint8)
+    padded = OPEN_3X3.padded(1).view(np.uint8)
     positions, actions = cells((0, 0), (1, 1), (2, 2)), acts(0, 2, 0)
     out = lambda n, pairs: (np.empty((n, 2), np.int64), np.empty(n, np.uint8), np.empty(n, np.int64), np.empty((pairs, 2), np.int64))  # noqa: E731
     assert _rules.check_joint_move(positions, actions, padded, 3, 3, *out(3, 1)) == 0

@@ -15,6 +15,14 @@
  *     Planner._plain_table's ranges for such a table (int64 N*5): True when every id is non-negative and
  *     every cell and goal lies on the ``height`` x ``width`` map (``obstacles``, uint8 row-major, nonzero
  *     on an obstacle) and off its obstacles.
+ *
+ * ordered_team(table, labels, width) -> bool
+ *     Planner._validate's team checks for such a table (int64 N*5, whose ranges ``on_free_cells``
+ *     passed): True when the ids ascend strictly (the team is in the planner's order already), no two
+ *     agents report one cell, and each goal lies in its agent's connected region (``labels``, int64
+ *     row-major over the map, ``width`` columns). False otherwise, a cell or goal off the map included
+ *     (it is checked again here, so that no read leaves ``labels``): the caller then sorts and names
+ *     what is wrong.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>

@@ -113,7 +113,7 @@ def check_joint_move(grid: GridMap, positions: np.ndarray, actions: np.ndarray) 
         positions = np.ascontiguousarray(positions)
         targets, hit = np.empty((num, 2), dtype=np.int64), np.empty(num, dtype=bool)
         vertex_group, swaps = np.empty(num, dtype=np.int64), np.empty((num // 2, 2), dtype=np.int64)
-        count = _rules.check_joint_move(positions, np.ascontiguousarray(actions, dtype=np.int64), grid._padded.view(np.uint8), grid.height,
+        count = _rules.check_joint_move(positions, np.ascontiguousarray(actions, dtype=np.int64), grid.padded(1).view(np.uint8), grid.height,
                                         grid.width, targets, hit.view(np.uint8), vertex_group, swaps)
         if count is not None:
             return JointMoveReport(targets=targets, hit_obstacle=hit, vertex_group=vertex_group, swap_pairs=swaps[:count])
