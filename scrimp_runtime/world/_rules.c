@@ -27,7 +27,7 @@ static int by_cell_then_agent(const void *a, const void *b) {
     return x->agent < y->agent ? -1 : x->agent > y->agent;
 }
 
-static const int64_t DELTA_ROW[5] = {0, -1, 1, 0, 0}, DELTA_COL[5] = {0, 0, 0, -1, 1};
+static const int64_t DELTA_ROW[5] = {0, -1, 1, 0, 0}, DELTA_COL[5] = {0, 0, 0, -1, 1}; /* rules.ACTION_DELTAS, as _pibt.c has them */
 
 /* The agent standing on ``cell`` (positions sorted by cell, distinct), or -1. */
 static int64_t occupant(const Entry *at, Py_ssize_t n, int64_t cell) {
