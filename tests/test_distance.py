@@ -359,6 +359,26 @@ def test_rebase_keeps_fields_outside_the_changed_region_and_recomputes_inside():
     assert cache.graph.num_cells == new.num_free
 
 
+def test_a_rebase_that_only_renumbers_the_slots_is_not_read_through_remembered_fields():
+    """A rebase that drops no goal still renumbers the slots (in the order of the goals' cells): the
+    whole fields remembered under the old numbers must not answer for the new ones."""
+    old = GridMap.from_text("\n".join(ROOM_BEFORE))
+    changed = np.zeros(old.shape, dtype=bool)
+    changed[:, 5:] = True
+    cache = DistanceCache(old)
+    late, early = np.array([[4, 3]]), np.array([[0, 0]])  # slots 0 and 1, against their cells' order
+    cache.slots(late), cache.slots(early)
+    cache.whole_fields(cache.slots(np.concatenate([late, early])))  # remembered under slots [0, 1]
+    cache.rebase(GridMap.from_text("\n".join(ROOM_AFTER)), changed)
+    both = np.concatenate([early, late])
+    slots = cache.slots(both)
+    assert slots.tolist() == [0, 1]  # renumbered: the same slot array now names the goals the other way round
+    pool, offsets, (height, width), border = cache.whole_fields(slots)
+    for offset, goal in zip(offsets, both):
+        field = pool[offset : offset + height * width].reshape(height, width)[border:-border, border:-border]
+        np.testing.assert_array_equal(field, ref_field(cache.grid.obstacles, goal))
+
+
 def test_rebase_needs_same_shape():
     cache = DistanceCache(GridMap.from_text("...\n..."))
     with pytest.raises(ValueError):
@@ -757,6 +777,36 @@ def test_whole_fields_are_read_in_place_on_small_maps_only():
         np.testing.assert_array_equal(field, small.field(goal))
     large = DistanceCache(_large_map())
     assert large.whole_fields(large.slots(np.argwhere(~large.grid.obstacles)[:2])) is None
+
+
+@pytest.mark.parametrize("bound", ["bytes", "fields"])
+def test_the_remembered_whole_fields_follow_every_change_of_the_cache(bound, monkeypatch):
+    """``whole_fields`` remembers its answer for a slot array. Three goals read in turn, with room for
+    two: each read gives back the tiles of the goal read longest ago (``bytes``), or drops that goal and
+    renumbers the slots (``fields``), and must then not be served the old answer."""
+    calls = {"_give_back": 0, "_compact": 0}
+    for name in calls:
+        def counted(self, *args, _original=getattr(DistanceCache, name), _name=name):
+            calls[_name] += 1
+            return _original(self, *args)
+        monkeypatch.setattr(DistanceCache, name, counted)
+    obstacles = random_map(np.random.default_rng(9), 14, 14, 0.2)
+    grid = GridMap(obstacles)
+    probe = DistanceCache(grid, padding=2)
+    probe.slots(free_cells(obstacles)[:1])
+    if bound == "bytes":
+        cache = DistanceCache(grid, padding=2, max_bytes=probe.nbytes + probe.field_bytes)  # room for two fields
+    else:
+        cache = DistanceCache(grid, padding=2, max_fields=2)
+    goals = free_cells(obstacles)[[0, 40, 80]]
+    for turn in range(9):
+        goal = goals[turn % 3 : turn % 3 + 1]
+        for _ in range(2):  # the second read is the remembered one
+            pool, offsets, (height, width), border = cache.whole_fields(cache.slots(goal))
+            assert not offsets.flags.writeable
+            field = pool[offsets[0] : offsets[0] + height * width].reshape(height, width)[border:-border, border:-border]
+            np.testing.assert_array_equal(field, ref_field(obstacles, goal[0]))
+    assert calls["_give_back"] >= 6 and (calls["_compact"] >= 3 if bound == "fields" else calls["_compact"] == 0)
 
 
 def test_a_walker_already_cut_off_is_not_counted_as_blocked():

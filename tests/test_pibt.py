@@ -196,6 +196,32 @@ def test_the_shield_solves_what_value_tie_breaking_deadlocks_on(case):
     assert not all(_solved(case, "value", seed) for seed in seeds)  # the instance really is a trap for the paper's mode
 
 
+def test_the_remembered_priority_fractions_are_each_team_s_keyed_draw():
+    """``priority_fractions`` remembers the last teams' fractions: every answer is still the keyed draw
+    of its own seed and ids (more teams than it remembers, seeds and ids in turn), and read-only."""
+    from scrimp_runtime.planning.pibt import priority_fractions
+    from scrimp_runtime.world.keyed_random import Stream, keyed_uniform
+
+    rng = np.random.default_rng(4)
+    teams = [np.sort(rng.choice(1000, size=int(rng.integers(1, 20)), replace=False)).astype(np.int64) for _ in range(12)]
+    for turn in range(60):
+        seed, ids = int(rng.integers(0, 3)), teams[int(rng.integers(0, len(teams)))]
+        got = priority_fractions(seed, ids)
+        np.testing.assert_array_equal(got, keyed_uniform(seed, int(Stream.PIBT), ids, -1))
+        assert not got.flags.writeable
+    np.testing.assert_array_equal(priority_fractions(1, [3, 5]), keyed_uniform(1, int(Stream.PIBT), np.array([3, 5]), -1))  # a list of ids
+
+
+def test_the_shield_names_each_outcome_by_its_first_choice_and_the_action_taken():
+    from scrimp_runtime.planning.pibt import _OUTCOME_OF
+    from scrimp_runtime.planning.tie_breaking import LOST_ALTERNATIVE, LOST_STAYED, NO_CONFLICT, PUSHED
+
+    for first in range(5):
+        for action in range(5):
+            expected = (NO_CONFLICT if action == first else PUSHED if first == STAY else LOST_STAYED if action == STAY else LOST_ALTERNATIVE)
+            assert _OUTCOME_OF[first, action] == expected, (first, action)
+
+
 def test_planner_reports_how_the_shield_settled_each_agent():
     text, starts, goals = CORRIDOR_TWO
     planner = Planner(GridMap.from_text(text), seed=0, tie_break="pibt", greedy=True)

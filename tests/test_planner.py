@@ -587,8 +587,33 @@ def test_carrying_the_same_team_equals_the_general_carry(model, monkeypatch):
         for a, b in [(h, h2), (c, c2), (messages, messages2), (buffer.positions, buffer2.positions), (buffer.sizes, buffer2.sizes),
                      (counters, counters2), (waits, waits2), *zip(histories, histories2)]:
             assert a.dtype == b.dtype and np.array_equal(a, b), step
-        assert h is not planner.h and buffer.positions is not planner.buffer.positions  # copies: nothing is committed yet
+        assert buffer.positions is not planner.buffer.positions  # the step steps its buffer in place: a copy
     assert held_back > 0 and np.any(planner.last_actions != 0)
+
+
+@pytest.mark.parametrize("tie_break", ["pibt", "value"])
+def test_a_step_writes_nothing_into_the_state_it_carried(model, tie_break):
+    """The step shares the last step's state arrays it only reads (recurrent state, messages, rewards,
+    counters) instead of copying them: after a step, and after a step that fails, every array the
+    planner held before holds what it held."""
+    instance = random_instance(7, 16, 12, 0.2)
+    planner = Planner(instance.grid, model, seed=7, tie_break=tie_break)
+    n, cells = instance.num_agents, instance.starts.copy()
+    names = ["h", "c", "messages", "reward_ex", "reward_in", "buffer_distance", "last_actions", "expected_cells", "counters", "waits", "ids", "goals"]
+    for step in range(6):
+        held = {name: getattr(planner, name) for name in names} | {"positions": planner.buffer.positions, "sizes": planner.buffer.sizes}
+        before = {name: array.copy() for name, array in held.items()}
+        if step == 5:  # a step that fails half way (after the forward pass) changes nothing either
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setattr(planner, "settle", lambda *args, **kwargs: (_ for _ in ()).throw(RuntimeError("executor lost")))
+                with pytest.raises(RuntimeError):
+                    planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})
+            assert all(getattr(planner, name) is held[name] for name in names)
+        else:
+            decisions = planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(n)})
+            cells = np.array([decisions[k].next_cell for k in range(n)])
+        for name, array in held.items():
+            np.testing.assert_array_equal(array, before[name], err_msg=f"{name} at step {step}")
 
 
 @pytest.mark.parametrize("tie_break", ["pibt", "value"])

@@ -54,6 +54,12 @@ DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 
 _ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
 _ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
+# [first choice, action taken] -> the shield's outcome code: its first choice, pushed aside from staying,
+# or denied a move and then staying or moving elsewhere
+_OUTCOME_OF = np.full((NUM_ACTIONS, NUM_ACTIONS), LOST_ALTERNATIVE, dtype=np.int64)
+_OUTCOME_OF[:, STAY] = LOST_STAYED
+_OUTCOME_OF[STAY, :] = PUSHED
+_OUTCOME_OF[np.arange(NUM_ACTIONS), np.arange(NUM_ACTIONS)] = NO_CONFLICT
 
 
 class CandidateOrder:
@@ -130,8 +136,24 @@ def deep_recursion(num_agents: int):
 
 
 def priority_fractions(seed: int, agent_ids: np.ndarray) -> np.ndarray:
-    """Each agent's keyed fraction in [0, 1): its priority on its goal, and the tie-break of equal ones."""
-    return keyed_uniform(seed, int(Stream.PIBT), np.asarray(agent_ids, dtype=np.int64), -1)
+    """Each agent's keyed fraction in [0, 1): its priority on its goal, and the tie-break of equal ones.
+
+    The fractions of the last few teams are remembered (a team's are the same every step; the array
+    returned is read-only)."""
+    ids = np.asarray(agent_ids, dtype=np.int64)
+    key = (int(seed), ids.tobytes())
+    fractions = _recent_fractions.get(key)
+    if fractions is None:
+        fractions = keyed_uniform(seed, int(Stream.PIBT), ids, -1)
+        fractions.setflags(write=False)
+        if len(_recent_fractions) >= _RECENT_TEAMS:
+            _recent_fractions.clear()
+        _recent_fractions[key] = fractions
+    return fractions
+
+
+_RECENT_TEAMS = 8
+_recent_fractions: dict[tuple[int, bytes], np.ndarray] = {}
 
 
 def next_priorities(previous: np.ndarray, on_goal: np.ndarray, fractions: np.ndarray) -> np.ndarray:
@@ -305,12 +327,7 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
     order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
     actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=ids)
-    outcome = np.full(n, NO_CONFLICT, dtype=np.int64)
-    changed = actions != first
-    outcome[changed & (first == STAY)] = PUSHED
-    outcome[changed & (first != STAY) & (actions == STAY)] = LOST_STAYED
-    outcome[changed & (first != STAY) & (actions != STAY)] = LOST_ALTERNATIVE
-    return actions, outcome
+    return actions, _OUTCOME_OF[first, actions]
 
 
 def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True) -> tuple[np.ndarray, bool]:

@@ -346,16 +346,19 @@ class Planner:
 
     def _same_team(self, ids: np.ndarray, goals: np.ndarray) -> bool:
         """The team and its goals are the last step's."""
-        return len(ids) == len(self.ids) and np.array_equal(ids, self.ids) and np.array_equal(goals, self.goals)
+        # (both are the validated int64 arrays: equal bytes of equal length are equal arrays, at a tenth of np.array_equal's cost)
+        return len(ids) == len(self.ids) and ids.tobytes() == self.ids.tobytes() and goals.tobytes() == self.goals.tobytes()
 
     def _carry_everyone(self, cells: np.ndarray, goals: np.ndarray):
-        """``_carry_state`` when the team and its goals are the last step's: every agent keeps its state
-        (copies: the step commits nothing until it has decided)."""
-        buffer = self.buffer.copy()
-        histories = [self.reward_ex.copy(), self.reward_in.copy(), self.buffer_distance.copy(), self.last_actions.copy()]
+        """``_carry_state`` when the team and its goals are the last step's: every agent keeps its state.
+        The step commits nothing until it has decided: what it changes in place (the episodic buffer,
+        the last actions) is a copy, the rest is read only and replaced at the commit."""
+        last_actions = self.last_actions
+        if cells.tobytes() != self.expected_cells.tobytes():  # (the common step: everyone is where its last decision led)
+            last_actions = np.where(np.any(cells != self.expected_cells, axis=1), STAY, last_actions)  # held back by its executor: it did not move
         counters = next_counters(self.counters, np.all(cells == goals, axis=1))
-        histories[3][np.any(cells != self.expected_cells, axis=1)] = STAY  # held back by its executor: it did not move
-        return self.h.copy(), self.c.copy(), self.messages.copy(), buffer, histories, (counters, self.waits.copy())
+        histories = [self.reward_ex, self.reward_in, self.buffer_distance, last_actions]
+        return self.h, self.c, self.messages, self.buffer.copy(), histories, (counters, self.waits)
 
     # ------------------------------------------------------------------ the step
     def step(self, observations: Mapping) -> dict:
@@ -448,7 +451,6 @@ class Planner:
         model, weight = self.model, self.intrinsic_weight
         draws = keyed_uniforms(2, self.seed, int(Stream.EPISODIC_BUFFER), ids, step)
         thresholds = team.buffer.draw_thresholds(draws[:, 0])
-        state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
 
         def value_fn(agents: np.ndarray, hyp_obs: np.ndarray, hyp_vec: np.ndarray) -> np.ndarray:
             h, c = team.h_next[agents], team.c_next[agents]
@@ -461,6 +463,7 @@ class Planner:
         if self.tie_break == "pibt":
             result = self._shield(ids, cells, goals, team, step)
         else:
+            state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
             result = resolve_conflicts(
                 state, team.proposed, team.policies, team.values, value_fn,
                 seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,

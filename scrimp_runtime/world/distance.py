@@ -228,6 +228,7 @@ class DistanceCache:
         self._free_count = 0
         self._heuristics: dict[int, np.ndarray] = {}
         self._recent_slots: dict[bytes, np.ndarray] = {}  # goals' bytes -> their slots (slots()), until slots are renumbered
+        self._recent_whole: dict[bytes, np.ndarray] = {}  # slots' bytes -> their whole fields' offsets (whole_fields()), until a field changes
 
     def __len__(self) -> int:
         return self._size
@@ -348,16 +349,28 @@ class DistanceCache:
         """The whole fields of ``slots`` where the map keeps whole fields (else ``None``), read in place:
         ``(pool, offsets, shape, border)``, the field of ``slots[k]`` being the ``shape[0] * shape[1]``
         ``pool`` entries from ``offsets[k]`` on, row-major over the map with a blocked border of ``border``
-        cells (INT32_MAX where the goal cannot be reached). Valid until the cache next computes a field."""
+        cells (INT32_MAX where the goal cannot be reached). Valid until the cache next computes a field.
+
+        The offsets of the last few slot arrays are remembered (read-only) until a field is stored or
+        given back: a planner's step reads its team's fields three times (priorities, shield, blocking
+        term)."""
         if self._lazy:
             return None
         slots = np.asarray(slots, dtype=np.int64)
-        missing = ~self._complete[slots]
-        if missing.any():
-            self._fill_whole(np.unique(slots[missing]))
+        key = slots.tobytes()
+        offsets = self._recent_whole.get(key)
+        if offsets is None:
+            missing = ~self._complete[slots]
+            if missing.any():
+                self._fill_whole(np.unique(slots[missing]))
+            offsets = self._table[slots, 0].astype(np.int64) * self._tile_cells
+            offsets.setflags(write=False)
+            if len(self._recent_whole) >= RECENT_GOAL_ARRAYS:
+                self._recent_whole.clear()
+            self._recent_whole[key] = offsets
         self._tick += 1
         self._last_read[slots] = self._tick
-        return self._pool.reshape(-1), self._table[slots, 0].astype(np.int64) * self._tile_cells, (self._tile_h, self._tile_w), self._border
+        return self._pool.reshape(-1), offsets, (self._tile_h, self._tile_w), self._border
 
     def heuristic_field(self, slot: int) -> np.ndarray:
         """The whole field of ``slot`` over the compact free-cell ids, ``(K,)`` int32 (read-only, kept)."""
@@ -439,9 +452,11 @@ class DistanceCache:
         self._size = n
         self._heuristics.clear()
         self._recent_slots.clear()
+        self._recent_whole.clear()
 
     # ------------------------------------------------------------------ tiles
     def _give_back(self, slot: int) -> None:
+        self._recent_whole.clear()  # (every change of a field's tiles passes here: stored, given back)
         owned = self._owned[slot]
         if len(owned):
             self._free.append(owned)
@@ -599,18 +614,19 @@ def path_length_avoiding(
     return _avoiding(graph, heuristic, start_id, blocked_id, int(bound))
 
 
-def blocking_on_whole_fields(distances: DistanceCache, slots: np.ndarray, walkers: np.ndarray, blockers: np.ndarray, threshold: int) -> np.ndarray | None:
-    """``rewards.blocking_counts``' counts for the cells ``blockers (B, 2)`` and the walkers on ``walkers
-    (W, 2)`` whose goals are ``slots``: one call of the extension over the whole fields in place
-    (``_bfs.blocking``), or ``None`` where it is not built, the map keeps partial fields or the
-    threshold is outside ``0..2**30``."""
+def blocking_on_whole_fields(distances: DistanceCache, slots: np.ndarray, positions: np.ndarray, walkers: np.ndarray, blockers: np.ndarray,
+                             threshold: int) -> np.ndarray | None:
+    """``rewards.blocking_counts``' counts for the agents ``blockers`` of a team whose goals are ``slots``
+    and whose cells are ``positions (N, 2)``, against its agents ``walkers`` (indices): one call of the
+    extension over the whole fields in place (``_bfs.blocking``), or ``None`` where it is not built, the
+    map keeps partial fields or the threshold is outside ``0..2**30``."""
     whole = distances.whole_fields(slots) if _bfs is not None and 0 <= threshold <= 1 << 30 else None
     if whole is None:
         return None
     pool, offsets, (height, width), border = whole
     counts = np.zeros(len(blockers), dtype=np.int64)
-    flat = lambda at: np.ascontiguousarray((at[:, 0] + border) * width + at[:, 1] + border, dtype=np.int64)
-    _bfs.blocking(pool, width, height * width, offsets, flat(walkers), flat(blockers), int(threshold), counts)
+    flat = (positions[:, 0] + border) * width + (positions[:, 1] + border)  # (N,) cells of the bordered layout
+    _bfs.blocking(pool, width, height * width, offsets[walkers], flat[walkers], flat[blockers], int(threshold), counts)
     return counts
 
 

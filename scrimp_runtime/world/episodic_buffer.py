@@ -61,13 +61,15 @@ class EpisodicBuffer:
         self.positions = np.zeros((num_agents, self.config.capacity, 2), dtype=np.float64)
         self.sizes = np.zeros(num_agents, dtype=np.int64)
         self._slot_index = np.arange(self.config.capacity)[None, :]
+        self._thresholds = np.asarray(self.config.thresholds, dtype=np.float64)  # draw_thresholds' choices
 
     def __len__(self) -> int:
         return len(self.sizes)
 
     def copy(self) -> "EpisodicBuffer":
         """A buffer with the same settings and its own copy of the memories."""
-        twin = EpisodicBuffer(0, self.config)
+        twin = object.__new__(EpisodicBuffer)  # (the settings' arrays are shared: nothing writes them)
+        twin.config, twin._slot_index, twin._thresholds = self.config, self._slot_index, self._thresholds
         twin.positions, twin.sizes = self.positions.copy(), self.sizes.copy()
         return twin
 
@@ -142,7 +144,7 @@ class EpisodicBuffer:
 
     def draw_thresholds(self, uniforms: np.ndarray) -> np.ndarray:
         """Map uniforms in [0, 1) to thresholds drawn uniformly from ``config.thresholds``."""
-        choices = np.asarray(self.config.thresholds, dtype=np.float64)
+        choices = self._thresholds
         return choices[np.minimum((np.asarray(uniforms) * len(choices)).astype(np.int64), len(choices) - 1)]
 
 

@@ -89,11 +89,12 @@ def blocking_counts(
     walkers = np.flatnonzero(~on_goal)
     if not len(blockers) or not len(walkers):
         return counts
-    slots = distances.slots(goals)[walkers]  # (W,): the team's goals, which the cache remembers from the step's other reads
-    compiled = blocking_on_whole_fields(distances, slots, positions[walkers], positions[blockers], threshold)
+    slots = distances.slots(goals)  # (N,): the team's goals, which the cache remembers from the step's other reads
+    compiled = blocking_on_whole_fields(distances, slots, positions, walkers, blockers, threshold)
     if compiled is not None:
         counts[blockers] = compiled
         return counts
+    slots = slots[walkers]
     own = distances.at(slots, positions[walkers, 0], positions[walkers, 1])  # D_j(p_j), (W,)
     at_blocker = distances.at(slots[None, :], positions[blockers, 0, None], positions[blockers, 1, None])  # (B, W)
     rows, cols = positions[:, 0], positions[:, 1]  # (a sum over an axis of two costs more than the two terms)
