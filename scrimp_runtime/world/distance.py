@@ -352,8 +352,8 @@ class DistanceCache:
         cells (INT32_MAX where the goal cannot be reached). Valid until the cache next computes a field.
 
         The offsets of the last few slot arrays are remembered (read-only) until a field is stored or
-        given back: a planner's step reads its team's fields three times (priorities, shield, blocking
-        term)."""
+        given back or the slots are renumbered: a planner's step reads its team's fields twice (the
+        shield, the blocking term)."""
         if self._lazy:
             return None
         slots = np.asarray(slots, dtype=np.int64)
