@@ -248,7 +248,8 @@ def shield(
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
-    if _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS:
+    compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS
+    if compiled:
         fields = distances.whole_fields(distances.slots(np.asarray(goals, dtype=np.int64)))
         if fields is not None:  # the step, the reading of next cells and distances included, in one call
             pool, offsets, (_, width), border = fields
@@ -260,7 +261,7 @@ def shield(
             return actions, firsts
     here = graph.index[positions[:, 0], positions[:, 1]]
     ranking = CandidateOrder(distances, goals, seed, ids)
-    if _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS:  # the same step in one call of the extension
+    if compiled:  # the same step in one call of the extension
         cells, distance, draws = ranking.keys(here, step)
         target, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
         _pibt.shield(np.ascontiguousarray(here, dtype=np.int64), np.ascontiguousarray(cells, dtype=np.int64), np.ascontiguousarray(distance),

@@ -29,7 +29,8 @@ UNREACHABLE = np.int32(np.iinfo(np.int32).max)
 """Distance value of obstacle cells and of cells from which the goal cannot be reached."""
 
 RECENT_GOAL_ARRAYS = 4
-"""``DistanceCache.slots`` remembers its answers for this many goal arrays (until slots are renumbered)."""
+"""``DistanceCache.slots`` remembers its answers for this many goal arrays (until slots are renumbered),
+``DistanceCache.whole_fields`` its offsets for this many slot arrays (until a field changes)."""
 
 DEFAULT_MAX_BYTES = 1 << 30
 """Default memory bound of a ``DistanceCache`` (1 GiB: about 250 whole fields of a 1024x1024 map,
