@@ -250,7 +250,7 @@ def shield(
     graph = distances.graph
     compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS
     if compiled:
-        fields = distances.whole_fields(distances.slots(np.asarray(goals, dtype=np.int64)))
+        fields = distances.whole_fields(distances.slots(goals))
         if fields is not None:  # the step, the reading of next cells and distances included, in one call
             pool, offsets, (_, width), border = fields
             actions, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)

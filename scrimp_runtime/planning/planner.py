@@ -158,6 +158,7 @@ class EncodedRows:
     def __init__(self) -> None:
         self._rows: dict[bytes, int] = {}  # observation and vector bytes -> row of the arrays below
         self._chunks: list[tuple[np.ndarray, ...]] = []  # (h, c, feat, h_next, c_next) of each encoder call
+        self._stored = 0  # rows in the chunks
         self._arrays: tuple[np.ndarray, ...] | None = None
 
     def __len__(self) -> int:
@@ -165,10 +166,10 @@ class EncodedRows:
 
     def add(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray, feat: np.ndarray, h_next: np.ndarray, c_next: np.ndarray) -> None:
         """Remember one encoder call's rows: its inputs ``obs, vec, h, c`` and outputs ``feat, h_next, c_next``."""
-        start = sum(len(chunk[0]) for chunk in self._chunks)
-        for k, key in enumerate(row_keys(obs, vec).tolist()):
-            self._rows.setdefault(key, start + k)
+        for k, key in enumerate(row_keys(obs, vec).tolist(), start=self._stored):
+            self._rows.setdefault(key, k)
         self._chunks.append((h, c, feat, h_next, c_next))
+        self._stored += len(h)
         self._arrays = None
 
     def find(self, obs: np.ndarray, vec: np.ndarray, h: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, ...]] | None:
