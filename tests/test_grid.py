@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from pathlib import Path
 
@@ -351,3 +352,92 @@ def test_components_of_a_long_serpentine_are_one_region_and_cached():
     labels = grid.components()
     assert set(np.unique(labels).tolist()) == {-1, 0}
     assert grid.components() is labels and not labels.flags.writeable
+
+
+# -------------------------------------------------------------------- files that are not maps
+def _load_in_a_thread(path: Path, seconds: float = 10.0):
+    """``GridMap.from_movingai(path)``'s exception (or result), failing the test if it blocks."""
+    import threading
+
+    outcome: dict = {}
+
+    def load() -> None:
+        try:
+            outcome["result"] = GridMap.from_movingai(path)
+        except Exception as error:  # handed to the test
+            outcome["error"] = error
+
+    thread = threading.Thread(target=load, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))  # a writer that closes at once lets the blocked reader go
+        thread.join(seconds)
+        pytest.fail(f"loading {path} blocked")
+    return outcome.get("error", outcome.get("result"))
+
+
+def test_a_symlink_to_a_device_is_refused_naming_the_path(tmp_path):
+    link = tmp_path / "null.map"  # (not /dev/zero: a reader without the check would fill the memory)
+    link.symlink_to(os.devnull)
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(link)
+    assert f"{link}: cannot read map file: {os.devnull} is a character device, not a regular file" in str(info.value)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    fifo = tmp_path / "pipe.map"
+    os.mkfifo(fifo)
+    error = _load_in_a_thread(fifo)
+    assert isinstance(error, MapFormatError), error
+    assert f"{fifo}: cannot read map file: {fifo} is a FIFO, not a regular file" in str(error)
+    link = tmp_path / "link.map"  # a symlink to it: the check is of what the link leads to
+    link.symlink_to(fifo)
+    error = _load_in_a_thread(link)
+    assert isinstance(error, MapFormatError), error
+    assert f"{link}: cannot read map file: {fifo} is a FIFO, not a regular file" in str(error)
+
+
+def test_a_file_over_the_size_bound_is_refused_without_reading_it(tmp_path, monkeypatch):
+    import scrimp_runtime.world.grid as grid_module
+
+    monkeypatch.setattr(grid_module, "MAX_TEXT_FILE_BYTES", 64)
+    path = write(tmp_path, "big.map", HEADER + "....\n" * 20)
+    with pytest.raises(MapFormatError, match=r"big.map: cannot read map file: 133 bytes, over the 64-byte bound of map and scenario files"):
+        GridMap.from_movingai(path)
+    assert grid_module.MAX_TEXT_FILE_BYTES == 64 and GridMap.from_movingai(write(tmp_path, "small.map", HEADER + "....\n" * 3)).shape == (3, 4)
+
+
+def test_the_size_bound_holds_for_files_whose_size_is_not_known_before_reading(tmp_path, monkeypatch):
+    """A regular file that says it is empty (as those of /proc do) is still read no further than the bound."""
+    import scrimp_runtime.world.grid as grid_module
+
+    monkeypatch.setattr(grid_module, "MAX_TEXT_FILE_BYTES", 64)
+    path = write(tmp_path, "big.map", HEADER + "....\n" * 20)
+    real_stat = os.stat
+    monkeypatch.setattr(grid_module.os, "stat", lambda p, *a, **k: os.stat_result((*real_stat(p, *a, **k)[:6], 0, 0, 0, 0)))
+    with pytest.raises(MapFormatError, match="over the 64-byte bound"):
+        GridMap.from_movingai(path)
+
+
+def test_a_map_over_the_cell_bound_is_refused_before_its_rows_are_read(tmp_path):
+    from scrimp_runtime.world.grid import MAX_MAP_CELLS
+
+    path = write(tmp_path, "huge.map", "type octile\nheight 6000\nwidth 6000\nmap\n" + "." * 6000 + "\n")
+    with pytest.raises(MapFormatError) as info:
+        GridMap.from_movingai(path)
+    assert f"huge.map:2: a 6000x6000 map (36000000 cells) is over the bound of {MAX_MAP_CELLS} cells" in str(info.value)
+    with pytest.raises(ScrimpError, match="a 6000x6000 map"):
+        GridMap.from_text(("." * 6000 + "\n") * 6000)
+    with pytest.raises(ScrimpError, match=r"a 1x16777217 map \(16777217 cells\) is over the bound"):
+        GridMap(np.zeros((1, MAX_MAP_CELLS + 1), dtype=bool))
+    assert MAX_MAP_CELLS >= 1024 * 1024 * 4  # the large-map benchmark's 1024x1024 maps, with room
+
+
+def test_a_map_file_with_a_utf8_bom_is_read(tmp_path):
+    text = HEADER + "....\n.@..\n....\n"
+    path = tmp_path / "bom.map"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    assert GridMap.from_movingai(path) == GridMap.parse_movingai(text)
+    assert load_map(path) == GridMap.parse_movingai(text)

@@ -3,11 +3,17 @@
 A cell is ``(row, col)`` with the row growing downward; ``GridMap.obstacles`` is a 2-D numpy bool array,
 ``True`` = blocked. Maps load from and write to the MovingAI benchmark format (``.map``) and plain
 text grids (``.`` free, ``@``/``#``/``T`` blocked); a few built-in maps are available by name.
+
+Map and scenario files are read only from regular files of at most ``MAX_TEXT_FILE_BYTES``, and a map
+has at most ``MAX_MAP_CELLS`` cells: a path to a device or a FIFO, or a file or header of absurd size,
+is one clear error instead of a hang or the machine's memory.
 """
 
 from __future__ import annotations
 
+import math
 import os
+import stat
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -22,6 +28,12 @@ MOVINGAI_BLOCKED = frozenset("@OTW")
 # Plain text grids: what a person types.
 TEXT_FREE = frozenset(".")
 TEXT_BLOCKED = frozenset("@#T")
+# A 4096x4096 map: 16 times the largest this project measures (benchmarks/bench_large_map.py's 1024x1024)
+# and the largest MovingAI benchmark maps; its file is 16 MiB of text, its obstacle grid 16 MiB and its
+# regions 128 MiB. A header of 6000x6000 or more is refused before anything of that size is built.
+MAX_MAP_CELLS = 4096 * 4096
+# Map and scenario files: four times the text of the largest map (MovingAI's largest .scen files are a few MiB).
+MAX_TEXT_FILE_BYTES = 64 * 2**20
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,6 +51,7 @@ class GridMap:
         grid = np.array(self.obstacles, dtype=bool, copy=True)
         if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
             raise ScrimpError(f"GridMap.obstacles must be a non-empty 2-D array, got shape {grid.shape}")
+        check_map_cells(grid.shape[0], grid.shape[1], "GridMap.obstacles", ScrimpError)  # before the padded copies and the regions
         grid.setflags(write=False)
         object.__setattr__(self, "obstacles", grid)
         padded = np.ones((grid.shape[0] + 2, grid.shape[1] + 2), dtype=bool)
@@ -132,6 +145,7 @@ class GridMap:
             lines.pop()
         if not lines:
             raise MapFormatError(f"{name or 'text grid'}: no rows")
+        check_map_cells(len(lines), len(lines[0]), name or "text grid")
         rows = [_parse_row(line, TEXT_FREE, TEXT_BLOCKED, name or "text grid", leading + i + 1, len(lines[0])) for i, line in enumerate(lines)]
         return cls(np.array(rows, dtype=bool), name=name)
 
@@ -173,6 +187,7 @@ class GridMap:
                 raise MapFormatError(f"{source}:{line_no}: header lacks the {field!r} line")
         height = _parse_positive_int(header["height"], f"{source}:{header_line['height']}", "height")
         width = _parse_positive_int(header["width"], f"{source}:{header_line['width']}", "width")
+        check_map_cells(height, width, f"{source}:{header_line['height']}")
         body = [raw.rstrip("\r\n") for raw in lines[line_no:]]
         while body and not body[-1].strip():
             body.pop()
@@ -211,15 +226,49 @@ def builtin_map_names() -> list[str]:
 
 
 def read_text_file(path: Path, what: str) -> str:
-    """The text of a map or scenario file; a missing, unreadable or non-text file is a ``MapFormatError``."""
+    """The text of a map or scenario file; a missing, unreadable, non-regular, oversized or non-text file
+    is a ``MapFormatError`` naming the path. A UTF-8 byte order mark is dropped.
+
+    Only regular files are read: ``os.stat`` (which follows symlinks) is checked before anything is
+    opened, since opening a FIFO blocks until a writer comes and ``/dev/zero`` never ends. The file is
+    then opened without blocking and checked again (it may have been swapped in between), and read up
+    to one byte past ``MAX_TEXT_FILE_BYTES``: a file that says it is small (those of /proc say 0) is
+    still never read further.
+    """
+    path = Path(path).expanduser()
     try:
-        data = Path(path).expanduser().read_bytes()
+        _check_regular(path, os.stat(path), what)
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+        with os.fdopen(fd, "rb") as file:
+            _check_regular(path, os.fstat(file.fileno()), what)
+            data = file.read(MAX_TEXT_FILE_BYTES + 1)
     except OSError as error:
         raise MapFormatError(f"{path}: cannot read {what}: {error.strerror or error}") from error
+    if len(data) > MAX_TEXT_FILE_BYTES:
+        raise MapFormatError(f"{path}: cannot read {what}: over the {MAX_TEXT_FILE_BYTES}-byte bound of map and scenario files")
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")  # (the "-sig" drops a leading byte order mark, which some editors write)
     except UnicodeDecodeError as error:
         raise MapFormatError(f"{path}: not a text {what} (byte {error.start} is not UTF-8)") from None
+
+
+def _check_regular(path: Path, info: os.stat_result, what: str) -> None:
+    """Refuse what is not a regular file, or is one over ``MAX_TEXT_FILE_BYTES``, naming both the path
+    given and what it leads to."""
+    if not stat.S_ISREG(info.st_mode):
+        kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                 (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+        kind = next((name for test, name in kinds if test(info.st_mode)), "not a file")
+        raise MapFormatError(f"{path}: cannot read {what}: {os.path.realpath(path)} is {kind}, not a regular file")
+    if info.st_size > MAX_TEXT_FILE_BYTES:
+        raise MapFormatError(f"{path}: cannot read {what}: {info.st_size} bytes, over the {MAX_TEXT_FILE_BYTES}-byte bound of map and scenario files")
+
+
+def check_map_cells(height: int, width: int, source: str, error: type[ScrimpError] = MapFormatError) -> None:
+    """Refuse a map of more than ``MAX_MAP_CELLS`` cells, before anything of its size is built."""
+    if height * width > MAX_MAP_CELLS:
+        side = math.isqrt(MAX_MAP_CELLS)
+        raise error(f"{source}: a {height}x{width} map ({height * width} cells) is over the bound of {MAX_MAP_CELLS} cells ({side}x{side})")
 
 
 def load_map(spec: str | os.PathLike | GridMap) -> GridMap:
