@@ -427,10 +427,10 @@ def test_a_map_over_the_cell_bound_is_refused_before_its_rows_are_read(tmp_path)
     path = write(tmp_path, "huge.map", "type octile\nheight 6000\nwidth 6000\nmap\n" + "." * 6000 + "\n")
     with pytest.raises(MapFormatError) as info:
         GridMap.from_movingai(path)
-    assert f"huge.map:2: a 6000x6000 map (36000000 cells) is over the bound of {MAX_MAP_CELLS} cells" in str(info.value)
-    with pytest.raises(ScrimpError, match="a 6000x6000 map"):
+    assert f"huge.map:2: a map of height 6000 and width 6000 (36000000 cells) is over the bound of {MAX_MAP_CELLS} cells" in str(info.value)
+    with pytest.raises(ScrimpError, match="a map of height 6000 and width 6000"):
         GridMap.from_text(("." * 6000 + "\n") * 6000)
-    with pytest.raises(ScrimpError, match=r"a 1x16777217 map \(16777217 cells\) is over the bound"):
+    with pytest.raises(ScrimpError, match=r"a map of height 1 and width 16777217 \(16777217 cells\) is over the bound"):
         GridMap(np.zeros((1, MAX_MAP_CELLS + 1), dtype=bool))
     assert MAX_MAP_CELLS >= 1024 * 1024 * 4  # the large-map benchmark's 1024x1024 maps, with room
 

@@ -449,3 +449,61 @@ def test_agent_placement_is_the_plain_rule(height, width, density, agents, seed)
     assert (fast is None) == (plain is None)
     if fast is not None:
         assert np.array_equal(fast[0], plain[0]) and np.array_equal(fast[1], plain[1])
+
+
+# -------------------------------------------------------------------- the map a scenario names
+def test_a_scenario_naming_a_file_that_is_not_a_map_names_the_paths_and_quotes_none_of_it(tmp_path):
+    """The map field is read from the .scen: the file it leads to was not asked for, so nothing of it is quoted."""
+    secret = tmp_path / "secret.txt"
+    secret.write_text("s3cret:x:0:0:s3cret:/home:/bin/sh\n")
+    folder = tmp_path / "a" / "b"
+    path = write_scen(folder, ["0\t../../secret.txt\t6\t5\t0\t0\t5\t4\t9"], with_map=False)
+    for load in (lambda: load_instance(path, 1), lambda: load_scenario(path, 1)):
+        with pytest.raises(MapFormatError) as info:
+            load()
+        message = str(info.value)
+        assert f"{path}:2: the scenario's map '../../secret.txt' ({folder / '../../secret.txt'}) is not a MovingAI map file" in message, message
+        assert "s3cret" not in message, message
+    with pytest.raises(MapFormatError, match="cannot read map file: No such file"):  # what the OS says is no line of a file
+        load_instance(write_scen(folder, ["0\t../../nothere.map\t6\t5\t0\t0\t5\t4\t9"], with_map=False), 1)
+
+
+def test_a_scenario_for_another_map_names_both_files(tmp_path):
+    path = write_scen(tmp_path, ["0\tm.map\t7\t5\t0\t0\t5\t4\t9"])
+    for load, source in ((lambda: load_instance(path, 1), tmp_path / "m.map"), (lambda: load_scenario(path, 1), tmp_path / "m.map"),
+                         (lambda: load_instance(path, 1, map_path=tmp_path / "m.map"), tmp_path / "m.map")):
+        with pytest.raises(MapFormatError) as info:
+            load()
+        assert f"{path}:2: scenario is for a 7x5 map, the map is 6x5 ({source})" in str(info.value)
+    with pytest.raises(MapFormatError, match=r"bad.scen:2: scenario is for a 7x5 map, the map is 6x5 \(the grid given\)"):
+        load_scenario(path, 1, grid=GridMap.parse_movingai(MAP_TEXT))
+
+
+@pytest.mark.parametrize(
+    "line, what",
+    [
+        ("0\tm.map\t6\t5\t1000000000000000000000000000000\t0\t5\t4\t9", "start (x=1000000000000000000000000000000, y=0) is outside the 6x5 map"),
+        ("0\tm.map\t6\t5\t0\t0\t5\t-1000000000000000000000000000000\t9", "goal (x=5, y=-1000000000000000000000000000000) is outside the 6x5 map"),
+        ("0\tm.map\t1000000000000000000000000000000\t5\t0\t0\t5\t4\t9", "a map of height 5 and width 1000000000000000000000000000000"),
+        ("0\tm.map\t6\t0\t0\t0\t5\t4\t9", "width and height must be >= 1, got 6x0"),
+    ],
+)
+def test_huge_scenario_numbers_are_one_clear_error(tmp_path, line, what):
+    path = write_scen(tmp_path, [line], with_map=False)
+    with pytest.raises(MapFormatError) as info:
+        load_scenario(path, 1)
+    assert f"{path}:2: {what}" in str(info.value), str(info.value)
+
+
+def test_a_scenario_file_must_be_a_regular_file(tmp_path):
+    link = tmp_path / "null.scen"
+    link.symlink_to("/dev/null")
+    with pytest.raises(MapFormatError, match="null.scen: cannot read scenario file: /dev/null is a character device, not a regular file"):
+        load_scenario(link, 1)
+    with pytest.raises(MapFormatError, match="null.scen: cannot read scenario file: /dev/null is a character device"):
+        load_instance(link, 1)
+
+
+def test_random_instances_are_refused_over_the_map_bound_before_drawing():
+    with pytest.raises(ScrimpError, match=r"size 100000: a map of height 100000 and width 100000 \(10000000000 cells\) is over the bound"):
+        random_instance(seed=1, size=100000)

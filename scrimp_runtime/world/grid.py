@@ -268,7 +268,7 @@ def check_map_cells(height: int, width: int, source: str, error: type[ScrimpErro
     """Refuse a map of more than ``MAX_MAP_CELLS`` cells, before anything of its size is built."""
     if height * width > MAX_MAP_CELLS:
         side = math.isqrt(MAX_MAP_CELLS)
-        raise error(f"{source}: a {height}x{width} map ({height * width} cells) is over the bound of {MAX_MAP_CELLS} cells ({side}x{side})")
+        raise error(f"{source}: a map of height {height} and width {width} ({height * width} cells) is over the bound of {MAX_MAP_CELLS} cells ({side}x{side})")
 
 
 def load_map(spec: str | os.PathLike | GridMap) -> GridMap:

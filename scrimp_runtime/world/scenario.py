@@ -21,7 +21,7 @@ import numpy as np
 
 from .distance import DistanceCache
 from ..errors import InstanceError, MapFormatError, ScrimpError, integer_array
-from .grid import GridMap, _write_atomically, read_text_file
+from .grid import GridMap, _write_atomically, check_map_cells, read_text_file
 from .keyed_random import Stream, keyed_uniform
 
 # The paper's training distribution.
@@ -117,7 +117,11 @@ def load_scenario(path: str | os.PathLike, num_agents: int, grid: GridMap | None
     With ``grid`` (or the map the scenario names, found beside the file) every start and goal is
     checked against the map; without either, only against the width and height the file gives.
     """
-    path = Path(path).expanduser()
+    return _load_scenario(Path(path).expanduser(), num_agents, grid, "the grid given")
+
+
+def _load_scenario(path: Path, num_agents: int, grid: GridMap | None, map_source: str) -> tuple[np.ndarray, np.ndarray]:
+    """``load_scenario``; ``map_source`` is how its errors name ``grid`` (the map file's path, where there is one)."""
     if not isinstance(num_agents, (int, np.integer)) or isinstance(num_agents, bool) or num_agents < 1:
         raise ScrimpError(f"num_agents must be a positive integer, got {num_agents!r}")
     lines = read_text_file(path, "scenario file").splitlines()
@@ -136,25 +140,32 @@ def load_scenario(path: str | os.PathLike, num_agents: int, grid: GridMap | None
         if len(parts) != 9:
             raise MapFormatError(f"{path}:{line_no}: expected 9 fields (bucket map width height sx sy gx gy length), got {len(parts)}")
         try:
-            numbers = [int(parts[i]) for i in (2, 3, 4, 5, 6, 7)]
+            width, height, sx, sy, gx, gy = (int(parts[i]) for i in (2, 3, 4, 5, 6, 7))
             float(parts[8])
         except ValueError:
             raise MapFormatError(f"{path}:{line_no}: width, height, coordinates must be integers and length a number: {raw!r}") from None
-        records.append((line_no, parts[1], *numbers))
+        # checked here, on Python integers: a coordinate of 10**30 would not fit the int64 arrays below
+        if width < 1 or height < 1:
+            raise MapFormatError(f"{path}:{line_no}: width and height must be >= 1, got {width}x{height}")
+        check_map_cells(height, width, f"{path}:{line_no}")
+        for name, x, y in (("start", sx, sy), ("goal", gx, gy)):
+            if not (0 <= x < width and 0 <= y < height):
+                raise MapFormatError(f"{path}:{line_no}: {name} (x={x}, y={y}) is outside the {width}x{height} map")
+        records.append((line_no, parts[1], width, height, sx, sy, gx, gy))
     if len(records) < num_agents:
         raise ScrimpError(f"{path}: {num_agents} agents requested but the scenario has only {len(records)}")
     if grid is None:
         beside = path.parent / records[0][1]
         if beside.is_file():
-            grid = GridMap.from_movingai(beside)
+            grid, map_source = _named_map(path, records[0][0], records[0][1]), str(beside)
     starts = np.array([(r[5], r[4]) for r in records], dtype=np.int64)
     goals = np.array([(r[7], r[6]) for r in records], dtype=np.int64)
-    for (line_no, _, width, height, sx, sy, gx, gy), start, goal in zip(records, starts, goals):
+    for line_no, _, width, height, sx, sy, gx, gy in records:
         if grid is not None and (width, height) != (grid.width, grid.height):
-            raise MapFormatError(f"{path}:{line_no}: scenario is for a {width}x{height} map, the map is {grid.width}x{grid.height}")
+            raise MapFormatError(
+                f"{path}:{line_no}: scenario is for a {width}x{height} map, the map is {grid.width}x{grid.height} ({map_source})"
+            )
         for name, x, y in (("start", sx, sy), ("goal", gx, gy)):
-            if not (0 <= x < width and 0 <= y < height):
-                raise MapFormatError(f"{path}:{line_no}: {name} (x={x}, y={y}) is outside the {width}x{height} map")
             if grid is not None and grid.obstacles[y, x]:
                 raise MapFormatError(f"{path}:{line_no}: {name} (x={x}, y={y}) is on an obstacle")
     for name, cells in (("start", starts), ("goal", goals)):
@@ -174,20 +185,34 @@ def load_scenario(path: str | os.PathLike, num_agents: int, grid: GridMap | None
     return starts, goals
 
 
+def _named_map(scen_path: Path, line_no: int, name: str) -> GridMap:
+    """The map a scenario's map field names, beside the scenario. That file was not asked for by whoever
+    called, so an error names the paths and quotes nothing of it (a map field of ``../../etc/passwd``
+    must not print the first line of that file); the errors of ``read_text_file`` never quote a file."""
+    map_path = scen_path.parent / name
+    text = read_text_file(map_path, "map file")
+    try:
+        return GridMap.parse_movingai(text, source=str(map_path), name=map_path.stem)
+    except MapFormatError:
+        raise MapFormatError(f"{scen_path}:{line_no}: the scenario's map {name!r} ({map_path}) is not a MovingAI map file") from None
+
+
 def load_instance(scen_path: str | os.PathLike, num_agents: int, map_path: str | os.PathLike | None = None) -> Instance:
     """A MovingAI scenario with its map: ``map_path``, or the map the scenario names, beside it."""
     scen_path = Path(scen_path).expanduser()
     if map_path is None:
+        lines = read_text_file(scen_path, "scenario file").splitlines()
         try:
-            first = next(line for line in read_text_file(scen_path, "scenario file").splitlines()[1:] if line.strip())
+            line_no, first = next((k, line) for k, line in enumerate(lines[1:], start=2) if line.strip())
         except StopIteration:
             raise MapFormatError(f"{scen_path}: no scenario lines to find the map name in") from None
         parts = first.split("\t") if "\t" in first else first.split()
         if len(parts) < 2:
-            raise MapFormatError(f"{scen_path}:2: no map name")
-        map_path = scen_path.parent / parts[1]
-    grid = GridMap.from_movingai(map_path)
-    starts, goals = load_scenario(scen_path, num_agents, grid=grid)
+            raise MapFormatError(f"{scen_path}:{line_no}: no map name")
+        grid, map_path = _named_map(scen_path, line_no, parts[1]), scen_path.parent / parts[1]
+    else:
+        grid = GridMap.from_movingai(map_path)
+    starts, goals = _load_scenario(scen_path, num_agents, grid, str(Path(map_path).expanduser()))
     return Instance(grid, starts, goals, name=f"{Path(map_path).stem}/{scen_path.stem}/{num_agents}")
 
 
@@ -226,6 +251,8 @@ def random_instance(
         raise ScrimpError(f"num_agents must be a positive integer, got {num_agents!r}")
     if size is not None and (not isinstance(size, (int, np.integer)) or size < 2):
         raise ScrimpError(f"size must be an integer >= 2, got {size!r}")
+    if size is not None:
+        check_map_cells(int(size), int(size), f"size {size}", ScrimpError)  # before drawing size**2 numbers
     if density is not None and not (0.0 <= density < 1.0):
         raise ScrimpError(f"density must be in [0, 1), got {density!r}")
     stream = _KeyedStream(int(seed))
