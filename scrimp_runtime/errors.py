@@ -29,7 +29,7 @@ def integer_array(value: object, what: str, error: type[ScrimpError] = ScrimpErr
     """``value`` as an int64 numpy array; floats are accepted only when finite and integral.
 
     The one place the package turns user-given numbers (actions, cells) into integers, so nothing is
-    silently truncated: ``1.5`` or ``nan`` raises ``error`` naming ``what``.
+    silently truncated or wrapped: ``1.5``, ``nan`` or ``1e300`` raises ``error`` naming ``what``.
     """
     import numpy as np
 
@@ -41,5 +41,7 @@ def integer_array(value: object, what: str, error: type[ScrimpError] = ScrimpErr
             raise error(f"{what} must be integers below 2**63, got {array.max()}")
         return array.astype(np.int64, copy=False)
     if array.dtype.kind == "f" and np.all(np.isfinite(array)) and np.all(array == np.round(array)):
+        if array.size and np.abs(array).max() >= 2.0**63:  # astype would turn 1e300 into -2**63 (a cell (-9223372036854775808, 4))
+            raise error(f"{what} must be integers in the range of int64, got {float(array.flat[np.argmax(np.abs(array))])!r}")
         return array.astype(np.int64)
     raise error(f"{what} must be integers, got {array.dtype} values")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -303,6 +304,8 @@ def test_join_leave_and_goal_change(model):
         ({0: ((0, 0), (9, 9))}, "agent 0: goal (9, 9) is unreachable"),
         ({0: ((0, float("nan")), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
         ({0: ((0.5, 0), (1, 1))}, "agent 0: cell must be a (row, col) pair"),
+        ({0: ((1e300, 4), (1, 1))}, "agent 0: cell must be a (row, col) pair of integers, got (1e+300, 4)"),  # not (-9223372036854775808, 4)
+        ({0: ((1, 0), (np.array([2.0**63, 1.0])))}, "agent 0: goal must be a (row, col) pair of integers, got array([9.22337204e+18"),
         ({0: "nowhere"}, "agent 0: expected AgentObservation"),
         ([((0, 0), (1, 1))], "observations must map"),
     ],
@@ -313,7 +316,7 @@ def test_bad_input_is_refused_and_changes_nothing(model, bad, message):
     planner = Planner(grid, model, seed=0)
     planner.step({0: ((1, 0), (1, 5)), 4: ((2, 2), (5, 5))})
     snapshot = (planner.ids.copy(), planner.h.copy(), planner.messages.copy(), planner.step_count, planner.last_actions.copy())
-    with pytest.raises(PlannerInputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(PlannerInputError, match=re.escape(message)):
         planner.step(bad)
     assert np.array_equal(planner.ids, snapshot[0]) and np.array_equal(planner.h, snapshot[1])
     assert np.array_equal(planner.messages, snapshot[2]) and planner.step_count == snapshot[3]

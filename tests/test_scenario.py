@@ -378,6 +378,8 @@ def test_instance_valid_case_keeps_cells():
         ([[0, 0]], [[0, 1], [1, 1]], "1 starts but 2 goals"),
         ([[0, 0, 0]], [[0, 1]], "starts must be an (N, 2) array"),
         ([[0.5, 0]], [[0, 1]], "starts cells must be integers"),
+        ([[1e300, 0]], [[0, 1]], "starts cells must be integers in the range of int64, got 1e+300"),  # not (-9223372036854775808, 0)
+        ([[0, 0]], [[0, -1e19]], "goals cells must be integers in the range of int64, got -1e+19"),
     ],
 )
 def test_invalid_instance_names_agent(starts, goals, message):
