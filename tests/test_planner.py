@@ -125,7 +125,7 @@ def test_loader_refuses_a_broken_manifest(package, tmp_path, content, message):
     "key, value, message",
     [
         ("scrimp.agent_index_table", "400", "agent_index_table 400 is smaller than the comm graph's table"),
-        ("scrimp.agent_index_table", "0", "agent_index_table 0 must be >= 1"),
+        ("scrimp.agent_index_table", "0", "agent_index_table 0 must be in 1..1048576"),
         ("scrimp.agent_index_table", "2000", "do not run with the manifest's sizes"),
         ("scrimp.lstm_size", "32", "do not run with the manifest's sizes"),
         ("scrimp.message_size", "16", "do not run with the manifest's sizes"),

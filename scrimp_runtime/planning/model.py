@@ -2,8 +2,9 @@
 
 A model package is a folder with ``encoder.onnx``, ``comm.onnx``, ``heads.onnx`` and ``model.json``.
 ``load_model(path)`` checks the manifest and every graph's own metadata (format version, observation
-layout, action order, FOV and sizes, input and output names) and refuses, with the reason, a package
-it cannot run. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
+layout, action order, FOV and sizes, input and output names), runs the three graphs once on a probe
+of two agents, and refuses, with the reason, a package it cannot run: a field of the wrong type or out
+of its range, or a graph or intrinsic weight that is not finite. ``Model`` wraps the three onnxruntime sessions (one intra-op thread by default; with
 ``threads`` > 1 each graph also gets a parallel form, used where it measured no slower: a session with
 a pool of threads, or, for the encoder, its batch split into chunks run at once on the one-thread
 session, beside the comm graph).
@@ -33,6 +34,11 @@ PROBE_ROWS = 64  # the batch (agents) at which Model measures, with threads > 1,
 POOL_FROM_SECONDS = 1e-3
 SHARED_CHUNK_ROWS = 16  # encoder_and_comm cuts the encoder's batch in chunks of about this many agents
 ACTION_ORDER = ",".join(ACTION_NAMES)
+# The ranges of the manifest's sizes, checked before anything of their size is allocated (a feature_size
+# of 1e12 asked the probe for 3.6 TiB). The paper's network has FOV 3 and layers of 512, the compact one
+# an index table of 1024 agents.
+MANIFEST_SIZES = {"fov": (3, 63), "lstm_size": (1, 8192), "message_size": (1, 8192), "feature_size": (1, 8192),
+                  "agent_index_table": (1, 2**20)}
 GRAPH_SPECS = {
     "encoder": {"inputs": ("obs", "vec", "h", "c"), "outputs": ("feat", "h_next", "c_next")},
     "comm": {"inputs": ("messages", "agent_index", "mask"), "outputs": ("fused",)},
@@ -70,6 +76,7 @@ class ModelInfo:
     agent_index_table: int
     network: dict
     training: dict
+    intrinsic_weight: float  # the weight of the intrinsic value in the Planner's values (see _intrinsic_weight)
 
 
 class Model:
@@ -167,16 +174,21 @@ class Model:
         return (self.parallel[name] if pooled else self.sessions[name]).run(None, feeds)
 
     def _check_sizes(self) -> None:
-        """Run the three graphs once on one agent: every size of the manifest must fit the graphs.
+        """Run the three graphs once on two agents: every size of the manifest must fit the graphs, and
+        every output must be finite.
 
         Catches a manifest whose LSTM, message, feature or agent-index sizes disagree with the graphs
         at load, instead of as an onnxruntime error (or, for the index table, silently other decisions)
-        at the first step.
+        at the first step; and a package whose weights are NaN or overflow, instead of NaN values,
+        policies and messages at every step. One agent sees zeros, the other ones; they have the first
+        and the last index of the table. (The probe adds about 0.1 ms to a load of the bundled model.)
         """
         info = self.info
-        probe = self._feeds(1)
-        expected = {"feat": (1, info.feature_size), "h_next": (1, info.lstm_size), "c_next": (1, info.lstm_size), "fused": (1, info.message_size),
-                    "logits": (1, 5), "message": (1, info.message_size)}
+        probe = self._feeds(2)
+        for key in ("obs", "vec"):
+            probe["encoder"][key][1] = 1.0
+        expected = {"feat": (2, info.feature_size), "h_next": (2, info.lstm_size), "c_next": (2, info.lstm_size), "fused": (2, info.message_size),
+                    "logits": (2, 5), "value_ex": (2,), "value_in": (2,), "blocking": (2,), "message": (2, info.message_size)}
         import onnxruntime as ort
 
         quiet = ort.RunOptions()
@@ -184,16 +196,21 @@ class Model:
         run = {name: (lambda feeds, s=session: s.run(None, feeds, quiet)) for name, session in self.sessions.items()}
         try:
             feat, h_next, c_next = run["encoder"](probe["encoder"])
-            (fused,) = run["comm"](probe["comm"] | {"agent_index": np.array([info.agent_index_table - 1], np.int64)})
-            logits, _, _, _, message = run["heads"]({"feat": feat, "h_next": h_next, "fused": fused})
+            (fused,) = run["comm"](probe["comm"] | {"agent_index": np.array([0, info.agent_index_table - 1], np.int64)})
+            heads = run["heads"]({"feat": feat, "h_next": h_next, "fused": fused})
         except Exception as error:  # onnxruntime's own exception types
             raise ModelError(f"{info.path}: the graphs do not run with the manifest's sizes {_sizes(info)}: {str(error).splitlines()[0]}") from None
-        for name, array in (("feat", feat), ("h_next", h_next), ("c_next", c_next), ("fused", fused), ("logits", logits), ("message", message)):
-            if tuple(array.shape) != expected[name]:
-                raise ModelError(f"{info.path}: output {name} has shape {tuple(array.shape)}, the manifest's sizes {_sizes(info)} say {expected[name]}")
+        outputs = {"encoder": (feat, h_next, c_next), "comm": (fused,), "heads": heads}
+        for graph, arrays in outputs.items():
+            for name, array in zip(GRAPH_SPECS[graph]["outputs"], arrays):
+                if tuple(array.shape) != expected[name]:
+                    raise ModelError(f"{info.path}: output {name} has shape {tuple(array.shape)}, the manifest's sizes {_sizes(info)} say {expected[name]}")
+                if not np.all(np.isfinite(array)):
+                    what = "nan" if np.isnan(array).any() else "inf"
+                    raise ModelError(f"{info.path}: output {name} of the {graph} graph is not finite ({what}) on a probe of two agents: the package cannot plan")
         # the index table must be the graph's own: index agent_index_table must be out of its range
         try:
-            run["comm"](probe["comm"] | {"agent_index": np.array([info.agent_index_table], np.int64)})
+            run["comm"](probe["comm"] | {"agent_index": np.array([0, info.agent_index_table], np.int64)})
         except Exception:
             return
         raise ModelError(f"{info.path}: agent_index_table {info.agent_index_table} is smaller than the comm graph's table")
@@ -297,6 +314,7 @@ def _sizes(info: ModelInfo) -> str:
 
 
 def _check_manifest(path: Path) -> ModelInfo:
+    """The manifest's metadata, every field of it that the runtime reads checked for type and range here."""
     manifest_path = path / "model.json"
     if not path.is_dir():
         raise ModelError(f"{path}: a model package is a folder with model.json and three .onnx graphs")
@@ -315,20 +333,75 @@ def _check_manifest(path: Path) -> ModelInfo:
         raise ModelError(f"{manifest_path}: observation layout version {layout!r}, this runtime builds version {OBSERVATION_LAYOUT_VERSION}")
     if meta.get("scrimp.action_order") != ACTION_ORDER:
         raise ModelError(f"{manifest_path}: action order {meta.get('scrimp.action_order')!r}, this runtime uses {ACTION_ORDER!r}")
+    sizes = {key: _metadata_integer(manifest_path, meta, key) for key in MANIFEST_SIZES}
+    low, high = MANIFEST_SIZES["fov"]
+    if not low <= sizes["fov"] <= high or sizes["fov"] % 2 == 0:
+        raise ModelError(f"{manifest_path}: FOV {sizes['fov']} is not an odd integer in {low}..{high}")
+    for key in MANIFEST_SIZES.keys() - {"fov"}:
+        low, high = MANIFEST_SIZES[key]
+        if not low <= sizes[key] <= high:
+            raise ModelError(f"{manifest_path}: {key} {sizes[key]} must be in {low}..{high}")
+    network = _metadata_object(manifest_path, meta, "scrimp.network", None)
+    training = _metadata_object(manifest_path, meta, "scrimp.training", "{}")
+    return ModelInfo(path=path, network=network, training=training, intrinsic_weight=_intrinsic_weight(manifest_path, training), **sizes)
+
+
+def _metadata_integer(manifest_path: Path, meta: dict, key: str) -> int:
+    """``scrimp.<key>`` as an int: written as a string of digits (``package_metadata``), or a JSON integer."""
+    if f"scrimp.{key}" not in meta:
+        raise ModelError(f"{manifest_path}: metadata lacks scrimp.{key}")
+    value = meta[f"scrimp.{key}"]
     try:
-        sizes = {key: int(meta[f"scrimp.{key}"]) for key in ("fov", "lstm_size", "message_size", "feature_size", "agent_index_table")}
-        network = json.loads(meta["scrimp.network"])
-        training = json.loads(meta.get("scrimp.training", "{}"))
-    except (KeyError, ValueError) as error:
-        raise ModelError(f"{manifest_path}: metadata incomplete or malformed ({error})") from None
-    if sizes["fov"] < 3 or sizes["fov"] % 2 == 0:
-        raise ModelError(f"{manifest_path}: FOV {sizes['fov']} is not an odd integer >= 3")
-    for key in ("lstm_size", "message_size", "feature_size", "agent_index_table"):
-        if sizes[key] < 1:
-            raise ModelError(f"{manifest_path}: {key} {sizes[key]} must be >= 1")
-    if not isinstance(network, dict) or not isinstance(training, dict):
-        raise ModelError(f"{manifest_path}: scrimp.network and scrimp.training must be JSON objects")
-    return ModelInfo(path=path, network=network, training=training, **sizes)
+        if isinstance(value, (str, int)) and not isinstance(value, bool):
+            return int(value)
+    except ValueError:
+        pass
+    raise ModelError(f"{manifest_path}: metadata scrimp.{key} must be an integer, got {value!r:.80}")
+
+
+def _metadata_object(manifest_path: Path, meta: dict, key: str, default: str | None) -> dict:
+    """The JSON object that metadata ``key`` holds as a string (``default`` when it is missing; None: required)."""
+    if key not in meta and default is None:
+        raise ModelError(f"{manifest_path}: metadata lacks {key}")
+    text = meta.get(key, default)
+    try:
+        value = json.loads(text) if isinstance(text, str) else None
+    except json.JSONDecodeError:
+        value = None
+    if not isinstance(value, dict):
+        raise ModelError(f"{manifest_path}: metadata {key} must be a JSON object in a string, got {text!r:.80}")
+    return value
+
+
+def _intrinsic_weight(manifest_path: Path, training: dict) -> float:
+    """The weight of the intrinsic value in the Planner's values: the trained ``train_config.intrinsic_weight``
+    (default 0.2) once the training's ``state.world_steps`` reached ``train_config.intrinsic_start``
+    (default never), else 0. Each field read is checked: a string of digits would fail the comparison at
+    the Planner's construction, a NaN weight would make every value NaN."""
+    where = f"{manifest_path}: scrimp.training's"
+    state, config = training.get("state", {}), training.get("train_config", {})
+    for name, section in (("state", state), ("train_config", config)):
+        if not isinstance(section, dict):
+            raise ModelError(f"{where} {name} must be an object, got {section!r:.80}")
+    steps = state.get("world_steps", 0)
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise ModelError(f"{where} state.world_steps must be an integer >= 0, got {steps!r:.80}")
+    start, weight = config.get("intrinsic_start", math.inf), config.get("intrinsic_weight", 0.2)
+    if _number(start) is None or math.isnan(start):
+        raise ModelError(f"{where} train_config.intrinsic_start must be a number, got {start!r:.80}")
+    if _number(weight) is None or not math.isfinite(weight):
+        raise ModelError(f"{where} train_config.intrinsic_weight must be a finite number, got {weight!r:.80}")
+    return float(weight) if steps >= start else 0.0
+
+
+def _number(value: object) -> float | None:
+    """A JSON number as a float (None for anything else, bools and integers past the floats included)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
 
 
 def _check_graph(file: Path, name: str, spec: dict, session, info: ModelInfo) -> None:

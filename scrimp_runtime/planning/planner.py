@@ -29,7 +29,6 @@ the planner's state changes then.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -285,10 +284,7 @@ class Planner:
         self.rewards = rewards or RewardConfig()
         self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes, threads=threads)
         self._components = grid.components()
-        training = self.model.info.training
-        steps = training.get("state", {}).get("world_steps", 0)
-        start = training.get("train_config", {}).get("intrinsic_start", math.inf)
-        self.intrinsic_weight = float(training.get("train_config", {}).get("intrinsic_weight", 0.2)) if steps >= start else 0.0
+        self.intrinsic_weight = self.model.info.intrinsic_weight  # 0 until the intrinsic reward was trained (checked at load)
         self.reset()
 
     # ------------------------------------------------------------------ state
