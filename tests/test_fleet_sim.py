@@ -395,3 +395,36 @@ def test_cli_runs_movingai_map_and_scenario_files(tmp_path, capsys):
     assert report["vehicles"] == 3 and report["contacts_vehicle_vehicle"] == 0
     assert main(["run", "--map", str(map_path), "--vehicles", "4", "--json", "--time-limit", "300"]) in (0, 1)  # random goals on the file's map
     assert json.loads(capsys.readouterr().out)["vehicles"] == 4
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--seed", "-1"], "--seed -1: seed must be an integer in 0..2**64-1"),
+        (["--seed", str(2**64 - 1), "--runs", "2"], f"--seed {2**64 - 1} with --runs 2: seed must be an integer in 0..2**64-1"),
+        (["--map", "random", "--size", "100000"], "--size 100000: the side of a random world must be in 2..1024"),
+        (["--map", "random", "--size", "1"], "--size 1: the side of a random world must be in 2..1024"),
+        (["--dt", "1e-7"], "SimConfig.dt must be in 0.001..0.05 s"),
+        (["--dt", "0.06"], "SimConfig.dt must be in 0.001..0.05 s"),
+        (["--time-limit", "1e300"], "SimConfig.time_limit must be at most 86400 s"),
+        (["--time-limit", "nan"], "SimConfig.time_limit must be a finite number > 0"),
+    ],
+)
+def test_cli_numbers_out_of_their_range_are_a_clear_error_at_once(argv, message, capsys):
+    """Each of these was a traceback (a negative seed), the machine's memory (a side of 100000) or a run
+    that never ends (a step of 1e-7 s, a lifelong run to 1e300 s)."""
+    assert main(["run", "--no-progress", "--lifelong", *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_the_cli_help_says_the_ranges(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for words in ("0..2**64-1", "2..1024", "0.001..0.05", "at most 86400"):
+        assert words in text, words
+
+
+def test_a_fleet_sim_seed_must_be_a_64_bit_word():
+    with pytest.raises(FleetSimError, match="FleetSim seed must be an integer in 0..2\\*\\*64-1, got -1"):
+        FleetSim(EMPTY, np.array([(0, 0)]), np.array([(1, 1)]), ReplayPlanner([]), seed=-1)

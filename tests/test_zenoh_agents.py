@@ -334,7 +334,7 @@ def test_a_forged_goal_and_a_forged_stop_do_not_fool_the_manager():
         spawn_and_assign(local, instance, 3)
         session, codec, base = local.session, local.manager.codec, keys("forged")["agent"]
         forged_goal = tuple(int(v) for v in instance.starts[1])  # agent 1 is told to stay where it is
-        session.put(f"{base}/1/goal", codec.goal(GoalAssignment(1, 10**6, forged_goal)))
+        session.put(f"{base}/1/goal", codec.goal(GoalAssignment(1, 10**6, forged_goal, local.manager.epoch + 1)))  # after the manager's
         time.sleep(0.3)
         local.manager.start()
         assert local.manager.wait_until_on_goal(set(range(3)), max_steps=40, timeout=30) is None  # not "solved"

@@ -45,11 +45,13 @@ session id leaves. Messages are checked by ``protocol.Codec``; bad ones are drop
 from __future__ import annotations
 
 import json
+import re
 import sys
 import threading
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -60,6 +62,7 @@ from .protocol import (
     CONTROL_STOP,
     CONTROL_TICK,
     FLAG_JOINING,
+    FLAG_LEAVING,
     GHOST_BASE,
     FLAG_ON_GOAL,
     KIND_COMMIT,
@@ -75,9 +78,11 @@ from .protocol import (
     Request,
     State,
     agent_of_key,
+    fingerprint,
     keys,
     validate_agent_id,
 )
+from .records import Recorder
 from ..world.grid import GridMap, load_map
 from ..world.keyed_random import Stream, keyed_uniforms
 from ..planning.pibt import next_counters, next_waits
@@ -92,6 +97,14 @@ _KIND_OF_LEAF = {"state": State, "proposal": Proposal, "commit": Commit, "goal":
 _LEAF_OF_KIND = {KIND_STATE: "state", KIND_PROPOSAL: "proposal", KIND_COMMIT: "commit"}
 _KIND_OF_TYPE = {State: KIND_STATE, Proposal: KIND_PROPOSAL, Commit: KIND_COMMIT}
 KEY_CACHE_SIZE = 4096  # agent keys parsed once each (a flood of made-up keys is parsed every time, never stored)
+FUTURE_STATES = 1000  # a State up to this many steps ahead is kept (for the fleet's step); any later one only tells its step
+MALFORMED_REPORT_AFTER = 5.0  # s of nothing but malformed messages from a member before the agent says so on stderr
+EXIT_HALTED = 3  # scrimp-agent's exit status when it stopped on its own (``Halted``, ``AgentReport.failure``)
+
+
+def zenoh_error_text(error) -> str:
+    """A Zenoh error as one line for a person: without the Rust source location zenoh appends."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+(?::\d+)?\.?", "", " ".join(str(error).split())).strip()
 
 
 @dataclass
@@ -130,7 +143,7 @@ class ZenohOptions:
             hint = ""
             if self.mode == "client":
                 hint = " (is scrimp-router listening there? one with access control also wants this session's --zenoh-config)"
-            raise ScrimpError(f"cannot open a Zenoh session ({self.mode}, connect {list(self.connect)}){hint}: {error}") from None
+            raise ScrimpError(f"cannot open a Zenoh session ({self.mode}, connect {list(self.connect)}){hint}: {zenoh_error_text(error)}") from None
 
 
 @dataclass
@@ -147,6 +160,8 @@ class AgentConfig:
     ask_after: float = 0.02  # s a phase waits before it asks the members it misses to publish again (0: never ask)
     follow_timeout: float = 2.0  # s to wait for the agent ahead to leave
     start_timeout: float = 60.0  # s to wait for a goal and a start (or a running fleet to join)
+    isolation_timeout: float = 30.0  # s without a quorum (router gone, fleet unreachable) before it stops and fails
+    record: str | None = None  # a file to append its record to (``records``: every start, move and end, flushed)
     max_steps: int | None = None
     step_period: float = 0.0  # s, the shortest step (a robot's time to drive a cell)
     paced: bool = False  # begin step t only on the manager's tick for t (a simulator drives the robots)
@@ -161,9 +176,11 @@ class AgentConfig:
         validate_agent_id(self.agent_id)
         if not self.ask_after >= 0:
             raise ScrimpError(f"ask_after must be >= 0 s (0: never ask), got {self.ask_after!r}")
-        for name in ("phase_timeout", "follow_timeout", "start_timeout"):
+        for name in ("phase_timeout", "follow_timeout", "start_timeout", "isolation_timeout"):
             if not getattr(self, name) > 0:
                 raise ScrimpError(f"{name} must be > 0 s, got {getattr(self, name)!r}")
+        if not 0.0 <= self.step_period < float("inf"):
+            raise ScrimpError(f"step_period must be a finite number of seconds >= 0, got {self.step_period!r}")
         for name in ("drop_probability", "delay_probability"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ScrimpError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
@@ -171,6 +188,11 @@ class AgentConfig:
 
 class DuplicateAgentError(ScrimpError):
     """Another live agent of the fleet already has this id."""
+
+
+class Halted(ScrimpError):
+    """The agent stopped on its own, holding its cell: no quorum for ``isolation_timeout`` seconds, or its
+    model's outputs were not finite (``AgentReport.failure`` says which)."""
 
 
 class Inbox:
@@ -183,6 +205,7 @@ class Inbox:
         self.received = 0
         self.bytes = 0
         self.latest: dict[int, int] = {}  # agent -> the latest step of its states
+        self.equivocators: Counter = Counter()  # agent -> the slots it filled twice with different messages
         self.goal: GoalAssignment | None = None
         self.control: Control | None = None
         self.tick = -1  # the latest step a paced fleet's manager let begin
@@ -216,6 +239,11 @@ class Inbox:
                 self.drops["duplicate" if same else "conflicting"] += 1
                 if not same:
                     slot[message.agent] = None  # two different messages for one slot: trust neither
+                    self.equivocators[message.agent] += 1
+                    if self.awaited is not None and self.awaited[:2] == (kind, message.step):
+                        self.awaited[2].discard(message.agent)  # nothing to wait for from it in this slot any more
+                        if not self.awaited[2]:
+                            self.condition.notify_all()
                 return
             slot[message.agent] = message
             if kind == KIND_STATE:
@@ -242,6 +270,18 @@ class Inbox:
             finally:
                 self.awaited = None
 
+    def note_latest(self, agent: int, step: int) -> None:
+        """A member's State of ``step`` that is not kept (too far ahead) still tells where that member is."""
+        with self.condition:
+            if step > self.latest.get(agent, -1):
+                self.latest[agent] = step
+                self.condition.notify_all()
+
+    def distrusted(self, kind: int, step: int) -> set[int]:
+        """The agents that sent two different messages of ``kind`` for ``step``: neither is used."""
+        with self.condition:
+            return {a for a, m in self.messages.get((kind, step), {}).items() if m is None}
+
     def fleet_step(self, agents: set[int]) -> int:
         """The step the fleet is at by its members' states: the lower median, so one sender cannot move it (-1: none)."""
         with self.condition:
@@ -252,6 +292,11 @@ class Inbox:
         with self.condition:
             for key in [k for k in self.messages if k[1] < step]:
                 del self.messages[key]
+
+
+def _package_files(path) -> list[bytes]:
+    """The bytes of a model package's manifest and graphs, in a fixed order (what the fleet's fingerprint of a model reads)."""
+    return [(Path(path) / name).read_bytes() for name in ("model.json", "encoder.onnx", "comm.onnx", "heads.onnx")]
 
 
 def _same(a, b) -> bool:
@@ -284,6 +329,7 @@ class AgentReport:
     resent: int = 0  # messages it published again because somebody asked
     step_cpu_seconds: list[float] = field(default_factory=list)  # per step: CPU of the process (all threads)
     step_thread_seconds: list[float] = field(default_factory=list)  # per step: CPU of the stepping thread alone
+    failure: str = ""  # why it stopped on its own (no quorum for isolation_timeout, its model's outputs not finite); "" otherwise
 
 
 class Agent:
@@ -323,6 +369,19 @@ class Agent:
         self.asked = 0
         self._told_settling: set[int] = set()  # peers we said settle differently (once each, on stderr)
         self._agent_keys: dict[str, tuple[int, str]] = {}  # agent key -> (agent id, leaf), as agent_of_key parsed it
+        # Safety under network faults: the roster is every id that has been a member since this agent
+        # joined (liveliness tokens seen), less those that said they leave (a State with FLAG_LEAVING).
+        # An agent moves only on a step whose states it heard from a strict majority of its roster
+        # (itself included), so of two sides of a split at most one moves, and an agent cut off from
+        # everyone (the router died) holds its cell instead of driving alone.
+        self.roster: set[int] = {self.id}
+        self.refused: dict[int, tuple[int, int]] = {}  # member whose setup differs -> its last reported cell (blocked)
+        self.setup = fingerprint(self.planner.tie_break, self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
+        self._told: set = set()  # what it said once on stderr (refused setups, old goals, equivocators, malformed peers)
+        self._malformed_since: dict[int, tuple[float, str]] = {}  # member -> since when its messages are malformed, and why
+        self._isolated_since: float | None = None  # when it last lost the quorum (None: it has one)
+        self.failure = ""
+        self.recorder: Recorder | None = None
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -354,6 +413,12 @@ class Agent:
         self.counter = np.zeros(1)  # steps since on goal, and steps without its first choice: as Planner carries them
         self.waits = np.zeros(1)
 
+    def say(self, key, text: str) -> None:
+        """Say ``text`` on stderr, once for each ``key``."""
+        if key not in self._told:
+            self._told.add(key)
+            print(f"agent {self.id}: {text}", file=sys.stderr, flush=True)
+
     def stop(self) -> None:
         self._stop.set()
         with self.inbox.condition:
@@ -382,34 +447,77 @@ class Agent:
                 self._told_settling.add(agent)
                 print(f"agent {self.id}: {error}; its proposals are dropped (every agent of a fleet must use the same --tie-break)",
                       file=sys.stderr, flush=True)
+            elif error.reason == "malformed" and agent != self.id and self._live(agent):
+                self._malformed_since.setdefault((agent, leaf), (time.monotonic(), str(error)))  # said on stderr if it goes on
             return
         if _KIND_OF_LEAF.get(leaf) is not type(message):
             self.inbox.drops["malformed"] += 1
             return
         if isinstance(message, GoalAssignment):
-            if agent == self.id and (problem := self._goal_problem(message.goal)):
-                self.inbox.drops["bad goal"] += 1  # the goal the agent has (or the wait for one) stands
-                print(f"agent {self.id}: goal {message.goal} refused: {problem}", file=sys.stderr, flush=True)
-            elif agent == self.id:
-                with self.inbox.condition:
-                    if self.inbox.goal is None or message.step > self.inbox.goal.step:
-                        self.inbox.goal = message
-                    self.inbox.condition.notify_all()
+            if agent == self.id:
+                self._on_goal(message)
             return
         if agent == self.id:
             return  # our own messages come back to us
         if not self._live(agent):
             self.inbox.drops["non-member"] += 1  # only the fleet's members (liveliness tokens) count
             return
+        self._malformed_since.pop((agent, leaf), None)
+        if isinstance(message, State) and message.setup != self.setup:
+            self._refuse(agent, message)
+            return
+        if agent in self.refused:
+            if isinstance(message, State):  # the same setup as ours now (restarted with the fleet's): admitted
+                with self.inbox.condition:
+                    self.refused.pop(agent, None)
+                    self.roster.add(agent)
+            else:
+                self.inbox.drops["setup"] += 1
+                return
         self.silent[agent] = 0  # it speaks: wait for it again
+        if isinstance(message, State) and message.flags & FLAG_LEAVING:
+            with self.inbox.condition:
+                self.roster.discard(agent)  # it stops for good: it no longer counts for the quorum (its cell stays blocked)
         current = self.steps_done
         if message.step < current - 1:
             self.inbox.drops["stale"] += 1
             return
-        if message.step > current + 1 and (not isinstance(message, State) or message.step > current + 1000):
+        if message.step > current + 1 and (not isinstance(message, State) or message.step > current + FUTURE_STATES):
             self.inbox.drops["future"] += 1
+            if isinstance(message, State):
+                self.inbox.note_latest(agent, message.step)  # far ahead: a running fleet to join, or a fleet we fell behind
             return
         self.inbox.put(_KIND_OF_TYPE[type(message)], message)
+
+    def _on_goal(self, message: GoalAssignment) -> None:
+        """Our manager's goal: taken when it comes after the last one taken (a later epoch, or the same epoch and
+        a larger sequence number); an older one is dropped and said once per epoch on stderr."""
+        if problem := self._goal_problem(message.goal):
+            self.inbox.drops["bad goal"] += 1  # the goal the agent has (or the wait for one) stands
+            print(f"agent {self.id}: goal {message.goal} refused: {problem}", file=sys.stderr, flush=True)
+            return
+        with self.inbox.condition:
+            last = self.inbox.goal
+            if last is None or message.order > last.order:
+                self.inbox.goal = message
+                self.inbox.condition.notify_all()
+                return
+        if message.order < last.order:
+            self.inbox.drops["old goal"] += 1
+            self.say(("old goal", message.epoch), f"goal {message.goal} dropped: its manager's epoch {message.epoch} and sequence "
+                     f"{message.step} come before those of the goal it has (epoch {last.epoch}, sequence {last.step}); "
+                     f"is a manager running with its clock behind?")
+
+    def _refuse(self, agent: int, message: State) -> None:
+        """A member whose setup differs is never admitted: its messages are dropped, its cell is blocked, and
+        it still counts for the quorum (so a lone member set up wrong never has one)."""
+        self.inbox.drops["setup"] += 1
+        with self.inbox.condition:
+            self.refused[agent] = message.cell
+            self.roster.add(agent)
+        differ = ", ".join(self.setup.differences(message.setup))
+        self.say(("setup", differ), f"member {agent} refused: its {differ} differ{'s' if ',' not in differ else ''} from this agent's "
+                 f"(every member of a fleet shares the map, model, --tie-break and --seed); its cell {message.cell} is blocked")
 
     def _on_request(self, sample) -> None:
         """A member asks us (``scrimp/<fleet>/request/<our id>/<asker>``) for a message it misses."""
@@ -474,6 +582,7 @@ class Agent:
         with self.inbox.condition:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.members[agent].add(zid)
+                self.roster.add(agent)
                 if agent == self.id and zid != self.zid and zid < self.zid:
                     self.duplicate = zid  # an agent with our id and a smaller session id: we leave
                     self._stop.set()
@@ -484,7 +593,54 @@ class Agent:
             self.inbox.condition.notify_all()
 
     def _fleet_step(self) -> int:
-        return self.inbox.fleet_step({a for a in self.members if a != self.id})
+        with self.inbox.condition:
+            others = {a for a in self.members if a != self.id and a not in self.refused}
+        return self.inbox.fleet_step(others)
+
+    def _peers(self) -> tuple[set[int], set[int]]:
+        """(the live members other than itself, admitted; those of them it waits for in the state phase: not silent)."""
+        with self.inbox.condition:
+            members = {a for a in self.members if a != self.id and a not in self.refused}
+        return members, {a for a in members if self.silent[a] < SILENT_PHASES}
+
+    def quorum(self) -> int:
+        """How many members (itself included) a step's states must come from before it may move: a strict majority of its roster."""
+        with self.inbox.condition:
+            return len(self.roster | {self.id}) // 2 + 1
+
+    def _await_quorum(self, step: int, states: dict[int, State]) -> dict[int, State] | None:
+        """Hold the cell until the states of step ``step`` come from a quorum (returned), the fleet is seen
+        ahead (None: skip to it), or the agent is stopped (None). Past ``isolation_timeout`` without a
+        quorum it raises ``Halted``. It publishes its ``State(step)`` again every ``phase_timeout`` for
+        members that come back (a restarted router), and steps no further while it waits."""
+        config = self.config
+        now = time.monotonic()
+        if self._isolated_since is None:
+            self._isolated_since = now
+            print(f"agent {self.id}: no quorum at step {step} (heard {len(states) + 1} of the {self.quorum()} members needed, "
+                  f"roster of {len(self.roster | {self.id})}): holding cell {self.cell}", file=sys.stderr, flush=True)
+        self.held["no quorum"] += 1
+        resend = now + config.phase_timeout
+        while not self._stop.is_set():
+            if len(states) + 1 >= self.quorum():
+                return states
+            now = time.monotonic()
+            if now - self._isolated_since > config.isolation_timeout:
+                raise Halted(f"no quorum for {config.isolation_timeout:g} s (heard {len(states) + 1} of the {self.quorum()} members "
+                               f"needed at step {step}; is the router up?): stopped, holding cell {self.cell}")
+            if self._fleet_step() > step + 1:
+                return None  # the fleet went on without us (we were cut off): join it where it is
+            if now >= resend:
+                self._answer(KIND_STATE, step, lost=True)  # the same bytes again, for whoever missed them
+                resend = now + config.phase_timeout
+            _, peers = self._peers()
+            waiting = peers - set(states) - self.inbox.distrusted(KIND_STATE, step)
+            if waiting:
+                states.update(self._gather(KIND_STATE, step, waiting, min(resend, now + config.phase_timeout), count_silence=False))
+            else:
+                with self.inbox.condition:
+                    self.inbox.condition.wait(0.1)  # nobody to hear: wait for members to come back
+        return None
 
     def _gather(self, kind: int, step: int, agents: set[int], deadline: float, count_silence: bool = True) -> dict:
         """``Inbox.gather``, asking the members we miss to publish again (a lost or late message costs a
@@ -503,7 +659,8 @@ class Agent:
                 self._ask(kind, step, lost, lost=True)
                 known_lost |= lost
                 continue
-            missing = {a for a in agents if a not in heard and self._live(a)}
+            distrusted = self.inbox.distrusted(kind, step)  # they sent two different messages: nothing to wait for
+            missing = {a for a in agents if a not in heard and a not in distrusted and self._live(a)}
             if not missing:
                 break
             if lost:
@@ -591,11 +748,15 @@ class Agent:
             }
             self._session, self._remote, self._publishers = session, remote, publishers
             cpu_began = time.process_time()
+            if self.config.record:
+                self.recorder = Recorder(self.config.record, self.id)
             try:
                 self._loop(publishers)
                 self.cpu_seconds = time.process_time() - cpu_began
                 time.sleep(LINGER)  # our last messages reach the others before our token disappears
             finally:
+                if self.recorder is not None:
+                    self.recorder.close()
                 for item in [*subscribers, *self._publishers.values(), token]:
                     item.undeclare()
             if self.duplicate is not None:
@@ -606,7 +767,7 @@ class Agent:
         return AgentReport(
             self.id, self.steps_done, self.moves, self.goal is not None and self.cell == self.goal, self.cell,
             self.held, self.injected, self.inbox.drops, self.inbox.received, self.inbox.bytes, self.bytes_sent, self.step_seconds,
-            getattr(self, "cpu_seconds", 0.0), self.asked, self.resent, self.step_cpu_seconds, self.step_thread_seconds,
+            getattr(self, "cpu_seconds", 0.0), self.asked, self.resent, self.step_cpu_seconds, self.step_thread_seconds, self.failure,
         )
 
     def _wait_to_start(self) -> int | None:
@@ -623,7 +784,7 @@ class Agent:
                 started = self.inbox.control is not None and self.inbox.control.command == CONTROL_START
                 running = self.inbox.latest and self._fleet_step() >= 0
                 if self.goal is not None and (started or running):
-                    return max(0, self._fleet_step())
+                    return max(self.inbox.control.step if started else 0, self._fleet_step(), 0)
                 waiting = [what for what, missing in ((f"a goal on {self.keys['agent']}/{self.id}/goal", self.goal is None),
                                                       (f"the start signal on {self.keys['control']}", not started)) if missing]
                 if waiting != said:
@@ -642,6 +803,9 @@ class Agent:
         if step is None:
             return
         joining = step > 0
+        if self.recorder is not None:
+            self.recorder.start(step, self.cell)
+        ended = "stopped"
         while not self._stop.is_set() and (self.config.max_steps is None or step < self.config.max_steps):
             began, cpu, thread_cpu = time.monotonic(), time.process_time(), time.thread_time()
             ahead = self._fleet_step()
@@ -649,7 +813,14 @@ class Agent:
                 step, joining = ahead, True
             self.steps_done = step
             self._take_new_goal()
-            self._step(step, publishers, joining)
+            try:
+                stepped = self._step(step, publishers, joining)
+            except Halted as error:
+                self.failure, ended = str(error), "halted"
+                break
+            self._say_what_peers_do()
+            if not stepped:
+                continue  # stopped, or the fleet went on while it held without a quorum: skip to it
             joining = False
             self.inbox.forget_before(step)
             step += 1
@@ -660,8 +831,24 @@ class Agent:
             self.step_thread_seconds.append(time.thread_time() - thread_cpu)
             if self.config.step_period > spent:
                 self._stop.wait(self.config.step_period - spent)
-        # the last state, so that followers and the manager see where we ended
-        self._send(KIND_STATE, step, self._state_payload(step, joining=False))
+        else:
+            ended = "stopped" if self._stop.is_set() else "step limit"
+        # the last state, flagged "leaving": followers and the manager see where we ended, and nobody counts on us any more
+        self._send(KIND_STATE, step, self._state_payload(step, joining=False, leaving=True))
+        if self.recorder is not None:
+            self.recorder.end(step, self.cell, ended)
+
+    def _say_what_peers_do(self) -> None:
+        """Say once on stderr which members send two different messages for one slot, and which have sent
+        nothing but malformed messages for ``MALFORMED_REPORT_AFTER`` s (a corrupt model, another version)."""
+        for agent in list(self.inbox.equivocators):
+            self.say(("equivocates", agent), f"member {agent} sent two different messages for one step: neither is used, its cells "
+                     f"are blocked that step and the others settle without it")
+        now = time.monotonic()
+        for (agent, leaf), (since, reason) in list(self._malformed_since.items()):
+            if now - since >= MALFORMED_REPORT_AFTER:
+                self.say(("malformed", agent), f"every {leaf} of member {agent} for {now - since:.0f} s was dropped as malformed "
+                         f"({reason}); is its model broken?")
 
     def _take_new_goal(self) -> None:
         assignment = self.inbox.goal
@@ -669,9 +856,9 @@ class Agent:
             self.goal = self._checked_cell(assignment.goal, "goal")
             self._restart_episode()
 
-    def _state_payload(self, step: int, joining: bool) -> bytes:
-        flags = (FLAG_JOINING if joining else 0) | (FLAG_ON_GOAL if self.cell == self.goal else 0)
-        return self.codec.state(State(self.id, step, self.cell, self.goal, flags, self.message))
+    def _state_payload(self, step: int, joining: bool, leaving: bool = False) -> bytes:
+        flags = (FLAG_JOINING if joining else 0) | (FLAG_ON_GOAL if self.cell == self.goal else 0) | (FLAG_LEAVING if leaving else 0)
+        return self.codec.state(State(self.id, step, self.cell, self.goal, flags, self.message, self.setup))
 
     # ------------------------------------------------------------------ one step
     def _wait_for_tick(self, step: int) -> bool:
@@ -684,18 +871,35 @@ class Agent:
                 self.inbox.condition.wait(0.1)
         return not self._stop.is_set()
 
-    def _step(self, step: int, publishers, joining: bool) -> None:
+    def _step(self, step: int, publishers, joining: bool) -> bool:
+        """One step; False when it was abandoned before settling (stopped, or the fleet went on while it
+        held without a quorum), True otherwise."""
         timeout = self.config.phase_timeout
         self._send(KIND_STATE, step, self._state_payload(step, joining))
         if self.config.paced and not self._wait_for_tick(step):
-            return
-        members = {a for a in self.members if a != self.id}
-        peers = {a for a in members if self.silent[a] < SILENT_PHASES}  # the silent ones count as missing
+            return False
+        members, peers = self._peers()
         states = self._gather(KIND_STATE, step, peers, time.monotonic() + timeout)
-        complete = set(states) == peers and not self._stop.is_set()
+        if len(states) + 1 < self.quorum():  # cut off from the fleet: hold, never move alone
+            states = self._await_quorum(step, states)
+            if states is None:
+                return False
+            members, peers = self._peers()
+            if waiting := peers - set(states) - self.inbox.distrusted(KIND_STATE, step):
+                states.update(self._gather(KIND_STATE, step, waiting, time.monotonic() + timeout))
+            print(f"agent {self.id}: quorum again at step {step} ({len(states) + 1} members heard) after "
+                  f"{time.monotonic() - self._isolated_since:.1f} s", file=sys.stderr, flush=True)
+        self._isolated_since = None
+        distrusted = self.inbox.distrusted(KIND_STATE, step) & peers  # two different states: unknown, like a missing member
+        complete = set(states) | distrusted >= peers and not self._stop.is_set()
         for agent in set(self.blocked) & set(states):
             del self.blocked[agent]
-        missing = {a: self.blocked.get(a, set()) for a in members - set(states)}
+        for agent in [a for a, s in states.items() if s.flags & FLAG_LEAVING]:
+            self.blocked[agent] = {states.pop(agent).cell}  # it has stopped for good there: a blocked cell, not a teammate
+        with self.inbox.condition:
+            refused = dict(self.refused)
+        missing = {a: self.blocked.get(a, set()) for a in members - set(states) - set(refused)}
+        missing.update({a: {cell} for a, cell in refused.items()})
 
         team = self._team(states, missing)
         if team is None:  # inconsistent reports (two agents in one cell): nothing is safe but staying
@@ -704,6 +908,9 @@ class Agent:
             complete = False
         ids, cells, goals, messages, mask, me = team
         forward = self.planner.forward(ids, cells, goals, messages, self.h, self.c, self.histories, np.array([me]), step, comm_mask=mask)
+        if not (np.isfinite(forward.policies).all() and np.isfinite(forward.values).all() and np.isfinite(forward.message).all()):
+            raise Halted(f"its model's outputs are not finite at step {step} (policy {forward.policies[0].tolist()}, value "
+                           f"{float(forward.values[0])}): stopped, holding cell {self.cell}")
         proposed = STAY if joining else int(forward.proposed[0])
         self.counter = next_counters(self.counter, np.array([self.cell == self.goal]))
         priority = float(self.planner.own_priorities(cells[me : me + 1], goals[me : me + 1], forward.values, self.counter, self.waits)[0])
@@ -715,9 +922,9 @@ class Agent:
                          priority, self.planner.tie_break)
             ),
         )
-        real = [int(a) for a in ids if a < GHOST_BASE and a != self.id]
-        proposals = self._gather(KIND_PROPOSAL, step, set(real), time.monotonic() + timeout)
-        complete &= set(proposals) == set(real)
+        real = {int(a) for a in ids if a < GHOST_BASE and a != self.id}
+        proposals = self._gather(KIND_PROPOSAL, step, real, time.monotonic() + timeout)
+        complete &= set(proposals) | self.inbox.distrusted(KIND_PROPOSAL, step) >= real  # an equivocator's row stays put
 
         settled, team_buffer = self._settle(ids, cells, goals, me, proposed, forward, buffer_cells, proposals, step, priority)
         self.waits = next_waits(self.waits, settled.tie_break.outcome[me : me + 1])
@@ -730,17 +937,23 @@ class Agent:
             target = self.cell
             self.held["rotation"] += 1
         self._send(KIND_COMMIT, step, self.codec.commit(Commit(self.id, step, target)))
-        commits = self._gather(KIND_COMMIT, step, set(real), time.monotonic() + timeout)
+        commits = self._gather(KIND_COMMIT, step, real, time.monotonic() + timeout)
+        unknown = self.inbox.distrusted(KIND_COMMIT, step) & real  # two different commits: it may enter any cell around it
         for agent, commit in commits.items():
             self.blocked[agent] = {states[agent].cell, commit.target} if agent in states else {commit.target}
+        suspect = set()
         for agent in set(states) - set(commits):  # it may have entered any neighbouring cell
             cell = np.array(states[agent].cell)
             around = cell + ACTION_DELTAS
             around = around[~self.grid.blocked_near(around)]
             self.blocked[agent] = {tuple(int(v) for v in c) for c in around}
-        if target != self.cell and not self._may_enter(target, step, states, commits, complete and set(commits) == set(real), ghosts=cells[len(real) + 1 :]):
+            if agent in unknown:
+                suspect |= self.blocked[agent]
+        heard_all = complete and set(commits) | unknown == real
+        if target != self.cell and not self._may_enter(target, step, states, commits, heard_all, ghosts=cells[len(real) + 1 :], suspect=suspect):
             target = self.cell
         self._advance(target, step, settled, team_buffer, me, forward)
+        return True
 
     def _team(self, states: dict[int, State], missing: dict[int, set]):
         """The team arrays (sorted ids, then the blocked cells as stayers) and this agent's row."""
@@ -792,13 +1005,16 @@ class Agent:
                 team.buffer.sizes[k] = len(buffer)
         return self.planner.settle(ids, cells, goals, team, step, rows=np.array([me])), team.buffer
 
-    def _may_enter(self, target, step, states, commits, complete, ghosts) -> bool:
+    def _may_enter(self, target, step, states, commits, complete, ghosts, suspect=frozenset()) -> bool:
         """The entry rule: every commit heard, nobody else claims the cell, and whoever held it has left."""
         if not complete:
             self.held["missing commits"] += 1
             return False
         if any(tuple(g) == target for g in ghosts.tolist()):
             self.held["blocked cell"] += 1
+            return False
+        if target in suspect:
+            self.held["equivocating neighbour"] += 1
             return False
         if any(c.target == target for a, c in commits.items()):
             self.held["claimed by another"] += 1
@@ -836,7 +1052,9 @@ class Agent:
             self.histories = [reward_ex.astype(np.float32), reward_in.astype(np.float32), nearest.astype(np.float32), stay]
         if target != self.cell:
             self.moves += 1
+            if self.recorder is not None:
+                self.recorder.move(step, self.cell, target)  # written (and flushed) before anybody hears it has left
         self.cell = target
 
 
-__all__ = ["Agent", "AgentConfig", "AgentReport", "DuplicateAgentError", "ZenohOptions"]
+__all__ = ["Agent", "AgentConfig", "AgentReport", "DuplicateAgentError", "EXIT_HALTED", "Halted", "ZenohOptions", "zenoh_error_text"]

@@ -5,6 +5,7 @@
     scrimp-fleet launch --agents 16 --map warehouse --seed 0                        # router + 16 agents, to completion
     scrimp-fleet credentials --fleet demo --agents 16 --out ~/.scrimp/demo          # Zenoh authentication and access control
     scrimp-fleet manage --fleet demo --goals 3:4,12                                 # goals and start for agents run by hand
+    scrimp-fleet judge records/agent-*.jsonl                                        # safety from the agents' own records
 """
 
 from __future__ import annotations
@@ -99,6 +100,13 @@ def agent_parser() -> argparse.ArgumentParser:
                              "messages; then twice as long each time; 0 = never ask; default 0.02)")
     parser.add_argument("--follow-timeout", type=float, default=2.0, help="seconds to wait for the agent ahead to leave (default 2)")
     parser.add_argument("--start-timeout", type=float, default=120.0, help="seconds to wait for a goal and a start (default 120)")
+    parser.add_argument("--isolation-timeout", type=float, default=30.0,
+                        help="seconds without a quorum (the states of a strict majority of the fleet's members: the router is down, "
+                             "the fleet out of reach) before the agent stops, holding its cell, and exits with status 3; while it "
+                             "waits it holds its cell and resumes when the fleet is back (default 30)")
+    parser.add_argument("--record", metavar="FILE",
+                        help="append the agent's own record to FILE (JSON lines: every start, move and end, each flushed before "
+                             "the move is announced), for scrimp-fleet judge")
     parser.add_argument("--max-steps", type=int, help="stop after this many steps")
     parser.add_argument("--step-period", type=float, default=0.0, help="shortest step in seconds (a robot's time to drive a cell)")
     faults = parser.add_argument_group("fault injection (validation runs)")
@@ -125,6 +133,7 @@ def agent_main(argv: list[str] | None = None) -> int:
             agent_id=args.id, start=args.start, fleet=args.fleet, map=args.map, model=args.model, seed=args.seed, goal=args.goal,
             tie_break=args.tie_break, ask_after=args.ask_after,
             phase_timeout=args.phase_timeout, follow_timeout=args.follow_timeout, start_timeout=args.start_timeout,
+            isolation_timeout=args.isolation_timeout, record=args.record,
             max_steps=args.max_steps, step_period=args.step_period, paced=args.paced, zenoh=_options(args),
             drop_probability=args.drop_outgoing, delay_probability=args.delay_outgoing, delay_seconds=args.delay_seconds,
         )
@@ -145,8 +154,14 @@ def agent_main(argv: list[str] | None = None) -> int:
         "median_step_cpu_ms": round(1000 * float(np.median(report.step_cpu_seconds)), 3) if report.step_cpu_seconds else None,
         "median_step_thread_cpu_ms": round(1000 * float(np.median(report.step_thread_seconds)), 3) if report.step_thread_seconds else None,
         "p95_step_ms": round(1000 * float(np.percentile(report.step_seconds, 95)), 3) if report.step_seconds else None,
+        "failure": report.failure,
     }
-    print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}")
+    print(json.dumps(summary) if args.json else f"scrimp-agent {report.agent_id}: {summary}", flush=True)
+    if report.failure:
+        from .agent import EXIT_HALTED
+
+        print(f"scrimp-agent: agent {report.agent_id}: {report.failure}", file=sys.stderr)
+        return EXIT_HALTED
     return 0
 
 
@@ -174,7 +189,9 @@ def router_main(argv: list[str] | None = None) -> int:
             while not stop.wait(0.5):
                 pass
     except (ScrimpError, Exception) as error:  # noqa: BLE001 - zenoh raises its own ZError on a taken port
-        print(f"scrimp-router: error: {error}", file=sys.stderr)
+        from .agent import zenoh_error_text
+
+        print(f"scrimp-router: error: {zenoh_error_text(error)}", file=sys.stderr)
         return 2
     return 0
 
@@ -193,7 +210,10 @@ def fleet_parser() -> argparse.ArgumentParser:
     launch.add_argument("--fleet", default="launch", help="fleet name (default 'launch')")
     launch.add_argument("--port", type=int, help="router port on 127.0.0.1 (default: a free one)")
     launch.add_argument("--max-steps", type=int, default=256, help="step limit (default 256)")
-    launch.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit in seconds (default 600)")
+    launch.add_argument("--timeout", type=float, default=600.0,
+                        help="wall-clock limit of the whole launch in seconds, router and agents included: at the limit the agents are "
+                             "told to stop, and those still running a few seconds later are terminated (default 600)")
+    launch.add_argument("--step-period", type=float, default=0.0, help="the agents' shortest step in seconds (scrimp-agent --step-period; default 0)")
     launch.add_argument("--json", action="store_true", help="print the result as JSON")
     launch.add_argument("--open", action="store_true", help="run the router without authentication and access control (default: generated credentials)")
     launch.add_argument("--sched", choices=SCHED_POLICIES, default=shared_cores_policy(),
@@ -228,6 +248,13 @@ def fleet_parser() -> argparse.ArgumentParser:
     manage.add_argument("--timeout", type=float, default=600.0, help="wall-clock limit of the run in seconds, from the start (default 600)")
     manage.add_argument("--json", action="store_true", help="print the result as JSON")
     _zenoh_arguments(manage, "client", ["tcp/127.0.0.1:7447"])
+    judge = commands.add_parser(
+        "judge", help="judge a fleet's safety from its agents' own records (scrimp-agent --record): every step they took",
+        description="Read the agents' record files (JSON lines of every start, move and end, each written before the move was "
+                    "announced) and count the times two agents held one cell at once, steps the manager never heard included. "
+                    "Exit status: 0 none, 1 some, 2 a file that cannot be read.")
+    judge.add_argument("records", nargs="+", metavar="FILE", help="the agents' record files")
+    judge.add_argument("--json", action="store_true", help="print the judgement as JSON")
     return parser
 
 
@@ -236,7 +263,13 @@ def _verdict(result) -> str:
                else f"not solved ({result.ended}): {result.on_goal} of {result.agents} on goal after {result.steps} steps")
     if result.stopped_by_another:
         verdict += " (somebody else stopped the fleet)"
-    return f"{verdict}; collisions {result.collisions}; {1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall"
+    if result.records is not None:
+        records = result.records
+        safety = (f"collisions {result.collisions} in the steps the manager heard; {records['overlaps']} cells held by two agents at "
+                  f"once in the agents' own records ({records['moves']} moves of {records['agents']} agents)")
+    else:
+        safety = f"collisions {result.collisions} in the steps the manager heard (scrimp-fleet judge reads the agents' --record files: every step)"
+    return f"{verdict}; {safety}; {1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall"
 
 
 def _manage(args) -> int:
@@ -285,7 +318,22 @@ def _manage(args) -> int:
         print(json.dumps({"fleet": args.fleet, "goals": {str(a): list(goals[a]) for a in sorted(goals)}, **report}, indent=2))
     else:
         print(f"scrimp-fleet: {result.agents} agents of fleet {args.fleet!r} on {args.map}: {_verdict(result)}")
-    return 0 if result.solved and not any(result.collisions.values()) else 1
+    return 0 if result.solved and result.safe else 1
+
+
+def _judge(args) -> int:
+    """``scrimp-fleet judge``: the fleet's safety from its agents' own records."""
+    from .records import judge, read_records
+
+    verdict = judge(read_records(args.records))
+    if args.json:
+        print(json.dumps(verdict, indent=2))
+    else:
+        print(f"scrimp-fleet: {verdict['agents']} agents, {verdict['moves']} moves: {verdict['overlaps']} times two agents held one cell at once")
+        for overlap in verdict["where"]:
+            print(f"  cell {tuple(overlap['cell'])}: agents {overlap['agents'][0]} and {overlap['agents'][1]} from {overlap['from']:.3f}"
+                  + ("" if overlap["until"] is None else f" until {overlap['until']:.3f}"))
+    return 0 if verdict["overlaps"] == 0 else 1
 
 
 def _write_credentials(args) -> int:
@@ -308,6 +356,8 @@ def fleet_main(argv: list[str] | None = None) -> int:
             return _write_credentials(args)
         if args.command == "manage":
             return _manage(args)
+        if args.command == "judge":
+            return _judge(args)
         from .manager import launch
         from ..world.grid import load_map
         from ..world.scenario import load_instance, random_instance_on
@@ -322,6 +372,7 @@ def fleet_main(argv: list[str] | None = None) -> int:
         map_spec = args.map if not args.scen or args.map.endswith(".map") else args.map
         result = launch(instance.grid, map_spec, instance.starts, instance.goals, fleet=args.fleet, seed=args.seed, model=args.model,
                         max_steps=args.max_steps, timeout=args.timeout, port=args.port, tie_break=args.tie_break,
+                        agent_args=["--step-period", repr(args.step_period)] if args.step_period else None,
                         access_control=not args.open, sched=args.sched)
     except ScrimpError as error:
         print(f"scrimp-fleet: error: {error}", file=sys.stderr)
@@ -333,7 +384,7 @@ def fleet_main(argv: list[str] | None = None) -> int:
         print(json.dumps(result.to_json(), indent=2))
     else:
         print(f"scrimp-fleet: {result.agents} agents on {args.map}, seed {args.seed}: {_verdict(result)}")
-    return 0 if result.solved and not any(result.collisions.values()) else 1
+    return 0 if result.solved and result.safe else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .access import FleetCredentials
+from .records import judge, read_records
 from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
@@ -42,8 +43,15 @@ from ..world.metrics import EpisodeRecorder
 from ..planning.model import load_model
 
 
+LAUNCH_GRACE = 2.0  # s the agents of a launch have after its timeout to exit on their own before they are terminated
+MAX_STATE_AHEAD = 1000  # the manager keeps no State further ahead of its members' lower median step than this
+
+
 class FleetManager:
-    """Goals, start/stop and a record of every agent's reported state, over one Zenoh session."""
+    """Goals, start/stop and a record of every agent's reported state, over one Zenoh session.
+
+    Its goals carry its ``epoch`` (the wall clock of its start, in ms), so the goals of a manager started
+    again after a crash come after those of the one before, and the agents take them."""
 
     def __init__(self, session, fleet: str, grid: GridMap, model=None) -> None:
         info = load_model(model).info if not hasattr(model, "info") else model.info
@@ -57,6 +65,7 @@ class FleetManager:
         self.drops = 0
         self.bytes = 0
         self.sequence = 0
+        self.epoch = time.time_ns() // 1_000_000
         self.goals: dict[int, GoalAssignment] = {}
         self.latest: dict[int, int] = {}  # member -> the latest step it reported
         self.stopping = False  # we said stop
@@ -76,10 +85,14 @@ class FleetManager:
         except ProtocolError:
             self.drops += 1
             return
-        if not isinstance(message, State) or message.agent not in self.live:  # only members' reports count
+        if not isinstance(message, State) or message.agent not in self.live or message.step < 0:  # only members' reports count
             self.drops += 1
             return
         with self.lock:
+            others = sorted(step for agent, step in self.latest.items() if agent != message.agent and agent in self.live)
+            if others and message.step > others[(len(others) - 1) // 2] + MAX_STATE_AHEAD:
+                self.drops += 1  # far ahead of the fleet: one member cannot make the manager keep (and build) that many steps
+                return
             self.latest[message.agent] = max(self.latest.get(message.agent, -1), message.step)
             self.bytes += len(payload)
             self.states[message.step].setdefault(message.agent, message)
@@ -126,12 +139,13 @@ class FleetManager:
     def assign(self, goals: dict[int, tuple[int, int]]) -> None:
         self.sequence += 1
         for agent, goal in goals.items():
-            assignment = GoalAssignment(int(agent), self.sequence, (int(goal[0]), int(goal[1])))
+            assignment = GoalAssignment(int(agent), self.sequence, (int(goal[0]), int(goal[1])), self.epoch)
             self.goals[int(agent)] = assignment
             self.session.put(f"{self.keys['agent']}/{int(agent)}/goal", self.codec.goal(assignment))
 
-    def start(self) -> None:
-        self.session.put(self.keys["control"], self.codec.control(Control(0, 0, CONTROL_START)))
+    def start(self, step: int = 0) -> None:
+        """Say start: the agents begin at ``step`` (0 for a new run; a fleet's own numbering, carried on)."""
+        self.session.put(self.keys["control"], self.codec.control(Control(0, int(step), CONTROL_START)))
 
     def stop(self) -> None:
         self.stopping = True
@@ -225,6 +239,12 @@ class LaunchResult:
     step_times: list = field(default_factory=list)  # when the manager first heard of each step (monotonic s)
     stopped_by_another: bool = False  # a stop on the control key that the launcher did not send
     ended: str = ""  # why the run ended: ENDINGS
+    records: dict | None = None  # records.judge of the agents' own records (launch): every step they took, heard or not
+
+    @property
+    def safe(self) -> bool:
+        """No collision in what the manager heard, and no cell held by two agents at once in their own records (when read)."""
+        return not any(self.collisions.values()) and (self.records is None or self.records["overlaps"] == 0)
 
     def to_json(self) -> dict:
         return {k: v for k, v in vars(self).items() if k != "step_times"}
@@ -234,13 +254,13 @@ ENDINGS = ("on goal", "step limit", "timeout", "stopped by another")  # LaunchRe
 
 
 def run_to_goals(manager: FleetManager, goals: dict[int, tuple[int, int]], *, max_steps: int = 256, timeout: float = 600.0,
-                 join_timeout: float = 120.0, starts: np.ndarray | None = None, log=None) -> LaunchResult:
+                 join_timeout: float = 120.0, starts: np.ndarray | None = None, log=None, deadline: float | None = None) -> LaunchResult:
     """One run of the fleet's agents ``goals`` names: wait until all are alive (``join_timeout``; a
     ``ScrimpError`` names the missing ones), assign each its goal, start, follow their reports until every
     agent is on its goal, ``max_steps`` or ``timeout`` s, or a stop by somebody else; then say stop and report.
 
     ``starts`` (in the order of the sorted ids) is where the agents stand before their first report
-    (default: the cell of that report). ``log`` gets a line of text at each stage. The result's
+    (default: the cell of that report). ``deadline`` (monotonic s) ends both waits at the latest then. ``log`` gets a line of text at each stage. The result's
     ``agent_reports`` are left empty: the agents print their own.
     """
     say = log or (lambda text: None)
@@ -251,14 +271,15 @@ def run_to_goals(manager: FleetManager, goals: dict[int, tuple[int, int]], *, ma
     began = time.monotonic()
     names = ", ".join(map(str, agents))
     say(f"waiting for agents {names} of fleet {manager.fleet!r} to be alive (tokens on {manager.keys['alive']}/<id>/*)")
-    manager.wait_for(set(agents), timeout=join_timeout)
+    left = (lambda limit: limit) if deadline is None else (lambda limit: max(0.0, min(limit, deadline - time.monotonic())))
+    manager.wait_for(set(agents), timeout=left(join_timeout))
     manager.assign(dict(zip(agents, map(tuple, targets.tolist()))))
     say(f"agents {names} alive; goals sent on {manager.keys['agent']}/<id>/goal; start on {manager.keys['control']}")
     time.sleep(0.5)  # the goals reach every agent before the start
     started = time.monotonic()
     manager.start()
     try:
-        done = manager.wait_until_on_goal(set(agents), max_steps, timeout)
+        done = manager.wait_until_on_goal(set(agents), max_steps, left(timeout))
     finally:
         manager.stop()
     stepped = time.monotonic() - started
@@ -336,11 +357,15 @@ class LocalFleet:
     preempt another agent in the middle of its step), ``"normal"`` for the default policy. Every agent
     runs Zenoh's runtime in one thread (``scheduling.one_runtime_thread``); the router keeps Zenoh's
     default pools (in one thread it stalled the fleet for seconds under a flood of oversized messages).
+
+    Every agent keeps its own record (``scrimp-agent --record``) in the fleet's private folder
+    (``record_of``); ``judge_records`` judges the run from them, steps the manager never heard included.
+    ``connect_timeout`` bounds the wait for the router to listen.
     """
 
     def __init__(self, fleet: str, map_spec: str, grid: GridMap, starts: np.ndarray, *, seed: int = 0, model: str | None = None,
                  port: int | None = None, agent_args: list[str] | None = None, access_control: bool = True,
-                 agent_ids=None, sched: str | None = None) -> None:
+                 agent_ids=None, sched: str | None = None, connect_timeout: float = 30.0) -> None:
         sched = shared_cores_policy() if sched is None else sched
         if sched not in SCHED_POLICIES:
             raise ScrimpError(f"sched must be one of {', '.join(SCHED_POLICIES)}, got {sched!r}")
@@ -349,21 +374,20 @@ class LocalFleet:
         self.agent_args = agent_args or []
         self.starts = np.asarray(starts, dtype=np.int64)
         self.processes: dict[int, subprocess.Popen] = {}
-        self.credentials, self.files, self._folder = None, None, None
+        self.credentials, self.files = None, None
+        self._folder = tempfile.TemporaryDirectory(prefix=f"scrimp-{fleet}-")
         if access_control:
             self.credentials = FleetCredentials.generate(fleet, range(len(self.starts)) if agent_ids is None else agent_ids)
-            self._folder = tempfile.TemporaryDirectory(prefix=f"scrimp-{fleet}-")
-            self.files = self.credentials.write(self._folder.name)
+            self.files = self.credentials.write(os.path.join(self._folder.name, "credentials"))
         self.router = subprocess.Popen(router_command(self.endpoint, self.files and self.files.router), stdout=subprocess.DEVNULL,
                                        stderr=subprocess.PIPE, preexec_fn=_die_with_parent)
         try:
-            self.session = self._connect(timeout=30.0)
+            self.session = self._connect(timeout=connect_timeout)
             self.manager = FleetManager(self.session, fleet, grid, model)
         except BaseException:
             self.router.kill()
             self.router.wait()
-            if self._folder is not None:
-                self._folder.cleanup()
+            self._folder.cleanup()
             raise
 
     def options(self, config_file=None) -> ZenohOptions:
@@ -386,39 +410,63 @@ class LocalFleet:
                     raise ScrimpError(f"could not connect to scrimp-router on {self.endpoint} within {timeout:g} s") from None
                 time.sleep(0.2)
 
+    def record_of(self, agent: int) -> str:
+        """The file agent ``agent`` appends its record to (a restarted agent goes on in the same file)."""
+        return os.path.join(self._folder.name, f"agent-{int(agent)}.jsonl")
+
+    def judge_records(self) -> dict:
+        """``records.judge`` of the records every agent spawned here has written so far."""
+        return judge(read_records([self.record_of(a) for a in sorted(self.processes) if os.path.exists(self.record_of(a))]))
+
     def spawn(self, agent: int, start=None, extra: list[str] | None = None) -> subprocess.Popen:
         start = self.starts[agent] if start is None else start
         secured = ["--zenoh-config", str(self.files.agent(agent))] if self.files is not None else []
         command = agent_command(self.fleet, agent, start, self.endpoint, map_spec=self.map_spec, seed=self.seed, model=self.model,
-                                extra=secured + ["--sched", self.sched] + self.agent_args + list(extra or []))
+                                extra=secured + ["--sched", self.sched, "--record", self.record_of(agent)] + self.agent_args + list(extra or []))
         env = dict(os.environ, OMP_NUM_THREADS="1")
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, preexec_fn=_die_with_parent)
         self.processes[agent] = process
         return process
 
-    def close(self) -> None:
+    def collect(self, wait: float) -> dict[int, tuple[int, bytes, bytes]]:
+        """Each agent's (exit status, stdout, stderr) once it has exited: those still running after ``wait``
+        seconds get SIGTERM (they stop within a phase, holding their cells), then SIGKILL a second later."""
+        deadline = time.monotonic() + wait
+        out: dict[int, tuple[int, bytes, bytes]] = {}
+        for signal_to_send in (None, signal.SIGTERM, signal.SIGKILL):
+            for agent, process in self.processes.items():
+                if agent in out:
+                    continue
+                if signal_to_send is not None and process.poll() is None:
+                    process.send_signal(signal_to_send)
+            for agent, process in self.processes.items():
+                if agent in out:
+                    continue
+                try:
+                    stdout, stderr = process.communicate(timeout=max(0.05, deadline - time.monotonic()))
+                    out[agent] = (process.returncode, stdout or b"", stderr or b"")
+                except subprocess.TimeoutExpired:
+                    pass
+            deadline = time.monotonic() + 1.0
+        return out
+
+    def close(self, wait: float = 10.0) -> None:
+        """Stop the agents (a stop on the control key; SIGTERM after ``wait`` s, SIGKILL a second later), then the router."""
         try:
             self.manager.stop()
         except Exception:  # noqa: BLE001 - the session may already be gone; the processes are reaped below
             pass
-        deadline = time.monotonic() + 10
-        for process in self.processes.values():
-            if process.poll() is None:
-                try:
-                    process.wait(max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    process.kill()
-                    process.wait()
+        if any(process.poll() is None for process in self.processes.values()):
+            self.collect(wait)
         self.manager.close()
         self.session.close()
         self.router.send_signal(signal.SIGINT)
         try:
-            self.router.wait(5)
+            self.router.wait(2)
         except subprocess.TimeoutExpired:
             self.router.kill()
             self.router.wait()
-        if self._folder is not None:
-            self._folder.cleanup()
+        self._folder.cleanup()
 
     def __enter__(self) -> LocalFleet:
         return self
@@ -432,26 +480,38 @@ def launch(grid: GridMap, map_spec: str, starts: np.ndarray, goals: np.ndarray, 
            agent_args: list[str] | None = None, progress=None, tie_break: str | None = None, access_control: bool = True,
            sched: str | None = None) -> LaunchResult:
     """Run a fleet of ``len(starts)`` agent processes to completion (or ``max_steps``) and report
-    (``sched``: the agents' scheduling policy, ``LocalFleet``)."""
+    (``sched``: the agents' scheduling policy, ``LocalFleet``).
+
+    ``timeout`` bounds the whole launch, router and agents included: at ``timeout`` s the run ends, the
+    agents are told to stop, those that have not exited ``LAUNCH_GRACE`` s later are terminated (then
+    killed), and the router is stopped. The result's ``records`` judge the run from the agents' own records."""
     import json
 
     agents = list(range(len(starts)))
     if not agents:
         raise ScrimpError("launch needs at least one agent")
+    if not timeout > 0:
+        raise ScrimpError(f"timeout must be > 0 s, got {timeout!r}")
     if tie_break is not None:
         agent_args = list(agent_args or []) + ["--tie-break", tie_break]
     began = time.monotonic()
+    deadline = began + timeout
     with LocalFleet(fleet, map_spec, grid, starts, seed=seed, model=model, port=port, agent_args=agent_args,
-                    access_control=access_control, sched=sched) as local:
+                    access_control=access_control, sched=sched, connect_timeout=min(30.0, timeout)) as local:
         for agent in agents:
             local.spawn(agent)
         result = run_to_goals(local.manager, {a: tuple(goals[a]) for a in agents}, max_steps=max_steps, timeout=timeout,
-                              join_timeout=120.0, starts=starts)
-        for agent, process in local.processes.items():
+                              join_timeout=120.0, starts=starts, deadline=deadline)
+        exits = local.collect(max(0.0, min(deadline - time.monotonic(), 15.0)) + LAUNCH_GRACE)
+        for agent in agents:
+            status, out, err = exits.get(agent, (None, b"", b""))
             try:
-                out, _ = process.communicate(timeout=15)
-                result.agent_reports.append(json.loads(out.decode().strip().splitlines()[-1]))
-            except (subprocess.TimeoutExpired, ValueError, IndexError):
-                result.agent_reports.append({"agent_id": agent, "error": "no report"})
+                report = json.loads(out.decode().strip().splitlines()[-1])
+            except (ValueError, IndexError):
+                last = err.decode(errors="replace").strip().splitlines()[-1:] or ["no output"]
+                report = {"agent_id": agent, "error": f"no report (exit status {status}): {last[0][:300]}"}
+            report["exit_status"] = status
+            result.agent_reports.append(report)
+        result.records = local.judge_records()
     result.wall_s = round(time.monotonic() - began, 3)
     return result

@@ -31,21 +31,22 @@ import numpy as np
 
 from ..errors import ScrimpError
 
-VERSION = 4  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages;
-# 4: the proposal says its settling mode and carries the recurrent state and buffer only when that is value
+VERSION = 5  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages;
+# 4: the proposal says its settling mode and carries the recurrent state and buffer only when that is value;
+# 5: the state carries the sender's setup (settling, map, model, seed), a goal its manager's epoch, flag 4 "leaving"
 SETTLING_MODES = ("pibt", "value", "random", "stop")  # a proposal's settling byte is the index here (Planner's SETTLE_MODES)
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
 HEADER = struct.Struct("<2sBBIIi")
 KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL, KIND_REQUEST = 1, 2, 3, 4, 5, 6
 STEP_KINDS = (KIND_STATE, KIND_PROPOSAL, KIND_COMMIT)  # the messages of a step's three phases, in order
-FLAG_JOINING, FLAG_ON_GOAL = 1, 2
+FLAG_JOINING, FLAG_ON_GOAL, FLAG_LEAVING = 1, 2, 4
 CONTROL_START, CONTROL_STOP, CONTROL_TICK = 1, 2, 3
-_STATE = struct.Struct("<hhhhB")
+_STATE = struct.Struct("<hhhhBBIII")  # cell, goal, flags, then the setup: settling, map, model, seed
 _PROPOSAL = struct.Struct("<BBdd")  # action, settling, value, priority
 _POLICY = struct.Struct("<5d")
 _CELL = struct.Struct("<hh")
-_GOAL = struct.Struct("<hhI")
+_GOAL = struct.Struct("<hhQ")  # goal, the manager's epoch
 _CONTROL = struct.Struct("<B")
 _COUNT = struct.Struct("<H")
 _REQUEST = struct.Struct("<BIB")
@@ -90,6 +91,38 @@ def keys(fleet: str) -> dict[str, str]:
     }
 
 
+@dataclass(frozen=True)
+class Setup:
+    """What every member of a fleet must share to settle alike, as it travels in each ``State``: the
+    settling mode (its index in ``SETTLING_MODES``) and CRC-32s of the map, the model package and the seed
+    (``fingerprint``). A member whose setup differs is refused, never admitted."""
+
+    settling: int
+    map: int
+    model: int
+    seed: int
+
+    def differences(self, other: Setup) -> list[str]:
+        """The names of the parts that differ from ``other`` (empty when they agree)."""
+        return [name for name in ("settling", "map", "model", "seed") if getattr(self, name) != getattr(other, name)]
+
+
+NO_SETUP = Setup(0, 0, 0, 0)
+
+
+def fingerprint(settling: str, grid_obstacles: np.ndarray, model_files: list[bytes], seed: int) -> Setup:
+    """The ``Setup`` of an agent: its settling mode, and CRC-32s of its map (shape and obstacles), its model
+    package (the bytes of its files, in the order given) and its seed (decimal ASCII)."""
+    if settling not in SETTLING_MODES:
+        raise ScrimpError(f"settling must be one of {', '.join(SETTLING_MODES)}, got {settling!r}")
+    obstacles = np.ascontiguousarray(grid_obstacles, dtype=np.uint8)
+    map_crc = zlib.crc32(obstacles.tobytes(), zlib.crc32(struct.pack("<II", *obstacles.shape)))
+    model_crc = 0
+    for data in model_files:
+        model_crc = zlib.crc32(data, model_crc)
+    return Setup(SETTLING_MODES.index(settling), map_crc & 0xFFFFFFFF, model_crc & 0xFFFFFFFF, zlib.crc32(str(int(seed)).encode()) & 0xFFFFFFFF)
+
+
 @dataclass
 class State:
     agent: int
@@ -98,6 +131,7 @@ class State:
     goal: tuple[int, int]
     flags: int
     message: np.ndarray  # (M,) float32
+    setup: Setup = NO_SETUP  # the sender's settling, map, model and seed (fingerprint)
 
 
 @dataclass
@@ -141,8 +175,14 @@ class Request:
 @dataclass
 class GoalAssignment:
     agent: int
-    step: int  # the manager's sequence number of this assignment
+    step: int  # the manager's sequence number of this assignment (from 1 in each epoch)
     goal: tuple[int, int]
+    epoch: int = 0  # the manager's epoch (u64: its wall-clock start in ms): a restarted manager's goals come after the last one's
+
+    @property
+    def order(self) -> tuple[int, int]:
+        """Assignments are taken in this order: a later epoch first, then a larger sequence number."""
+        return self.epoch, self.step
 
 
 @dataclass
@@ -175,7 +215,8 @@ class Codec:
         return HEADER.pack(MAGIC, VERSION, kind, self.tag, agent, step)
 
     def state(self, message: State) -> bytes:
-        body = _STATE.pack(*message.cell, *message.goal, message.flags)
+        setup = message.setup
+        body = _STATE.pack(*message.cell, *message.goal, message.flags, setup.settling, setup.map, setup.model, setup.seed)
         return self._header(KIND_STATE, message.agent, message.step) + body + _floats(message.message, self.message_size)
 
     def proposal(self, message: Proposal) -> bytes:
@@ -203,7 +244,7 @@ class Codec:
         return self._header(KIND_COMMIT, message.agent, message.step) + _CELL.pack(*message.target)
 
     def goal(self, message: GoalAssignment) -> bytes:
-        return self._header(KIND_GOAL, message.agent, message.step) + _GOAL.pack(*message.goal, message.step & 0xFFFFFFFF)
+        return self._header(KIND_GOAL, message.agent, message.step) + _GOAL.pack(*message.goal, message.epoch)
 
     def control(self, message: Control) -> bytes:
         return self._header(KIND_CONTROL, 0, message.step) + _CONTROL.pack(message.command)
@@ -239,8 +280,8 @@ class Codec:
             return Commit(agent, step, self._cell(_CELL.unpack_from(body), "target"))
         if kind == KIND_GOAL:
             _expect(body, _GOAL.size)
-            row, col, _ = _GOAL.unpack_from(body)
-            return GoalAssignment(agent, step, self._cell((row, col), "goal"))
+            row, col, epoch = _GOAL.unpack_from(body)
+            return GoalAssignment(agent, step, self._cell((row, col), "goal"), int(epoch))
         if kind == KIND_CONTROL:
             _expect(body, _CONTROL.size)
             (command,) = _CONTROL.unpack_from(body)
@@ -257,9 +298,12 @@ class Codec:
 
     def _decode_state(self, agent: int, step: int, body: memoryview) -> State:
         _expect(body, _STATE.size + 4 * self.message_size)
-        row, col, goal_row, goal_col, flags = _STATE.unpack_from(body)
+        row, col, goal_row, goal_col, flags, settling, map_crc, model_crc, seed_crc = _STATE.unpack_from(body)
+        if settling >= len(SETTLING_MODES):
+            raise ProtocolError("malformed", f"unknown settling mode {settling}")
         message = _read_floats(body, _STATE.size, self.message_size)
-        return State(agent, step, self._cell((row, col), "cell"), self._cell((goal_row, goal_col), "goal"), flags, message)
+        return State(agent, step, self._cell((row, col), "cell"), self._cell((goal_row, goal_col), "goal"), flags, message,
+                     Setup(settling, map_crc, model_crc, seed_crc))
 
     def _decode_proposal(self, agent: int, step: int, body: memoryview) -> Proposal:
         short = _PROPOSAL.size + _POLICY.size  # every mode's part; a fleet settling by value appends the state
