@@ -33,7 +33,9 @@ from scrimp_runtime.fleet.protocol import (
     GoalAssignment,
     Proposal,
     Request,
+    Setup,
     State,
+    fingerprint,
     keys,
 )
 from scrimp_runtime.planning import pibt
@@ -53,7 +55,7 @@ CODECS = {  # a small one, so that an offset that is right only for the bundled 
     "small": Codec(FLEET, 10, 12, lstm_size=4, message_size=3, buffer_capacity=8),
     "bundled": Codec(FLEET, 21, 42, BUNDLED_H, BUNDLED_M, CAPACITY),
 }
-TYPES = {"u8": "<u1", "i16": "<i2", "u16": "<u2", "u32": "<u4", "i32": "<i4", "f32": "<f4", "f64": "<f8"}
+TYPES = {"u8": "<u1", "i16": "<i2", "u16": "<u2", "u32": "<u4", "i32": "<i4", "u64": "<u8", "f32": "<f4", "f64": "<f8"}
 
 
 # ---------------------------------------------------------------------------- reading the doc
@@ -99,9 +101,11 @@ def evaluate(expression: str, H: int = 0, M: int = 0, B: int = 0) -> int:
 
 def resolve(message, path: str):
     """``cell[0]``, ``message[2:]``, ``flags``: that part of a decoded message."""
-    match = re.fullmatch(r"(\w+)(?:\[(\d*)(:?)\])?", path)
+    match = re.fullmatch(r"([\w.]+)(?:\[(\d*)(:?)\])?", path)
     assert match, f"not a field path: {path!r}"
-    value = getattr(message, match.group(1))
+    value = message
+    for name in match.group(1).split("."):
+        value = getattr(value, name)
     if match.group(3):
         return np.asarray(value)[int(match.group(2) or 0):]
     if match.group(2):
@@ -113,12 +117,12 @@ def resolve(message, path: str):
 def samples(codec: Codec, buffer_cells: int = 3) -> dict[str, tuple[int, object, bytes]]:
     """One message of each kind with distinct, non-zero values: ``marker -> (kind, message, payload)``."""
     H, M = codec.lstm_size, codec.message_size
-    state = State(3, 7, (1, 2), (9, 8), FLAG_ON_GOAL, (np.arange(M) * 0.5 - 1).astype(np.float32))
+    state = State(3, 7, (1, 2), (9, 8), FLAG_ON_GOAL, (np.arange(M) * 0.5 - 1).astype(np.float32), Setup(2, 0xDEADBEEF, 0x01234567, 0x89ABCDEF))
     proposal = Proposal(3, 7, 4, -0.25, np.array([0.1, 0.2, 0.3, 0.15, 0.25]), np.arange(H, dtype=np.float32) + 1,
                         -np.arange(H, dtype=np.float32) - 2, np.arange(M, dtype=np.float32) + 0.5,
                         np.array([[1 + k % 5, 2 + k % 7] for k in range(buffer_cells)]), priority=12.625, settling="value")
     shield = Proposal(3, 7, 2, 0.75, np.array([0.05, 0.6, 0.1, 0.15, 0.1]), None, None, None, None, priority=-3.5, settling="pibt")
-    commit, goal = Commit(3, 7, (5, 6)), GoalAssignment(3, 9, (7, 1))
+    commit, goal = Commit(3, 7, (5, 6)), GoalAssignment(3, 9, (7, 1), 1_766_000_000_123)
     control, request = Control(0, 4, CONTROL_TICK), Request(3, 7, KIND_PROPOSAL, 5, lost=True)
     return {
         "state": (KIND_STATE, state, codec.state(state)),
@@ -151,8 +155,6 @@ def read(payload: bytes, row: dict[str, str], H: int, M: int, B: int):
 def expected_body_value(message, field: str):
     if field == "count":
         return len(message.buffer)
-    if field == "sequence":
-        return message.step & 0xFFFFFFFF
     if field == "settling":
         return SETTLING_MODES.index(message.settling)
     return resolve(message, field)
@@ -194,7 +196,7 @@ def test_each_body_table_matches_the_encoded_bytes(codec_name, name):
     decoded = codec.decode(payload, key_agent=None if kind == KIND_CONTROL else message.agent)
     for row in rows:  # and the decoder reads what the table says
         field = _plain(row["field"])
-        if field not in ("count", "sequence"):
+        if field != "count":
             assert np.array_equal(np.asarray(resolve(decoded, field)), np.asarray(resolve(message, field)))
 
 
@@ -389,7 +391,10 @@ def test_the_worked_example_decodes_to_the_values_the_doc_states():
     for path, value in fields.items():
         assert np.all(np.asarray(resolve(state, path)) == value), path
     assert len(state.message) == BUNDLED_M
-    assert codec.state(State(state.agent, state.step, state.cell, state.goal, state.flags, state.message)) == payload
+    assert codec.state(State(state.agent, state.step, state.cell, state.goal, state.flags, state.message, state.setup)) == payload
+    # the setup of the example is that of seed 0 on the warehouse map settling by the shield (the model's CRC is the bundled one's when written)
+    expected = fingerprint("pibt", grid.obstacles, [], 0)
+    assert (state.setup.settling, state.setup.map, state.setup.seed) == (expected.settling, expected.map, expected.seed)
     commit = re.search(r"The Commit of the same agent and step to cell `\((\d+), (\d+)\)` is `([0-9a-f ]+)`", DOC)
     assert commit, "the commit line of the worked example"
     target = (int(commit.group(1)), int(commit.group(2)))

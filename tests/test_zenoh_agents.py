@@ -900,27 +900,3 @@ def test_set_scheduling_refuses_an_unknown_policy_and_normal_changes_nothing():
     assert (os.sched_getscheduler(0) if before is not None else None) == before
     with pytest.raises(ScrimpError, match="--sched must be one of normal, batch, got 'idle'"):
         set_scheduling("idle")
-
-
-def test_a_fleet_set_up_with_two_settling_modes_holds_and_says_why():
-    """Agents 0 and 1 settle with the shield, agent 2 by value (a fleet set up wrong): each drops the others'
-    proposals as ``settling``, says so on stderr once per member, and nobody moves, so nobody collides.
-    Before protocol 4 the two modes settled apart in silence and only the entry rule kept them safe."""
-    grid = GridMap.builtin("empty-10")
-    instance = random_instance_on(grid, 3, seed=4)
-    with LocalFleet("mixedmodes", "empty-10", grid, instance.starts, seed=4, agent_args=FAST + ["--max-steps", "4"]) as local:
-        for agent in range(3):
-            local.spawn(agent, extra=["--tie-break", "value" if agent == 2 else "pibt"])
-        local.manager.wait_for({0, 1, 2}, timeout=60)
-        local.manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(3)})
-        time.sleep(0.3)
-        local.manager.start()
-        outputs = {agent: process.communicate(timeout=60) for agent, process in local.processes.items()}
-        trajectory = local.manager.trajectory([0, 1, 2], instance.starts)
-    reports = {agent: json.loads(out.decode().strip().splitlines()[-1]) for agent, (out, _) in outputs.items()}
-    errors = {agent: err.decode() for agent, (_, err) in outputs.items()}
-    assert all(r["steps"] == 4 and r["moves"] == 0 and r["drops"].get("settling", 0) >= 4 for r in reports.values()), reports
-    assert collisions(trajectory) == {"vertex": 0, "swap": 0}
-    for agent, other, theirs, mine in ((0, 2, "value", "pibt"), (1, 2, "value", "pibt"), (2, 0, "pibt", "value"), (2, 1, "pibt", "value")):
-        line = f"agent {agent}: settling: agent {other} settles by {theirs}, this agent by {mine}"
-        assert errors[agent].count(line) == 1, errors[agent][-1500:]

@@ -27,6 +27,15 @@ liveliness token is gone: killed, or frozen past its lease) keeps those cells bl
 are held (every member would wait for the one ahead). An agent that falls behind (it sees states of
 later steps) or joins a running fleet skips to the fleet's step and stays for one step before it moves.
 
+Faults never make it move alone: it moves only on a step whose states it heard from a strict majority
+of its roster (every member it has seen since it joined, less those that left), so when the router dies
+every agent holds its cell, and of two sides of a split only the majority moves. Without a quorum it
+steps no further; it goes on when the fleet is back, and after ``isolation_timeout`` it stops, holding
+its cell, with ``AgentReport.failure`` saying why. Every State carries the sender's setup (a fingerprint
+of its settling mode, map, model and seed): a member set up differently is refused and its cell
+blocked. A member that sends two different messages for one slot is set aside for that step, and the
+others move on around it. ``--record`` keeps the agent's own record of every move (``records``).
+
 Lost or late messages are asked for again within the phase: an agent that waits for a member's
 message asks that member for it (a ``Request`` on ``scrimp/<fleet>/request/<id>/<asker>``) at once when
 it already has a later message of that member (so this one was lost), and otherwise after

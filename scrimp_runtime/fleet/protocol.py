@@ -5,11 +5,11 @@ Key expressions (the public interface; ``<fleet>`` is the fleet's name, ``<id>``
 | key | who puts | what |
 |---|---|---|
 | ``scrimp/<fleet>/alive/<id>/<zid>`` | each agent (liveliness token) | membership; ``<zid>`` is its Zenoh session id |
-| ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, the message of the previous step |
+| ``scrimp/<fleet>/agent/<id>/state`` | agent ``<id>``, each step | ``State``: step, cell, goal, flags, setup (settling, map, model, seed), the message of the previous step |
 | ``scrimp/<fleet>/agent/<id>/proposal`` | agent ``<id>``, each step | ``Proposal``: proposed action, settling mode, value, shield priority, policy; in a fleet settling by value also the recurrent state, fused message and episodic buffer |
 | ``scrimp/<fleet>/agent/<id>/commit`` | agent ``<id>``, each step | ``Commit``: the cell it will enter (its own when it stays) |
 | ``scrimp/<fleet>/request/<id>/<asker>`` | agent ``<asker>``, when a phase waits for ``<id>`` | ``Request``: the kind and step of ``<id>``'s message it misses; ``<id>`` publishes it again |
-| ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time) |
+| ``scrimp/<fleet>/agent/<id>/goal`` | the fleet's manager | ``GoalAssignment``: a new goal (any time), with the manager's epoch and sequence number |
 | ``scrimp/<fleet>/control`` | the fleet's manager | ``Control``: start, stop, or (paced fleets) the step that may begin |
 
 Every message starts with the same 16-byte header, little-endian:
