@@ -277,3 +277,125 @@ def test_members_set_up_differently_are_refused_at_join_and_the_fleet_goes_on(tm
         status, report, err = outputs[agent]
         assert status == 3 and report["failure"].startswith("no quorum"), err[-800:]
         assert sum(f"refused: its {part} differs" in line for line in err.splitlines()) == 1, err[-800:]
+
+
+# ---------------------------------------------------------------------------- the rules, without processes
+from scrimp_runtime.errors import ScrimpError  # noqa: E402
+from scrimp_runtime.fleet.agent import Inbox, zenoh_error_text  # noqa: E402
+from scrimp_runtime.fleet.protocol import KIND_PROPOSAL, KIND_STATE, Codec, GoalAssignment, ProtocolError, Setup  # noqa: E402
+from scrimp_runtime.fleet.records import Recorder  # noqa: E402
+
+from .test_zenoh_agents import _Sample  # noqa: E402
+
+
+def _record(tmp_path, agent: int, lines: list[dict]) -> Path:
+    path = tmp_path / f"agent-{agent}.jsonl"
+    path.write_text("".join(json.dumps({"agent": agent, **line}) + "\n" for line in lines))
+    return path
+
+
+def test_the_judge_sees_a_follower_that_entered_before_its_leader_left_and_a_swap(tmp_path):
+    leader = [{"start": 0, "time": 0.0, "cell": [0, 0]}, {"step": 3, "time": 3.0, "from": [0, 0], "to": [0, 1]}]
+    early = [{"start": 0, "time": 0.0, "cell": [1, 0]}, {"step": 3, "time": 2.9, "from": [1, 0], "to": [0, 0]}]
+    late = [{"start": 0, "time": 0.0, "cell": [1, 0]}, {"step": 3, "time": 3.1, "from": [1, 0], "to": [0, 0]}]
+    ok = judge(read_records([_record(tmp_path, 0, leader), _record(tmp_path / ".." / tmp_path.name, 1, late)]))
+    assert ok["overlaps"] == 0 and ok["moves"] == 2 and ok["agents"] == 2
+    bad = judge(read_records([_record(tmp_path, 0, leader), _record(tmp_path, 1, early)]))
+    assert bad["overlaps"] == 1 and bad["where"][0]["cell"] == [0, 0] and bad["where"][0]["agents"] == [0, 1]
+    swap_a = [{"start": 0, "time": 0.0, "cell": [0, 0]}, {"step": 1, "time": 1.0, "from": [0, 0], "to": [0, 1]}]
+    swap_b = [{"start": 0, "time": 0.0, "cell": [0, 1]}, {"step": 1, "time": 1.0, "from": [0, 1], "to": [0, 0]}]
+    assert judge(read_records([_record(tmp_path, 0, swap_a), _record(tmp_path, 1, swap_b)]))["overlaps"] == 0  # same instant: a swap
+    swap_b[1]["time"] = 1.2
+    assert judge(read_records([_record(tmp_path, 0, swap_a), _record(tmp_path, 1, swap_b)]))["overlaps"] == 1
+    parked = [{"start": 0, "time": 0.0, "cell": [5, 5]}, {"end": 2, "time": 0.5, "cell": [5, 5], "reason": "halted"}]
+    visitor = [{"start": 0, "time": 0.0, "cell": [5, 6]}, {"step": 9, "time": 9.0, "from": [5, 6], "to": [5, 5]}]
+    assert judge(read_records([_record(tmp_path, 0, parked), _record(tmp_path, 1, visitor)]))["overlaps"] == 1  # a parked robot stays
+
+
+def test_a_record_cut_short_by_a_crash_is_read_and_a_bad_one_is_refused_with_its_line(tmp_path):
+    recorder = Recorder(tmp_path / "agent-4.jsonl", 4)
+    recorder.start(0, (2, 2))
+    recorder.move(0, (2, 2), (2, 3))
+    recorder.close()
+    path = tmp_path / "agent-4.jsonl"
+    with open(path, "a") as file:
+        file.write('{"agent": 4, "step": 1, "ti')  # kill -9 in the middle of a line: that move was not announced
+    lines = read_records([path])
+    assert [line.get("to") for line in lines] == [None, [2, 3]]
+    path.write_text('{"agent": 4, "start": 0, "time": 0, "cell": [1, 1]}\nnot json\n{"agent": 4, "end": 0, "time": 1, "cell": [1, 1]}\n')
+    with pytest.raises(ScrimpError, match=r"agent-4.jsonl, line 2: not a record line"):
+        read_records([path])
+    with pytest.raises(ScrimpError, match="cannot read the record"):
+        read_records([tmp_path / "missing.jsonl"])
+    with pytest.raises(ScrimpError, match="cannot write the agent's record"):
+        Recorder(tmp_path / "no" / "such" / "folder.jsonl", 1)
+
+
+def test_an_equivocated_slot_is_distrusted_and_ends_a_wait_for_it():
+    inbox = Inbox()
+    first = State(5, 3, (1, 1), (2, 2), 0, np.zeros(2, np.float32))
+    other = State(5, 3, (1, 2), (2, 2), 0, np.zeros(2, np.float32))
+    result = {}
+    waiter = threading.Thread(target=lambda: result.update(heard=inbox.gather(KIND_STATE, 3, {5}, time.monotonic() + 5, lambda a: True)))
+    inbox.put(KIND_STATE, first)
+    inbox.put(KIND_STATE, other)  # a second, different State for the same slot
+    began = time.monotonic()
+    waiter.start()
+    waiter.join(6)
+    assert time.monotonic() - began < 1 and result["heard"][0] == {}  # nothing to wait for, nothing used
+    assert inbox.distrusted(KIND_STATE, 3) == {5} and inbox.equivocators[5] == 1 and inbox.drops["conflicting"] == 1
+    assert inbox.distrusted(KIND_PROPOSAL, 3) == set()
+
+
+def test_states_carry_the_setup_and_goals_the_epoch_and_bad_ones_are_refused():
+    codec = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
+    state = State(2, 9, (1, 1), (3, 3), 4, np.ones(3, np.float32), Setup(1, 7, 8, 9))
+    decoded = codec.decode(codec.state(state), key_agent=2)
+    assert decoded.setup == Setup(1, 7, 8, 9) and decoded.flags == 4
+    assert Setup(1, 7, 8, 9).differences(Setup(0, 7, 5, 9)) == ["settling", "model"]
+    broken = bytearray(codec.state(state))
+    broken[25] = 9  # no such settling mode
+    with pytest.raises(ProtocolError, match="unknown settling mode 9"):
+        codec.decode(bytes(broken), key_agent=2)
+    goal = codec.decode(codec.goal(GoalAssignment(2, 1, (4, 4), 1_766_000_000_000)), key_agent=2)
+    assert goal.epoch == 1_766_000_000_000 and goal.order > GoalAssignment(2, 99, (4, 4), 1_765_999_999_999).order
+
+
+def test_a_restarted_manager_s_goal_is_taken_and_an_older_one_dropped_and_said_once(capsys):
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", map="empty-10"))
+    key, codec = "scrimp/test/agent/3/goal", agent.codec
+    agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 5, (2, 4), 1000))))
+    agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, 1, (3, 4), 2000))))  # restarted: a later epoch, from 1 again
+    assert agent.inbox.goal.goal == (3, 4)
+    for sequence in (6, 7):  # the old manager's, late
+        agent._on_sample(_Sample(key, codec.goal(GoalAssignment(3, sequence, (5, 4), 1000))))
+    assert agent.inbox.goal.goal == (3, 4) and agent.inbox.drops["old goal"] == 2
+    assert capsys.readouterr().err.count("goal (5, 4) dropped: its manager's epoch 1000") == 1
+
+
+def test_a_member_set_up_differently_is_refused_blocked_counted_for_the_quorum_and_admitted_when_it_agrees(capsys):
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", goal=(10, 2)))
+    for member in (5, 6):
+        agent.members[member].add(f"zid{member}")
+        agent.roster.add(member)
+    zeros = np.zeros(agent.codec.message_size, np.float32)
+    wrong = Setup(agent.setup.settling, agent.setup.map, agent.setup.model ^ 1, agent.setup.seed)
+    agent._on_sample(_Sample("scrimp/test/agent/5/state", agent.codec.state(State(5, 0, (2, 2), (3, 3), 0, zeros, wrong))))
+    assert agent.refused == {5: (2, 2)} and agent.inbox.drops["setup"] == 1 and not agent.inbox.messages
+    assert agent.quorum() == 2 and agent._peers() == ({6}, {6})  # 3 on the roster; it is not waited for
+    assert "member 5 refused: its model differs" in capsys.readouterr().err
+    agent._on_sample(_Sample("scrimp/test/agent/5/state", agent.codec.state(State(5, 0, (2, 2), (3, 3), 0, zeros, agent.setup))))
+    assert agent.refused == {} and 5 in agent.inbox.messages[(KIND_STATE, 0)]
+    leaving = State(6, 1, (4, 4), (3, 3), 4, zeros, agent.setup)
+    agent._on_sample(_Sample("scrimp/test/agent/6/state", agent.codec.state(leaving)))
+    assert agent.roster == {3, 5} and agent.quorum() == 2  # it left: it no longer counts
+
+
+def test_zenoh_errors_read_without_their_rust_source_location():
+    raw = "Unable to connect to any of [tcp/127.0.0.1:1]! at /root/.cargo/registry/src/index.crates.io-6f17d22bba15001f/zenoh-1.4.0/src/net/runtime/orchestrator.rs:433:13."
+    assert zenoh_error_text(raw) == "Unable to connect to any of [tcp/127.0.0.1:1]!"
+    with pytest.raises(ScrimpError) as error:
+        from scrimp_runtime.fleet.agent import ZenohOptions
+
+        ZenohOptions(connect=("tcp/127.0.0.1:1",)).open()
+    assert ".rs:" not in str(error.value) and "cannot open a Zenoh session" in str(error.value)
