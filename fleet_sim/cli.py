@@ -21,10 +21,14 @@ from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
 from scrimp_runtime.world.scenario import Instance, load_instance, random_instance, random_instance_on
 
-from .config import Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
+from .config import MAX_DT, MAX_SEED, MAX_TIME_LIMIT, MIN_DT, Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
 from .planners import InProcessPlanner
 from .render import render
 from .sim import FleetSim, SimReport
+
+# The side of a --map random world: the largest map the project measures (benchmarks/bench_large_map.py).
+# Its physics world takes about 2.5 s and 0.5 GB to build; a side of 100000 would ask for 75 GiB at once.
+MAX_RANDOM_SIDE = 1024
 
 
 def _stop(text: str) -> Stop:
@@ -55,11 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="run the vehicles to completion or the time limit and validate what happened")
     where = run.add_argument_group("scenario")
     where.add_argument("--map", default="warehouse", help=f"built-in map ({', '.join(builtin_map_names())}), a .map file, or 'random'")
-    where.add_argument("--size", type=int, default=20, help="side of a --map random world (default 20)")
+    where.add_argument("--size", type=int, default=20, help=f"side of a --map random world, 2..{MAX_RANDOM_SIDE} (default 20)")
     where.add_argument("--density", type=float, default=0.15, help="obstacle density of a --map random world (default 0.15)")
     where.add_argument("--scen", help="MovingAI .scen file: starts and goals of the first --vehicles entries")
     where.add_argument("--vehicles", type=int, default=16, help="number of vehicles (default 16)")
-    where.add_argument("--seed", type=int, default=0, help="seed of the starts, goals, planner draws and disturbances")
+    where.add_argument("--seed", type=int, default=0, help="seed of the starts, goals, planner draws and disturbances, 0..2**64-1 (default 0)")
     where.add_argument("--runs", type=int, default=1, help="validate seeds SEED .. SEED+RUNS-1 (default 1)")
     where.add_argument("--lifelong", action="store_true", help="a vehicle that reaches its goal gets a new one; runs to --time-limit")
     plan = run.add_argument_group("planner")
@@ -74,8 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     physics.add_argument("--mass", type=float, default=20.0, help="vehicle mass, kg (default 20)")
     physics.add_argument("--max-speed", type=float, default=1.0, help="m/s (default 1.0)")
     physics.add_argument("--max-accel", type=float, default=1.0, help="m/s^2, braking too (default 1.0)")
-    physics.add_argument("--dt", type=float, default=0.02, help="physics and control step, s (default 0.02)")
-    physics.add_argument("--time-limit", type=float, default=1200.0, help="simulated seconds before the run is called (default 1200)")
+    physics.add_argument("--dt", type=float, default=0.02, help=f"physics and control step, {MIN_DT:g}..{MAX_DT:g} s (default 0.02)")
+    physics.add_argument("--time-limit", type=float, default=1200.0,
+                         help=f"simulated seconds before the run is called, at most {MAX_TIME_LIMIT:g} (default 1200)")
     disturb = run.add_argument_group("disturbances (seeded)")
     disturb.add_argument("--speed-spread", type=float, default=0.0, help="top speeds drawn in [max*(1-s), max] (default 0)")
     disturb.add_argument("--actuator-noise", type=float, default=0.0, help="acceleration noise, fraction of the limit (default 0)")
@@ -98,6 +103,8 @@ def _scenario(args: argparse.Namespace, seed: int) -> Instance:
     if args.map == "random":
         if args.scen:
             raise FleetSimError("--scen gives its own map: use --map with the .map file, not random")
+        if not 2 <= args.size <= MAX_RANDOM_SIDE:
+            raise FleetSimError(f"--size {args.size}: the side of a random world must be in 2..{MAX_RANDOM_SIDE}")
         return random_instance(seed, args.vehicles, args.size, args.density)
     if args.scen:
         return load_instance(args.scen, args.vehicles, map_path=args.map if args.map.endswith(".map") else None)
@@ -173,6 +180,10 @@ def summary(report: SimReport) -> str:
 def run_command(args: argparse.Namespace) -> int:
     if args.runs < 1:
         raise FleetSimError(f"--runs must be at least 1, got {args.runs}")
+    if not 0 <= args.seed <= MAX_SEED - (args.runs - 1):  # every seed SEED..SEED+RUNS-1 is the planner's
+        runs = f" with --runs {args.runs}" if args.runs > 1 else ""
+        last = ", as must SEED+RUNS-1" if args.runs > 1 else ""
+        raise FleetSimError(f"--seed {args.seed}{runs}: seed must be an integer in 0..2**64-1{last}")
     if args.render and not args.render.lower().endswith((".gif", ".png")):
         raise FleetSimError(f"--render: the file must end in .gif or .png, got {args.render!r}")
     reports = []

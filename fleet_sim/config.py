@@ -10,6 +10,13 @@ import numpy as np
 from scrimp_runtime.errors import ScrimpError
 
 
+MAX_SEED = 2**64 - 1  # the planner's keyed draws take the seed as one 64-bit word
+# The physics step: contacts are missed above 50 ms; below 1 ms a 1200 s run takes over a million steps
+# for nothing (the default, 20 ms, integrates the vehicles' 1 m/s^2 within a millimetre).
+MIN_DT, MAX_DT = 1e-3, 0.05
+MAX_TIME_LIMIT = 86400.0  # one simulated day: a lifelong run stops only at its time limit
+
+
 class FleetSimError(ScrimpError):
     """A simulation that cannot be set up as asked (the message names the field and what is allowed)."""
 
@@ -110,8 +117,10 @@ class SimConfig:
             _positive("SimConfig", name, getattr(self, name))
         if not (isinstance(self.clearance, (int, float)) and self.clearance >= 0):
             raise FleetSimError(f"SimConfig.clearance must be >= 0 m, got {self.clearance!r}")
-        if self.dt > 0.05:
-            raise FleetSimError(f"SimConfig.dt must be at most 0.05 s (contacts are missed otherwise), got {self.dt!r}")
+        if not MIN_DT <= self.dt <= MAX_DT:
+            raise FleetSimError(f"SimConfig.dt must be in {MIN_DT:g}..{MAX_DT:g} s (contacts are missed above; below, a run takes millions of steps), got {self.dt!r}")
+        if self.time_limit > MAX_TIME_LIMIT:
+            raise FleetSimError(f"SimConfig.time_limit must be at most {MAX_TIME_LIMIT:g} s (a simulated day), got {self.time_limit!r}")
         # the footprint, its tracking tolerance and the clearance must fit in one cell with room to spare:
         # a vehicle centred in a one-cell aisle then keeps a gap to both walls
         room = self.cell_size / 2 - self.vehicle.radius - self.waypoint_tolerance - self.clearance

@@ -34,7 +34,7 @@ import numpy as np
 from scrimp_runtime.world.grid import GridMap
 from scrimp_runtime.world.scenario import validate_agents
 
-from .config import FleetSimError, SimConfig
+from .config import MAX_SEED, FleetSimError, SimConfig
 from .execution import dispatch
 from .physics import Contact, PhysicsWorld
 from .planners import PlannerBackend
@@ -110,6 +110,8 @@ class FleetSim:
         for stop in self.config.disturbances.stops:
             if stop.vehicle >= len(starts):
                 raise FleetSimError(f"Stop.vehicle {stop.vehicle} does not exist: the fleet has vehicles 0..{len(starts) - 1}")
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= MAX_SEED:
+            raise FleetSimError(f"FleetSim seed must be an integer in 0..2**64-1, got {seed!r}")
         if frame_interval is not None and not frame_interval > 0:
             raise FleetSimError(f"frame_interval must be > 0 s or None, got {frame_interval!r}")
         self.grid, self.planner, self.seed = grid, planner, int(seed)
