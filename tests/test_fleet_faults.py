@@ -399,3 +399,35 @@ def test_zenoh_errors_read_without_their_rust_source_location():
 
         ZenohOptions(connect=("tcp/127.0.0.1:1",)).open()
     assert ".rs:" not in str(error.value) and "cannot open a Zenoh session" in str(error.value)
+
+
+def test_scrimp_agent_refuses_a_model_computing_nan_at_load_with_one_line(tmp_path):
+    """Before, such a package loaded, every State and Proposal was dropped as malformed, and the fleet stalled in silence."""
+    from .test_model_package import _nan_output
+
+    broken = tmp_path / "nan-model"
+    shutil.copytree(bundled_model_path(), broken)
+    _nan_output(broken / "heads.onnx", "logits")
+    done = subprocess.run([sys.executable, "-m", "scrimp_runtime.fleet.cli", "agent", "--fleet", "nan", "--id", "0", "--start", "1,1",
+                           "--map", "empty-10", "--model", str(broken), "--connect", "tcp/127.0.0.1:1"], capture_output=True, timeout=60)
+    err = done.stderr.decode().strip().splitlines()
+    assert done.returncode == 2 and len(err) == 1, done.stderr.decode()
+    assert err[0].startswith("scrimp-agent: error: ") and "logits of the heads graph is not finite (nan)" in err[0]
+
+
+def test_a_member_whose_messages_are_all_malformed_is_named_once_after_a_while(capsys, monkeypatch):
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", map="empty-10", goal=(8, 2)))
+    agent.members[5].add("zid5")
+    payload = bytearray(agent.codec.proposal(Proposal(5, 0, 1, 0.0, np.full(5, 0.2), None, None, None, None, settling="pibt")))
+    payload[34:42] = np.array([np.nan]).tobytes()  # a NaN in its policy, as a broken model sends
+    agent._on_sample(_Sample("scrimp/test/agent/5/proposal", bytes(payload)))
+    agent._say_what_peers_do()
+    assert "member 5" not in capsys.readouterr().err  # not yet: one bad message is no trend
+    clock = time.monotonic() + 6
+    monkeypatch.setattr(time, "monotonic", lambda: clock)
+    for _ in range(3):
+        agent._on_sample(_Sample("scrimp/test/agent/5/proposal", bytes(payload)))
+        agent._say_what_peers_do()
+    err = capsys.readouterr().err
+    assert err.count("every proposal of member 5 for 6 s was dropped as malformed (malformed: non-finite policy)") == 1, err
+    assert agent.inbox.drops["malformed"] == 4
