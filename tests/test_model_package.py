@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from scrimp_runtime import GridMap
-from scrimp_runtime.planning.model import ModelError, bundled_model_path, load_model
+from scrimp_runtime.planning.model import MANIFEST_SIZES, ModelError, bundled_model_path, load_model
 from scrimp_runtime.planning.planner import Planner
 
 
@@ -76,8 +76,6 @@ def test_manifest_metadata_of_the_wrong_type_or_range_is_one_error_naming_the_fi
 
 
 def test_the_sizes_are_bounded_before_anything_of_their_size_is_allocated():
-    from scrimp_runtime.planning.model import MANIFEST_SIZES
-
     assert MANIFEST_SIZES["feature_size"][1] * 4 * 64 < 2**30  # the calibration's 64-agent probe of the largest layer: under 1 GiB
     assert all(low >= 1 for low, _ in MANIFEST_SIZES.values())
 
