@@ -112,3 +112,18 @@ def test_a_package_whose_graphs_compute_nan_is_refused_at_load(tmp_path, graph, 
     with pytest.raises(ModelError) as info:
         load_model(copy)
     assert f"{copy}: output {output} of the {graph} graph is not finite (nan)" in str(info.value), str(info.value)
+
+
+def test_a_manifest_that_is_a_fifo_or_a_device_is_refused_at_once(tmp_path):
+    import os
+    import shutil
+
+    from scrimp_runtime.planning.model import ModelError, bundled_model_path, load_model
+
+    for name, make in (("fifo", lambda p: os.mkfifo(p)), ("zero", lambda p: os.symlink("/dev/zero", p))):
+        copy = tmp_path / name
+        shutil.copytree(bundled_model_path(), copy)
+        (copy / "model.json").unlink()
+        make(copy / "model.json")
+        with pytest.raises(ModelError, match="model.json.*not a regular file"):
+            load_model(copy)

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ScrimpError
+from ..errors import MapFormatError, ScrimpError
+from ..world.grid import read_text_file
 from ..world.observation import NUM_CHANNELS, OBSERVATION_LAYOUT_VERSION, VECTOR_SIZE
 from ..world.rules import ACTION_NAMES
 
@@ -319,8 +320,10 @@ def _check_manifest(path: Path) -> ModelInfo:
     if not path.is_dir():
         raise ModelError(f"{path}: a model package is a folder with model.json and three .onnx graphs")
     try:
-        manifest = json.loads(manifest_path.read_bytes().decode("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        manifest = json.loads(read_text_file(manifest_path, "model manifest"))  # a regular file of bounded size, never a FIFO
+    except MapFormatError as error:
+        raise ModelError(str(error)) from None
+    except json.JSONDecodeError as error:
         raise ModelError(f"{manifest_path}: cannot read the manifest: {error}") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("metadata", {}), dict):
         raise ModelError(f"{manifest_path}: the manifest must be a JSON object whose 'metadata' is an object")
