@@ -321,8 +321,8 @@ def _check_manifest(path: Path) -> ModelInfo:
         raise ModelError(f"{path}: a model package is a folder with model.json and three .onnx graphs")
     try:
         manifest = json.loads(read_text_file(manifest_path, "model manifest"))  # a regular file of bounded size, never a FIFO
-    except MapFormatError as error:
-        raise ModelError(str(error)) from None
+    except MapFormatError as error:  # it names the file
+        raise ModelError(f"cannot read the manifest: {error}") from None
     except json.JSONDecodeError as error:
         raise ModelError(f"{manifest_path}: cannot read the manifest: {error}") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("metadata", {}), dict):
