@@ -265,8 +265,8 @@ def _verdict(result) -> str:
         verdict += " (somebody else stopped the fleet)"
     if result.records is not None:
         records = result.records
-        safety = (f"collisions {result.collisions} in the steps the manager heard; {records['overlaps']} cells held by two agents at "
-                  f"once in the agents' own records ({records['moves']} moves of {records['agents']} agents)")
+        safety = (f"collisions {result.collisions} in the steps the manager heard; {records['overlaps']} times two agents held one "
+                  f"cell at once in the agents' own records ({records['moves']} moves of {records['agents']} agents)")
     else:
         safety = f"collisions {result.collisions} in the steps the manager heard (scrimp-fleet judge reads the agents' --record files: every step)"
     return f"{verdict}; {safety}; {1000 * result.seconds_per_step:.1f} ms per step, {result.wall_s:.1f} s wall"
