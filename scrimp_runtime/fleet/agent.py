@@ -387,7 +387,7 @@ class Agent:
         self.refused: dict[int, tuple[int, int]] = {}  # member whose setup differs -> its last reported cell (blocked)
         self.setup = fingerprint(self.planner.tie_break, self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
         self._told: set = set()  # what it said once on stderr (refused setups, old goals, equivocators, malformed peers)
-        self._malformed_since: dict[int, tuple[float, str]] = {}  # member -> since when its messages are malformed, and why
+        self._malformed_since: dict[tuple[int, str], tuple[float, str]] = {}  # (member, leaf) -> since when those are malformed, and why
         self._isolated_since: float | None = None  # when it last lost the quorum (None: it has one)
         self.failure = ""
         self.recorder: Recorder | None = None
