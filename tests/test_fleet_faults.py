@@ -114,8 +114,13 @@ def test_launch_timeout_is_a_hard_bound_even_when_its_router_dies(tmp_path):
         while len(children) < 7 and time.monotonic() - began < timeout:  # the router and the six agents
             children = Path(f"/proc/{launch.pid}/task/{launch.pid}/children").read_text().split()
             time.sleep(0.2)
-        router = next(int(child) for child in children if b"router" in Path(f"/proc/{child}/cmdline").read_bytes())
-        time.sleep(4)  # the agents load their model, join and step (0.3 s a step)
+        commands = {int(child): Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0") for child in children}
+        router = next(pid for pid, argv in commands.items() if b"router" in argv)
+        records = [Path(argv[argv.index(b"--record") + 1].decode()) for argv in commands.values() if b"--record" in argv]
+        while not any(path.exists() and path.read_text() for path in records):  # an agent has begun stepping
+            assert time.monotonic() - began < timeout, "the fleet did not start"
+            time.sleep(0.1)
+        time.sleep(1.0)  # a few steps in (0.3 s a step)
         os.kill(router, signal.SIGKILL)
         out, err = launch.communicate(timeout=timeout + 30)
     finally:
