@@ -436,3 +436,47 @@ def test_a_member_whose_messages_are_all_malformed_is_named_once_after_a_while(c
     err = capsys.readouterr().err
     assert err.count("every proposal of member 5 for 6 s was dropped as malformed (malformed: non-finite policy)") == 1, err
     assert agent.inbox.drops["malformed"] == 4
+
+
+def test_with_a_second_router_configured_the_fleet_moves_over_when_the_first_dies(tmp_path):
+    """Two routers, the second linked to the first; every session is given both endpoints (it uses the first
+    it reaches). Killing the router they use, they move over to the other and the fleet solves."""
+    from scrimp_runtime.fleet.agent import ZenohOptions
+    from scrimp_runtime.fleet.manager import agent_command, free_port
+
+    first, second = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    routers = [subprocess.Popen(router_command(first), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)]
+    assert b"listening" in routers[0].stdout.readline()
+    routers.append(subprocess.Popen(router_command(second) + ["--connect", first], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL))
+    assert b"listening" in routers[1].stdout.readline()
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 4, seed=31)
+    records = [tmp_path / f"agent-{k}.jsonl" for k in range(4)]
+    agents = [subprocess.Popen(agent_command("tworouters", k, instance.starts[k], first, map_spec="empty-10", seed=31, model=None,
+                                             extra=["--connect", second, "--record", str(records[k]), *FAST]),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for k in range(4)]
+    session = zenoh.open(ZenohOptions(connect=(first, second)).config())
+    try:
+        manager = FleetManager(session, "tworouters", grid)
+        manager.wait_for(set(range(4)), timeout=60)
+        used = {str(z) for z in session.info.routers_zid()}
+        manager.assign({k: tuple(int(v) for v in instance.goals[k]) for k in range(4)})
+        time.sleep(0.3)
+        manager.start()
+        while (max(manager.states) if manager.states else -1) < 3:
+            time.sleep(0.05)
+        routers[0].kill()
+        routers[0].wait()
+        done = manager.wait_until_on_goal(set(range(4)), max_steps=300, timeout=60)
+        moved_to = {str(z) for z in session.info.routers_zid()}
+        manager.stop()
+        statuses = [agent.wait(30) for agent in agents]
+        manager.close()
+    finally:
+        session.close()
+        for process in [*agents, *routers]:
+            if process.poll() is None:
+                process.kill()
+    assert done is not None and statuses == [0, 0, 0, 0]
+    assert moved_to and moved_to != used  # the sessions were on the first router and are now on the second
+    assert judge(read_records(records))["overlaps"] == 0
