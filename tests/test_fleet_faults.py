@@ -330,8 +330,11 @@ def test_a_record_cut_short_by_a_crash_is_read_and_a_bad_one_is_refused_with_its
     path.write_text('{"agent": 4, "start": 0, "time": 0, "cell": [1, 1]}\nnot json\n{"agent": 4, "end": 0, "time": 1, "cell": [1, 1]}\n')
     with pytest.raises(ScrimpError, match=r"agent-4.jsonl, line 2: not a record line"):
         read_records([path])
-    with pytest.raises(ScrimpError, match="cannot read the record"):
+    with pytest.raises(ScrimpError, match="missing.jsonl: cannot read agent record"):
         read_records([tmp_path / "missing.jsonl"])
+    os.mkfifo(tmp_path / "fifo.jsonl")
+    with pytest.raises(ScrimpError, match="is a FIFO, not a regular file"):
+        read_records([tmp_path / "fifo.jsonl"])
     with pytest.raises(ScrimpError, match="cannot write the agent's record"):
         Recorder(tmp_path / "no" / "such" / "folder.jsonl", 1)
 

@@ -404,7 +404,7 @@ def test_a_file_over_the_size_bound_is_refused_without_reading_it(tmp_path, monk
 
     monkeypatch.setattr(grid_module, "MAX_TEXT_FILE_BYTES", 64)
     path = write(tmp_path, "big.map", HEADER + "....\n" * 20)
-    with pytest.raises(MapFormatError, match=r"big.map: cannot read map file: 133 bytes, over the 64-byte bound of map and scenario files"):
+    with pytest.raises(MapFormatError, match=r"big.map: cannot read map file: 133 bytes, over the 64-byte bound of the text files it reads \(maps, scenarios, manifests, records\)"):
         GridMap.from_movingai(path)
     assert grid_module.MAX_TEXT_FILE_BYTES == 64 and GridMap.from_movingai(write(tmp_path, "small.map", HEADER + "....\n" * 3)).shape == (3, 4)
 

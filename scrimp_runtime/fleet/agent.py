@@ -390,7 +390,7 @@ class Agent:
         self._malformed_since: dict[tuple[int, str], tuple[float, str]] = {}  # (member, leaf) -> since when those are malformed, and why
         self._isolated_since: float | None = None  # when it last lost the quorum (None: it has one)
         self.failure = ""
-        self.recorder: Recorder | None = None
+        self.recorder = Recorder(config.record, self.id) if config.record else None  # opened now: a bad path fails before joining
         self._restart_episode()
 
     # ------------------------------------------------------------------ own state
@@ -757,8 +757,6 @@ class Agent:
             }
             self._session, self._remote, self._publishers = session, remote, publishers
             cpu_began = time.process_time()
-            if self.config.record:
-                self.recorder = Recorder(self.config.record, self.id)
             try:
                 self._loop(publishers)
                 self.cpu_seconds = time.process_time() - cpu_began

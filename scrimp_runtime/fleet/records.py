@@ -29,9 +29,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-from ..errors import ScrimpError
-
-MAX_RECORD_BYTES = 256 * 1024 * 1024  # a record is read whole: one agent's day of moves is far below this
+from ..errors import MapFormatError, ScrimpError
+from ..world.grid import read_text_file
 
 
 class Recorder:
@@ -62,15 +61,15 @@ class Recorder:
 
 
 def read_records(paths) -> list[dict]:
-    """Every line of the record files ``paths``, checked (a ``ScrimpError`` names the file and line)."""
+    """Every line of the record files ``paths``, checked (a ``ScrimpError`` names the file and line). Each is
+    read whole, as maps are: a regular file of at most ``world.grid.MAX_TEXT_FILE_BYTES`` (64 MiB: some
+    600,000 moves)."""
     lines = []
     for path in map(Path, paths):
         try:
-            if path.stat().st_size > MAX_RECORD_BYTES:
-                raise ScrimpError(f"{path}: a record of more than {MAX_RECORD_BYTES} bytes")
-            text = path.read_text(encoding="utf-8")
-        except OSError as error:
-            raise ScrimpError(f"cannot read the record {path}: {error.strerror}") from None
+            text = read_text_file(path, "agent record")  # a regular file of bounded size, never a FIFO
+        except MapFormatError as error:
+            raise ScrimpError(str(error)) from None
         for number, line in enumerate(text.splitlines(), 1):
             if not line.strip():
                 continue
@@ -148,4 +147,4 @@ def judge(lines: list[dict]) -> dict:
     return {"overlaps": len(overlaps), "agents": len({e["agent"] for e in lines}), "moves": moves, "where": overlaps[:20]}
 
 
-__all__ = ["MAX_RECORD_BYTES", "Recorder", "judge", "occupancy", "read_records"]
+__all__ = ["Recorder", "judge", "occupancy", "read_records"]

@@ -226,7 +226,7 @@ def builtin_map_names() -> list[str]:
 
 
 def read_text_file(path: Path, what: str) -> str:
-    """The text of a map or scenario file; a missing, unreadable, non-regular, oversized or non-text file
+    """The text of a map, scenario, manifest or record file; a missing, unreadable, non-regular, oversized or non-text file
     is a ``MapFormatError`` naming the path. A UTF-8 byte order mark is dropped.
 
     Only regular files are read: ``os.stat`` (which follows symlinks) is checked before anything is
@@ -245,7 +245,7 @@ def read_text_file(path: Path, what: str) -> str:
     except OSError as error:
         raise MapFormatError(f"{path}: cannot read {what}: {error.strerror or error}") from error
     if len(data) > MAX_TEXT_FILE_BYTES:
-        raise MapFormatError(f"{path}: cannot read {what}: over the {MAX_TEXT_FILE_BYTES}-byte bound of map and scenario files")
+        raise MapFormatError(f"{path}: cannot read {what}: over the {MAX_TEXT_FILE_BYTES}-byte bound of the text files it reads (maps, scenarios, manifests, records)")
     try:
         return data.decode("utf-8-sig")  # (the "-sig" drops a leading byte order mark, which some editors write)
     except UnicodeDecodeError as error:
@@ -261,7 +261,7 @@ def _check_regular(path: Path, info: os.stat_result, what: str) -> None:
         kind = next((name for test, name in kinds if test(info.st_mode)), "not a file")
         raise MapFormatError(f"{path}: cannot read {what}: {os.path.realpath(path)} is {kind}, not a regular file")
     if info.st_size > MAX_TEXT_FILE_BYTES:
-        raise MapFormatError(f"{path}: cannot read {what}: {info.st_size} bytes, over the {MAX_TEXT_FILE_BYTES}-byte bound of map and scenario files")
+        raise MapFormatError(f"{path}: cannot read {what}: {info.st_size} bytes, over the {MAX_TEXT_FILE_BYTES}-byte bound of the text files it reads (maps, scenarios, manifests, records)")
 
 
 def check_map_cells(height: int, width: int, source: str, error: type[ScrimpError] = MapFormatError) -> None:
