@@ -483,3 +483,17 @@ def test_with_a_second_router_configured_the_fleet_moves_over_when_the_first_die
     assert done is not None and statuses == [0, 0, 0, 0]
     assert moved_to and moved_to != used  # the sessions were on the first router and are now on the second
     assert judge(read_records(records))["overlaps"] == 0
+
+
+def test_a_start_or_tick_past_the_last_step_is_refused_and_the_step_counter_ends_in_range():
+    from scrimp_runtime.fleet.protocol import CONTROL_START, MAX_STEP, Control, HEADER
+
+    codec = Codec("test", 10, 10, lstm_size=4, message_size=3, buffer_capacity=8)
+    assert codec.decode(codec.control(Control(0, MAX_STEP, CONTROL_START))).step == MAX_STEP
+    for step in (MAX_STEP + 1, -1):
+        with pytest.raises(ProtocolError, match="control for step"):
+            codec.decode(codec.control(Control(0, step, CONTROL_START)))
+    state = State(1, MAX_STEP + 1, (1, 1), (2, 2), 4, np.zeros(3, np.float32))
+    assert HEADER.unpack_from(codec.state(state))[5] == MAX_STEP + 1  # the last State after the last step fits the header
+    with pytest.raises(ScrimpError, match="a start step is an integer in 0..2147483646"):
+        FleetManager.start(object.__new__(FleetManager), MAX_STEP + 1)

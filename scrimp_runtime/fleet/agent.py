@@ -77,6 +77,7 @@ from .protocol import (
     KIND_COMMIT,
     KIND_PROPOSAL,
     KIND_STATE,
+    MAX_STEP,
     STEP_KINDS,
     Codec,
     Commit,
@@ -813,7 +814,8 @@ class Agent:
         if self.recorder is not None:
             self.recorder.start(step, self.cell)
         ended = "stopped"
-        while not self._stop.is_set() and (self.config.max_steps is None or step < self.config.max_steps):
+        limit = MAX_STEP if self.config.max_steps is None else min(self.config.max_steps, MAX_STEP)
+        while not self._stop.is_set() and step < limit:
             began, cpu, thread_cpu = time.monotonic(), time.process_time(), time.thread_time()
             ahead = self._fleet_step()
             if ahead > step + 1:  # fell behind the fleet: skip ahead and warm up

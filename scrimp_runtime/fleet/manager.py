@@ -37,7 +37,7 @@ from .agent import ZenohOptions
 from ..world.episodic_buffer import EpisodicBuffer
 from ..errors import ScrimpError
 from .scheduling import SCHED_POLICIES, shared_cores_policy
-from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
+from .protocol import CONTROL_START, CONTROL_STOP, CONTROL_TICK, MAX_STEP, Codec, Control, GoalAssignment, ProtocolError, State, agent_of_key, keys
 from ..world.grid import GridMap
 from ..world.metrics import EpisodeRecorder
 from ..planning.model import load_model
@@ -145,6 +145,8 @@ class FleetManager:
 
     def start(self, step: int = 0) -> None:
         """Say start: the agents begin at ``step`` (0 for a new run; a fleet's own numbering, carried on)."""
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or not 0 <= step <= MAX_STEP:
+            raise ScrimpError(f"a start step is an integer in 0..{MAX_STEP}, got {step!r}")
         self.session.put(self.keys["control"], self.codec.control(Control(0, int(step), CONTROL_START)))
 
     def stop(self) -> None:

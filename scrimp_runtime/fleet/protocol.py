@@ -37,6 +37,7 @@ VERSION = 5  # 2: the proposal carries the agent's priority for the collision sh
 SETTLING_MODES = ("pibt", "value", "random", "stop")  # a proposal's settling byte is the index here (Planner's SETTLE_MODES)
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
+MAX_STEP = 2**31 - 2  # the header's step is an i32: the last step an agent takes, so that its last State still fits
 HEADER = struct.Struct("<2sBBIIi")
 KIND_STATE, KIND_PROPOSAL, KIND_COMMIT, KIND_GOAL, KIND_CONTROL, KIND_REQUEST = 1, 2, 3, 4, 5, 6
 STEP_KINDS = (KIND_STATE, KIND_PROPOSAL, KIND_COMMIT)  # the messages of a step's three phases, in order
@@ -287,6 +288,8 @@ class Codec:
             (command,) = _CONTROL.unpack_from(body)
             if command not in (CONTROL_START, CONTROL_STOP, CONTROL_TICK):
                 raise ProtocolError("malformed", f"unknown control command {command}")
+            if not 0 <= step <= MAX_STEP:
+                raise ProtocolError("malformed", f"control for step {step} (0..{MAX_STEP})")
             return Control(agent, step, command)
         if kind == KIND_REQUEST:
             _expect(body, _REQUEST.size)
