@@ -497,3 +497,30 @@ def test_a_start_or_tick_past_the_last_step_is_refused_and_the_step_counter_ends
     assert HEADER.unpack_from(codec.state(state))[5] == MAX_STEP + 1  # the last State after the last step fits the header
     with pytest.raises(ScrimpError, match="a start step is an integer in 0..2147483646"):
         FleetManager.start(object.__new__(FleetManager), MAX_STEP + 1)
+
+
+def test_an_agent_whose_model_turns_non_finite_mid_run_halts_before_proposing(monkeypatch):
+    """The load probe refuses a package that is broken everywhere; one that is broken only on some
+    observations is caught at the step: the agent stops before it publishes a proposal nobody could read."""
+    import dataclasses
+
+    from scrimp_runtime.fleet.agent import Halted
+
+    agent = Agent(AgentConfig(agent_id=3, start=(1, 4), fleet="test", map="empty-10", goal=(8, 2)))
+    sent = []
+
+    class Publisher:
+        def put(self, payload):
+            sent.append(payload[3])  # the kind byte
+
+    agent._publishers = {leaf: Publisher() for leaf in ("state", "proposal", "commit")}
+    real = agent.planner.forward
+
+    def broken(*args, **kwargs):
+        result = real(*args, **kwargs)
+        return dataclasses.replace(result, policies=np.full_like(result.policies, np.nan))
+
+    monkeypatch.setattr(agent.planner, "forward", broken)
+    with pytest.raises(Halted, match=r"its model's outputs are not finite at step 0 .*holding cell \(1, 4\)"):
+        agent._step(0, agent._publishers, joining=False)
+    assert sent == [KIND_STATE] and agent.cell == (1, 4)  # its state went out, no proposal, and it did not move
