@@ -524,3 +524,69 @@ def test_an_agent_whose_model_turns_non_finite_mid_run_halts_before_proposing(mo
     with pytest.raises(Halted, match=r"its model's outputs are not finite at step 0 .*holding cell \(1, 4\)"):
         agent._step(0, agent._publishers, joining=False)
     assert sent == [KIND_STATE] and agent.cell == (1, 4)  # its state went out, no proposal, and it did not move
+
+
+def test_a_split_fleet_moves_only_on_its_majority_side_and_rejoins_when_healed(tmp_path):
+    """Routers A and B meet only through hub C; agents 0-2 use A, agents 3-4 use B. Killing C splits the
+    fleet: the side of three (a majority of five) goes on, the side of two holds. With C back, the two
+    skip to the fleet's step, and the fleet solves with no cell ever held by two agents."""
+    from scrimp_runtime.fleet.agent import ZenohOptions
+    from scrimp_runtime.fleet.manager import agent_command, free_port
+
+    hub, side_a, side_b = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+
+    def router(listen, connect=None):
+        process = subprocess.Popen(router_command(listen) + (["--connect", connect] if connect else []), stdout=subprocess.PIPE,
+                                   stderr=subprocess.DEVNULL)
+        assert b"listening" in process.stdout.readline()
+        return process
+
+    routers = {"hub": router(hub)}
+    routers.update(a=router(side_a, hub), b=router(side_b, hub))
+    grid = GridMap.builtin("empty-10")
+    starts = [(0, 0), (0, 2), (0, 4), (0, 9), (2, 9)]  # everyone has a long way to go: agents 3 and 4 would move if they could
+    goals = [(9, 0), (9, 2), (9, 4), (9, 9), (9, 7)]
+    records = [tmp_path / f"agent-{k}.jsonl" for k in range(5)]
+    agents = [subprocess.Popen(agent_command("split", k, starts[k], side_a if k < 3 else side_b, map_spec="empty-10", seed=41,
+                                             model=None, extra=["--record", str(records[k]), "--isolation-timeout", "60", *FAST, "--step-period", "0.3"]),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for k in range(5)]
+    session = zenoh.open(ZenohOptions(connect=(side_a,)).config())
+    try:
+        manager = FleetManager(session, "split", grid)
+        manager.wait_for(set(range(5)), timeout=60)
+        manager.assign(dict(enumerate(goals)))
+        time.sleep(0.3)
+        manager.start()
+        while (max(manager.states) if manager.states else -1) < 2:
+            time.sleep(0.02)
+        routers["hub"].kill()
+        routers["hub"].wait()
+        split_at, split_time = max(manager.states), time.time()
+        time.sleep(4)
+        heal_time = time.time()
+
+        def latest(agent):
+            with manager.lock:
+                return max((t for t in manager.states if agent in manager.states[t]), default=-1)
+
+        during = [latest(agent) for agent in range(5)]
+        routers["hub"] = router(hub)
+        done = manager.wait_until_on_goal(set(range(5)), max_steps=400, timeout=60)
+        manager.stop()
+        outputs = [agent.communicate(timeout=30) for agent in agents]
+        manager.close()
+    finally:
+        session.close()
+        for process in [*agents, *routers.values()]:
+            if process.poll() is None:
+                process.kill()
+    lines = read_records(records)
+    verdict = judge(lines)
+    assert min(during[:3]) >= split_at + 5, during  # the majority side went on (as the manager on side A heard it)
+    split_moves = [line for line in lines if "to" in line and split_time + 1.0 < line["time"] < heal_time]  # (1 s: the step in flight)
+    assert {line["agent"] for line in split_moves} == {0, 1, 2}  # in their own records the majority moved, the minority never
+    assert verdict["overlaps"] == 0 and verdict["agents"] == 5
+    assert done is not None and all(agent.returncode == 0 for agent in agents)
+    for k in (3, 4):
+        err = outputs[k][1].decode()
+        assert "no quorum at step" in err and "joining it there" in err, err[-600:]

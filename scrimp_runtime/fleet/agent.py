@@ -638,8 +638,10 @@ class Agent:
             if now - self._isolated_since > config.isolation_timeout:
                 raise Halted(f"no quorum for {config.isolation_timeout:g} s (heard {len(states) + 1} of the {self.quorum()} members "
                                f"needed at step {step}; is the router up?): stopped, holding cell {self.cell}")
-            if self._fleet_step() > step + 1:
-                return None  # the fleet went on without us (we were cut off): join it where it is
+            if (ahead := self._fleet_step()) > step + 1:  # the fleet went on without us (we were cut off): join it where it is
+                print(f"agent {self.id}: the fleet went on to step {ahead} while it held at step {step}: joining it there",
+                      file=sys.stderr, flush=True)
+                return None
             if now >= resend:
                 self._answer(KIND_STATE, step, lost=True)  # the same bytes again, for whoever missed them
                 resend = now + config.phase_timeout
