@@ -1,0 +1,202 @@
+"""A real-time LaCAM over a team's joint configurations, kept across steps (work in progress: not yet a
+settling mode of ``Planner``).
+
+PIBT decides one joint move and never looks back, so two agents that must trade places in a dead end
+(both would first have to back out) circle forever. LaCAM (Okumura, AAAI 2023) searches the graph of
+joint configurations depth first, with PIBT as the generator of each successor and a lazy tree of
+low-level constraints ("agent i goes to cell v") per configuration, so that every successor is
+eventually generated: it is complete. Real-Time LaCAM (Liang, Veerapaneni et al., SoCS 2025) keeps that
+search across steps under a per-step budget and executes one step of it at a time; it stays complete.
+
+``RealTimeLaCAM.step`` does that for one team:
+
+1. it expands the search by up to ``node_budget`` configurations (and ``ms_budget`` milliseconds) from
+   where the depth-first search stands, as ``training/expert/lacam.py`` does offline (the same PIBT:
+   ``pibt.joint_move`` without rotations, candidates by ``pibt.CandidateOrder``);
+2. it picks the node to head for: the goal configuration once the search has found it, else the top
+   of the search's stack (the configuration the search is working on);
+3. it returns the first joint move on the tree path from the team's configuration to that node: down
+   to a child, or up to the parent (the reverse of a joint move the search generated, which has no
+   vertex conflict, no swap and no rotation either).
+
+Every configuration the agents stand on is a node of the tree, so the agents follow the search: when it
+backs off from a dead end, so do they, and once it reaches the goal they walk there. The explored
+configurations are kept between steps and forgotten when the team's configuration is not the one the
+last step returned, or its goals change (a new search from there).
+
+Candidate order: the configuration the team stands on, when the search meets it for the first time,
+ranks each agent's cells by ``preference`` (the SCRIMP policy, as the shield does) when one is given;
+every deeper configuration by distance (the policy would need hypothetical observations there).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+
+from ..world.distance import DistanceCache
+from .pibt import CandidateOrder, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
+
+DEFAULT_NODE_BUDGET = 64  # configurations expanded per step
+DEFAULT_MS_BUDGET = 50.0  # and at most this long
+
+
+class _Node:
+    """A configuration of the search: its parent, its PIBT priorities and decision order, and its lazy tree
+    of low-level constraints (``(parent, agent, cell, depth)`` tuples; None is the root: no constraint)."""
+
+    __slots__ = ("config", "parent", "priority", "order", "tree", "ranked")
+
+    def __init__(self, config: tuple[int, ...], parent, priority: np.ndarray, agent_ids: np.ndarray) -> None:
+        self.config, self.parent, self.priority = config, parent, priority
+        self.order = decision_order(priority, agent_ids)
+        self.tree: deque = deque([None])
+        self.ranked = None  # (candidates, occupant), made when the search first generates a successor of it
+
+
+class RealTimeLaCAM:
+    """The search of one team (agents in a fixed order, cells as compact ids of ``distances.graph``)."""
+
+    def __init__(self, distances: DistanceCache, goals: np.ndarray, *, seed: int, agent_ids: np.ndarray | None = None,
+                 node_budget: int = DEFAULT_NODE_BUDGET, ms_budget: float | None = DEFAULT_MS_BUDGET) -> None:
+        if not isinstance(node_budget, (int, np.integer)) or node_budget < 1:
+            raise ValueError(f"node_budget must be an integer >= 1, got {node_budget!r}")
+        if ms_budget is not None and not ms_budget > 0:
+            raise ValueError(f"ms_budget must be > 0 ms or None, got {ms_budget!r}")
+        self.distances = distances
+        self.goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        graph = distances.graph
+        self.goal_ids = graph.index[self.goals[:, 0], self.goals[:, 1]]
+        self.goal_config = tuple(int(v) for v in self.goal_ids)
+        n = len(self.goals)
+        self.ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
+        self.seed, self.node_budget, self.ms_budget = seed, int(node_budget), ms_budget
+        self.ranking = CandidateOrder(distances, self.goals, seed, self.ids)
+        self.fractions = priority_fractions(seed, self.ids)
+        self.explored: dict[tuple[int, ...], _Node] = {}
+        self.stack: list[_Node] = []
+        self.current: _Node | None = None
+        self.found: _Node | None = None
+        self.expanded = 0  # configurations generated since the search began (for tests and reports)
+
+    # ------------------------------------------------------------------ the search
+    def _reset(self, config: tuple[int, ...], priorities: np.ndarray) -> None:
+        root = _Node(config, None, np.asarray(priorities, dtype=np.float64), self.ids)
+        self.explored, self.stack, self.current, self.found = {config: root}, [root], root, None
+        if config == self.goal_config:
+            self.found = root
+
+    def _expand(self, preference: np.ndarray | None, step: int, deadline: float | None) -> None:
+        for count in range(self.node_budget):
+            if self.found is not None or not self.stack:
+                return
+            if deadline is not None and count and time.perf_counter() > deadline:
+                return
+            node = self.stack[-1]
+            if not node.tree:
+                self.stack.pop()
+                continue
+            low = node.tree.popleft()
+            depth = 0 if low is None else low[3]
+            if depth < len(node.config):
+                agent = node.order[depth]
+                here = node.config[agent]
+                options = [here, *self._neighbours(here)]
+                node.tree.extend((low, agent, cell, depth + 1) for cell in options)
+            successor = self._generate(node, low, preference if node is self.current else None, step)
+            if successor is None:
+                continue
+            self.expanded += 1
+            known = self.explored.get(successor)
+            if known is not None:
+                self.stack.append(known)  # a configuration met again goes back on top (LaCAM)
+                continue
+            on_goal = np.array(successor) == self.goal_ids
+            child = _Node(successor, node, next_priorities(node.priority, on_goal, self.fractions), self.ids)
+            self.explored[successor] = child
+            self.stack.append(child)
+            if successor == self.goal_config:
+                self.found = child
+
+    def _neighbours(self, cell: int) -> list[int]:
+        graph = self.distances.graph
+        row, col = (int(v) for v in graph.cells[cell])
+        out = []
+        for d_row, d_col in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            index = int(graph.bordered_index[row + d_row + 1, col + d_col + 1])
+            if index < graph.num_cells:
+                out.append(index)
+        return out
+
+    def _generate(self, node: _Node, low, preference: np.ndarray | None, step: int) -> tuple[int, ...] | None:
+        """PIBT's successor of ``node`` under the constraints ``low``: None when they cannot all hold."""
+        n = len(node.config)
+        target = [-1] * n
+        while low is not None:
+            parent, agent, cell, _ = low
+            target[agent] = cell
+            low = parent
+        fixed = [cell for cell in target if cell >= 0]
+        if len(set(fixed)) < len(fixed):
+            return None
+        if node.ranked is None:
+            node.ranked = self.ranking.rank(np.array(node.config, dtype=np.int64), step, preference)
+        candidates, occupant = node.ranked
+        here = list(node.config)
+        target = joint_move(here, node.order, candidates, occupant, target, rotations=False)
+        if len(set(target)) < n or _has_cycle(here, target, occupant):
+            return None  # a fixed agent enters the cell of one that cannot leave, or fixed agents swap or rotate
+        return tuple(target)
+
+    # ------------------------------------------------------------------ one step
+    def step(self, position: np.ndarray, priorities: np.ndarray, *, step: int = 0, preference: np.ndarray | None = None) -> np.ndarray:
+        """The team's next cells ``(N,)`` from ``position (N,)`` (compact ids): one step along the search.
+
+        ``priorities`` seed a new search's PIBT order (``pibt.next_priorities`` carries them on from
+        there); ``preference (N, 5)`` ranks the candidates of the configuration the team stands on when
+        the search first generates its successors; ``step`` keys PIBT's draws."""
+        config = tuple(int(v) for v in position)
+        if self.current is None or config != self.current.config:
+            self._reset(config, priorities)
+        deadline = None if self.ms_budget is None else time.perf_counter() + self.ms_budget / 1000.0
+        with deep_recursion(len(config)):
+            self._expand(preference, step, deadline)
+        aim = self.found if self.found is not None else (self.stack[-1] if self.stack else self.current)
+        self.current = self._toward(self.current, aim)
+        return np.array(self.current.config, dtype=np.int64)
+
+    @staticmethod
+    def _toward(current: _Node, aim: _Node) -> _Node:
+        """The neighbour of ``current`` on the tree path to ``aim``: a child when ``current`` is an ancestor of it, else the parent."""
+        if aim is current:
+            return current
+        node = aim
+        while node.parent is not None and node.parent is not current:
+            node = node.parent
+        if node.parent is current:
+            return node
+        return current.parent if current.parent is not None else current
+
+
+def _has_cycle(here: list[int], target: list[int], occupant: list[int]) -> bool:
+    """Does some agent move into a cell whose chain of moving occupants leads back to it (a swap, a rotation)?"""
+    state = [0] * len(here)  # 0 not seen, 1 on the chain being walked, 2 done
+    for start in range(len(here)):
+        agent, chain = start, []
+        while state[agent] == 0 and target[agent] != here[agent]:
+            state[agent] = 1
+            chain.append(agent)
+            ahead = occupant[target[agent]]
+            if ahead < 0:
+                break
+            if state[ahead] == 1:
+                return True
+            agent = ahead
+        for member in chain:
+            state[member] = 2
+    return False
+
+
+__all__ = ["DEFAULT_MS_BUDGET", "DEFAULT_NODE_BUDGET", "RealTimeLaCAM"]

@@ -1,0 +1,117 @@
+"""The real-time LaCAM core (scrimp_runtime/planning/lookahead.py): complete where PIBT circles, every
+step a joint move robots can drive, the budget honoured, the same moves from the same inputs."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from scrimp_runtime import GridMap
+from scrimp_runtime.planning.lookahead import RealTimeLaCAM
+from scrimp_runtime.planning.pibt import _actions_into, priority_fractions, run_pibt
+from scrimp_runtime.world.distance import DistanceCache
+from scrimp_runtime.world.rules import check_joint_move, rotation_cycles
+from scrimp_runtime.world.scenario import random_instance, random_instance_on
+
+
+def walk(grid: GridMap, starts, goals, *, seed: int = 0, steps: int = 200, node_budget: int = 64, ms_budget=None):
+    """Step the search from ``starts`` until every agent is on its goal (or ``steps``); check every joint move.
+    Returns (steps taken or None, the cells per step)."""
+    distances = DistanceCache(grid)
+    graph = distances.graph
+    starts, goals = np.asarray(starts, dtype=np.int64), np.asarray(goals, dtype=np.int64)
+    search = RealTimeLaCAM(distances, goals, seed=seed, node_budget=node_budget, ms_budget=ms_budget)
+    position = graph.index[starts[:, 0], starts[:, 1]]
+    goal_ids = graph.index[goals[:, 0], goals[:, 1]]
+    priorities = priority_fractions(seed, np.arange(len(starts)))
+    history = [graph.cells[position]]
+    for t in range(steps):
+        if (position == goal_ids).all():
+            return t, history
+        following = search.step(position, priorities, step=t)
+        cells, after = graph.cells[position], graph.cells[following]
+        assert (np.abs(after - cells).sum(axis=1) <= 1).all(), "a move of more than one cell"
+        actions = _actions_into(after, cells)
+        report = check_joint_move(grid, cells, actions)
+        assert report.conflict_free and not report.hit_obstacle.any(), (t, cells.tolist(), after.tolist())
+        assert not rotation_cycles(grid, cells, actions).any(), (t, cells.tolist(), after.tolist())
+        position = following
+        history.append(after)
+    return None, history
+
+
+DEAD_END = GridMap.from_text(".....\n##.##\n##.##\n")  # a corridor with a dead end two cells deep
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_two_agents_trading_places_in_a_two_cell_dead_end_are_solved_where_pibt_circles(seed):
+    starts, goals = [(2, 2), (1, 2)], [(1, 2), (2, 2)]  # both must back out first
+    _, solved = run_pibt(DistanceCache(DEAD_END), np.array(starts), np.array(goals), 200, seed=seed, rotations=False)
+    assert not solved
+    taken, _ = walk(DEAD_END, starts, goals, seed=seed)
+    assert taken is not None and taken <= 20
+
+
+CORRIDOR = GridMap.from_text("#.#####\n.......\n###.###\n")  # a one-cell corridor with two pockets
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_a_corridor_crossed_both_ways_past_agents_resting_on_their_goals_is_solved(seed):
+    starts = [(1, 0), (1, 6), (1, 2), (1, 4)]  # 0 and 1 cross the corridor; 2 and 3 rest on their goals in it
+    goals = [(1, 6), (1, 0), (1, 2), (1, 4)]
+    taken, _ = walk(CORRIDOR, starts, goals, seed=seed, steps=400)
+    assert taken is not None
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), agents=st.integers(2, 10), density=st.sampled_from([0.0, 0.2, 0.35]))
+def test_every_step_is_a_joint_move_robots_can_drive(seed, agents, density):
+    instance = random_instance(seed=seed, num_agents=agents, size=9, density=density)
+    walk(instance.grid, instance.starts, instance.goals, seed=seed, steps=40, node_budget=16)  # the checks are in walk
+
+
+def test_a_step_keeps_to_its_millisecond_budget():
+    grid = GridMap.builtin("warehouse")
+    instance = random_instance_on(grid, 96, seed=3)
+    distances = DistanceCache(grid)
+    graph = distances.graph
+    search = RealTimeLaCAM(distances, instance.goals, seed=3, node_budget=10**6, ms_budget=20.0)
+    position = graph.index[instance.starts[:, 0], instance.starts[:, 1]]
+    priorities = priority_fractions(3, np.arange(96))
+    spent = []
+    for t in range(8):
+        began = time.perf_counter()
+        position = search.step(position, priorities, step=t)
+        spent.append(time.perf_counter() - began)
+    # the budget plus one configuration generated past it (PIBT over 96 agents) and the step's own work
+    assert max(spent) < 0.020 + 0.060, spent
+
+
+def test_the_same_inputs_give_the_same_moves_and_a_changed_configuration_starts_a_new_search():
+    instance = random_instance_on(GridMap.builtin("empty-10"), 8, seed=5)
+    _, first = walk(instance.grid, instance.starts, instance.goals, seed=5, steps=30)
+    _, again = walk(instance.grid, instance.starts, instance.goals, seed=5, steps=30)
+    assert len(first) == len(again) and all(np.array_equal(a, b) for a, b in zip(first, again))
+    distances = DistanceCache(instance.grid)
+    graph = distances.graph
+    search = RealTimeLaCAM(distances, instance.goals, seed=5)
+    position = graph.index[instance.starts[:, 0], instance.starts[:, 1]]
+    search.step(position, np.zeros(8))
+    first_root = search.stack[0]
+    search.step(position, np.zeros(8))  # not where the last step sent the team (it stood still): a new search from there
+    root = search.current
+    while root.parent is not None:
+        root = root.parent
+    assert root is not first_root and root.config == tuple(int(v) for v in position)
+
+
+def test_budgets_are_checked():
+    distances = DistanceCache(GridMap.builtin("empty-10"))
+    with pytest.raises(ValueError, match="node_budget"):
+        RealTimeLaCAM(distances, np.array([[0, 0]]), seed=0, node_budget=0)
+    with pytest.raises(ValueError, match="ms_budget"):
+        RealTimeLaCAM(distances, np.array([[0, 0]]), seed=0, ms_budget=0)
