@@ -27,6 +27,23 @@ last step returned, or its goals change (a new search from there).
 Candidate order: the configuration the team stands on, when the search meets it for the first time,
 ranks each agent's cells by ``preference`` (the SCRIMP policy, as the shield does) when one is given;
 every deeper configuration by distance (the policy would need hypothetical observations there).
+
+PIBT generates successors with LaCAM*'s swap operation (``pibt.SwapRule``, ``swap=True``): without it the
+search backs off too rarely to matter in corridors. Until the search has reached the goal configuration,
+the team heads for the explored configuration with the smallest sum of distances to the goals (heading for
+the top of the search's stack instead measured no better: 0.1 and 0.3 against 0.1 and 0.4 of 24-agent
+mazes at budgets of 64 and 1000 nodes, before the swap operation).
+
+Measured (``benchmarks/bench_lookahead.py --json --episodes 10``, distance order everywhere, 64 nodes and
+50 ms a step, 256 steps; ``docs/evaluation/bench-lookahead.json``), success rate against plain PIBT:
+19x19 mazes with 12 agents 1.0 (PIBT 0.8) and 24 agents 1.0 (0.0); 32x32 mazes with 32 agents 1.0 (0.1)
+and 64 agents 0.5 (0.0: the first plans the search finds are long, and LaCAM*'s refinement of them is not
+here yet); the warehouse with 96 agents 1.0 (0.1); random 40x40 30% with 128 agents 1.0 (0.2); without
+the swap operation 0.7, 0.1, 0.3, 0.0, 0.0, 0.5. The search's p99 step was 3-13 ms.
+
+Left to do (issue "Never stuck"): a settling mode of ``Planner`` with the policy's order at the current
+configuration, the Zenoh agents (every agent the same search from the broadcast state), ``scrimp-eval``
+and ``fleet-sim``, LaCAM*'s refinement, the compiled inner loop.
 """
 
 from __future__ import annotations
@@ -37,7 +54,7 @@ from collections import deque
 import numpy as np
 
 from ..world.distance import DistanceCache
-from .pibt import CandidateOrder, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
+from .pibt import CandidateOrder, SwapRule, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
 
 DEFAULT_NODE_BUDGET = 64  # configurations expanded per step
 DEFAULT_MS_BUDGET = 50.0  # and at most this long
@@ -47,10 +64,10 @@ class _Node:
     """A configuration of the search: its parent, its PIBT priorities and decision order, and its lazy tree
     of low-level constraints (``(parent, agent, cell, depth)`` tuples; None is the root: no constraint)."""
 
-    __slots__ = ("config", "parent", "priority", "order", "tree", "ranked")
+    __slots__ = ("config", "parent", "priority", "order", "tree", "ranked", "cost")
 
-    def __init__(self, config: tuple[int, ...], parent, priority: np.ndarray, agent_ids: np.ndarray) -> None:
-        self.config, self.parent, self.priority = config, parent, priority
+    def __init__(self, config: tuple[int, ...], parent, priority: np.ndarray, agent_ids: np.ndarray, cost: int) -> None:
+        self.config, self.parent, self.priority, self.cost = config, parent, priority, cost
         self.order = decision_order(priority, agent_ids)
         self.tree: deque = deque([None])
         self.ranked = None  # (candidates, occupant), made when the search first generates a successor of it
@@ -60,7 +77,7 @@ class RealTimeLaCAM:
     """The search of one team (agents in a fixed order, cells as compact ids of ``distances.graph``)."""
 
     def __init__(self, distances: DistanceCache, goals: np.ndarray, *, seed: int, agent_ids: np.ndarray | None = None,
-                 node_budget: int = DEFAULT_NODE_BUDGET, ms_budget: float | None = DEFAULT_MS_BUDGET) -> None:
+                 node_budget: int = DEFAULT_NODE_BUDGET, ms_budget: float | None = DEFAULT_MS_BUDGET, swap: bool = True) -> None:
         if not isinstance(node_budget, (int, np.integer)) or node_budget < 1:
             raise ValueError(f"node_budget must be an integer >= 1, got {node_budget!r}")
         if ms_budget is not None and not ms_budget > 0:
@@ -79,12 +96,14 @@ class RealTimeLaCAM:
         self.stack: list[_Node] = []
         self.current: _Node | None = None
         self.found: _Node | None = None
+        self.best: _Node | None = None  # the explored configuration nearest the goals (sum of distances), the aim until found
         self.expanded = 0  # configurations generated since the search began (for tests and reports)
+        self.swap = SwapRule(graph.adjacency(), self.goal_ids.tolist(), self._field) if swap else None
 
     # ------------------------------------------------------------------ the search
     def _reset(self, config: tuple[int, ...], priorities: np.ndarray) -> None:
-        root = _Node(config, None, np.asarray(priorities, dtype=np.float64), self.ids)
-        self.explored, self.stack, self.current, self.found = {config: root}, [root], root, None
+        root = _Node(config, None, np.asarray(priorities, dtype=np.float64), self.ids, self._cost(config))
+        self.explored, self.stack, self.current, self.found, self.best = {config: root}, [root], root, None, root
         if config == self.goal_config:
             self.found = root
 
@@ -114,11 +133,23 @@ class RealTimeLaCAM:
                 self.stack.append(known)  # a configuration met again goes back on top (LaCAM)
                 continue
             on_goal = np.array(successor) == self.goal_ids
-            child = _Node(successor, node, next_priorities(node.priority, on_goal, self.fractions), self.ids)
+            child = _Node(successor, node, next_priorities(node.priority, on_goal, self.fractions), self.ids, self._cost(successor))
             self.explored[successor] = child
             self.stack.append(child)
+            if child.cost < self.best.cost:
+                self.best = child
             if successor == self.goal_config:
                 self.found = child
+
+    def _field(self, agent: int) -> list[int]:
+        """Agent ``agent``'s BFS distances to its goal over the compact cells (for the swap rule)."""
+        cells = self.distances.graph.cells
+        return self.distances.at(self.ranking.slots[agent], cells[:, 0], cells[:, 1]).astype(np.int64).tolist()
+
+    def _cost(self, config: tuple[int, ...]) -> int:
+        """The sum of the agents' BFS distances to their goals in ``config``."""
+        cells = self.distances.graph.cells[np.asarray(config, dtype=np.int64)]
+        return int(self.distances.at(self.ranking.slots[:, 0], cells[:, 0], cells[:, 1]).astype(np.int64).sum())
 
     def _neighbours(self, cell: int) -> list[int]:
         graph = self.distances.graph
@@ -145,7 +176,7 @@ class RealTimeLaCAM:
             node.ranked = self.ranking.rank(np.array(node.config, dtype=np.int64), step, preference)
         candidates, occupant = node.ranked
         here = list(node.config)
-        target = joint_move(here, node.order, candidates, occupant, target, rotations=False)
+        target = joint_move(here, node.order, candidates, occupant, target, rotations=False, swap=self.swap)
         if len(set(target)) < n or _has_cycle(here, target, occupant):
             return None  # a fixed agent enters the cell of one that cannot leave, or fixed agents swap or rotate
         return tuple(target)
@@ -163,7 +194,7 @@ class RealTimeLaCAM:
         deadline = None if self.ms_budget is None else time.perf_counter() + self.ms_budget / 1000.0
         with deep_recursion(len(config)):
             self._expand(preference, step, deadline)
-        aim = self.found if self.found is not None else (self.stack[-1] if self.stack else self.current)
+        aim = self.found if self.found is not None else self.best
         self.current = self._toward(self.current, aim)
         return np.array(self.current.config, dtype=np.int64)
 

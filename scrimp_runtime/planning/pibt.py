@@ -172,19 +172,95 @@ def _decision_indices(priorities: np.ndarray, agent_ids: np.ndarray | None = Non
     return np.lexsort((ids, -np.asarray(priorities, dtype=np.float64))).astype(np.int64, copy=False)
 
 
-def joint_move(here: list[int], order: list[int], candidates: list[list[int]], occupant: list[int], target: list[int], rotations: bool = True) -> list[int]:
+def joint_move(here: list[int], order: list[int], candidates: list[list[int]], occupant: list[int], target: list[int], rotations: bool = True,
+               swap: SwapRule | None = None) -> list[int]:
     """One PIBT step: fill every ``target[agent] == -1`` (in ``order``), around the targets already set.
 
     ``target`` may come with some agents' next cells fixed (LaCAM's constraints); PIBT never moves
     them and never swaps with them. Without fixed targets the result is always conflict-free; with
     them the caller must check it (a fixed agent may enter the cell of an agent that cannot leave).
+    ``swap`` adds LaCAM*'s swap operation (``SwapRule``): two agents that must trade places along a
+    corridor back off together to where they can.
     """
     reserved = {cell: agent for agent, cell in enumerate(target) if cell >= 0}
     closes = _swaps if rotations else _closes_cycle
     for agent in order:
         if target[agent] < 0:
-            _decide(agent, here, target, occupant, reserved, candidates, closes)
+            _decide(agent, here, target, occupant, reserved, candidates, closes, swap)
     return target
+
+
+class SwapRule:
+    """LaCAM*'s swap operation for PIBT (Okumura, "Improving LaCAM for scalable eventually optimal
+    multi-agent pathfinding", IJCAI 2023): when agent i's best next cell holds agent j and the two must
+    trade places (j stands between i and i's goal in a corridor, with no room to pass), i takes its
+    candidates in reverse, moving away, and j follows into i's cell; they go on so until they reach a
+    cell with room to pass. The same when a neighbour k of i must pass i in the other direction (i
+    "clears" the way). Cells are compact ids; ``distance(agent)`` is the agent's BFS field over them."""
+
+    def __init__(self, adjacency: list[list[int]], goals: list[int], distance) -> None:
+        self.adjacency, self.goals, self._field, self._fields = adjacency, goals, distance, {}
+
+    def d(self, agent: int, cell: int) -> int:
+        field = self._fields.get(agent)
+        if field is None:
+            field = self._fields[agent] = self._field(agent)
+        return field[cell]
+
+    def partner(self, agent: int, best: int, here: list[int], target: list[int], occupant: list[int]) -> int | None:
+        """The agent ``agent`` must back off with (it then follows ``agent`` into its cell), or None."""
+        mine = here[agent]
+        other = occupant[best]
+        if other >= 0 and other != agent and target[other] < 0 and self._required(agent, other, mine, here[other], occupant) \
+                and self._possible(here[other], mine, occupant):
+            return other
+        for cell in self.adjacency[mine]:  # a neighbour that must pass the other way: clear the way
+            other = occupant[cell]
+            if other < 0 or other == agent or best == cell:
+                continue
+            if self._required(other, agent, mine, best, occupant) and self._possible(best, mine, occupant):
+                return other
+        return None
+
+    def _passable(self, cell: int, pusher: int, occupant: list[int]) -> bool:
+        """A way on: not back to ``pusher``, and not a dead end held by an agent resting on its goal there."""
+        holder = occupant[cell]
+        return cell != pusher and not (len(self.adjacency[cell]) == 1 and holder >= 0 and self.goals[holder] == cell)
+
+    def _room(self, puller: int, pusher: int, occupant: list[int]) -> int:
+        return sum(1 for cell in self.adjacency[puller] if self._passable(cell, pusher, occupant))
+
+    def _next(self, puller: int, pusher: int, occupant: list[int]) -> int:
+        return next(cell for cell in self.adjacency[puller] if self._passable(cell, pusher, occupant))
+
+    def _required(self, pusher_agent: int, puller_agent: int, pusher: int, puller: int, occupant: list[int]) -> bool:
+        """Must ``pusher_agent`` (on ``pusher``) and ``puller_agent`` (on ``puller``) trade places: no room to pass
+        on the way from the puller onwards while the pusher still gets closer, and both gain by it?"""
+        d = self.d
+        for _ in range(len(occupant)):
+            if not d(pusher_agent, puller) < d(pusher_agent, pusher):
+                break
+            room = self._room(puller, pusher, occupant)
+            if room >= 2:
+                return False  # there is room to pass
+            if room <= 0:
+                break
+            pusher, puller = puller, self._next(puller, pusher, occupant)
+        return d(puller_agent, pusher) < d(puller_agent, puller) and (d(pusher_agent, pusher) == 0 or d(pusher_agent, puller) < d(pusher_agent, pusher))
+
+    def _possible(self, pusher: int, puller: int, occupant: list[int]) -> bool:
+        """Is there room to pass somewhere on from ``puller``, away from ``pusher`` (not round a loop)?"""
+        origin = pusher
+        for _ in range(len(occupant)):
+            if puller == origin:
+                return False
+            room = self._room(puller, pusher, occupant)
+            if room >= 2:
+                return True
+            if room <= 0:
+                return False
+            pusher, puller = puller, self._next(puller, pusher, occupant)
+        return False
 
 
 def _swaps(agent: int, other: int, here: list[int], target: list[int], occupant: list[int]) -> bool:
@@ -206,10 +282,15 @@ def _closes_cycle(agent: int, other: int, here: list[int], target: list[int], oc
     return False
 
 
-def _decide(agent: int, here: list[int], target: list[int], occupant: list[int], reserved: dict[int, int], candidates: list[list[int]], closes) -> bool:
+def _decide(agent: int, here: list[int], target: list[int], occupant: list[int], reserved: dict[int, int], candidates: list[list[int]], closes,
+            swap: SwapRule | None = None) -> bool:
     """Choose ``agent``'s next cell; ``False`` (and it stays) when every candidate is taken or blocked."""
     mine = here[agent]
-    for cell in candidates[agent]:
+    ranked = candidates[agent]
+    partner = swap.partner(agent, ranked[0], here, target, occupant) if swap is not None and ranked else None
+    if partner is not None:
+        ranked = ranked[::-1]  # back off, the partner following
+    for cell in ranked:
         if cell in reserved:
             continue
         other = occupant[cell]
@@ -217,8 +298,11 @@ def _decide(agent: int, here: list[int], target: list[int], occupant: list[int],
             continue
         reserved[cell] = agent
         target[agent] = cell
-        if other >= 0 and other != agent and target[other] < 0 and not _decide(other, here, target, occupant, reserved, candidates, closes):
+        if other >= 0 and other != agent and target[other] < 0 and not _decide(other, here, target, occupant, reserved, candidates, closes, swap):
             continue  # it could not leave: it stays on ``cell`` (and holds it), try the next
+        if partner is not None and target[partner] < 0 and mine not in reserved and cell != mine:
+            reserved[mine] = partner  # it follows into the cell we leave
+            target[partner] = mine
         return True
     target[agent] = mine
     reserved[mine] = agent
