@@ -48,6 +48,7 @@ and ``fleet-sim``, LaCAM*'s refinement, the compiled inner loop.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections import deque
 
@@ -192,8 +193,14 @@ class RealTimeLaCAM:
         if self.current is None or config != self.current.config:
             self._reset(config, priorities)
         deadline = None if self.ms_budget is None else time.perf_counter() + self.ms_budget / 1000.0
-        with deep_recursion(len(config)):
-            self._expand(preference, step, deadline)
+        collecting = gc.isenabled()
+        gc.disable()  # a full collection over a large explored graph (or the caller's heap) would overrun the budget; it runs after
+        try:
+            with deep_recursion(len(config)):
+                self._expand(preference, step, deadline)
+        finally:
+            if collecting:
+                gc.enable()
         aim = self.found if self.found is not None else self.best
         self.current = self._toward(self.current, aim)
         return np.array(self.current.config, dtype=np.int64)
