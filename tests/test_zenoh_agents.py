@@ -134,6 +134,7 @@ def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int, tie_b
 
 @pytest.mark.parametrize("grid_name, agents, seed, steps, tie_break", [
     ("empty-10", 10, 3, 30, "value"), ("warehouse", 12, 1, 25, "value"), ("empty-10", 14, 5, 30, "pibt"), ("warehouse", 16, 2, 25, "pibt"),
+    ("warehouse", 16, 4, 25, "lacam"),
 ])
 def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, steps, tie_break):
     instance, states, reports = run_threaded_fleet(grid_name, agents, seed, steps, tie_break)

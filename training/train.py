@@ -135,6 +135,9 @@ class TrainConfig:
             raise ScrimpError(f"TrainConfig.preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         if self.tie_break not in SETTLE_MODES:
             raise ScrimpError(f"TrainConfig.tie_break must be one of {', '.join(SETTLE_MODES)}, got {self.tie_break!r}")
+        if self.tie_break == "lacam":
+            raise ScrimpError("TrainConfig.tie_break 'lacam' (the lookahead) is a deployment mode: the rollouts settle with the shield "
+                              "('pibt'), by value, 'random' or 'stop'")
         if self.demo_replay and not self.demo_store:
             raise ScrimpError("TrainConfig.demo_replay needs demo_store (the folder to replay from)")
         for name in ("imitation_ratio", "demo_replay"):

@@ -34,7 +34,7 @@ from ..errors import ScrimpError
 VERSION = 5  # 2: the proposal carries the agent's priority for the collision shield; 3: requests for lost messages;
 # 4: the proposal says its settling mode and carries the recurrent state and buffer only when that is value;
 # 5: the state carries the sender's setup (settling, map, model, seed), a goal its manager's epoch, flag 4 "leaving"
-SETTLING_MODES = ("pibt", "value", "random", "stop")  # a proposal's settling byte is the index here (Planner's SETTLE_MODES)
+SETTLING_MODES = ("pibt", "value", "random", "stop", "lacam")  # a proposal's settling byte is the index here (Planner's SETTLE_MODES)
 MAGIC = b"SC"
 MAX_PAYLOAD = 65536
 MAX_STEP = 2**31 - 2  # the header's step is an i32: the last step an agent takes, so that its last State still fits

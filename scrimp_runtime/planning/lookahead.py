@@ -78,7 +78,8 @@ class RealTimeLaCAM:
     """The search of one team (agents in a fixed order, cells as compact ids of ``distances.graph``)."""
 
     def __init__(self, distances: DistanceCache, goals: np.ndarray, *, seed: int, agent_ids: np.ndarray | None = None,
-                 node_budget: int = DEFAULT_NODE_BUDGET, ms_budget: float | None = DEFAULT_MS_BUDGET, swap: bool = True) -> None:
+                 node_budget: int = DEFAULT_NODE_BUDGET, ms_budget: float | None = DEFAULT_MS_BUDGET, swap: bool = True,
+                 fixed: np.ndarray | None = None) -> None:
         if not isinstance(node_budget, (int, np.integer)) or node_budget < 1:
             raise ValueError(f"node_budget must be an integer >= 1, got {node_budget!r}")
         if ms_budget is not None and not ms_budget > 0:
@@ -99,6 +100,9 @@ class RealTimeLaCAM:
         self.found: _Node | None = None
         self.best: _Node | None = None  # the explored configuration nearest the goals (sum of distances), the aim until found
         self.expanded = 0  # configurations generated since the search began (for tests and reports)
+        # rows that never move (a Zenoh agent's blocked cells): constrained to their cell in every successor
+        self.fixed = [] if fixed is None else [int(k) for k in np.flatnonzero(np.asarray(fixed, dtype=bool))]
+        self._fixed_set = frozenset(self.fixed)
         self.swap = SwapRule(graph.adjacency(), self.goal_ids.tolist(), self._field) if swap else None
 
     # ------------------------------------------------------------------ the search
@@ -123,7 +127,7 @@ class RealTimeLaCAM:
             if depth < len(node.config):
                 agent = node.order[depth]
                 here = node.config[agent]
-                options = [here, *self._neighbours(here)]
+                options = [here] if agent in self._fixed_set else [here, *self._neighbours(here)]
                 node.tree.extend((low, agent, cell, depth + 1) for cell in options)
             successor = self._generate(node, low, preference if node is self.current else None, step)
             if successor is None:
@@ -166,6 +170,8 @@ class RealTimeLaCAM:
         """PIBT's successor of ``node`` under the constraints ``low``: None when they cannot all hold."""
         n = len(node.config)
         target = [-1] * n
+        for agent in self.fixed:
+            target[agent] = node.config[agent]
         while low is not None:
             parent, agent, cell, _ = low
             target[agent] = cell

@@ -403,16 +403,28 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     ``sampled=False`` (greedy), in order of probability. ``priorities`` are the agents' own
     (``own_priorities``), to which each agent's keyed fraction is added.
     """
-    n = len(cells)
+    ids = np.asarray(agent_ids, dtype=np.int64)
+    preference = shield_preference(policies, proposed, seed=seed, step=step, agent_ids=ids, sampled=sampled)
+    order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
+    actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=ids)
+    return actions, _OUTCOME_OF[first, actions]
+
+
+def shield_preference(policies: np.ndarray, proposed: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True) -> np.ndarray:
+    """``(N, 5)``: how the shield ranks each agent's actions: its proposal first (+inf), then the others by a
+    keyed sample from its policy without replacement (``sampled``) or by probability; zero stays zero."""
     ids = np.asarray(agent_ids, dtype=np.int64)
     preference = np.array(policies, dtype=np.float64, copy=True)
     if sampled:  # p * exp(Gumbel noise): sorting by it samples without replacement (zeros stay zero)
         u = np.minimum(np.maximum(keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step, 1), 1e-300), 1.0 - 1e-16)  # clip
         preference = preference * np.exp(-np.log(-np.log(u)))
-    preference[np.arange(n), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
-    order = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
-    actions, first = shield(distances, cells, goals, preference, order, seed=seed, step=step, agent_ids=ids)
-    return actions, _OUTCOME_OF[first, actions]
+    preference[np.arange(len(preference)), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
+    return preference
+
+
+def outcome_codes(first: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """The shield's outcome of each agent: its first choice, pushed aside, or denied (``tie_breaking``'s codes)."""
+    return _OUTCOME_OF[np.asarray(first, dtype=np.int64), np.asarray(actions, dtype=np.int64)]
 
 
 def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True) -> tuple[np.ndarray, bool]:

@@ -46,7 +46,9 @@ from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
-from .pibt import DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, next_counters, next_waits, own_priorities, settle_with_shield
+from .lookahead import DEFAULT_NODE_BUDGET, RealTimeLaCAM
+from .pibt import (DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, _actions_into, next_counters, next_waits, outcome_codes, own_priorities,
+                   priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
 
@@ -55,7 +57,7 @@ try:
 except ImportError:  # built without a C compiler: _plain_arrays reads the inputs in Python
     _inputs = None
 
-SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES  # the PIBT collision shield, then the paper's modes
+SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES + ("lacam",)  # the PIBT collision shield, the paper's modes, the real-time LaCAM
 DEFAULT_TIE_BREAK = "pibt"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
 
 
@@ -258,6 +260,8 @@ class Planner:
         rewards: RewardConfig | None = None,
         threads: int = 1,
         distance_cache_bytes: int | None = None,
+        lookahead_nodes: int = DEFAULT_NODE_BUDGET,
+        lookahead_ms: float | None = None,
     ) -> None:
         if not isinstance(grid, GridMap):
             raise ScrimpError(f"grid must be a GridMap, got {type(grid).__name__}")
@@ -269,6 +273,10 @@ class Planner:
             raise ScrimpError(f"shield_priority must be one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
         if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
             raise ScrimpError(f"comm_radius must be None (global) or a positive number of cells, got {comm_radius!r}")
+        if isinstance(lookahead_nodes, (bool, np.bool_)) or not isinstance(lookahead_nodes, (int, np.integer)) or lookahead_nodes < 1:
+            raise ScrimpError(f"lookahead_nodes must be an integer >= 1, got {lookahead_nodes!r}")
+        if lookahead_ms is not None and not (isinstance(lookahead_ms, (int, float)) and lookahead_ms > 0):
+            raise ScrimpError(f"lookahead_ms must be None or a positive number of milliseconds, got {lookahead_ms!r}")
         if seed is not None and (not isinstance(seed, (int, np.integer)) or isinstance(seed, (bool, np.bool_)) or not 0 <= int(seed) < 2**64):
             raise ScrimpError(f"seed must be an integer in 0..2**64-1 or None, got {seed!r} (keyed draws use it as one 64-bit word)")
         self.grid = grid
@@ -281,6 +289,7 @@ class Planner:
         self.shield_priority = shield_priority
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
+        self.lookahead_nodes, self.lookahead_ms = int(lookahead_nodes), lookahead_ms
         self.rewards = rewards or RewardConfig()
         self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes, threads=threads)
         self._components = grid.components()
@@ -292,6 +301,7 @@ class Planner:
         """Forget every agent (recurrent state, buffers, histories) and restart the step count."""
         info = self.model.info
         self.step_count = 0
+        self._search, self._search_key = None, None  # the lookahead's search ("lacam"), kept across steps
         self.ids = np.zeros(0, dtype=np.int64)
         self.goals = np.zeros((0, 2), dtype=np.int64)
         self.h = np.zeros((0, info.lstm_size), dtype=np.float32)
@@ -459,6 +469,8 @@ class Planner:
 
         if self.tie_break == "pibt":
             result = self._shield(ids, cells, goals, team, step)
+        elif self.tie_break == "lacam":
+            result = self._lookahead(ids, cells, goals, team, step)
         else:
             state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
             result = resolve_conflicts(
@@ -489,6 +501,27 @@ class Planner:
         actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
                                               agent_ids=ids, sampled=not self.greedy)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
+
+    def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
+        """One step of the real-time LaCAM (``lookahead.RealTimeLaCAM``) kept for this team: a new search
+        when the team, its goals, or its cells are not what the last step left (the robots did not follow).
+        The configuration the team stands on ranks its candidates as the shield does (the proposals first,
+        then the policies); deeper ones by distance. Rows whose policy is all on "stay" (a Zenoh agent's
+        blocked cells and missing members) never move."""
+        graph = self.distances.graph
+        key = (ids.tobytes(), np.asarray(goals, dtype=np.int64).tobytes())
+        search = self._search if self._search is not None and self._search_key == key else None
+        if search is None:
+            immovable = team.policies[:, STAY] >= 1.0
+            search = RealTimeLaCAM(self.distances, goals, seed=self.seed, agent_ids=ids, node_budget=self.lookahead_nodes,
+                                   ms_budget=self.lookahead_ms, fixed=immovable)
+            self._search, self._search_key = search, key
+        preference = shield_preference(team.policies, team.proposed, seed=self.seed, step=step, agent_ids=ids, sampled=not self.greedy)
+        own = team.priorities if team.priorities is not None else np.zeros(len(ids))
+        position = graph.index[cells[:, 0], cells[:, 1]]
+        following = search.step(position, np.asarray(own, dtype=np.float64) + priority_fractions(self.seed, ids), step=step, preference=preference)
+        actions = _actions_into(graph.cells[following], cells)
+        return TieBreakResult(actions, outcome_codes(team.proposed, actions), rounds=0, evaluations=0, callback_calls=0)
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
         """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""
