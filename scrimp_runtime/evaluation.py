@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
     parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
-                        help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop (default {DEFAULT_TIE_BREAK})")
+                        help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors) (default {DEFAULT_TIE_BREAK})")
     parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
     parser.add_argument("--hold-goals", choices=("on", "off"),
                         help="on: an agent on its goal whose most likely action is stay stays instead of sampling; off: it samples"

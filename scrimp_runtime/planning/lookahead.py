@@ -243,4 +243,24 @@ def _has_cycle(here: list[int], target: list[int], occupant: list[int]) -> bool:
     return False
 
 
-__all__ = ["DEFAULT_MS_BUDGET", "DEFAULT_NODE_BUDGET", "RealTimeLaCAM"]
+def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
+    """The lookahead with candidates by distance alone (no model) as a reference planner of ``scrimp-eval``
+    (``--reference lacam``): ``(paths (T + 1, N, 2), solved)``, under the budget ``Planner`` uses by default
+    (``DEFAULT_NODE_BUDGET`` configurations a step, no time budget). The floor a learned order must beat."""
+    distances = DistanceCache(instance.grid)
+    graph = distances.graph
+    n = instance.num_agents
+    search = RealTimeLaCAM(distances, instance.goals, seed=0, ms_budget=None)
+    position = graph.index[instance.starts[:, 0], instance.starts[:, 1]]
+    goal = graph.index[instance.goals[:, 0], instance.goals[:, 1]]
+    priorities = priority_fractions(0, np.arange(n))
+    history = [position]
+    for t in range(max_steps):
+        if (position == goal).all():
+            break
+        position = search.step(position, priorities, step=t)
+        history.append(position)
+    return graph.cells[np.stack(history)], bool((position == goal).all())
+
+
+__all__ = ["DEFAULT_MS_BUDGET", "DEFAULT_NODE_BUDGET", "RealTimeLaCAM", "solve_reference"]
