@@ -115,3 +115,60 @@ def test_budgets_are_checked():
         RealTimeLaCAM(distances, np.array([[0, 0]]), seed=0, node_budget=0)
     with pytest.raises(ValueError, match="ms_budget"):
         RealTimeLaCAM(distances, np.array([[0, 0]]), seed=0, ms_budget=0)
+
+
+# ---------------------------------------------------------------------------- as Planner's settling mode "lacam"
+from scrimp_runtime import Planner  # noqa: E402
+from scrimp_runtime.planning.planner import Team  # noqa: E402
+
+
+def test_planner_in_lacam_mode_trades_places_in_the_dead_end_for_every_seed_where_the_shield_mostly_circles():
+    starts, goals = np.array([(2, 2), (1, 2)]), np.array([(1, 2), (2, 2)])
+    shield = [Planner(DEAD_END, seed=seed, tie_break="pibt").solve(starts, goals, max_steps=60).metrics.solved for seed in range(8)]
+    lookahead = [Planner(DEAD_END, seed=seed, tie_break="lacam").solve(starts, goals, max_steps=60).metrics for seed in range(8)]
+    assert all(m.solved and m.makespan <= 20 for m in lookahead), lookahead
+    assert sum(shield) <= 4, shield  # the policy's draws get the shield out now and then (one seed of eight when written)
+
+
+def test_planner_keeps_its_search_while_the_robots_follow_and_starts_again_when_one_does_not():
+    instance = random_instance_on(GridMap.builtin("empty-10"), 6, seed=9)
+    planner = Planner(instance.grid, seed=9, tie_break="lacam")
+    cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(6)}
+    goals = {k: tuple(int(v) for v in instance.goals[k]) for k in range(6)}
+    decisions = planner.step({k: (cells[k], goals[k]) for k in cells})
+    search = planner._search
+    cells = {k: d.next_cell for k, d in decisions.items()}
+    decisions = planner.step({k: (cells[k], goals[k]) for k in cells})  # followed: the same search goes on
+    assert planner._search is search
+    moving = next(k for k, d in decisions.items() if d.next_cell != cells[k])
+    cells = {k: (cells[k] if k == moving else d.next_cell) for k, d in decisions.items()}  # one robot held back
+    planner.step({k: (cells[k], goals[k]) for k in cells})
+    root = search.current
+    while root.parent is not None:
+        root = root.parent
+    graph = planner.distances.graph
+    stand = tuple(int(graph.index[cells[k]]) for k in sorted(cells))
+    assert planner._search is search and root.config == stand  # a new search, from where they stand
+    planner.reset()
+    assert planner._search is None
+
+
+def test_rows_whose_policy_is_all_on_stay_never_move_in_the_lookahead():
+    grid = GridMap.builtin("empty-10")
+    planner = Planner(grid, seed=0, tie_break="lacam")
+    ids = np.array([0, 1, 2])
+    cells = np.array([(0, 0), (0, 1), (5, 5)])  # agent 0 must pass the blocked cell (0, 1) on the top row to reach (0, 4)
+    goals = np.array([(0, 4), (0, 1), (9, 9)])
+    n = 3
+    policies = np.full((n, 5), 0.2)
+    policies[1] = (1.0, 0, 0, 0, 0)  # a blocked cell: it cannot be pushed
+    team = Team(np.zeros(n, np.int64), policies, np.zeros(n), np.zeros((n, 64), np.float32), np.zeros((n, 64), np.float32),
+                np.zeros((n, 64), np.float32), None, np.zeros(n))
+    from scrimp_runtime.world.episodic_buffer import EpisodicBuffer
+
+    team.buffer = EpisodicBuffer(n)
+    team.buffer.reset(cells)
+    for step in range(12):
+        settled = planner.settle(ids, cells, goals, team, step)
+        assert tuple(settled.targets[1]) == (0, 1)
+        cells = settled.targets

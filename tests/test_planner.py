@@ -179,7 +179,7 @@ def test_decisions_are_frozen_dataclasses_like_those_built_by_their_constructor_
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["pibt", "value", "random", "stop"]))
+@given(seed=st.integers(0, 5000), agents=st.integers(2, 40), size=st.integers(6, 14), density=st.sampled_from([0.0, 0.15, 0.3]), mode=st.sampled_from(["pibt", "value", "random", "stop", "lacam"]))
 def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, density, mode):
     try:
         instance = random_instance(seed, agents, size, density)
@@ -195,7 +195,7 @@ def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, densit
         targets = np.array([decisions[k].next_cell for k in range(agents)])
         assert np.array_equal(targets, report.targets)
         assert not instance.grid.obstacles[targets[:, 0], targets[:, 1]].any()
-        if mode == "pibt":
+        if mode in ("pibt", "lacam"):
             assert not rotation_cycles(instance.grid, cells, actions).any()  # executable by robots that wait for the cell ahead
         cells = targets
 
