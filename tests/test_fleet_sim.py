@@ -365,7 +365,7 @@ def test_cli_bad_input_is_a_clear_error(argv, message, capsys, tmp_path, monkeyp
     assert message in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("tie_break", ["value", "pibt"])
+@pytest.mark.parametrize("tie_break", ["value", "pibt", "lacam"])
 def test_zenoh_agents_drive_the_vehicles_like_the_in_process_planner(tie_break):
     pytest.importorskip("zenoh")
     from fleet_sim.planners import ZenohPlanner
