@@ -8,9 +8,10 @@ agents, and the built-in warehouse (one-cell aisles) with 48 and 96. ``heldout``
 maps of each generated family (maze, rooms with doors, warehouse aisles, city blocks), from seeds below
 2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
 For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default), with the
-shield and sampled actions on goals too (``hold_goals=False``, the rule before holding), and with
-value-based tie-breaking (the bundled model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
-alone, the same shield rules) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+shield and sampled actions on goals too (``hold_goals=False``, the rule before holding), with
+value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
+model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
+alone, the same shield rules), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
 limit, then PIBT). Prints SR (%) and the mean episode length of solved episodes per family and method;
 every row of one run uses the same instances.
 """
@@ -51,7 +52,9 @@ def families(episodes: int, seed: int, sets=SETS) -> list[tuple[str, object]]:
 
 _WORKER: dict = {}
 # the model's rows: settling mode and Planner's hold_goals (None: the mode's default)
-SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None), "SCRIMP pibt sampled": ("pibt", False), "SCRIMP value": ("value", None)}
+SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None), "SCRIMP pibt sampled": ("pibt", False), "SCRIMP value": ("value", None),
+                  "SCRIMP lacam": ("lacam", None)}
+REFERENCES = ("pibt", "lacam", "expert")  # reference planners (scrimp-eval's): plain PIBT and the lookahead, by distance; the expert
 
 
 def _init(model_path) -> None:
@@ -60,7 +63,7 @@ def _init(model_path) -> None:
 
 def _run(task) -> tuple[str, str, bool, int]:
     family, method, instance = task
-    if method in ("pibt", "expert"):
+    if method in REFERENCES:
         paths, solved = load_reference(method)(instance, MAX_STEPS)[:2]  # a reference may add its outcome and reason
         return family, method, bool(solved), len(paths) - 1
     tie_break, hold_goals = SCRIMP_METHODS[method]
@@ -82,7 +85,7 @@ def main() -> int:
     sets = tuple(args.sets.split(","))
     if not set(sets) <= set(SETS):
         parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
-    methods = [*SCRIMP_METHODS, "pibt"] + (["expert"] if args.expert else [])
+    methods = [*SCRIMP_METHODS, "pibt", "lacam"] + (["expert"] if args.expert else [])
     tasks = [(family, method, instance) for method in methods for family, instance in families(args.episodes, args.seed, sets)]
     began = time.perf_counter()
     results: dict[tuple[str, str], list] = {}
