@@ -112,14 +112,12 @@ class RealTimeLaCAM:
         if config == self.goal_config:
             self.found = root
 
-    def _expand(self, preference: np.ndarray | None, step: int, deadline: float | None) -> _Node | None:
-        """Grow the search by up to ``node_budget`` configurations; the best (nearest the goals) of those it made."""
-        made = None
+    def _expand(self, preference: np.ndarray | None, step: int, deadline: float | None) -> None:
         for count in range(self.node_budget):
             if self.found is not None or not self.stack:
-                return made
+                return
             if deadline is not None and count and time.perf_counter() > deadline:
-                return made
+                return
             node = self.stack[-1]
             if not node.tree:
                 self.stack.pop()
@@ -134,28 +132,19 @@ class RealTimeLaCAM:
             successor = self._generate(node, low, preference if node is self.current else None, step)
             if successor is None:
                 continue
-            child = self._add(successor, node)
-            if made is None or child.cost < made.cost:
-                made = child
-        return made
-
-    def _add(self, successor: tuple[int, ...], node: _Node) -> _Node:
-        """Put ``successor`` (generated from ``node``) on top of the stack: a new child of ``node``, or the
-        configuration already known (LaCAM puts a configuration met again back on top)."""
-        self.expanded += 1
-        known = self.explored.get(successor)
-        if known is not None:
-            self.stack.append(known)
-            return known
-        on_goal = np.array(successor) == self.goal_ids
-        child = _Node(successor, node, next_priorities(node.priority, on_goal, self.fractions), self.ids, self._cost(successor))
-        self.explored[successor] = child
-        self.stack.append(child)
-        if child.cost < self.best.cost:
-            self.best = child
-        if successor == self.goal_config:
-            self.found = child
-        return child
+            self.expanded += 1
+            known = self.explored.get(successor)
+            if known is not None:
+                self.stack.append(known)  # a configuration met again goes back on top (LaCAM)
+                continue
+            on_goal = np.array(successor) == self.goal_ids
+            child = _Node(successor, node, next_priorities(node.priority, on_goal, self.fractions), self.ids, self._cost(successor))
+            self.explored[successor] = child
+            self.stack.append(child)
+            if child.cost < self.best.cost:
+                self.best = child
+            if successor == self.goal_config:
+                self.found = child
 
     def _field(self, agent: int) -> list[int]:
         """Agent ``agent``'s BFS distances to its goal over the compact cells (for the swap rule)."""
@@ -177,11 +166,8 @@ class RealTimeLaCAM:
                 out.append(index)
         return out
 
-    def _generate(self, node: _Node, low, first_preference: np.ndarray | None, step: int, preference: np.ndarray | None = None) -> tuple[int, ...] | None:
-        """PIBT's successor of ``node`` under the constraints ``low``: None when they cannot all hold.
-
-        The node's ranking is made once, by ``first_preference`` (None: distance); ``preference`` ranks
-        this one successor instead, without changing the node's ranking."""
+    def _generate(self, node: _Node, low, preference: np.ndarray | None, step: int) -> tuple[int, ...] | None:
+        """PIBT's successor of ``node`` under the constraints ``low``: None when they cannot all hold."""
         n = len(node.config)
         target = [-1] * n
         for agent in self.fixed:
@@ -193,12 +179,9 @@ class RealTimeLaCAM:
         fixed = [cell for cell in target if cell >= 0]
         if len(set(fixed)) < len(fixed):
             return None
-        if preference is not None:
-            candidates, occupant = self.ranking.rank(np.array(node.config, dtype=np.int64), step, preference)
-        else:
-            if node.ranked is None:
-                node.ranked = self.ranking.rank(np.array(node.config, dtype=np.int64), step, first_preference)
-            candidates, occupant = node.ranked
+        if node.ranked is None:
+            node.ranked = self.ranking.rank(np.array(node.config, dtype=np.int64), step, preference)
+        candidates, occupant = node.ranked
         here = list(node.config)
         target = joint_move(here, node.order, candidates, occupant, target, rotations=False, swap=self.swap)
         if len(set(target)) < n or _has_cycle(here, target, occupant):
@@ -220,20 +203,11 @@ class RealTimeLaCAM:
         gc.disable()  # a full collection over a large explored graph (or the caller's heap) would overrun the budget; it runs after
         try:
             with deep_recursion(len(config)):
-                if preference is not None and self.found is None:  # the policy's own next configuration, searched first
-                    successor = self._generate(self.current, None, None, step, preference=preference)
-                    if successor is not None:
-                        self._add(successor, self.current)
-                made = self._expand(preference, step, deadline)
+                self._expand(preference, step, deadline)
         finally:
             if collecting:
                 gc.enable()
-        if self.found is not None:
-            aim = self.found
-        elif made is not None and made.cost < self.current.cost:
-            aim = made  # progress below where the policy leads (the search went down from there this step)
-        else:
-            aim = self.best  # none there: head for the best configuration known (backing off, if that is where it is)
+        aim = self.found if self.found is not None else self.best
         self.current = self._toward(self.current, aim)
         return np.array(self.current.config, dtype=np.int64)
 
