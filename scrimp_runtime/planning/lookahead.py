@@ -1,5 +1,4 @@
-"""A real-time LaCAM over a team's joint configurations, kept across steps (work in progress: not yet a
-settling mode of ``Planner``).
+"""A real-time LaCAM over a team's joint configurations, kept across steps (``Planner``'s ``tie_break="lacam"``).
 
 PIBT decides one joint move and never looks back, so two agents that must trade places in a dead end
 (both would first have to back out) circle forever. LaCAM (Okumura, AAAI 2023) searches the graph of
@@ -41,9 +40,12 @@ and 64 agents 0.5 (0.0: the first plans the search finds are long, and LaCAM*'s 
 here yet); the warehouse with 96 agents 1.0 (0.1); random 40x40 30% with 128 agents 1.0 (0.2); without
 the swap operation 0.7, 0.1, 0.3, 0.0, 0.0, 0.5. The search's p99 step was 3-13 ms.
 
-Left to do (issue "Never stuck"): a settling mode of ``Planner`` with the policy's order at the current
-configuration, the Zenoh agents (every agent the same search from the broadcast state), ``scrimp-eval``
-and ``fleet-sim``, LaCAM*'s refinement, the compiled inner loop.
+``Planner(tie_break="lacam")`` settles with it (``Planner._lookahead``; the Zenoh agents alike), and
+``solve_reference`` is the search by distance alone for ``scrimp-eval --reference lacam``. Tried and
+not kept: searching the policy's own next configuration first at every step and heading for progress
+below it (shorter episodes on open maps, 64/40/0% EL 62.7 against 73.3, but 97% against 100% at 64/40/15%
+and three times the CPU at 128/40/30%). Not here yet: LaCAM*'s refinement of the plans found, the policy
+on hypothetical observations at deeper configurations, a compiled inner loop.
 """
 
 from __future__ import annotations
