@@ -542,7 +542,7 @@ def _patched(payload: bytes, offset: int, fmt: str, *values) -> bytes:
     "mutate, message",
     [
         (lambda b: _patched(b, 16, "<B", 5), "action, value or priority out of range"),
-        (lambda b: _patched(b, 17, "<B", 4), "unknown settling mode 4"),
+        (lambda b: _patched(b, 17, "<B", 5), "unknown settling mode 5"),
         (lambda b: _patched(b, 18, "<d", float("nan")), "action, value or priority out of range"),
         (lambda b: _patched(b, 34 + 8, "<d", float("inf")), "non-finite policy"),
         (lambda b: _patched(b, 34, "<dd", -0.1, 0.4), "policy is not a distribution"),
@@ -627,7 +627,7 @@ def test_an_agent_refuses_the_proposals_of_another_settling_mode():
     assert raised.value.reason == "settling"
     with pytest.raises(ProtocolError, match="settles by pibt, this agent by value"):
         Codec("test", 10, 10, 4, 3, 8, settling="value").decode(shield, key_agent=3)
-    with pytest.raises(ScrimpError, match="settling must be one of pibt, value, random, stop, got 'shield'"):
+    with pytest.raises(ScrimpError, match="settling must be one of pibt, value, random, stop, lacam, got 'shield'"):
         Codec("test", 10, 10, 4, 3, 8, settling="shield")
     with pytest.raises(ScrimpError, match="a proposal's settling must be one of"):
         CODEC.proposal(Proposal(3, 7, 4, -0.25, np.full(5, 0.2), None, None, None, None, settling="shield"))
