@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -51,16 +52,23 @@ def outputs_of(local: LocalFleet, timeout: float) -> dict[int, tuple[int, dict |
     return out
 
 
+@contextmanager
+def stepping_fleet(fleet: str, agents: int, seed: int, isolation_timeout: float):
+    """A fleet of ``agents`` on empty-10 (its random instance of ``seed``), started and a few steps in: ``(local, instance)``."""
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, agents, seed=seed)
+    with LocalFleet(fleet, "empty-10", grid, instance.starts, seed=seed, agent_args=FAST + ["--isolation-timeout", str(isolation_timeout)]) as local:
+        spawn_and_assign(local, instance, agents)
+        local.manager.start()
+        wait_for_step(local, 3)
+        yield local, instance
+
+
 def test_router_killed_and_restarted_mid_run_the_fleet_holds_then_solves_with_no_shared_cell():
     """Before this protocol the agents drove blind while the router was down (each alone, avoiding only the
     cells the others had held) and stepped into each other's cells; now each holds its cell without a
     quorum and the fleet goes on when the router is back."""
-    grid = GridMap.builtin("empty-10")
-    instance = random_instance_on(grid, 5, seed=21)
-    with LocalFleet("routerloss", "empty-10", grid, instance.starts, seed=21, agent_args=FAST + ["--isolation-timeout", "30"]) as local:
-        spawn_and_assign(local, instance, 5)
-        local.manager.start()
-        wait_for_step(local, 3)
+    with stepping_fleet("routerloss", 5, 21, isolation_timeout=30) as (local, _):
         kill_router(local)
         time.sleep(2.5)  # down for longer than the lease and the phase deadline
         restart_router(local)
@@ -78,12 +86,7 @@ def test_router_killed_and_restarted_mid_run_the_fleet_holds_then_solves_with_no
 
 def test_router_killed_for_good_every_agent_stops_in_time_and_fails_holding_its_cell():
     """Before, the agents ran forever at full CPU with no step limit, moving alone."""
-    grid = GridMap.builtin("empty-10")
-    instance = random_instance_on(grid, 4, seed=22)
-    with LocalFleet("routergone", "empty-10", grid, instance.starts, seed=22, agent_args=FAST + ["--isolation-timeout", "3"]) as local:
-        spawn_and_assign(local, instance, 4)
-        local.manager.start()
-        wait_for_step(local, 3)
+    with stepping_fleet("routergone", 4, 22, isolation_timeout=3) as (local, _):
         killed = time.monotonic()
         kill_router(local)
         outputs = outputs_of(local, 15)

@@ -57,7 +57,7 @@ from collections import deque
 import numpy as np
 
 from ..world.distance import DistanceCache
-from .pibt import CandidateOrder, SwapRule, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
+from .pibt import CandidateOrder, SwapRule, apply_constraints, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
 
 DEFAULT_NODE_BUDGET = 64  # configurations expanded per step
 DEFAULT_MS_BUDGET = 50.0  # and at most this long
@@ -105,7 +105,8 @@ class RealTimeLaCAM:
         # rows that never move (a Zenoh agent's blocked cells): constrained to their cell in every successor
         self.fixed = [] if fixed is None else [int(k) for k in np.flatnonzero(np.asarray(fixed, dtype=bool))]
         self._fixed_set = frozenset(self.fixed)
-        self.swap = SwapRule(graph.adjacency(), self.goal_ids.tolist(), self._field) if swap else None
+        self.adjacency = graph.adjacency()  # (the graph's, kept: up, down, left, right)
+        self.swap = SwapRule(self.adjacency, self.goal_ids.tolist(), self._field) if swap else None
 
     # ------------------------------------------------------------------ the search
     def _reset(self, config: tuple[int, ...], priorities: np.ndarray) -> None:
@@ -129,7 +130,7 @@ class RealTimeLaCAM:
             if depth < len(node.config):
                 agent = node.order[depth]
                 here = node.config[agent]
-                options = [here] if agent in self._fixed_set else [here, *self._neighbours(here)]
+                options = [here] if agent in self._fixed_set else [here, *self.adjacency[here]]
                 node.tree.extend((low, agent, cell, depth + 1) for cell in options)
             successor = self._generate(node, low, preference if node is self.current else None, step)
             if successor is None:
@@ -158,28 +159,14 @@ class RealTimeLaCAM:
         cells = self.distances.graph.cells[np.asarray(config, dtype=np.int64)]
         return int(self.distances.at(self.ranking.slots[:, 0], cells[:, 0], cells[:, 1]).astype(np.int64).sum())
 
-    def _neighbours(self, cell: int) -> list[int]:
-        graph = self.distances.graph
-        row, col = (int(v) for v in graph.cells[cell])
-        out = []
-        for d_row, d_col in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            index = int(graph.bordered_index[row + d_row + 1, col + d_col + 1])
-            if index < graph.num_cells:
-                out.append(index)
-        return out
-
     def _generate(self, node: _Node, low, preference: np.ndarray | None, step: int) -> tuple[int, ...] | None:
         """PIBT's successor of ``node`` under the constraints ``low``: None when they cannot all hold."""
         n = len(node.config)
         target = [-1] * n
         for agent in self.fixed:
             target[agent] = node.config[agent]
-        while low is not None:
-            parent, agent, cell, _ = low
-            target[agent] = cell
-            low = parent
-        fixed = [cell for cell in target if cell >= 0]
-        if len(set(fixed)) < len(fixed):
+        target = apply_constraints(low, target)
+        if target is None:
             return None
         if node.ranked is None:
             node.ranked = self.ranking.rank(np.array(node.config, dtype=np.int64), step, preference)

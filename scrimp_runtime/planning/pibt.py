@@ -190,6 +190,18 @@ def joint_move(here: list[int], order: list[int], candidates: list[list[int]], o
     return target
 
 
+def apply_constraints(low, target: list[int]) -> list[int] | None:
+    """LaCAM's low-level constraints into ``target``: ``low`` is a chain of ``(parent, agent, cell, depth)``
+    (None: no constraint), each fixing ``target[agent] = cell``, for ``joint_move``; None when two fixed
+    targets share a cell."""
+    while low is not None:
+        parent, agent, cell, _ = low
+        target[agent] = cell
+        low = parent
+    fixed = [cell for cell in target if cell >= 0]
+    return target if len(set(fixed)) == len(fixed) else None
+
+
 class SwapRule:
     """LaCAM*'s swap operation for PIBT (Okumura, "Improving LaCAM for scalable eventually optimal
     multi-agent pathfinding", IJCAI 2023): when agent i's best next cell holds agent j and the two must

@@ -16,7 +16,8 @@ from collections import deque
 
 import numpy as np
 
-from scrimp_runtime.planning.pibt import CandidateOrder, decision_order, deep_recursion, joint_move, next_priorities, priority_fractions
+from scrimp_runtime.planning.pibt import (CandidateOrder, apply_constraints, decision_order, deep_recursion, joint_move, next_priorities,
+                                          priority_fractions)
 
 from .problem import Problem
 
@@ -97,13 +98,8 @@ def lacam(problem: Problem, max_steps: int, seed: int, deadline: float) -> tuple
 
 def _generate(node: _Configuration, low, ranking: CandidateOrder, n: int) -> tuple[int, ...] | None:
     """PIBT's next configuration from ``node`` under the low-level constraints ``low``, or ``None``."""
-    target = [-1] * n
-    while low is not None:
-        parent, agent, cell, _ = low
-        target[agent] = cell
-        low = parent
-    fixed = [cell for cell in target if cell >= 0]
-    if len(set(fixed)) < len(fixed):
+    target = apply_constraints(low, [-1] * n)
+    if target is None:
         return None
     if node.ranked is None:
         node.ranked = ranking.rank(np.array(node.config, dtype=np.int64), node.depth)
