@@ -1,5 +1,5 @@
 """The compiled parts: BFS distance fields, keyed hashing, observation channels, the episodic buffer, the
-joint-move check, the collision shield's step and the reading of Planner.step's inputs (optional: without
+joint-move check, the collision shield's step, the guide searches and the reading of Planner.step's inputs (optional: without
 a C compiler the numpy and Python forms are used, with the same results)."""
 
 from setuptools import Extension, setup
@@ -12,4 +12,5 @@ setup(ext_modules=[
     Extension("scrimp_runtime.world._rules", ["scrimp_runtime/world/_rules.c"], optional=True),
     Extension("scrimp_runtime.planning._pibt", ["scrimp_runtime/planning/_pibt.c"], optional=True),
     Extension("scrimp_runtime.planning._inputs", ["scrimp_runtime/planning/_inputs.c"], optional=True),
+    Extension("scrimp_runtime.planning._guide", ["scrimp_runtime/planning/_guide.c"], optional=True),
 ])

@@ -92,10 +92,9 @@ _WORKER: dict = {}
 def _init_worker(model_path, tie_break: str, greedy: bool, seed: int, hold_goals: bool | None = None, shield_priority: str | None = None,
                  candidate_order: str | None = None) -> None:
     from .planning.model import load_model
-    from .planning.pibt import DEFAULT_SHIELD_PRIORITY
 
     _WORKER.update(model=load_model(model_path, threads=1), tie_break=tie_break, greedy=greedy, seed=seed, hold_goals=hold_goals,
-                   shield_priority=shield_priority or DEFAULT_SHIELD_PRIORITY, candidate_order=candidate_order or DEFAULT_CANDIDATE_ORDER)
+                   shield_priority=shield_priority, candidate_order=candidate_order)  # None: the settling mode's own
 
 
 def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
@@ -518,10 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a lifelong set FAMILY/SIDE/AGENTS (warehouse, maze, rooms, city) or random/SIDE/AGENTS/DENSITY (repeatable)")
     parser.add_argument("--steps", type=int, default=MAX_STEPS, help=f"with --lifelong: steps per run (default {MAX_STEPS})")
     parser.add_argument("--shield-priority", choices=SHIELD_PRIORITIES,
-                        help="the shield's and the lookahead's priority rule (Planner's shield_priority; default distance)")
+                        help="the shield's and the lookahead's priority rule (Planner's shield_priority; default: the mode's, distance, and"
+                             " pibt for --tie-break auto in lifelong runs)")
     parser.add_argument("--candidate-order", choices=CANDIDATE_ORDERS,
                         help="how the policy ranks each agent's cells under the shield and the lookahead (Planner's candidate_order;"
-                             f" default {DEFAULT_CANDIDATE_ORDER})")
+                             f" default: the mode's, {DEFAULT_CANDIDATE_ORDER}, and guided for --tie-break auto in lifelong runs)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the markdown table")
@@ -584,8 +584,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     table = markdown_table(rows)
     result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy,
-              "hold_goals": holds_goals(args.tie_break, hold_goals), "shield_priority": args.shield_priority or DEFAULT_SHIELD_PRIORITY,
-              "candidate_order": args.candidate_order or DEFAULT_CANDIDATE_ORDER, "cases": rows}
+              "hold_goals": holds_goals(args.tie_break, hold_goals), "shield_priority": args.shield_priority,
+              "candidate_order": args.candidate_order, "cases": rows}  # (None: the mode's own)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -616,8 +616,7 @@ def _lifelong_main(args, hold_goals: bool | None) -> int:
     table = lifelong_table(rows)
     result = {"mode": "lifelong", "model": args.model or "bundled", "episodes": args.episodes, "steps": args.steps, "seed": args.seed,
               "tie_break": args.tie_break, "greedy": args.greedy, "hold_goals": holds_goals(args.tie_break, hold_goals),
-              "shield_priority": args.shield_priority or DEFAULT_SHIELD_PRIORITY, "candidate_order": args.candidate_order or DEFAULT_CANDIDATE_ORDER,
-              "cases": rows}
+              "shield_priority": args.shield_priority, "candidate_order": args.candidate_order, "cases": rows}  # (None: the mode's own)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from scrimp_runtime import GridMap, Planner, random_instance_on
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.planning.lifelong import LaCAMStepper, PIBTStepper, PlannerStepper, run_lifelong
+from scrimp_runtime.planning.lifelong import GuidedPIBTStepper, LaCAMStepper, PIBTStepper, PlannerStepper, run_lifelong
 from scrimp_runtime.world.distance import DistanceCache
 from scrimp_runtime.world.families import family_map
 from scrimp_runtime.world.tasks import TaskStream, free_flow_arrivals
@@ -137,12 +137,15 @@ def test_a_joint_move_the_rules_forbid_stops_the_run_with_the_step_named():
 STEPPERS = {
     "pibt": lambda grid: PIBTStepper(grid),
     "lacam": lambda grid: LaCAMStepper(grid),
-    "SCRIMP lacam": lambda grid: PlannerStepper(Planner(grid, seed=0)),
+    "pibt-guided": lambda grid: GuidedPIBTStepper(grid),
+    "SCRIMP auto": lambda grid: PlannerStepper(Planner(grid, seed=0)),
+    "SCRIMP lacam": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="lacam")),
     "SCRIMP pibt": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="pibt")),
+    "SCRIMP pibt guided": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="pibt", candidate_order="guided")),
 }
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=16, deadline=None)
 @given(seed=st.integers(0, 2**31), family=st.sampled_from(["maze", "warehouse", "city", "rooms"]), agents=st.integers(2, 40),
        method=st.sampled_from(sorted(STEPPERS)))
 def test_every_lifelong_joint_move_is_legal_and_no_agent_beats_its_free_flow(seed, family, agents, method):

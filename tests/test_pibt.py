@@ -324,7 +324,7 @@ def test_the_closer_order_never_returns_a_conflicting_or_rotating_joint_move(see
 
 
 def test_a_planner_refuses_an_unknown_candidate_order():
-    with pytest.raises(ScrimpError, match="candidate_order must be one of policy, closer"):
+    with pytest.raises(ScrimpError, match="candidate_order must be None .the mode.s. or one of policy, closer, guided"):
         Planner(GridMap.builtin("empty-10"), candidate_order="nearest")
 
 

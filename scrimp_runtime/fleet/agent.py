@@ -342,13 +342,20 @@ class AgentReport:
     failure: str = ""  # why it stopped on its own (no quorum for isolation_timeout, its model's outputs not finite); "" otherwise
 
 
+def fleet_settling(mode: str) -> str:
+    """The settling mode a Zenoh fleet runs for ``mode``: ``"auto"`` settles as ``"lacam"``. Its lifelong part
+    (the congestion-aware order of ``planning.guidance``) is built from the history of the team's goals and
+    cells, which an agent that joins late does not have, and every agent must settle alike."""
+    return "lacam" if mode == "auto" else mode
+
+
 class Agent:
     """One robot's SCRIMP agent; ``run()`` steps until stopped (``stop()``, the manager, ``max_steps``)."""
 
     def __init__(self, config: AgentConfig, planner: Planner | None = None) -> None:
         self.config = config
         self.grid: GridMap = load_map(config.map)
-        self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=config.tie_break)
+        self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=fleet_settling(config.tie_break))
         info = self.planner.model.info
         self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity,
                            settling=self.planner.tie_break)

@@ -15,7 +15,8 @@ agent that stands on its goal after the move counts one arrival and takes its ne
 Steppers: ``PlannerStepper`` (a ``Planner``, any settling mode; an agent with a new goal starts a new
 episode of its recurrent state, as ``Planner.step`` does for a changed goal), and the references by
 distance alone, no learning: ``PIBTStepper`` (plain PIBT, PIBT's priorities: steps since the last
-arrival) and ``LaCAMStepper`` (the real-time LaCAM of ``lookahead`` with candidates by
+arrival), ``GuidedPIBTStepper`` (PIBT with candidates by the congestion-aware guide costs of
+``guidance``) and ``LaCAMStepper`` (the real-time LaCAM of ``lookahead`` with candidates by
 distance, a new search whenever a goal changes). ``LIFELONG_REFERENCES`` names them for ``scrimp-eval
 --lifelong``.
 """
@@ -28,10 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScrimpError
-from ..world.distance import DistanceCache
+from ..world.distance import UNREACHABLE, DistanceCache
 from ..world.grid import GridMap
 from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
+from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
 from .pibt import _actions_into, next_priorities, priority_fractions, shield
 
@@ -147,6 +149,24 @@ class PIBTStepper(_DistanceReference):
         return cells + ACTION_DELTAS[actions]
 
 
+class GuidedPIBTStepper(_DistanceReference):
+    """PIBT with candidates by guide cost (``guidance.CongestionGuidance``: distance priced by the traffic
+    planned against each move), BFS distance among equal ones; no learning."""
+
+    def __init__(self, grid: GridMap, seed: int = 0) -> None:
+        super().__init__(grid, seed)
+        self.guidance = CongestionGuidance(self.distances)
+
+    def __call__(self, cells: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
+        priority, _ = self._priorities(cells, goals)
+        ids = np.arange(len(cells))
+        self.guidance.update(ids, cells, goals)
+        costs = self.guidance.costs(ids, cells, goals)
+        preference = np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)  # nearer first; zero: never a candidate
+        actions, _ = shield(self.distances, cells, goals, preference, priority, seed=self.seed, step=step)
+        return cells + ACTION_DELTAS[actions]
+
+
 class LaCAMStepper(_DistanceReference):
     """The real-time LaCAM by distance (``lookahead.RealTimeLaCAM``, the default budget, no time budget):
     a new search whenever a goal changes, as ``Planner``'s lookahead does."""
@@ -164,6 +184,6 @@ class LaCAMStepper(_DistanceReference):
         return graph.cells[following]
 
 
-LIFELONG_REFERENCES = {"pibt": PIBTStepper, "lacam": LaCAMStepper}
+LIFELONG_REFERENCES = {"pibt": PIBTStepper, "pibt-guided": GuidedPIBTStepper, "lacam": LaCAMStepper}
 
-__all__ = ["LIFELONG_REFERENCES", "LIFELONG_STEPS", "LaCAMStepper", "LifelongResult", "PIBTStepper", "PlannerStepper", "run_lifelong"]
+__all__ = ["GuidedPIBTStepper", "LIFELONG_REFERENCES", "LIFELONG_STEPS", "LaCAMStepper", "LifelongResult", "PIBTStepper", "PlannerStepper", "run_lifelong"]

@@ -50,7 +50,7 @@ except ImportError:  # built without a C compiler: the Python form
 COMPILED_MAX_AGENTS = 4096  # the compiled shield recurses once per agent on the C stack; larger teams take the Python form
 
 SHIELD_PRIORITIES = ("distance", "value", "pibt")
-CANDIDATE_ORDERS = ("policy", "closer")  # how the policy ranks an agent's candidates (shield_preference, closer_first)
+CANDIDATE_ORDERS = ("policy", "closer", "guided")  # how the policy ranks an agent's candidates (shield_preference, closer_first)
 DEFAULT_CANDIDATE_ORDER = "policy"
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 
@@ -410,7 +410,7 @@ def next_waits(waits: np.ndarray, outcome: np.ndarray) -> np.ndarray:
 
 def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, policies: np.ndarray, proposed: np.ndarray,
                        priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True,
-                       order: str = "policy") -> tuple[np.ndarray, np.ndarray]:
+                       order: str = "policy", costs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The collision shield of a team: ``(actions, outcome)`` (``tie_breaking``'s outcome codes).
 
     Each agent's candidates: its drawn proposal first, then its other actions in a keyed order sampled
@@ -421,8 +421,8 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     """
     ids = np.asarray(agent_ids, dtype=np.int64)
     preference = shield_preference(policies, proposed, seed=seed, step=step, agent_ids=ids, sampled=sampled)
-    if order == "closer":
-        preference = closer_first(preference, proposed, distances, cells, goals)
+    if order in ("closer", "guided"):
+        preference = closer_first(preference, proposed, distances, cells, goals, costs if order == "guided" else None)
     ranks = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
     actions, first = shield(distances, cells, goals, preference, ranks, seed=seed, step=step, agent_ids=ids)
     return actions, _OUTCOME_OF[first, actions]
@@ -440,7 +440,8 @@ def shield_preference(policies: np.ndarray, proposed: np.ndarray, *, seed: int, 
     return preference
 
 
-def closer_first(preference: np.ndarray, proposed: np.ndarray, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
+def closer_first(preference: np.ndarray, proposed: np.ndarray, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray,
+                 costs: np.ndarray | None = None) -> np.ndarray:
     """``(N, 5)``: the candidate order ``"closer"``: an agent's proposal first when it does not take the agent
     farther from its goal, then its moves by distance to the goal (nearest first), the policy's order
     (``preference``) among equally near ones; moves off the map or into obstacles, and those ``preference``
@@ -448,11 +449,15 @@ def closer_first(preference: np.ndarray, proposed: np.ndarray, distances: Distan
 
     Measured in lifelong runs (``benchmarks``: the warehouse, mazes, random worlds, rooms) it keeps the
     learned order where it cannot cost a step and the distance order where traffic is dense, so the
-    policy breaks the ties plain PIBT breaks by a keyed draw."""
+    policy breaks the ties plain PIBT breaks by a keyed draw. ``costs (N, 5)``, when given, stand for the
+    distances: the guide costs of ``guidance.CongestionGuidance`` (the candidate order ``"guided"``)."""
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    slots = distances.slots(np.asarray(goals, dtype=np.int64).reshape(-1, 2))
-    around = cells[:, None, :] + ACTION_DELTAS[None]
-    distance = distances.at(slots[:, None], around[..., 0], around[..., 1]).astype(np.float64)  # (UNREACHABLE off the map)
+    if costs is None:
+        slots = distances.slots(np.asarray(goals, dtype=np.int64).reshape(-1, 2))
+        around = cells[:, None, :] + ACTION_DELTAS[None]
+        distance = distances.at(slots[:, None], around[..., 0], around[..., 1]).astype(np.float64)  # (UNREACHABLE off the map)
+    else:
+        distance = np.asarray(costs, dtype=np.float64)
     rank = np.argsort(np.argsort(-np.asarray(preference, dtype=np.float64), axis=1, kind="stable"), axis=1, kind="stable")  # 0: the policy's first
     score = (float(UNREACHABLE) - distance) * 8.0 + (NUM_ACTIONS - rank)
     rows = np.arange(len(cells))

@@ -47,6 +47,7 @@ from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
+from .guidance import CongestionGuidance
 from .lookahead import DEFAULT_NODE_BUDGET, RealTimeLaCAM
 from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, _actions_into, closer_first, next_counters,
                    next_waits, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
@@ -58,8 +59,12 @@ try:
 except ImportError:  # built without a C compiler: _plain_arrays reads the inputs in Python
     _inputs = None
 
-SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES + ("lacam",)  # the PIBT collision shield, the paper's modes, the real-time LaCAM
-DEFAULT_TIE_BREAK = "lacam"  # of Planner, the Zenoh agents and every CLI (chosen by measurement: the model card)
+SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES + ("lacam", "auto")  # the PIBT collision shield, the paper's modes, the real-time LaCAM, the job's
+DEFAULT_TIE_BREAK = "auto"  # of Planner and every CLI (chosen by measurement: the model card); the Zenoh agents settle "auto" as "lacam"
+# "auto": what measured best for the job: the lookahead while every agent keeps its goal (one-shot), the shield with PIBT's
+# priorities and the congestion-aware candidate order once agents get new goals (lifelong) -- (mode, shield priority, order)
+AUTO_ONE_SHOT = ("lacam", "distance", "policy")
+AUTO_LIFELONG = ("pibt", "pibt", "guided")
 
 
 MAX_AGENT_ID = 2**63 - 1  # ids are int64 inside
@@ -144,6 +149,7 @@ class Team:
     fused: np.ndarray  # (N, M)
     buffer: EpisodicBuffer  # the N agents' episodic buffers (stepped by settle)
     priorities: np.ndarray | None = None  # (N,) each agent's own priority this step (the shield's order; see own_priorities)
+    costs: np.ndarray | None = None  # (N, 5) each agent's guide cost at each action's cell (candidate order "guided")
 
 
 class EncodedRows:
@@ -238,7 +244,9 @@ class Planner:
     - ``shield_priority``: the shield's and the lookahead's priority rule (``pibt.SHIELD_PRIORITIES``);
     - ``candidate_order``: how the policy ranks an agent's cells under the shield and the lookahead:
       ``"policy"`` (the proposal, then the policy's sampled order) or ``"closer"`` (``pibt.closer_first``:
-      the proposal when it does not move away from the goal, then by distance, the policy among ties);
+      the proposal when it does not move away from the goal, then by distance, the policy among ties) or
+      ``"guided"`` (the same on the guide costs of ``guidance.CongestionGuidance``, which prices each move by
+      the traffic planned against it; kept by id across steps, a new guide when an agent's goal changes);
     - ``comm_radius``: agents hear only those within this many cells (``None``: everyone);
     - ``threads``: onnxruntime threads (for the graphs they do not slow down, as ``Model`` measures at
       load: with the compact model, the encoder only) and distance searches at once;
@@ -262,8 +270,9 @@ class Planner:
         greedy: bool = False,
         hold_goals: bool | None = None,
         tie_break: str = DEFAULT_TIE_BREAK,
-        shield_priority: str = DEFAULT_SHIELD_PRIORITY,
-        candidate_order: str = DEFAULT_CANDIDATE_ORDER,
+        shield_priority: str | None = None,
+        candidate_order: str | None = None,
+        lifelong: bool | None = None,
         comm_radius: float | None = None,
         naive_tie_break: bool = False,
         rewards: RewardConfig | None = None,
@@ -278,10 +287,12 @@ class Planner:
             raise ScrimpError(f"tie_break must be one of {', '.join(SETTLE_MODES)}, got {tie_break!r}")
         if hold_goals is not None and not isinstance(hold_goals, (bool, np.bool_)):
             raise ScrimpError(f"hold_goals must be True, False or None (the mode's default), got {hold_goals!r}")
-        if shield_priority not in SHIELD_PRIORITIES:
-            raise ScrimpError(f"shield_priority must be one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
-        if candidate_order not in CANDIDATE_ORDERS:
-            raise ScrimpError(f"candidate_order must be one of {', '.join(CANDIDATE_ORDERS)}, got {candidate_order!r}")
+        if shield_priority is not None and shield_priority not in SHIELD_PRIORITIES:
+            raise ScrimpError(f"shield_priority must be None (the mode's) or one of {', '.join(SHIELD_PRIORITIES)}, got {shield_priority!r}")
+        if candidate_order is not None and candidate_order not in CANDIDATE_ORDERS:
+            raise ScrimpError(f"candidate_order must be None (the mode's) or one of {', '.join(CANDIDATE_ORDERS)}, got {candidate_order!r}")
+        if lifelong is not None and not isinstance(lifelong, (bool, np.bool_)):
+            raise ScrimpError(f"lifelong must be True, False or None (found out: from the first new goal of a known agent), got {lifelong!r}")
         if comm_radius is not None and not (isinstance(comm_radius, (int, float)) and comm_radius > 0):
             raise ScrimpError(f"comm_radius must be None (global) or a positive number of cells, got {comm_radius!r}")
         if isinstance(lookahead_nodes, (bool, np.bool_)) or not isinstance(lookahead_nodes, (int, np.integer)) or lookahead_nodes < 1:
@@ -297,13 +308,13 @@ class Planner:
         self.greedy = greedy
         self.tie_break = tie_break
         self.hold_goals = holds_goals(tie_break, hold_goals)
-        self.shield_priority = shield_priority
-        self.candidate_order = candidate_order
+        self._asked = (shield_priority, candidate_order, None if lifelong is None else bool(lifelong))
         self.comm_radius = comm_radius
         self.naive_tie_break = naive_tie_break
         self.lookahead_nodes, self.lookahead_ms = int(lookahead_nodes), lookahead_ms
         self.rewards = rewards or RewardConfig()
         self.distances = DistanceCache(grid, padding=self.fov // 2 + 1, max_bytes=distance_cache_bytes, threads=threads)
+        self.guidance: CongestionGuidance | None = None  # made when the candidate order is "guided"
         self._components = grid.components()
         self.intrinsic_weight = self.model.info.intrinsic_weight  # 0 until the intrinsic reward was trained (checked at load)
         self.reset()
@@ -313,6 +324,9 @@ class Planner:
         """Forget every agent (recurrent state, buffers, histories) and restart the step count."""
         info = self.model.info
         self.step_count = 0
+        self._set_mode(bool(self._asked[2]))
+        if self.guidance is not None:
+            self.guidance.reset()
         self._search, self._search_key = None, None  # the lookahead's search ("lacam"), kept across steps
         self.ids = np.zeros(0, dtype=np.int64)
         self.goals = np.zeros((0, 2), dtype=np.int64)
@@ -330,6 +344,19 @@ class Planner:
         self.encoded = EncodedRows()  # the encoder rows the last step's tie-breaking computed (EncodedRows)
         self.last_encoded_rows = 0  # rows the last step's forward pass took from them
 
+    def _set_mode(self, lifelong: bool) -> None:
+        """The settling of this step: ``mode`` (what settles: "auto" resolved), ``shield_priority`` and
+        ``candidate_order`` (those asked for, else the mode's), and ``lifelong`` (whether the team is in it)."""
+        priority, order, _ = self._asked
+        if self.tie_break == "auto":
+            mode, default_priority, default_order = AUTO_LIFELONG if lifelong else AUTO_ONE_SHOT
+        else:
+            mode, default_priority, default_order = self.tie_break, DEFAULT_SHIELD_PRIORITY, DEFAULT_CANDIDATE_ORDER
+        self.lifelong, self.mode = lifelong, mode
+        self.shield_priority, self.candidate_order = priority or default_priority, order or default_order
+        if self.candidate_order == "guided" and self.guidance is None:
+            self.guidance = CongestionGuidance(self.distances)
+
     def _carry_state(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray):
         """The per-agent state for this step's agents: kept for known ids with the same goal, fresh otherwise."""
         if self._same_team(ids, goals):
@@ -342,6 +369,8 @@ class Planner:
             old = np.where(self.ids[found] == ids, found, -1)
         same_goal = old >= 0
         same_goal[same_goal] = np.all(self.goals[old[same_goal]] == goals[same_goal], axis=1)
+        if not self.lifelong and self._asked[2] is None and bool(np.any((old >= 0) & ~same_goal)):
+            self._set_mode(True)  # a known agent got a new goal: the team is in a lifelong run from now on
         keep, fresh = np.flatnonzero(same_goal), np.flatnonzero(~same_goal)
         h = np.zeros((n, info.lstm_size), dtype=np.float32)
         c = np.zeros_like(h)
@@ -392,7 +421,11 @@ class Planner:
         known, encoded = self.encoded, EncodedRows()
         out = self.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), step, encoded=known)
         priorities = self.own_priorities(cells, goals, out.values, counters, waits)
-        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities)
+        costs = None
+        if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
+            self.guidance.update(ids, cells, goals)
+            costs = self.guidance.costs(ids, cells, goals)
+        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
         # commit: nothing above changed the planner's state
@@ -485,15 +518,15 @@ class Planner:
             _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, team.fused[agents])
             return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
 
-        if self.tie_break == "pibt":
+        if self.mode == "pibt":
             result = self._shield(ids, cells, goals, team, step)
-        elif self.tie_break == "lacam":
+        elif self.mode == "lacam":
             result = self._lookahead(ids, cells, goals, team, step)
         else:
             state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
             result = resolve_conflicts(
                 state, team.proposed, team.policies, team.values, value_fn,
-                seed=self.seed, step=step, agent_ids=ids, mode=self.tie_break, naive=self.naive_tie_break,
+                seed=self.seed, step=step, agent_ids=ids, mode=self.mode, naive=self.naive_tie_break,
             )
         actions = result.actions
         report = result.report if result.report is not None else check_joint_move(self.grid, cells, actions)  # (the last round's check)
@@ -517,7 +550,7 @@ class Planner:
         """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
         actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
-                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order)
+                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
@@ -535,8 +568,8 @@ class Planner:
                                    ms_budget=self.lookahead_ms, fixed=immovable)
             self._search, self._search_key = search, key
         preference = shield_preference(team.policies, team.proposed, seed=self.seed, step=step, agent_ids=ids, sampled=not self.greedy)
-        if self.candidate_order == "closer":
-            preference = closer_first(preference, team.proposed, self.distances, cells, goals)
+        if self.candidate_order in ("closer", "guided"):
+            preference = closer_first(preference, team.proposed, self.distances, cells, goals, team.costs if self.candidate_order == "guided" else None)
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
         position = graph.index[cells[:, 0], cells[:, 1]]
         following = search.step(position, np.asarray(own, dtype=np.float64) + priority_fractions(self.seed, ids), step=step, preference=preference)

@@ -102,7 +102,7 @@ def holds_goals(mode: str, requested: bool | None = None) -> bool:
     the cell, so the policy's own rare draws off a goal only add traffic there; the paper's modes have
     no such rule, and those draws are their way of letting others through.
     """
-    return mode in ("pibt", "lacam") if requested is None else bool(requested)  # (the lookahead settles through PIBT too)
+    return mode in ("pibt", "lacam", "auto") if requested is None else bool(requested)  # (the lookahead settles through PIBT too)
 
 
 def draw_actions(policies: np.ndarray, seed: int, agent_ids: np.ndarray, step: int | np.ndarray, greedy: bool = False,

@@ -1,0 +1,237 @@
+"""Congestion-aware guidance: each agent's moves ranked by a cost map of the traffic planned against
+them, instead of by plain BFS distance (what keeps a lifelong warehouse flowing).
+
+PIBT sends every agent down its own shortest path, so two streams of agents meet head-on in a one-cell
+aisle and trade places one push at a time. Guide paths that avoid meeting each other (the idea of the
+traffic-flow-optimised guidance of Chen et al., AAAI 2024, and of Follower's cost map, Skrynnik et al.,
+AAAI 2024) let the aisles settle into one-way lanes. ``CongestionGuidance`` does it per agent id:
+
+- when an agent joins or gets a new goal, a Dijkstra from the goal prices each move ``u -> v`` at
+  ``1 + weight * flow(v -> u)``, the number of other agents' guide paths that move the other way through
+  that edge (contraflow); the result is the agent's guide field (its cost to the goal from every cell);
+- its guide path is the way down that field from its cell, and its moves count into the flow that the
+  agents guided after it pay against;
+- each step the moves an agent has made along its path leave the flow; an agent pushed off its path
+  keeps its field (it still says which neighbour is nearer the goal around the traffic), and its path
+  leaves the flow when it gets a new goal or leaves the team.
+
+``costs(ids, cells)`` gives each agent's guide cost at the cell of each of its five actions; the
+candidate order ``"guided"`` (``pibt.closer_first`` on these costs instead of BFS distances) and the
+reference ``pibt-guided`` of ``scrimp-eval --lifelong`` rank by it. The fields are float32, one row of
+``K + 1`` per agent (K free cells); past ``max_bytes`` the agents that find no room are ranked by BFS
+distance (``guided`` says which). The Dijkstra and the path are compiled (``_guide``, optional; the Python
+forms give the same fields and paths, ``tests/test_guidance.py``).
+
+Measured (``scrimp-eval --lifelong``, 256 steps, the README's lifelong table): plain PIBT with this
+order, ``weight`` 1, gains 10-45% throughput over PIBT by distance on every lifelong set; the weight was
+chosen on 4 instances a set of the warehouse 40x40 with 128 and 192 agents and the 21x21 maze with 64
+(weights 0.5 and 2 tried), the remaining sets and seeds held out.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from ..errors import ScrimpError
+from ..world.distance import UNREACHABLE, DistanceCache
+from ..world.rules import ACTION_DELTAS
+
+try:
+    from . import _guide
+except ImportError:  # built without a C compiler: the Python forms
+    _guide = None
+
+CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way through an edge, in steps
+DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
+_UP, _DOWN, _LEFT, _RIGHT = range(4)  # FreeCellGraph.neighbours' order
+
+
+def guide_field(neighbours: np.ndarray, flow: np.ndarray, goal: int, weight: float, compiled: bool = True) -> np.ndarray:
+    """``(K + 1,)`` float32: every cell's guide cost to ``goal`` (module docstring), +inf where unreachable
+    and at the sentinel K; ``neighbours (K, 4)`` int64, ``flow (K + 1, 4)`` int32."""
+    k = len(neighbours)
+    if not 0 <= int(goal) < k:
+        raise ScrimpError(f"goal {goal} is not a cell of the graph ({k} cells)")
+    out = np.empty(k + 1, dtype=np.float32)
+    if compiled and _guide is not None:
+        _guide.field(np.ascontiguousarray(neighbours, dtype=np.int64), np.ascontiguousarray(flow, dtype=np.int32), int(goal), float(weight), out)
+        return out
+    best = [float("inf")] * (k + 1)
+    best[int(goal)] = 0.0
+    heap = [(0.0, int(goal))]
+    near, traffic = neighbours.tolist(), flow.tolist()
+    while heap:
+        key, v = heapq.heappop(heap)
+        if key > best[v]:
+            continue
+        for d, u in enumerate(near[v]):
+            if u >= k:
+                continue
+            step = key + 1.0 + weight * float(traffic[v][d])
+            if step < best[u]:
+                best[u] = step
+                heapq.heappush(heap, (step, u))
+    out[:] = best
+    return out
+
+
+def guide_path(neighbours: np.ndarray, costs: np.ndarray, start: int, compiled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(cells, directions)``: the way down ``costs`` from ``start``, each step to the neighbour of least cost
+    (the first in direction order among equal ones) while it is below the cell's own."""
+    k = len(neighbours)
+    if not 0 <= int(start) < k:
+        raise ScrimpError(f"start {start} is not a cell of the graph ({k} cells)")
+    if compiled and _guide is not None:
+        cells, directions = np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+        length = _guide.path(np.ascontiguousarray(neighbours, dtype=np.int64), np.ascontiguousarray(costs, dtype=np.float32), int(start), cells, directions)
+        return cells[:length].copy(), directions[:length].copy()
+    cells, directions, u = [], [], int(start)
+    while len(cells) < k:
+        best, here = -1, costs[u]
+        for d in range(4):
+            v = int(neighbours[u, d])
+            if v < k and costs[v] < here:
+                best, here = d, costs[v]
+        if best < 0:
+            break
+        cells.append(u)
+        directions.append(best)
+        u = int(neighbours[u, best])
+    return np.array(cells, dtype=np.int64), np.array(directions, dtype=np.int64)
+
+
+class _Guide:
+    """One agent's guide: its goal, its row of the field pool, its path and how far along it the agent is."""
+
+    __slots__ = ("goal", "row", "cells", "directions", "at")
+
+    def __init__(self, goal: int, row: int, cells: np.ndarray, directions: np.ndarray) -> None:
+        self.goal, self.row, self.cells, self.directions, self.at = goal, row, cells, directions, 0
+
+
+class CongestionGuidance:
+    """The guide fields of a team, kept by agent id across steps (module docstring)."""
+
+    def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True) -> None:
+        if not (isinstance(weight, (int, float)) and not isinstance(weight, bool) and np.isfinite(weight) and weight >= 0):
+            raise ScrimpError(f"the contraflow weight must be a finite number >= 0, got {weight!r}")
+        self.distances = distances
+        graph = distances.graph
+        self.neighbours = graph.neighbours
+        self.num_cells = graph.num_cells
+        self.weight = float(weight)
+        self.max_bytes = DEFAULT_GUIDANCE_BYTES if max_bytes is None else int(max_bytes)
+        self.compiled = compiled
+        self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
+        self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)
+        self._free: list[int] = []
+        self._guides: dict[int, _Guide] = {}
+        self.computed = 0  # guide fields computed so far (tests, benchmarks)
+
+    def __len__(self) -> int:
+        return len(self._guides)
+
+    def reset(self) -> None:
+        """Forget every agent's guide."""
+        self.flow[:] = 0
+        self._guides.clear()
+        self._free = list(range(len(self.pool)))
+
+    def update(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> None:
+        """Bring the guides to this step: agents gone are forgotten, new agents and new goals get a guide
+        (in the order of ``ids``), and the others' walked moves leave the flow."""
+        ids = np.asarray(ids, dtype=np.int64).reshape(-1)
+        index = self.distances.graph.index
+        here = index[np.asarray(cells, dtype=np.int64)[:, 0], np.asarray(cells, dtype=np.int64)[:, 1]]
+        goal = index[np.asarray(goals, dtype=np.int64)[:, 0], np.asarray(goals, dtype=np.int64)[:, 1]]
+        if (here >= self.num_cells).any() or (goal >= self.num_cells).any():
+            raise ScrimpError("guidance: every cell and goal must be a free cell of the map")
+        present = set(ids.tolist())
+        for agent in [a for a in self._guides if a not in present]:
+            self._drop(agent)
+        for agent, cell, target in zip(ids.tolist(), here.tolist(), goal.tolist()):
+            guide = self._guides.get(agent)
+            if guide is None or guide.goal != target:
+                if guide is not None:
+                    self._drop(agent)
+                self._guide(agent, cell, target)
+            else:
+                self._walk(guide, cell)
+
+    def guided(self, ids: np.ndarray) -> np.ndarray:
+        """``(N,)`` bool: the agents that have a guide field (the others are ranked by BFS distance)."""
+        return np.array([self._guides.get(a) is not None and self._guides[a].row >= 0 for a in np.asarray(ids).tolist()], dtype=bool)
+
+    def costs(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(N, 5)`` float64: each agent's guide cost at the cell of each action (``UNREACHABLE`` off the map,
+        into obstacles and where the goal cannot be reached); BFS distance for an agent without a field."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        graph = self.distances.graph
+        around = cells[:, None, :] + ACTION_DELTAS[None]
+        nxt = graph.bordered_index[around[..., 0] + 1, around[..., 1] + 1]  # (N, 5), K where blocked or off the map
+        rows = np.array([self._guides[a].row if a in self._guides else -1 for a in np.asarray(ids).tolist()], dtype=np.int64)
+        out = np.full(nxt.shape, float(UNREACHABLE))
+        have = rows >= 0
+        if have.any():
+            values = self.pool[rows[have][:, None], nxt[have]].astype(np.float64)
+            out[have] = np.where(np.isfinite(values), values, float(UNREACHABLE))
+        if not have.all():
+            slots = self.distances.slots(np.asarray(goals, dtype=np.int64).reshape(-1, 2)[~have])
+            out[~have] = self.distances.at(slots[:, None], around[~have][..., 0], around[~have][..., 1]).astype(np.float64)
+        return out
+
+    # ------------------------------------------------------------------ one agent
+    def _row(self) -> int:
+        if self._free:
+            return self._free.pop()
+        rows = len(self.pool)
+        grown = max(8, 2 * rows)
+        if grown * self.pool.shape[1] * 4 > self.max_bytes:
+            grown = self.max_bytes // (self.pool.shape[1] * 4)
+            if grown <= rows:
+                return -1  # no room: ranked by distance
+        pool = np.empty((grown, self.pool.shape[1]), dtype=np.float32)
+        pool[:rows] = self.pool
+        self.pool = pool
+        self._free = list(range(grown - 1, rows, -1))
+        return rows
+
+    def _guide(self, agent: int, cell: int, goal: int) -> None:
+        row = self._row()
+        if row < 0:
+            self._guides[agent] = _Guide(goal, -1, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+            return
+        self.pool[row] = guide_field(self.neighbours, self.flow, goal, self.weight, self.compiled)
+        self.computed += 1
+        path, directions = guide_path(self.neighbours, self.pool[row], cell, self.compiled)
+        np.add.at(self.flow, (path, directions), 1)
+        self._guides[agent] = _Guide(goal, row, path, directions)
+
+    def _walk(self, guide: _Guide, cell: int) -> None:
+        """The agent stands on ``cell``: the moves of its path before it there leave the flow."""
+        at = guide.at
+        if at >= len(guide.cells) or guide.cells[at] == cell:
+            return
+        if at + 1 < len(guide.cells) and guide.cells[at + 1] == cell:
+            reached = at + 1  # the common step: one move along
+        elif cell == guide.goal:
+            reached = len(guide.cells)
+        else:
+            later = np.flatnonzero(guide.cells[at:] == cell)
+            if not len(later):
+                return  # off the path: its moves stay planned
+            reached = at + int(later[0])
+        np.subtract.at(self.flow, (guide.cells[at:reached], guide.directions[at:reached]), 1)
+        guide.at = reached
+
+    def _drop(self, agent: int) -> None:
+        guide = self._guides.pop(agent)
+        if guide.at < len(guide.cells):
+            np.subtract.at(self.flow, (guide.cells[guide.at:], guide.directions[guide.at:]), 1)
+        if guide.row >= 0:
+            self._free.append(guide.row)
+
+
+__all__ = ["CONTRAFLOW_WEIGHT", "CongestionGuidance", "guide_field", "guide_path"]
