@@ -188,7 +188,7 @@ def test_the_compiled_parts_are_built_where_a_compiler_is():
     """The install builds every extension ``setup.py`` lists when a C compiler is there; they are
     optional, so a failed build would otherwise pass unnoticed (large maps would fall back to numpy's
     whole fields, every step's keyed draws to numpy's chain, its observations to numpy's channels, the
-    shield to Python's PIBT, the joint-move check to numpy's)."""
+    shield to Python's PIBT, the joint-move check to numpy's, the guide searches to Python's Dijkstra)."""
     import importlib
     import re
     import shutil
@@ -196,7 +196,7 @@ def test_the_compiled_parts_are_built_where_a_compiler_is():
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler on this machine: the numpy forms are in use")
     names = re.findall(r'Extension\("([\w.]+)"', (ROOT / "setup.py").read_text())
-    assert len(names) == 7, names
+    assert len(names) == 8, names
     for name in names:
         try:
             importlib.import_module(name)

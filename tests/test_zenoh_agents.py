@@ -639,7 +639,10 @@ def test_the_settling_codes_are_the_planners_modes():
     from scrimp_runtime.fleet.protocol import SETTLING_MODES
     from scrimp_runtime.planning.planner import SETTLE_MODES
 
-    assert set(SETTLING_MODES) == set(SETTLE_MODES)
+    from scrimp_runtime.fleet.agent import fleet_settling
+
+    assert set(SETTLING_MODES) == {fleet_settling(mode) for mode in SETTLE_MODES}  # "auto" goes on the wire as "lacam"
+    assert fleet_settling("auto") == "lacam" and all(fleet_settling(m) == m for m in SETTLING_MODES)
 
 
 # ---------------------------------------------------------------------------- a fleet run by hand

@@ -96,7 +96,7 @@ from .records import Recorder
 from ..world.grid import GridMap, load_map
 from ..world.keyed_random import Stream, keyed_uniforms
 from ..planning.pibt import next_counters, next_waits
-from ..planning.planner import DEFAULT_TIE_BREAK, Planner, Team
+from ..planning.planner import Planner, Team
 from ..world.rewards import extrinsic_rewards
 from ..world.rules import ACTION_DELTAS, STAY, rotation_cycles
 
@@ -164,7 +164,7 @@ class AgentConfig:
     map: str = "warehouse"
     model: str | None = None  # None: the bundled model
     seed: int = 0  # the fleet's seed (all agents of a fleet must share it)
-    tie_break: str = DEFAULT_TIE_BREAK  # how the team's proposals are settled (all agents of a fleet must share it)
+    tie_break: str = "lacam"  # how the team's proposals are settled (all agents of a fleet must share it; "auto" settles as "lacam")
     goal: tuple[int, int] | None = None  # None: wait for the manager's assignment
     phase_timeout: float = 2.0  # s to wait for the members' messages of one phase
     ask_after: float = 0.02  # s a phase waits before it asks the members it misses to publish again (0: never ask)
@@ -358,7 +358,7 @@ class Agent:
         self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=fleet_settling(config.tie_break))
         info = self.planner.model.info
         self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity,
-                           settling=self.planner.tie_break)
+                           settling=fleet_settling(self.planner.tie_break))
         self.keys = keys(config.fleet)
         self.id = config.agent_id
         self.cell = self._checked_cell(config.start, "start")
@@ -393,7 +393,7 @@ class Agent:
         # everyone (the router died) holds its cell instead of driving alone.
         self.roster: set[int] = {self.id}
         self.refused: dict[int, tuple[int, int]] = {}  # member whose setup differs -> its last reported cell (blocked)
-        self.setup = fingerprint(self.planner.tie_break, self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
+        self.setup = fingerprint(fleet_settling(self.planner.tie_break), self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
         self._told: set = set()  # what it said once on stderr (refused setups, old goals, equivocators, malformed peers)
         self._malformed_since: dict[tuple[int, str], tuple[float, str]] = {}  # (member, leaf) -> since when those are malformed, and why
         self._isolated_since: float | None = None  # when it last lost the quorum (None: it has one)
@@ -937,7 +937,7 @@ class Agent:
             KIND_PROPOSAL, step,
             self.codec.proposal(
                 Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells,
-                         priority, self.planner.tie_break)
+                         priority, fleet_settling(self.planner.tie_break))
             ),
         )
         real = {int(a) for a in ids if a < GHOST_BASE and a != self.id}
