@@ -8,7 +8,10 @@ A warehouse of the generated family (``world.families``: rows of shelf blocks, o
 for ``--steps`` lifelong steps (``planning.lifelong.run_lifelong``: every joint move checked) by the bundled
 compact model on one onnxruntime thread, settled by ``--tie-break`` (the project's default unless given).
 Reported: the median and p99 step, and the shares of the step spent in the forward pass (observations,
-encoder, comm, heads) and in settling; throughput (arrivals per step). The reference measured in the same
+encoder, comm, heads), in the congestion-aware guidance (``planning.guidance``: the guide fields of new goals
+and the costs read each step; the default settling turns to it at the first arrival) and in settling; the
+slowest step after the first (with the default settling: the step the team turns lifelong and every agent
+gets its guide field) and its time; throughput (arrivals per step). The reference measured in the same
 run, on the same map, agents and tasks: plain PIBT by distance (``PIBTStepper``), its median step and the
 ratio. The first step (distance fields, sessions) is reported apart and left out of the median.
 """
@@ -23,6 +26,7 @@ import numpy as np
 
 import scrimp_runtime.planning.planner as planner_module
 from scrimp_runtime import Planner, load_model, random_instance_on
+from scrimp_runtime.planning.guidance import CongestionGuidance
 from scrimp_runtime.planning.lifelong import PIBTStepper, PlannerStepper, run_lifelong
 from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.families import family_map
@@ -59,18 +63,25 @@ def run(agents: int, side: int, steps: int, seed: int, tie_break: str, comm_radi
         return wrapper
 
     planner.forward, planner.settle = timed("forward", planner.forward), timed("settle", planner.settle)
+    guide_update, guide_costs = CongestionGuidance.update, CongestionGuidance.costs
+    CongestionGuidance.update, CongestionGuidance.costs = timed("guidance", guide_update), timed("guidance", guide_costs)
     rows = {}
     for name, stepper in (("planner", PlannerStepper(planner)), ("pibt", PIBTStepper(grid, seed))):
-        timed = _Timed(stepper)
-        spent.update(forward=0.0, settle=0.0)
-        result = run_lifelong(timed, grid, instance.starts, TaskStream(grid, instance.starts, seed, first=instance.goals), steps)
-        times = np.array(timed.seconds) * 1000
+        timed_stepper = _Timed(stepper)
+        spent.update(forward=0.0, settle=0.0, guidance=0.0)
+        result = run_lifelong(timed_stepper, grid, instance.starts, TaskStream(grid, instance.starts, seed, first=instance.goals), steps)
+        times = np.array(timed_stepper.seconds) * 1000
         rows[name] = {"first_step_ms": round(float(times[0]), 2), "median_ms": round(float(np.median(times[1:])), 2),
                       "p99_ms": round(float(np.percentile(times[1:], 99)), 2), "throughput": round(result.throughput, 3),
                       "free_flow_share": round(result.free_flow_share, 3)}
         if name == "planner":
             total = times.sum() / 1000
-            rows[name] |= {"forward_share": round(spent["forward"] / total, 3), "settle_share": round(spent["settle"] / total, 3)}
+            rows[name] |= {"forward_share": round(spent["forward"] / total, 3), "settle_share": round(spent["settle"] / total, 3),
+                           "guidance_share": round(spent["guidance"] / total, 3), "settling": f"{planner.mode}, {planner.shield_priority} priority,"
+                           f" {planner.candidate_order} order", "guide_fields": planner.guidance.computed if planner.guidance is not None else 0}
+            switch = int(np.argmax(times[1:])) + 1
+            rows[name] |= {"slowest_step": switch, "slowest_step_ms": round(float(times[switch]), 2)}
+    CongestionGuidance.update, CongestionGuidance.costs = guide_update, guide_costs
     return {"agents": agents, "map": f"warehouse {side}x{side} ({len(grid.free_cells())} free cells)", "steps": steps,
             "tie_break": tie_break, "comm_radius": comm_radius, "planner": rows["planner"], "pibt": rows["pibt"],
             "planner_vs_pibt": round(rows["planner"]["median_ms"] / max(rows["pibt"]["median_ms"], 1e-9), 2)}

@@ -11,6 +11,9 @@ AAAI 2024) let the aisles settle into one-way lanes. ``CongestionGuidance`` does
   that edge (contraflow); the result is the agent's guide field (its cost to the goal from every cell);
 - its guide path is the way down that field from its cell, and its moves count into the flow that the
   agents guided after it pay against;
+- an agent not seen before (a team's first step, a joiner) waits its turn: ``joiners_per_step`` of them
+  get their fields a step, in the order they came, so that a thousand agents do not stall one step
+  (until then it is ranked by BFS distance); a new goal of a known agent is guided at once;
 - each step the moves an agent has made along its path leave the flow; an agent pushed off its path
   keeps its field (it still says which neighbour is nearer the goal around the traffic), and its path
   leaves the flow when it gets a new goal or leaves the team.
@@ -45,6 +48,7 @@ except ImportError:  # built without a C compiler: the Python forms
 
 CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way through an edge, in steps
 DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
+JOINERS_PER_STEP = 64  # guide fields a step for agents not seen before (new goals of known agents get theirs at once)
 _UP, _DOWN, _LEFT, _RIGHT = range(4)  # FreeCellGraph.neighbours' order
 
 
@@ -107,14 +111,15 @@ class _Guide:
 
     __slots__ = ("goal", "row", "cells", "directions", "at")
 
-    def __init__(self, goal: int, row: int, cells: np.ndarray, directions: np.ndarray) -> None:
-        self.goal, self.row, self.cells, self.directions, self.at = goal, row, cells, directions, 0
+    def __init__(self, goal: int, row: int, cells: list[int], directions: list[int]) -> None:
+        self.goal, self.row, self.cells, self.directions, self.at = goal, row, cells, directions, 0  # (lists: read one cell at a time)
 
 
 class CongestionGuidance:
     """The guide fields of a team, kept by agent id across steps (module docstring)."""
 
-    def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True) -> None:
+    def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True,
+                 joiners_per_step: int = JOINERS_PER_STEP) -> None:
         if not (isinstance(weight, (int, float)) and not isinstance(weight, bool) and np.isfinite(weight) and weight >= 0):
             raise ScrimpError(f"the contraflow weight must be a finite number >= 0, got {weight!r}")
         self.distances = distances
@@ -123,11 +128,15 @@ class CongestionGuidance:
         self.num_cells = graph.num_cells
         self.weight = float(weight)
         self.max_bytes = DEFAULT_GUIDANCE_BYTES if max_bytes is None else int(max_bytes)
+        if isinstance(joiners_per_step, bool) or not isinstance(joiners_per_step, (int, np.integer)) or joiners_per_step < 1:
+            raise ScrimpError(f"joiners_per_step must be an integer >= 1, got {joiners_per_step!r}")
+        self.joiners_per_step = int(joiners_per_step)
         self.compiled = compiled
         self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
         self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)
         self._free: list[int] = []
         self._guides: dict[int, _Guide] = {}
+        self._waiting: dict[int, None] = {}  # agents not seen before, in the order they came, without a field yet
         self.computed = 0  # guide fields computed so far (tests, benchmarks)
 
     def __len__(self) -> int:
@@ -137,28 +146,60 @@ class CongestionGuidance:
         """Forget every agent's guide."""
         self.flow[:] = 0
         self._guides.clear()
+        self._waiting.clear()
         self._free = list(range(len(self.pool)))
 
     def update(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> None:
-        """Bring the guides to this step: agents gone are forgotten, new agents and new goals get a guide
-        (in the order of ``ids``), and the others' walked moves leave the flow."""
+        """Bring the guides to this step: agents gone are forgotten and the others' walked moves leave the
+        flow; then new agents and new goals get a guide, in the order of ``ids``."""
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         index = self.distances.graph.index
-        here = index[np.asarray(cells, dtype=np.int64)[:, 0], np.asarray(cells, dtype=np.int64)[:, 1]]
-        goal = index[np.asarray(goals, dtype=np.int64)[:, 0], np.asarray(goals, dtype=np.int64)[:, 1]]
+        cells, goals = np.asarray(cells, dtype=np.int64).reshape(-1, 2), np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        here, goal = index[cells[:, 0], cells[:, 1]], index[goals[:, 0], goals[:, 1]]
         if (here >= self.num_cells).any() or (goal >= self.num_cells).any():
             raise ScrimpError("guidance: every cell and goal must be a free cell of the map")
         present = set(ids.tolist())
         for agent in [a for a in self._guides if a not in present]:
             self._drop(agent)
+        walked_cells: list[int] = []
+        walked_directions: list[int] = []
+        fresh = []
         for agent, cell, target in zip(ids.tolist(), here.tolist(), goal.tolist()):
             guide = self._guides.get(agent)
-            if guide is None or guide.goal != target:
-                if guide is not None:
-                    self._drop(agent)
-                self._guide(agent, cell, target)
+            if guide is None:  # a joiner: ranked by distance until its turn
+                self._guides[agent] = _Guide(target, -1, [], [])
+                self._waiting[agent] = None
+                continue
+            if guide.goal != target:
+                self._waiting.pop(agent, None)
+                fresh.append((agent, cell, target))
+                continue
+            path, at = guide.cells, guide.at
+            if at >= len(path) or path[at] == cell:
+                continue
+            if at + 1 < len(path) and path[at + 1] == cell:
+                reached = at + 1  # the common step: one move along
+            elif cell == target:
+                reached = len(path)
             else:
-                self._walk(guide, cell)
+                try:
+                    reached = path.index(cell, at)
+                except ValueError:
+                    continue  # off the path: its moves stay planned
+            walked_cells += path[at:reached]
+            walked_directions += guide.directions[at:reached]
+            guide.at = reached
+        if walked_cells:
+            np.subtract.at(self.flow, (walked_cells, walked_directions), 1)
+        turn = list(self._waiting)[: self.joiners_per_step]
+        if turn:
+            where = dict(zip(ids.tolist(), zip(here.tolist(), goal.tolist())))
+            fresh += [(agent, *where[agent]) for agent in turn]
+            for agent in turn:
+                del self._waiting[agent]
+        for agent, cell, target in fresh:
+            self._drop(agent)
+            self._guide(agent, cell, target)
 
     def guided(self, ids: np.ndarray) -> np.ndarray:
         """``(N,)`` bool: the agents that have a guide field (the others are ranked by BFS distance)."""
@@ -201,33 +242,17 @@ class CongestionGuidance:
     def _guide(self, agent: int, cell: int, goal: int) -> None:
         row = self._row()
         if row < 0:
-            self._guides[agent] = _Guide(goal, -1, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+            self._guides[agent] = _Guide(goal, -1, [], [])
             return
         self.pool[row] = guide_field(self.neighbours, self.flow, goal, self.weight, self.compiled)
         self.computed += 1
         path, directions = guide_path(self.neighbours, self.pool[row], cell, self.compiled)
         np.add.at(self.flow, (path, directions), 1)
-        self._guides[agent] = _Guide(goal, row, path, directions)
-
-    def _walk(self, guide: _Guide, cell: int) -> None:
-        """The agent stands on ``cell``: the moves of its path before it there leave the flow."""
-        at = guide.at
-        if at >= len(guide.cells) or guide.cells[at] == cell:
-            return
-        if at + 1 < len(guide.cells) and guide.cells[at + 1] == cell:
-            reached = at + 1  # the common step: one move along
-        elif cell == guide.goal:
-            reached = len(guide.cells)
-        else:
-            later = np.flatnonzero(guide.cells[at:] == cell)
-            if not len(later):
-                return  # off the path: its moves stay planned
-            reached = at + int(later[0])
-        np.subtract.at(self.flow, (guide.cells[at:reached], guide.directions[at:reached]), 1)
-        guide.at = reached
+        self._guides[agent] = _Guide(goal, row, path.tolist(), directions.tolist())
 
     def _drop(self, agent: int) -> None:
         guide = self._guides.pop(agent)
+        self._waiting.pop(agent, None)
         if guide.at < len(guide.cells):
             np.subtract.at(self.flow, (guide.cells[guide.at:], guide.directions[guide.at:]), 1)
         if guide.row >= 0:
