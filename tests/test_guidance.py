@@ -180,3 +180,18 @@ def test_the_guided_settling_beats_plain_pibt_in_a_crowded_lifelong_warehouse():
         auto = run_lifelong(PlannerStepper(Planner(grid, seed=0)), grid, instance.starts, stream, 96)
         plain = run_lifelong(PIBTStepper(grid), grid, instance.starts, stream, 96)
         assert auto.arrivals.sum() > plain.arrivals.sum(), seed
+
+
+def test_auto_settles_a_team_too_large_for_the_lookahead_with_the_shield(monkeypatch):
+    import scrimp_runtime.planning.planner as planner_module
+
+    grid = family_map("rooms", 16, 2)
+    instance = random_instance_on(grid, 12, 2)
+    monkeypatch.setattr(planner_module, "COMPILED_MAX_FIELD_ENTRIES", 12 * grid.num_free - 1)  # one entry short
+    auto, shield = Planner(grid, seed=1), Planner(grid, seed=1, tie_break="pibt")
+    a, b = auto.solve(instance.starts, instance.goals, 40), shield.solve(instance.starts, instance.goals, 40)
+    assert np.array_equal(a.paths, b.paths) and auto.mode == "lacam"  # (the mode asked for; the team's size chose the shield)
+    monkeypatch.setattr(planner_module, "COMPILED_MAX_FIELD_ENTRIES", 12 * grid.num_free)
+    fits = Planner(grid, seed=1).solve(instance.starts, instance.goals, 40)
+    lacam = Planner(grid, seed=1, tie_break="lacam").solve(instance.starts, instance.goals, 40)
+    assert np.array_equal(fits.paths, lacam.paths) and fits.paths.shape != b.paths.shape  # (the two settlings differ here)

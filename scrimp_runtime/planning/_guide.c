@@ -7,7 +7,9 @@
  *     missing neighbour) where moving from u into its neighbour v costs 1 + ``weight`` * flow[v][d],
  *     d being the direction from v back to u (``flow`` int32 (K+1)*4: the guide paths that leave v
  *     towards u, the traffic planned against that move). Writes each cell's cost to the goal into
- *     ``out`` (float32 K+1; +inf where the goal cannot be reached and at the sentinel). Keeps the GIL.
+ *     ``out`` (float32 K+1; +inf where the goal cannot be reached and at the sentinel). With a whole
+ *     ``weight`` the costs are whole numbers and Dial's buckets order the search, else a binary heap
+ *     (the same costs either way). Keeps the GIL.
  *
  * path(neighbours, costs, start, cells, directions) -> length
  *     The guide path down a field ``costs`` (float32 K+1) from ``start``: each step to the neighbour of
@@ -54,35 +56,48 @@ static Entry pop(Entry *heap, Py_ssize_t *size) {
     return top;
 }
 
-static PyObject *field(PyObject *self, PyObject *args) {
-    Py_buffer neighbours, flow, out;
-    long long goal;
-    double weight;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*Ldw*", &neighbours, &flow, &goal, &weight, &out)) return NULL;
-    PyObject *result = NULL;
-    Entry *heap = NULL;
-    const Py_ssize_t k = neighbours.len / (Py_ssize_t)(4 * sizeof(int64_t));
-    if (neighbours.len != k * 4 * (Py_ssize_t)sizeof(int64_t) || flow.len != (k + 1) * 4 * (Py_ssize_t)sizeof(int32_t) ||
-        out.len != (k + 1) * (Py_ssize_t)sizeof(float)) {
-        PyErr_SetString(PyExc_ValueError, "buffer sizes disagree: neighbours K*4 int64, flow (K+1)*4 int32, out K+1 float32");
-        goto done;
+/* Dial's buckets when every move costs a whole number (an integral weight): cells by cost in a ring of
+ * ``span`` lists, the most a move costs plus one; each entry (cell, cost) is kept in ``pool``. The same
+ * costs as the heap's: a Dijkstra's costs do not depend on the order of equal keys. */
+static int dial(const int64_t *next, const int32_t *traffic, Py_ssize_t k, int64_t goal, long long weight, long long span, double *best) {
+    int64_t *head = malloc((size_t)span * sizeof(int64_t));
+    int64_t *link = malloc((size_t)(4 * k + 1) * sizeof(int64_t));
+    int64_t *cell = malloc((size_t)(4 * k + 1) * sizeof(int64_t));
+    if (head == NULL || link == NULL || cell == NULL) {
+        free(head), free(link), free(cell);
+        return 0;
     }
-    if (goal < 0 || goal >= k) {
-        PyErr_SetString(PyExc_IndexError, "the goal is not a cell of the graph");
-        goto done;
+    for (long long b = 0; b < span; b++) head[b] = -1;
+    Py_ssize_t used = 0, open = 1;
+    cell[0] = goal, link[0] = -1, head[0] = 0, used = 1;
+    best[goal] = 0.0;
+    for (long long at = 0; open > 0; at++) {
+        long long b = at % span;
+        while (head[b] >= 0) {
+            int64_t e = head[b];
+            head[b] = link[e];
+            open--;
+            int64_t v = cell[e];
+            if (best[v] != (double)at) continue; /* a cell met again at a lower cost */
+            for (int d = 0; d < 4; d++) {
+                int64_t u = next[v * 4 + d];
+                if (u < 0 || u >= k) continue;
+                long long cost = at + 1 + weight * (long long)traffic[v * 4 + d];
+                if ((double)cost < best[u]) {
+                    best[u] = (double)cost;
+                    cell[used] = u, link[used] = head[cost % span], head[cost % span] = used;
+                    used++, open++;
+                }
+            }
+        }
     }
-    const int64_t *next = (const int64_t *)neighbours.buf;
-    const int32_t *traffic = (const int32_t *)flow.buf;
-    float *cost = (float *)out.buf;
-    double *best = malloc((size_t)(k + 1) * sizeof(double));
-    heap = malloc((size_t)(4 * k + 1) * sizeof(Entry));
-    if (best == NULL || heap == NULL) {
-        free(best);
-        PyErr_NoMemory();
-        goto done;
-    }
-    for (Py_ssize_t i = 0; i <= k; i++) best[i] = INFINITY;
+    free(head), free(link), free(cell);
+    return 1;
+}
+
+static int heap_search(const int64_t *next, const int32_t *traffic, Py_ssize_t k, int64_t goal, double weight, double *best) {
+    Entry *heap = malloc((size_t)(4 * k + 1) * sizeof(Entry));
+    if (heap == NULL) return 0;
     Py_ssize_t size = 0;
     best[goal] = 0.0;
     push(heap, &size, 0.0, goal);
@@ -99,12 +114,58 @@ static PyObject *field(PyObject *self, PyObject *args) {
             }
         }
     }
+    free(heap);
+    return 1;
+}
+
+static PyObject *field(PyObject *self, PyObject *args) {
+    Py_buffer neighbours, flow, out;
+    long long goal;
+    double weight;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "y*y*Ldw*", &neighbours, &flow, &goal, &weight, &out)) return NULL;
+    PyObject *result = NULL;
+    double *best = NULL;
+    const Py_ssize_t k = neighbours.len / (Py_ssize_t)(4 * sizeof(int64_t));
+    if (neighbours.len != k * 4 * (Py_ssize_t)sizeof(int64_t) || flow.len != (k + 1) * 4 * (Py_ssize_t)sizeof(int32_t) ||
+        out.len != (k + 1) * (Py_ssize_t)sizeof(float)) {
+        PyErr_SetString(PyExc_ValueError, "buffer sizes disagree: neighbours K*4 int64, flow (K+1)*4 int32, out K+1 float32");
+        goto done;
+    }
+    if (goal < 0 || goal >= k) {
+        PyErr_SetString(PyExc_IndexError, "the goal is not a cell of the graph");
+        goto done;
+    }
+    if (!(weight >= 0.0) || !isfinite(weight)) {
+        PyErr_SetString(PyExc_ValueError, "the weight must be a finite number >= 0");
+        goto done;
+    }
+    const int64_t *next = (const int64_t *)neighbours.buf;
+    const int32_t *traffic = (const int32_t *)flow.buf;
+    int32_t most = 0;
+    for (Py_ssize_t i = 0; i < (k + 1) * 4; i++)
+        if (traffic[i] > most) most = traffic[i];
+    best = malloc((size_t)(k + 1) * sizeof(double));
+    if (best == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i <= k; i++) best[i] = INFINITY;
+    int ok;
+    if (weight == floor(weight) && weight * (double)most < (double)(1 << 20) && (double)k * (1.0 + weight * (double)most) < 9e15)
+        ok = dial(next, traffic, k, goal, (long long)weight, 2 + (long long)weight * most, best);
+    else
+        ok = heap_search(next, traffic, k, goal, weight, best);
+    if (!ok) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    float *cost = (float *)out.buf;
     for (Py_ssize_t i = 0; i <= k; i++) cost[i] = (float)best[i];
-    free(best);
     result = Py_None;
     Py_INCREF(result);
 done:
-    free(heap);
+    free(best);
     PyBuffer_Release(&neighbours);
     PyBuffer_Release(&flow);
     PyBuffer_Release(&out);

@@ -11,9 +11,10 @@ AAAI 2024) let the aisles settle into one-way lanes. ``CongestionGuidance`` does
   that edge (contraflow); the result is the agent's guide field (its cost to the goal from every cell);
 - its guide path is the way down that field from its cell, and its moves count into the flow that the
   agents guided after it pay against;
-- an agent not seen before (a team's first step, a joiner) waits its turn: ``joiners_per_step`` of them
-  get their fields a step, in the order they came, so that a thousand agents do not stall one step
-  (until then it is ranked by BFS distance); a new goal of a known agent is guided at once;
+- an agent not seen before (a team's first step, a joiner) waits its turn: as many of them get their
+  fields a step, in the order they came, as search ``joiner_cells`` (2**19) cells together (554 a step on
+  a 40x40 warehouse, 91 on 100x100, 9 on 320x320), so that a thousand agents do not stall one step (until
+  then it is ranked by BFS distance); a new goal of a known agent is guided at once;
 - each step the moves an agent has made along its path leave the flow; an agent pushed off its path
   keeps its field (it still says which neighbour is nearer the goal around the traffic), and its path
   leaves the flow when it gets a new goal or leaves the team.
@@ -23,7 +24,8 @@ candidate order ``"guided"`` (``pibt.closer_first`` on these costs instead of BF
 reference ``pibt-guided`` of ``scrimp-eval --lifelong`` rank by it. The fields are float32, one row of
 ``K + 1`` per agent (K free cells); past ``max_bytes`` the agents that find no room are ranked by BFS
 distance (``guided`` says which). The Dijkstra and the path are compiled (``_guide``, optional; the Python
-forms give the same fields and paths, ``tests/test_guidance.py``).
+forms give the same fields and paths, ``tests/test_guidance.py``; with a whole weight the compiled search
+orders cells in Dial's buckets, 2.9x faster than its heap on the 100x100 warehouse: 0.16 against 0.48 ms).
 
 Measured (``scrimp-eval --lifelong``, 256 steps, the README's lifelong table): plain PIBT with this
 order, ``weight`` 1, gains 10-45% throughput over PIBT by distance on every lifelong set; the weight was
@@ -48,7 +50,7 @@ except ImportError:  # built without a C compiler: the Python forms
 
 CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way through an edge, in steps
 DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
-JOINERS_PER_STEP = 64  # guide fields a step for agents not seen before (new goals of known agents get theirs at once)
+JOINER_CELLS = 1 << 19  # the cells searched a step for agents not seen before (new goals of known agents get theirs at once)
 _UP, _DOWN, _LEFT, _RIGHT = range(4)  # FreeCellGraph.neighbours' order
 
 
@@ -119,7 +121,7 @@ class CongestionGuidance:
     """The guide fields of a team, kept by agent id across steps (module docstring)."""
 
     def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True,
-                 joiners_per_step: int = JOINERS_PER_STEP) -> None:
+                 joiner_cells: int = JOINER_CELLS) -> None:
         if not (isinstance(weight, (int, float)) and not isinstance(weight, bool) and np.isfinite(weight) and weight >= 0):
             raise ScrimpError(f"the contraflow weight must be a finite number >= 0, got {weight!r}")
         self.distances = distances
@@ -128,9 +130,9 @@ class CongestionGuidance:
         self.num_cells = graph.num_cells
         self.weight = float(weight)
         self.max_bytes = DEFAULT_GUIDANCE_BYTES if max_bytes is None else int(max_bytes)
-        if isinstance(joiners_per_step, bool) or not isinstance(joiners_per_step, (int, np.integer)) or joiners_per_step < 1:
-            raise ScrimpError(f"joiners_per_step must be an integer >= 1, got {joiners_per_step!r}")
-        self.joiners_per_step = int(joiners_per_step)
+        if isinstance(joiner_cells, bool) or not isinstance(joiner_cells, (int, np.integer)) or joiner_cells < 1:
+            raise ScrimpError(f"joiner_cells must be an integer >= 1, got {joiner_cells!r}")
+        self.joiners_per_step = max(1, int(joiner_cells) // (self.num_cells + 1))  # fields a step for agents not seen before
         self.compiled = compiled
         self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
         self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)

@@ -48,7 +48,7 @@ from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
-from .lookahead import DEFAULT_NODE_BUDGET, RealTimeLaCAM
+from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
 from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, _actions_into, closer_first, next_counters,
                    next_waits, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
@@ -63,7 +63,7 @@ SETTLE_MODES = ("pibt",) + TIE_BREAK_MODES + ("lacam", "auto")  # the PIBT colli
 DEFAULT_TIE_BREAK = "auto"  # of Planner and every CLI (chosen by measurement: the model card); the Zenoh agents settle "auto" as "lacam"
 # "auto": what measured best for the job: the lookahead while every agent keeps its goal (one-shot), the shield with PIBT's
 # priorities and the congestion-aware candidate order once agents get new goals (lifelong) -- (mode, shield priority, order)
-AUTO_ONE_SHOT = ("lacam", "distance", "policy")
+AUTO_ONE_SHOT = ("lacam", "distance", "policy")  # (the shield for teams whose agents x free cells pass lookahead.COMPILED_MAX_FIELD_ENTRIES)
 AUTO_LIFELONG = ("pibt", "pibt", "guided")
 
 
@@ -518,9 +518,12 @@ class Planner:
             _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, team.fused[agents])
             return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
 
-        if self.mode == "pibt":
+        mode = self.mode
+        if mode == "lacam" and self.tie_break == "auto" and len(ids) * self.distances.graph.num_cells > COMPILED_MAX_FIELD_ENTRIES:
+            mode = "pibt"  # "auto" past the lookahead's compiled bound: the shield (the search's distance tables would not fit)
+        if mode == "pibt":
             result = self._shield(ids, cells, goals, team, step)
-        elif self.mode == "lacam":
+        elif mode == "lacam":
             result = self._lookahead(ids, cells, goals, team, step)
         else:
             state = DecisionState(self.grid, self.distances, cells, goals, self.fov, self.rewards, team.buffer, thresholds, weight > 0)
