@@ -195,3 +195,19 @@ def test_auto_settles_a_team_too_large_for_the_lookahead_with_the_shield(monkeyp
     fits = Planner(grid, seed=1).solve(instance.starts, instance.goals, 40)
     lacam = Planner(grid, seed=1, tie_break="lacam").solve(instance.starts, instance.goals, 40)
     assert np.array_equal(fits.paths, lacam.paths) and fits.paths.shape != b.paths.shape  # (the two settlings differ here)
+
+
+def test_a_stuck_pair_that_must_trade_places_backs_off_with_the_swap_and_deadlocks_without():
+    """A at the dead end (0, 0) wants (0, 1); B wants A's cell. PIBT alone never gets both there in 40 steps
+    (found by a search over small maps); an agent denied its first choice ``swap_after`` steps in a row may
+    start LaCAM*'s swap, and each reaches its goal."""
+    from scrimp_runtime.planning.lifelong import GuidedPIBTStepper
+
+    grid = GridMap.from_text("....\n#..#\n")
+    cells, goals = np.array([[0, 0], [1, 2]]), np.array([[0, 1], [0, 0]])
+    for swap_after, expected in ((None, False), (4, True)):
+        stepper, here, reached = GuidedPIBTStepper(grid, swap_after=swap_after), cells.copy(), np.zeros(2, dtype=bool)
+        for t in range(40):
+            here = stepper(here, goals, t)
+            reached |= np.all(here == goals, axis=1)
+        assert bool(reached.all()) == expected, swap_after

@@ -40,13 +40,15 @@ def dense_states(draw):
     return instance, preference, priorities, ids, frozen, seed
 
 
-@settings(max_examples=150, deadline=None)
-@given(dense_states(), st.booleans())
-def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by_distance):
+@settings(max_examples=200, deadline=None)
+@given(dense_states(), st.booleans(), st.sampled_from([None, 0.0, 0.5, 1.0]))
+def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by_distance, swapping):
+    """Also with agents that may start a swap (``swappers``, the lifelong settling's stuck agents)."""
     instance, preference, priorities, ids, frozen, seed = state
     distances = DistanceCache(instance.grid)
+    swappers = None if swapping is None else np.random.default_rng(seed).random(instance.num_agents) < swapping
     actions, first = shield(distances, instance.starts, instance.goals, None if by_distance else preference, priorities,
-                            seed=seed, step=3, agent_ids=ids)
+                            seed=seed, step=3, agent_ids=ids, swappers=swappers)
     report = check_joint_move(instance.grid, instance.starts, actions)
     assert report.conflict_free
     assert not report.hit_obstacle.any()  # a move into an obstacle is never a candidate

@@ -35,7 +35,7 @@ from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
 from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
-from .pibt import _actions_into, next_priorities, priority_fractions, shield
+from .pibt import STUCK_SWAP_AFTER, _actions_into, next_priorities, priority_fractions, shield
 
 LIFELONG_STEPS = 256
 
@@ -151,11 +151,14 @@ class PIBTStepper(_DistanceReference):
 
 class GuidedPIBTStepper(_DistanceReference):
     """PIBT with candidates by guide cost (``guidance.CongestionGuidance``: distance priced by the traffic
-    planned against each move), BFS distance among equal ones; no learning."""
+    planned against each move), BFS distance among equal ones, and an agent denied its first choice
+    ``swap_after`` steps in a row may start LaCAM*'s swap (``pibt.SwapRule``; None: never): what the
+    lifelong settling of ``Planner`` does, without learning."""
 
-    def __init__(self, grid: GridMap, seed: int = 0) -> None:
+    def __init__(self, grid: GridMap, seed: int = 0, swap_after: int | None = STUCK_SWAP_AFTER) -> None:
         super().__init__(grid, seed)
         self.guidance = CongestionGuidance(self.distances)
+        self.swap_after, self.waits = swap_after, None
 
     def __call__(self, cells: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
         priority, _ = self._priorities(cells, goals)
@@ -163,7 +166,11 @@ class GuidedPIBTStepper(_DistanceReference):
         self.guidance.update(ids, cells, goals)
         costs = self.guidance.costs(ids, cells, goals)
         preference = np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)  # nearer first; zero: never a candidate
-        actions, _ = shield(self.distances, cells, goals, preference, priority, seed=self.seed, step=step)
+        if self.waits is None or len(self.waits) != len(cells):
+            self.waits = np.zeros(len(cells))
+        swappers = None if self.swap_after is None else self.waits >= self.swap_after
+        actions, first = shield(self.distances, cells, goals, preference, priority, seed=self.seed, step=step, swappers=swappers)
+        self.waits = np.where(actions != first, self.waits + 1, 0.0)
         return cells + ACTION_DELTAS[actions]
 
 

@@ -53,6 +53,7 @@ SHIELD_PRIORITIES = ("distance", "value", "pibt")
 CANDIDATE_ORDERS = ("policy", "closer", "guided")  # how the policy ranks an agent's candidates (shield_preference, closer_first)
 DEFAULT_CANDIDATE_ORDER = "policy"
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
+STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this many steps in a row may start a swap (SwapRule)
 
 _ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
 _ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
@@ -210,10 +211,15 @@ class SwapRule:
     trade places (j stands between i and i's goal in a corridor, with no room to pass), i takes its
     candidates in reverse, moving away, and j follows into i's cell; they go on so until they reach a
     cell with room to pass. The same when a neighbour k of i must pass i in the other direction (i
-    "clears" the way). Cells are compact ids; ``distance(agent)`` is the agent's BFS field over them."""
+    "clears" the way). Cells are compact ids; ``distance(agent)`` is the agent's BFS field over them.
+    ``eligible`` (optional, one flag per agent): only those agents start a swap (the shield's stuck ones);
+    ``candidates`` (optional, the ranked cells of each agent): a partner must have the cell it would follow
+    into among its own (an agent whose only candidate is staying, a missing peer's row, is never moved)."""
 
-    def __init__(self, adjacency: list[list[int]], goals: list[int], distance) -> None:
-        self.adjacency, self.goals, self._field, self._fields = adjacency, goals, distance, {}
+    def __init__(self, adjacency: list[list[int]], goals: list[int], distance, eligible: list[bool] | None = None,
+                 candidates: list[list[int]] | None = None) -> None:
+        self.adjacency, self.goals, self._field, self._fields, self.eligible = adjacency, goals, distance, {}, eligible
+        self.candidates = candidates
 
     def d(self, agent: int, cell: int) -> int:
         field = self._fields.get(agent)
@@ -223,18 +229,23 @@ class SwapRule:
 
     def partner(self, agent: int, best: int, here: list[int], target: list[int], occupant: list[int]) -> int | None:
         """The agent ``agent`` must back off with (it then follows ``agent`` into its cell), or None."""
+        if self.eligible is not None and not self.eligible[agent]:
+            return None
         mine = here[agent]
         other = occupant[best]
-        if other >= 0 and other != agent and target[other] < 0 and self._required(agent, other, mine, here[other], occupant) \
+        if other >= 0 and other != agent and target[other] < 0 and self._follows(other, mine) and self._required(agent, other, mine, here[other], occupant) \
                 and self._possible(here[other], mine, occupant):
             return other
         for cell in self.adjacency[mine]:  # a neighbour that must pass the other way: clear the way
             other = occupant[cell]
-            if other < 0 or other == agent or best == cell:
+            if other < 0 or other == agent or best == cell or not self._follows(other, mine):
                 continue
             if self._required(other, agent, mine, best, occupant) and self._possible(best, mine, occupant):
                 return other
         return None
+
+    def _follows(self, other: int, cell: int) -> bool:
+        return self.candidates is None or cell in self.candidates[other]
 
     def _passable(self, cell: int, pusher: int, occupant: list[int]) -> bool:
         """A way on: not back to ``pusher``, and not a dead end held by an agent resting on its goal there."""
@@ -333,12 +344,15 @@ def shield(
     seed: int,
     step: int,
     agent_ids: np.ndarray | None = None,
+    swappers: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One PIBT step on grid cells: ``(actions (N,), first (N,))``, a conflict-free joint move.
 
     ``preference (N, 5)`` orders each agent's candidates (``None``: distance alone); ``priorities (N,)``
     the order of deciding. ``first`` is each agent's most preferred action (what it got when nothing
-    was in its way).
+    was in its way). ``swappers (N,)`` (bool, optional): agents that may start LaCAM*'s swap (``SwapRule``:
+    back off together with the agent they must trade places with); when any may, the step is PIBT's
+    Python form with the swap rule, else as without.
     """
     positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
     n = len(positions)
@@ -346,6 +360,8 @@ def shield(
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
+    if swappers is not None and np.any(swappers):
+        return _shield_with_swaps(distances, positions, goals, preference, priorities, seed, step, ids, np.asarray(swappers, dtype=bool))
     compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS
     if compiled:
         fields = distances.whole_fields(distances.slots(goals))
@@ -370,6 +386,21 @@ def shield(
         with deep_recursion(n):
             target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
         firsts = np.array([row[0] for row in candidates], dtype=np.int64)
+    return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
+
+
+def _shield_with_swaps(distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, preference: np.ndarray | None, priorities: np.ndarray,
+                       seed: int, step: int, ids: np.ndarray, swappers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``shield`` when some agents may start a swap: ``joint_move`` without rotations, with ``SwapRule``."""
+    graph = distances.graph
+    here = graph.index[positions[:, 0], positions[:, 1]]
+    candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
+    slots = distances.slots(np.asarray(goals, dtype=np.int64))
+    goal_ids = graph.index[goals[:, 0], goals[:, 1]].tolist()
+    swap = SwapRule(graph.adjacency(), goal_ids, lambda agent: distances.heuristic(int(slots[agent])), eligible=swappers.tolist(), candidates=candidates)
+    with deep_recursion(len(here)):
+        target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * len(here), rotations=False, swap=swap)
+    firsts = np.array([row[0] for row in candidates], dtype=np.int64)
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
 
@@ -410,7 +441,7 @@ def next_waits(waits: np.ndarray, outcome: np.ndarray) -> np.ndarray:
 
 def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, policies: np.ndarray, proposed: np.ndarray,
                        priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True,
-                       order: str = "policy", costs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       order: str = "policy", costs: np.ndarray | None = None, swappers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The collision shield of a team: ``(actions, outcome)`` (``tie_breaking``'s outcome codes).
 
     Each agent's candidates: its drawn proposal first, then its other actions in a keyed order sampled
@@ -424,7 +455,7 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     if order in ("closer", "guided"):
         preference = closer_first(preference, proposed, distances, cells, goals, costs if order == "guided" else None)
     ranks = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
-    actions, first = shield(distances, cells, goals, preference, ranks, seed=seed, step=step, agent_ids=ids)
+    actions, first = shield(distances, cells, goals, preference, ranks, seed=seed, step=step, agent_ids=ids, swappers=swappers)
     return actions, _OUTCOME_OF[first, actions]
 
 
@@ -449,16 +480,24 @@ def closer_first(preference: np.ndarray, proposed: np.ndarray, distances: Distan
 
     Measured in lifelong runs (``benchmarks``: the warehouse, mazes, random worlds, rooms) it keeps the
     learned order where it cannot cost a step and the distance order where traffic is dense, so the
-    policy breaks the ties plain PIBT breaks by a keyed draw. ``costs (N, 5)``, when given, stand for the
-    distances: the guide costs of ``guidance.CongestionGuidance`` (the candidate order ``"guided"``)."""
+    policy breaks the ties plain PIBT breaks by a keyed draw.
+
+    With ``costs (N, 5)`` (the guide costs of ``guidance.CongestionGuidance``), the candidate order
+    ``"guided"``: the moves by guide cost (lowest first), the policy's order among equal costs, and no
+    proposal first: keeping the proposal first, as ``"closer"`` does, measured lower on the lifelong warehouse
+    with 128 agents, the 21x21 mazes with 64 and random 20x20 worlds with 64 (8 instances each, seed 0:
+    3.196, 1.252 and 3.440 arrivals a step against 3.247, 1.311 and 3.738)."""
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-    if costs is None:
-        slots = distances.slots(np.asarray(goals, dtype=np.int64).reshape(-1, 2))
-        around = cells[:, None, :] + ACTION_DELTAS[None]
-        distance = distances.at(slots[:, None], around[..., 0], around[..., 1]).astype(np.float64)  # (UNREACHABLE off the map)
-    else:
-        distance = np.asarray(costs, dtype=np.float64)
     rank = np.argsort(np.argsort(-np.asarray(preference, dtype=np.float64), axis=1, kind="stable"), axis=1, kind="stable")  # 0: the policy's first
+    if costs is not None:
+        distance = np.asarray(costs, dtype=np.float64)
+        order = np.lexsort((rank, distance), axis=-1)  # per row: by cost, then the policy
+        score = np.empty_like(distance)
+        np.put_along_axis(score, order, np.broadcast_to(np.arange(NUM_ACTIONS, 0, -1, dtype=np.float64), distance.shape), axis=1)
+        return np.where((distance < UNREACHABLE) & (np.asarray(preference) > 0), score, 0.0)
+    slots = distances.slots(np.asarray(goals, dtype=np.int64).reshape(-1, 2))
+    around = cells[:, None, :] + ACTION_DELTAS[None]
+    distance = distances.at(slots[:, None], around[..., 0], around[..., 1]).astype(np.float64)  # (UNREACHABLE off the map)
     score = (float(UNREACHABLE) - distance) * 8.0 + (NUM_ACTIONS - rank)
     rows = np.arange(len(cells))
     proposed = np.asarray(proposed, dtype=np.int64)

@@ -49,7 +49,8 @@ from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, _actions_into, closer_first, next_counters,
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, STUCK_SWAP_AFTER, _actions_into, closer_first,
+                   next_counters,
                    next_waits, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
@@ -150,6 +151,7 @@ class Team:
     buffer: EpisodicBuffer  # the N agents' episodic buffers (stepped by settle)
     priorities: np.ndarray | None = None  # (N,) each agent's own priority this step (the shield's order; see own_priorities)
     costs: np.ndarray | None = None  # (N, 5) each agent's guide cost at each action's cell (candidate order "guided")
+    swappers: np.ndarray | None = None  # (N,) bool: in lifelong runs, the agents stuck long enough to start a swap under the shield
 
 
 class EncodedRows:
@@ -425,7 +427,8 @@ class Planner:
         if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
             self.guidance.update(ids, cells, goals)
             costs = self.guidance.costs(ids, cells, goals)
-        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs)
+        swappers = waits >= STUCK_SWAP_AFTER if self.lifelong else None
+        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
         # commit: nothing above changed the planner's state
@@ -553,7 +556,8 @@ class Planner:
         """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
         actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
-                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs)
+                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs,
+                                              swappers=team.swappers)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
