@@ -389,6 +389,20 @@ def shield(
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
 
+class _FieldReader:
+    """One goal's BFS distances over compact cell ids, read a cell at a time (the swap rule reads a few cells
+    per check: no whole field is copied or kept)."""
+
+    __slots__ = ("distances", "slot", "cells")
+
+    def __init__(self, distances: DistanceCache, slot: int) -> None:
+        self.distances, self.slot, self.cells = distances, slot, distances.graph.cells
+
+    def __getitem__(self, cell: int) -> int:
+        row, col = self.cells[cell]
+        return int(self.distances.at(self.slot, np.array([row]), np.array([col]))[0])
+
+
 def _shield_with_swaps(distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, preference: np.ndarray | None, priorities: np.ndarray,
                        seed: int, step: int, ids: np.ndarray, swappers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``shield`` when some agents may start a swap: ``joint_move`` without rotations, with ``SwapRule``."""
@@ -397,7 +411,7 @@ def _shield_with_swaps(distances: DistanceCache, positions: np.ndarray, goals: n
     candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
     slots = distances.slots(np.asarray(goals, dtype=np.int64))
     goal_ids = graph.index[goals[:, 0], goals[:, 1]].tolist()
-    swap = SwapRule(graph.adjacency(), goal_ids, lambda agent: distances.heuristic(int(slots[agent])), eligible=swappers.tolist(), candidates=candidates)
+    swap = SwapRule(graph.adjacency(), goal_ids, lambda agent: _FieldReader(distances, int(slots[agent])), eligible=swappers.tolist(), candidates=candidates)
     with deep_recursion(len(here)):
         target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * len(here), rotations=False, swap=swap)
     firsts = np.array([row[0] for row in candidates], dtype=np.int64)
