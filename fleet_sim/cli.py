@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--model", help="model package folder (default: the bundled model)")
     plan.add_argument("--greedy", action="store_true", help="take the most likely action instead of sampling")
     plan.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
-                      help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors) (default {DEFAULT_TIE_BREAK})")
+                      help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors), auto (the lookahead, then in lifelong runs the shield with the congestion-aware order) (default {DEFAULT_TIE_BREAK})")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
     physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")

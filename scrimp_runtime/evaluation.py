@@ -490,14 +490,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
     parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
-                        help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors) (default {DEFAULT_TIE_BREAK})")
+                        help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors), auto (the lookahead, then in lifelong runs the shield with the congestion-aware order) (default {DEFAULT_TIE_BREAK})")
     parser.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
     parser.add_argument("--hold-goals", choices=("on", "off"),
                         help="on: an agent on its goal whose most likely action is stay stays instead of sampling; off: it samples"
                              " (default: on with the pibt shield, off in the paper's modes)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances (= --reference expert)")
     parser.add_argument("--reference", action="append", default=[], metavar="NAME",
-                        help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added)")
+                        help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added;"
+                             " with --lifelong: pibt-guided, lacam)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="leave out the baseline row 'pibt': PIBT ordering each agent's moves by distance alone, no learning")
     parser.add_argument("--workers", type=int, metavar="N",

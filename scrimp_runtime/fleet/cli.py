@@ -76,7 +76,7 @@ def _tie_break_argument(parser: argparse.ArgumentParser, note: str) -> None:
     from ..planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 
     parser.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
-                        help=f"how the team's proposals are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors); "
+                        help=f"how the team's proposals are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors), auto (the lookahead one-shot; Zenoh agents settle it as lacam); "
                              f"{note} (default {DEFAULT_TIE_BREAK})")
 
 

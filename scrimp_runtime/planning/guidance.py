@@ -27,10 +27,11 @@ distance (``guided`` says which). The Dijkstra and the path are compiled (``_gui
 forms give the same fields and paths, ``tests/test_guidance.py``; with a whole weight the compiled search
 orders cells in Dial's buckets, 2.9x faster than its heap on the 100x100 warehouse: 0.16 against 0.48 ms).
 
-Measured (``scrimp-eval --lifelong``, 256 steps, the README's lifelong table): plain PIBT with this
-order, ``weight`` 1, gains 10-45% throughput over PIBT by distance on every lifelong set; the weight was
-chosen on 4 instances a set of the warehouse 40x40 with 128 and 192 agents and the 21x21 maze with 64
-(weights 0.5 and 2 tried), the remaining sets and seeds held out.
+Measured (``scrimp-eval --lifelong``, 256 steps, held-out seed 1, 16 instances a set: the README's lifelong
+table): PIBT with this order and swaps for stuck agents (the reference ``pibt-guided``) delivers 7-67% more
+arrivals a step than PIBT by distance on every default lifelong set. ``weight`` 1 was chosen on 4
+instances (seed 0) of the warehouse 40x40 with 128 and 192 agents and the 21x21 maze with 64 (0.5 tried on
+the three, 2 on the warehouse with 192: 4.43 with 1, 4.50 with 0.5, 4.29 with 2; 0.5 lost in the maze).
 """
 
 from __future__ import annotations
