@@ -30,8 +30,9 @@ orders cells in Dial's buckets, 2.9x faster than its heap on the 100x100 warehou
 Measured (``scrimp-eval --lifelong``, 256 steps, held-out seed 1, 16 instances a set: the README's lifelong
 table): PIBT with this order and swaps for stuck agents (the reference ``pibt-guided``) delivers 7-67% more
 arrivals a step than PIBT by distance on every default lifelong set. ``weight`` 1 was chosen on 4
-instances (seed 0) of the warehouse 40x40 with 128 and 192 agents and the 21x21 maze with 64 (0.5 tried on
-the three, 2 on the warehouse with 192: 4.43 with 1, 4.50 with 0.5, 4.29 with 2; 0.5 lost in the maze).
+instances (seed 0) a set: on the warehouse 40x40 with 192 agents 4.43 with 1, 4.50 with 0.5 and 4.29 with 2;
+on the 21x21 mazes with 64 1.27 with 1 and 1.12 with 0.5; a vertex cost of 0.5 a planned path on top lost
+on the warehouse with 128 (3.23 against 3.31).
 """
 
 from __future__ import annotations
