@@ -53,7 +53,6 @@ except ImportError:  # built without a C compiler: the Python forms
 CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way through an edge, in steps
 DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
 JOINER_CELLS = 1 << 19  # the cells searched a step for agents not seen before (new goals of known agents get theirs at once)
-_UP, _DOWN, _LEFT, _RIGHT = range(4)  # FreeCellGraph.neighbours' order
 
 
 def guide_field(neighbours: np.ndarray, flow: np.ndarray, goal: int, weight: float, compiled: bool = True) -> np.ndarray:
