@@ -15,6 +15,8 @@ AAAI 2024) let the aisles settle into one-way lanes. ``CongestionGuidance`` does
   fields a step, in the order they came, as search ``joiner_cells`` (2**19) cells together (554 a step on
   a 40x40 warehouse, 91 on 100x100, 9 on 320x320), so that a thousand agents do not stall one step (until
   then it is ranked by BFS distance); a new goal of a known agent is guided at once;
+- after ``refresh_steps`` (16) steps with the same goal an agent's field and path are searched again from
+  where it stands, against the traffic planned then;
 - each step the moves an agent has made along its path leave the flow; an agent pushed off its path
   keeps its field (it still says which neighbour is nearer the goal around the traffic), and its path
   leaves the flow when it gets a new goal or leaves the team.
@@ -53,6 +55,7 @@ except ImportError:  # built without a C compiler: the Python forms
 CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way through an edge, in steps
 DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
 JOINER_CELLS = 1 << 19  # the cells searched a step for agents not seen before (new goals of known agents get theirs at once)
+REFRESH_STEPS = 16  # an agent's field is searched again after this many steps with the same goal (the traffic has moved on)
 
 
 def guide_field(neighbours: np.ndarray, flow: np.ndarray, goal: int, weight: float, compiled: bool = True) -> np.ndarray:
@@ -112,17 +115,18 @@ def guide_path(neighbours: np.ndarray, costs: np.ndarray, start: int, compiled: 
 class _Guide:
     """One agent's guide: its goal, its row of the field pool, its path and how far along it the agent is."""
 
-    __slots__ = ("goal", "row", "cells", "directions", "at")
+    __slots__ = ("goal", "row", "cells", "directions", "at", "age")
 
     def __init__(self, goal: int, row: int, cells: list[int], directions: list[int]) -> None:
         self.goal, self.row, self.cells, self.directions, self.at = goal, row, cells, directions, 0  # (lists: read one cell at a time)
+        self.age = 0  # steps since its field was searched
 
 
 class CongestionGuidance:
     """The guide fields of a team, kept by agent id across steps (module docstring)."""
 
     def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True,
-                 joiner_cells: int = JOINER_CELLS) -> None:
+                 joiner_cells: int = JOINER_CELLS, refresh_steps: int | None = REFRESH_STEPS) -> None:
         if not (isinstance(weight, (int, float)) and not isinstance(weight, bool) and np.isfinite(weight) and weight >= 0):
             raise ScrimpError(f"the contraflow weight must be a finite number >= 0, got {weight!r}")
         self.distances = distances
@@ -134,6 +138,9 @@ class CongestionGuidance:
         if isinstance(joiner_cells, bool) or not isinstance(joiner_cells, (int, np.integer)) or joiner_cells < 1:
             raise ScrimpError(f"joiner_cells must be an integer >= 1, got {joiner_cells!r}")
         self.joiners_per_step = max(1, int(joiner_cells) // (self.num_cells + 1))  # fields a step for agents not seen before
+        if refresh_steps is not None and (isinstance(refresh_steps, bool) or not isinstance(refresh_steps, (int, np.integer)) or refresh_steps < 1):
+            raise ScrimpError(f"refresh_steps must be None or an integer >= 1, got {refresh_steps!r}")
+        self.refresh_steps = refresh_steps
         self.compiled = compiled
         self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
         self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)
@@ -173,7 +180,8 @@ class CongestionGuidance:
                 self._guides[agent] = _Guide(target, -1, [], [])
                 self._waiting[agent] = None
                 continue
-            if guide.goal != target:
+            guide.age += 1
+            if guide.goal != target or (self.refresh_steps is not None and guide.row >= 0 and guide.age >= self.refresh_steps):
                 self._waiting.pop(agent, None)
                 fresh.append((agent, cell, target))
                 continue
