@@ -211,3 +211,22 @@ def test_a_stuck_pair_that_must_trade_places_backs_off_with_the_swap_and_deadloc
             here = stepper(here, goals, t)
             reached |= np.all(here == goals, axis=1)
         assert bool(reached.all()) == expected, swap_after
+
+
+def test_a_field_is_searched_again_after_refresh_steps_with_the_same_goal_and_the_flow_stays_exact():
+    grid = family_map("warehouse", 16, 3)
+    distances = DistanceCache(grid)
+    instance = random_instance_on(grid, 6, 4)
+    ids = np.arange(6)
+    guide = CongestionGuidance(distances, refresh_steps=3)
+    for _ in range(3):
+        guide.update(ids, instance.starts, instance.goals)
+    assert guide.computed == 6  # (first fields at the first update; ages 1 and 2 since)
+    guide.update(ids, instance.starts, instance.goals)
+    assert guide.computed == 12 and guide.flow.sum() == sum(len(g.cells) - g.at for g in guide._guides.values())
+    never = CongestionGuidance(distances, refresh_steps=None)
+    for _ in range(20):
+        never.update(ids, instance.starts, instance.goals)
+    assert never.computed == 6
+    with pytest.raises(ScrimpError, match="refresh_steps"):
+        CongestionGuidance(distances, refresh_steps=0)

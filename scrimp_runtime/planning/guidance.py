@@ -30,7 +30,7 @@ forms give the same fields and paths, ``tests/test_guidance.py``; with a whole w
 orders cells in Dial's buckets, 2.9x faster than its heap on the 100x100 warehouse: 0.16 against 0.48 ms).
 
 Measured (``scrimp-eval --lifelong``, 256 steps, held-out seed 1, 16 instances a set: the README's lifelong
-table): PIBT with this order and swaps for stuck agents (the reference ``pibt-guided``) delivers 7-67% more
+table): PIBT with this order and swaps for stuck agents (the reference ``pibt-guided``) delivers 9-77% more
 arrivals a step than PIBT by distance on every default lifelong set. ``weight`` 1 was chosen on 4
 instances (seed 0) a set: on the warehouse 40x40 with 192 agents 4.43 with 1, 4.50 with 0.5 and 4.29 with 2;
 on the 21x21 mazes with 64 1.27 with 1 and 1.12 with 0.5; a vertex cost of 0.5 a planned path on top lost
