@@ -3,6 +3,7 @@ step a joint move robots can drive, the budget honoured, the same moves from the
 
 from __future__ import annotations
 
+import gc
 import time
 
 import numpy as np
@@ -200,6 +201,7 @@ def test_a_planner_step_with_a_time_budget_stays_within_it_plus_a_forward_pass()
     planner = Planner(instance.grid, seed=3, tie_break="lacam", lookahead_nodes=10**6, lookahead_ms=15.0)
     cells = instance.starts.copy()
     spent = []
+    gc.collect()  # the suite's earlier garbage is not this step's: a full collection of it took 0.75 s inside one step on CI
     for _ in range(6):
         began = time.perf_counter()
         decisions = planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(96)})
