@@ -238,17 +238,23 @@ class Planner:
     - ``hold_goals``: an agent on its goal whose most likely action is "stay" stays rather than sampling
       (``tie_breaking.draw_actions``); ``None`` (default): on under the shield, off in the paper's modes
       (``tie_breaking.holds_goals``, which gives the measurements);
-    - ``tie_break``: how proposals become one joint move: ``"lacam"`` (the default: a real-time LaCAM
-      over the shield's PIBT, candidates at the team's configuration by the policy, kept across steps;
-      ``lookahead_nodes`` configurations a step, 64, and ``lookahead_ms``, none: a time budget makes
-      the moves depend on the CPU), ``"pibt"`` (the collision shield alone), ``"value"`` (the paper's
-      value-based tie-breaking), ``"random"`` or ``"stop"`` (its ablations);
-    - ``shield_priority``: the shield's and the lookahead's priority rule (``pibt.SHIELD_PRIORITIES``);
+    - ``tie_break``: how proposals become one joint move: ``"auto"`` (the default: ``"lacam"`` while every
+      agent keeps its goal, and from the first step a known agent reports a new goal, a lifelong run, the
+      shield with ``"pibt"`` priorities, the ``"guided"`` order and swaps for agents stuck
+      ``pibt.STUCK_SWAP_AFTER`` steps; the shield too for teams past ``lookahead.COMPILED_MAX_FIELD_ENTRIES``
+      agents x free cells), ``"lacam"`` (a real-time LaCAM over the shield's PIBT, candidates at the team's
+      configuration by the policy, kept across steps; ``lookahead_nodes`` configurations a step, 64, and
+      ``lookahead_ms``, none: a time budget makes the moves depend on the CPU), ``"pibt"`` (the collision
+      shield alone), ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its
+      ablations); ``mode`` is the one settling now, ``lifelong`` whether the team is in a lifelong run;
+    - ``lifelong``: ``None`` (found out, as above), ``True`` or ``False`` (fixed);
+    - ``shield_priority``: the shield's and the lookahead's priority rule (``pibt.SHIELD_PRIORITIES``; None:
+      the mode's);
     - ``candidate_order``: how the policy ranks an agent's cells under the shield and the lookahead:
       ``"policy"`` (the proposal, then the policy's sampled order) or ``"closer"`` (``pibt.closer_first``:
       the proposal when it does not move away from the goal, then by distance, the policy among ties) or
-      ``"guided"`` (the same on the guide costs of ``guidance.CongestionGuidance``, which prices each move by
-      the traffic planned against it; kept by id across steps, a new guide when an agent's goal changes);
+      ``"guided"`` (by the guide costs of ``guidance.CongestionGuidance``, which prices each move by the
+      traffic planned against it, the policy among equal costs; kept by id across steps); None: the mode's;
     - ``comm_radius``: agents hear only those within this many cells (``None``: everyone);
     - ``threads``: onnxruntime threads (for the graphs they do not slow down, as ``Model`` measures at
       load: with the compact model, the encoder only) and distance searches at once;
