@@ -41,7 +41,7 @@ from .errors import ScrimpError
 from .world.grid import GridMap, load_map
 from .world.keyed_random import keyed_hash
 from .world.metrics import COLUMNS, EpisodeMetrics, EpisodeRecorder, summarize
-from .planning.pibt import CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES
+from .planning.pibt import CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, SHIELD_PRIORITIES
 from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from .planning.tie_breaking import holds_goals
 from .world.scenario import Instance, load_scenario, random_instance, random_instance_on
@@ -97,12 +97,16 @@ def _init_worker(model_path, tie_break: str, greedy: bool, seed: int, hold_goals
                    shield_priority=shield_priority, candidate_order=candidate_order)  # None: the settling mode's own
 
 
-def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
+def _worker_planner(instance: Instance):
+    """This worker's ``Planner`` (its model and settings, ``_init_worker``'s) on ``instance``'s map."""
     from .planning.planner import Planner
 
-    planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"],
-                      hold_goals=_WORKER["hold_goals"], shield_priority=_WORKER["shield_priority"], candidate_order=_WORKER["candidate_order"])
-    result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
+    return Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"],
+                   hold_goals=_WORKER["hold_goals"], shield_priority=_WORKER["shield_priority"], candidate_order=_WORKER["candidate_order"])
+
+
+def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
+    result = _worker_planner(instance).solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
     return result.metrics, result.seconds_per_step
 
 
@@ -355,11 +359,8 @@ def _init_lifelong_worker(model_path, tie_break, greedy, seed, hold_goals, steps
 
 def _run_lifelong_planner(instance: Instance) -> tuple[int, int, int, float]:
     from .planning.lifelong import PlannerStepper
-    from .planning.planner import Planner
 
-    planner = Planner(instance.grid, _WORKER["model"], seed=_WORKER["seed"], greedy=_WORKER["greedy"], tie_break=_WORKER["tie_break"],
-                      hold_goals=_WORKER["hold_goals"], shield_priority=_WORKER["shield_priority"], candidate_order=_WORKER["candidate_order"])
-    return _lifelong(PlannerStepper(planner), instance)
+    return _lifelong(PlannerStepper(_worker_planner(instance)), instance)
 
 
 def _init_lifelong_reference(name: str, steps: int) -> None:
@@ -587,14 +588,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"model": args.model or "bundled", "episodes": args.episodes, "seed": args.seed, "tie_break": args.tie_break, "greedy": args.greedy,
               "hold_goals": holds_goals(args.tie_break, hold_goals), "shield_priority": args.shield_priority,
               "candidate_order": args.candidate_order, "cases": rows}  # (None: the mode's own)
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(result, indent=2))
-        (out / "results.md").write_text(table)
-        plot_success(rows, out / "success.png")
-    print(json.dumps(result, indent=2) if args.json else table, end="" if not args.json else "\n")
-    return 0
+    return _report(args, result, table, lambda out: plot_success(rows, out / "success.png"))
 
 
 def _lifelong_main(args, hold_goals: bool | None) -> int:
@@ -618,11 +612,18 @@ def _lifelong_main(args, hold_goals: bool | None) -> int:
     result = {"mode": "lifelong", "model": args.model or "bundled", "episodes": args.episodes, "steps": args.steps, "seed": args.seed,
               "tie_break": args.tie_break, "greedy": args.greedy, "hold_goals": holds_goals(args.tie_break, hold_goals),
               "shield_priority": args.shield_priority, "candidate_order": args.candidate_order, "cases": rows}  # (None: the mode's own)
+    return _report(args, result, table)
+
+
+def _report(args, result: dict, table: str, also=None) -> int:
+    """Write ``results.json`` and ``results.md`` into ``--out`` (and ``also(out)``), print the table or the JSON."""
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.json").write_text(json.dumps(result, indent=2))
         (out / "results.md").write_text(table)
+        if also is not None:
+            also(out)
     print(json.dumps(result, indent=2) if args.json else table, end="" if not args.json else "\n")
     return 0
 

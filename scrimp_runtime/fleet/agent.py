@@ -356,9 +356,10 @@ class Agent:
         self.config = config
         self.grid: GridMap = load_map(config.map)
         self.planner = planner or Planner(self.grid, config.model, seed=config.seed, tie_break=fleet_settling(config.tie_break))
+        self.settling = fleet_settling(self.planner.tie_break)  # what goes on the wire and into the fingerprint
         info = self.planner.model.info
         self.codec = Codec(config.fleet, self.grid.height, self.grid.width, info.lstm_size, info.message_size, EpisodicBuffer(1).config.capacity,
-                           settling=fleet_settling(self.planner.tie_break))
+                           settling=self.settling)
         self.keys = keys(config.fleet)
         self.id = config.agent_id
         self.cell = self._checked_cell(config.start, "start")
@@ -393,7 +394,7 @@ class Agent:
         # everyone (the router died) holds its cell instead of driving alone.
         self.roster: set[int] = {self.id}
         self.refused: dict[int, tuple[int, int]] = {}  # member whose setup differs -> its last reported cell (blocked)
-        self.setup = fingerprint(fleet_settling(self.planner.tie_break), self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
+        self.setup = fingerprint(self.settling, self.grid.obstacles, _package_files(self.planner.model.info.path), config.seed)
         self._told: set = set()  # what it said once on stderr (refused setups, old goals, equivocators, malformed peers)
         self._malformed_since: dict[tuple[int, str], tuple[float, str]] = {}  # (member, leaf) -> since when those are malformed, and why
         self._isolated_since: float | None = None  # when it last lost the quorum (None: it has one)
@@ -937,7 +938,7 @@ class Agent:
             KIND_PROPOSAL, step,
             self.codec.proposal(
                 Proposal(self.id, step, proposed, float(forward.values[0]), forward.policies[0], forward.h_next[0], forward.c_next[0], forward.fused[0], buffer_cells,
-                         priority, fleet_settling(self.planner.tie_break))
+                         priority, self.settling)
             ),
         )
         real = {int(a) for a in ids if a < GHOST_BASE and a != self.id}

@@ -35,7 +35,7 @@ from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
 from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
-from .pibt import STUCK_SWAP_AFTER, _actions_into, next_priorities, priority_fractions, shield
+from .pibt import STUCK_SWAP_AFTER, _actions_into, next_priorities, next_waits, outcome_codes, priority_fractions, shield
 
 LIFELONG_STEPS = 256
 
@@ -170,7 +170,7 @@ class GuidedPIBTStepper(_DistanceReference):
             self.waits = np.zeros(len(cells))
         swappers = None if self.swap_after is None else self.waits >= self.swap_after
         actions, first = shield(self.distances, cells, goals, preference, priority, seed=self.seed, step=step, swappers=swappers)
-        self.waits = np.where(actions != first, self.waits + 1, 0.0)
+        self.waits = next_waits(self.waits, outcome_codes(first, actions))
         return cells + ACTION_DELTAS[actions]
 
 

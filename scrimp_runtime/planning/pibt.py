@@ -360,9 +360,8 @@ def shield(
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
-    if swappers is not None and np.any(swappers):
-        return _shield_with_swaps(distances, positions, goals, preference, priorities, seed, step, ids, np.asarray(swappers, dtype=bool))
-    compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS
+    swapping = swappers is not None and bool(np.any(swappers))
+    compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS and not swapping
     if compiled:
         fields = distances.whole_fields(distances.slots(goals))
         if fields is not None:  # the step, the reading of next cells and distances included, in one call
@@ -383,8 +382,13 @@ def shield(
                      _decision_indices(priorities, ids), ranking.num_cells, int(UNREACHABLE), target, firsts)
     else:
         candidates, occupant = ranking.rank(here, step, preference)
+        swap = None
+        if swapping:
+            slots = distances.slots(np.asarray(goals, dtype=np.int64))
+            swap = SwapRule(graph.adjacency(), graph.index[goals[:, 0], goals[:, 1]].tolist(), lambda agent: _FieldReader(distances, int(slots[agent])),
+                            eligible=np.asarray(swappers, dtype=bool).tolist(), candidates=candidates)
         with deep_recursion(n):
-            target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False)
+            target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False, swap=swap)
         firsts = np.array([row[0] for row in candidates], dtype=np.int64)
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
@@ -401,21 +405,6 @@ class _FieldReader:
     def __getitem__(self, cell: int) -> int:
         row, col = self.cells[cell]
         return int(self.distances.at(self.slot, np.array([row]), np.array([col]))[0])
-
-
-def _shield_with_swaps(distances: DistanceCache, positions: np.ndarray, goals: np.ndarray, preference: np.ndarray | None, priorities: np.ndarray,
-                       seed: int, step: int, ids: np.ndarray, swappers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``shield`` when some agents may start a swap: ``joint_move`` without rotations, with ``SwapRule``."""
-    graph = distances.graph
-    here = graph.index[positions[:, 0], positions[:, 1]]
-    candidates, occupant = CandidateOrder(distances, goals, seed, ids).rank(here, step, preference)
-    slots = distances.slots(np.asarray(goals, dtype=np.int64))
-    goal_ids = graph.index[goals[:, 0], goals[:, 1]].tolist()
-    swap = SwapRule(graph.adjacency(), goal_ids, lambda agent: _FieldReader(distances, int(slots[agent])), eligible=swappers.tolist(), candidates=candidates)
-    with deep_recursion(len(here)):
-        target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * len(here), rotations=False, swap=swap)
-    firsts = np.array([row[0] for row in candidates], dtype=np.int64)
-    return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
 
 def _actions_into(targets: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -466,8 +455,7 @@ def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.nd
     """
     ids = np.asarray(agent_ids, dtype=np.int64)
     preference = shield_preference(policies, proposed, seed=seed, step=step, agent_ids=ids, sampled=sampled)
-    if order in ("closer", "guided"):
-        preference = closer_first(preference, proposed, distances, cells, goals, costs if order == "guided" else None)
+    preference = ordered(preference, order, proposed, distances, cells, goals, costs)
     ranks = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
     actions, first = shield(distances, cells, goals, preference, ranks, seed=seed, step=step, agent_ids=ids, swappers=swappers)
     return actions, _OUTCOME_OF[first, actions]
@@ -483,6 +471,15 @@ def shield_preference(policies: np.ndarray, proposed: np.ndarray, *, seed: int, 
         preference = preference * np.exp(-np.log(-np.log(u)))
     preference[np.arange(len(preference)), np.asarray(proposed, dtype=np.int64)] = np.inf  # the proposal first
     return preference
+
+
+def ordered(preference: np.ndarray, order: str, proposed: np.ndarray, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray,
+            costs: np.ndarray | None = None) -> np.ndarray:
+    """``preference`` (``shield_preference``'s) in the candidate order ``order`` (``CANDIDATE_ORDERS``): as it is
+    for "policy", ``closer_first`` for "closer", and ``closer_first`` on the guide ``costs`` for "guided"."""
+    if order == "policy":
+        return preference
+    return closer_first(preference, proposed, distances, cells, goals, costs if order == "guided" else None)
 
 
 def closer_first(preference: np.ndarray, proposed: np.ndarray, distances: DistanceCache, cells: np.ndarray, goals: np.ndarray,

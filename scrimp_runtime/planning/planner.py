@@ -49,9 +49,8 @@ from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, STUCK_SWAP_AFTER, _actions_into, closer_first,
-                   next_counters,
-                   next_waits, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, STUCK_SWAP_AFTER, _actions_into, next_counters,
+                   next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
 
@@ -581,8 +580,7 @@ class Planner:
                                    ms_budget=self.lookahead_ms, fixed=immovable)
             self._search, self._search_key = search, key
         preference = shield_preference(team.policies, team.proposed, seed=self.seed, step=step, agent_ids=ids, sampled=not self.greedy)
-        if self.candidate_order in ("closer", "guided"):
-            preference = closer_first(preference, team.proposed, self.distances, cells, goals, team.costs if self.candidate_order == "guided" else None)
+        preference = ordered(preference, self.candidate_order, team.proposed, self.distances, cells, goals, team.costs)
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
         position = graph.index[cells[:, 0], cells[:, 1]]
         following = search.step(position, np.asarray(own, dtype=np.float64) + priority_fractions(self.seed, ids), step=step, preference=preference)
@@ -640,9 +638,7 @@ class Planner:
             low = tile[members[0]] * side - halo
             high = (tile[members[0]] + 1) * side + halo
             near = np.flatnonzero(np.all((cells >= low) & (cells < high), axis=1))  # the tile and its halo
-            delta = cells[near][:, None, :] - cells[near][None, :, :]
-            mask = np.hypot(delta[..., 0], delta[..., 1]) <= radius
-            out = self.model.comm(messages[near], rank[near], mask)
+            out = self.model.comm(messages[near], rank[near], self._comm_mask(cells[near]))
             fused[members] = out[np.searchsorted(near, members)]
         return fused
 
