@@ -44,8 +44,13 @@ import torch
 import scrimp_runtime.env.environment as env_module
 import scrimp_runtime.world.hypothesis as hypothesis_module
 from scrimp_runtime.env.environment import VectorScrimpEnv
+from training import agents as agents_module
 from training import network as network_module
-from training import train as train_module
+from training.agents import Agents
+from training.config import make_config
+from training.ppo import ppo_update
+from training.rollouts import collect
+from training.workers import LocalWorkers, RolloutWorker
 
 TIMES: dict[str, float] = defaultdict(float)
 INSIDE = {"tie_breaking": False, "env": False}
@@ -89,7 +94,7 @@ def timed_parts():
         stack.enter_context(timed(hypothesis_module, "build_observations", "tie_observations"))
         stack.enter_context(timed(env_module, "blocking_counts", "blocking"))
         stack.enter_context(timed(VectorScrimpEnv, "step", "env_total", inside="env"))
-        stack.enter_context(timed(train_module, "resolve_conflicts", "tie_breaking_total", inside="tie_breaking"))
+        stack.enter_context(timed(agents_module, "resolve_conflicts", "tie_breaking_total", inside="tie_breaking"))
         stack.enter_context(timed(network_module.SCRIMPNet, "step", "net_step"))
         # the value callback's encoder passes (the encoder also runs inside SCRIMPNet.step: not counted there)
         stack.enter_context(timed(network_module.Encoder, "forward", lambda: "tie_values" if INSIDE["tie_breaking"] else None))
@@ -97,25 +102,25 @@ def timed_parts():
 
 
 def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dict:
-    config = train_module.make_config(
+    config = make_config(
         preset, None, [f"num_worlds={worlds}", f"rollout_steps={steps}", f"epochs={epochs}", "sequence_length=8", "eval_every=0", "threads=1"]
     )
     torch.manual_seed(seed)
     net = network_module.SCRIMPNet(config.network())
     optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
     env = VectorScrimpEnv(worlds, config.env_config(intrinsic=False))
-    agents = train_module.Agents(net, config, worlds)
+    agents = Agents(net, config, worlds)
     TIMES.clear()
     with timed_parts():
         start = time.perf_counter()
-        rollout = train_module.collect(env, agents, config, seed, False, steps)
+        rollout = collect(env, agents, config, seed, False, steps)
         rollout_seconds = time.perf_counter() - start
         rollout_parts = dict(TIMES)
         TIMES.clear()
         with timed(torch.Tensor, "backward", "backward"):
             start = time.perf_counter()
             last = np.zeros(env.num_agents)
-            train_module.ppo_update(net, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
+            ppo_update(net, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
             update_seconds = time.perf_counter() - start
         update_parts = dict(TIMES)
     agent_steps = worlds * config.num_agents * steps
@@ -150,7 +155,7 @@ def measure(preset: str, worlds: int, steps: int, epochs: int, seed: int) -> dic
     }
 
 
-class TimedWorker(train_module.RolloutWorker):
+class TimedWorker(RolloutWorker):
     """A rollout worker that also says how long its own collection took (the actors' share of the wall time)."""
 
     def rollout(self, *args, **kwargs):
@@ -180,12 +185,12 @@ def measure_ray(preset: str, worlds_per_worker: int, steps: int, epochs: int, se
     ray_workers.RolloutWorker = TimedWorker  # the actors report their own collection time
 
     def config_for(workers: int):
-        return train_module.make_config(preset, None, [f"num_worlds={worlds_per_worker * workers}", f"rollout_workers={workers}",
+        return make_config(preset, None, [f"num_worlds={worlds_per_worker * workers}", f"rollout_workers={workers}",
                                                         f"rollout_steps={steps}", f"epochs={epochs}", "eval_every=0", "threads=1"])
 
     torch.manual_seed(seed)
     net = network_module.SCRIMPNet(config_for(1).network())
-    local = train_module.LocalWorkers(config_for(1), net)
+    local = LocalWorkers(config_for(1), net)
     local.worker = TimedWorker(config_for(1), net)
     rows = [{"mode": "in-process", "actors": 0} | _iterations(local, seed, repeats)]
     for workers in (1, 2):
@@ -207,10 +212,10 @@ def measure_ray(preset: str, worlds_per_worker: int, steps: int, epochs: int, se
         rollout = local.worker.rollout(0, seed, False)[0]
         last = np.zeros(rollout.actions.shape[1])
         start = time.perf_counter()
-        train_module.ppo_update(learner, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
+        ppo_update(learner, optimizer, config, rollout, last, last, False, np.random.default_rng(seed))
         return rollout.actions.size * epochs / (time.perf_counter() - start)
 
-    train_epochs = train_module.make_config(preset).epochs  # the preset's own: each agent-step is learnt from this often
+    train_epochs = make_config(preset).epochs  # the preset's own: each agent-step is learnt from this often
     projection = {"actor_agent_steps_per_second": round(per_actor, 1), "epochs": train_epochs}
     for device in ("cpu",) + (("cuda",) if torch.cuda.is_available() else ()):
         rate = learner_rate(device)

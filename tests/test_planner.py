@@ -513,7 +513,8 @@ def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, to
 def test_trainer_and_planner_take_the_same_steps(package, tie_break):
     """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed)."""
     from scrimp_runtime.env.environment import VectorScrimpEnv
-    from training.train import Agents, make_config
+    from training.agents import Agents
+    from training.config import make_config
 
     torch.manual_seed(0)
     net = SCRIMPNet(network_config("compact")).eval()  # the weights of the session's package

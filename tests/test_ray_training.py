@@ -14,7 +14,10 @@ ray = pytest.importorskip("ray")
 torch = pytest.importorskip("torch")
 
 from training import ray_workers  # noqa: E402
-from training.train import RolloutWorker, main, make_config, train  # noqa: E402
+from training.cli import main  # noqa: E402
+from training.config import make_config  # noqa: E402
+from training.train import train  # noqa: E402
+from training.workers import RolloutWorker  # noqa: E402
 
 # seed 6: iteration 0 is imitation (the expert's plans on the actors), 1 and 2 are PPO with DAgger
 SETTINGS = ["num_worlds=4", "rollout_workers=2", "rollout_steps=16", "epochs=1", "threads=1", "eval_every=0", "imitation_ratio=0.5",

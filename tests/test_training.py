@@ -10,23 +10,17 @@ import torch
 
 from scrimp_runtime.errors import ScrimpError
 from training.network import SCRIMPNet
-from training.train import (
-    Agents,
-    _progress,
-    collect,
-    expert_actions_for,
-    gae,
-    imitation_loss,
-    load_checkpoint,
-    main,
-    make_config,
-    optimize,
-    plot,
-    save_checkpoint,
-    sequence_batches,
-    summary,
-    train,
-)
+from training.agents import Agents
+from training.checkpoints import load_checkpoint, save_checkpoint
+from training.cli import main, summary
+from training.config import make_config
+from training.imitation import expert_actions_for, imitation_loss
+from training.plots import plot
+from training.ppo import gae
+from training.progress import progress_bar
+from training.replay import optimize, sequence_batches
+from training.rollouts import collect
+from training.train import train
 from scrimp_runtime.env.environment import VectorScrimpEnv
 from scrimp_runtime.world.rules import STAY
 
@@ -279,23 +273,24 @@ def test_lr_warmup_ramps_the_step_size_and_resumes_on_the_ramp(tmp_path):
 def test_a_time_limit_inside_an_iteration_is_discarded_and_redone_on_resume(tmp_path, monkeypatch):
     """The limit falls in the PPO epochs of iteration 2: the checkpoint is of the state after iteration 1,
     and the resumed run takes exactly the step of the uninterrupted one."""
-    import training.train as trainer
+    import training.ppo as ppo
+    from training.clock import TimeLimitReached
 
     base = ["imitation_ratio=0", "dagger_states=0"]
     full = train(tiny(tmp_path / "a", *base), progress=False, max_iterations=3)["net"]
-    real_optimize, calls = trainer.optimize, []
+    real_optimize, calls = ppo.optimize, []
 
     def optimize_then_run_out_of_time(*args):  # 2 minibatches an iteration: the 5th is iteration 2's first
         calls.append(real_optimize(*args))
         if len(calls) == 5:
-            raise trainer.TimeLimitReached("max_minutes reached")
+            raise TimeLimitReached("max_minutes reached")
         return calls[-1]
 
-    monkeypatch.setattr(trainer, "optimize", optimize_then_run_out_of_time)
+    monkeypatch.setattr(ppo, "optimize", optimize_then_run_out_of_time)
     limited = tiny(tmp_path / "b", *base, "max_minutes=60")
     cut = train(limited, progress=False, max_iterations=3)
     assert (cut["stopped"], cut["cut"], cut["state"]["iteration"], cut["iterations_done"]) == ("max_minutes", "iteration 2", 2, 2)
-    monkeypatch.setattr(trainer, "optimize", real_optimize)
+    monkeypatch.setattr(ppo, "optimize", real_optimize)
     resumed = train(limited, resume=True, progress=False, max_iterations=1)
     assert resumed["state"]["iteration"] == 3
     for a, b in zip(full.parameters(), resumed["net"].parameters()):
@@ -349,7 +344,7 @@ def test_the_first_evaluation_counts_against_the_time_limit(tmp_path, capsys):
 
 
 def test_the_progress_bar_follows_the_limit_in_force(tmp_path, capsys):
-    timed = _progress(tiny(tmp_path, "max_minutes=2"), 0, 5, True)
+    timed = progress_bar(tiny(tmp_path, "max_minutes=2"), 0, 5, True)
     assert (timed.unit, timed.total) == ("s", 120)  # minutes set: a bar in time, whatever else is set
     timed.tick(30.4)
     timed.advance(16, 31.0)
@@ -357,9 +352,9 @@ def test_the_progress_bar_follows_the_limit_in_force(tmp_path, capsys):
     shown = capsys.readouterr().err
     assert "max_minutes=2:" in shown and "0:31 of 2:00, 1:29 left" in shown and "26%" in shown
     assert "30,000,000" not in shown and "30000000" not in shown
-    iterations = _progress(tiny(tmp_path), 0, 5, False)
+    iterations = progress_bar(tiny(tmp_path), 0, 5, False)
     assert (iterations.unit, iterations.total) == ("iteration", 5)
-    steps = _progress(tiny(tmp_path, "total_steps=1000"), 200, None, False)
+    steps = progress_bar(tiny(tmp_path, "total_steps=1000"), 200, None, False)
     assert (steps.unit, steps.total) == ("step", 1000)
     result = train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "max_minutes=2"), progress=True, max_iterations=1)
     assert result["stopped"] == "iterations"

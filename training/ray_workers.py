@@ -1,10 +1,10 @@
 """``scrimp-train --ray``: the rollout's shares and the expert's plans on Ray actors; the learner stays here.
 
-Each actor is a ``train.RolloutWorker``: its own batched environment for ``num_worlds / rollout_workers``
+Each actor is a ``workers.RolloutWorker``: its own batched environment for ``num_worlds / rollout_workers``
 worlds and a CPU copy of the network. Per PPO iteration the learner's weights go into the object store
 once (``ray.put``) and every actor loads them from there; each actor collects one share (a pure
 function of the weights and ``(seed, share)``), and the learner merges the shares in order, exactly as
-``train.LocalWorkers`` does one after the other in its own process. The expert's plans (imitation
+``workers.LocalWorkers`` does one after the other in its own process. The expert's plans (imitation
 demonstrations, DAgger labels) are items of the same actors.
 
 An actor that dies (killed, out of memory, its node lost) is replaced by a new one and its share is
@@ -22,7 +22,9 @@ from contextlib import ExitStack
 from scrimp_runtime.distributed import ActorPool, actor_count, connect, remote_class
 
 from .network import SCRIMPNet
-from .train import NO_LIMIT, RolloutWorker, SessionClock, TrainConfig
+from .clock import NO_LIMIT, SessionClock
+from .config import TrainConfig
+from .workers import RolloutWorker
 
 
 class RayWorkers:
