@@ -6,6 +6,8 @@
     scrimp-train plot runs/compact
     scrimp-train weights runs/compact/checkpoint.pt weights.pt     # weights only, to fine-tune from
     scrimp-train --set init_weights=weights.pt ...
+    scrimp-train relabel --store ~/scrimp-demos ...     # demonstrations where the policy falls behind the expert
+    scrimp-train campaign --run-dir ~/runs/ddg ...      # rounds of relabel, behaviour cloning and selection, resumable
 """
 
 from __future__ import annotations
@@ -91,6 +93,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"scrimp-train: error: {error}", file=sys.stderr)
             return 2
         return 0
+    if argv[:1] == ["campaign"]:
+        from .campaign import main as campaign_main
+
+        return campaign_main(argv[1:])
+    if argv[:1] == ["relabel"]:
+        from .relabel import main as relabel_main
+
+        return relabel_main(argv[1:])
     if argv[:1] == ["plot"]:
         plot_parser = argparse.ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
         plot_parser.add_argument("run_dir")

@@ -16,6 +16,7 @@ from scrimp_runtime.env.environment import EnvConfig
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import SETTLE_MODES
 
+from .demonstrations import parse_mix
 from .network import PRESETS, NetworkConfig, network_config
 
 
@@ -78,7 +79,13 @@ class TrainConfig:
     dagger_states: int = field(default=4, metadata={"help": "visited states relabelled by the expert per PPO iteration"})
     demo_store: str = field(default="", metadata={"help": "folder keeping every expert demonstration across iterations and runs ('' = none; outside the repository)"})
     demo_replay: float = field(default=0.0, metadata={"help": "share of imitation iterations that clone stored demonstrations instead of solving new instances"})
+    demo_relabelled: float = field(default=-1.0, metadata={"help": (
+        "share of replayed demonstrations drawn from relabelled windows (scrimp-train relabel), the rest fresh; < 0 = as stored")})
+    demo_families: str = field(default="", metadata={"help": (
+        "relative weights of the map families among replayed demonstrations, e.g. maze=2,warehouse=1,random=1 ('' = as stored)")})
     expert_time_limit: float = field(default=2.0, metadata={"help": "seconds per expert plan before its fallback"})
+    expert_lacam_time_limit: float = field(default=5.0, metadata={"help": (
+        "seconds of LaCAM per expert plan when CBS/ECBS and then PIBT leave the instance unsolved (0 = off)")})
     expert_suboptimality: float = field(default=1.5, metadata={"help": "ECBS bound w of the expert (1 = optimal CBS; the paper: ODrM* with inflation 2)"})
     # evaluation, logging, checkpoints
     eval_every: int = field(default=10, metadata={"help": "iterations between evaluations (0 = never)"})
@@ -97,6 +104,11 @@ class TrainConfig:
         if self.tie_break == "lacam":
             raise ScrimpError("TrainConfig.tie_break 'lacam' (the lookahead) is a deployment mode: the rollouts settle with the shield "
                               "('pibt'), by value, 'random' or 'stop'")
+        if not self.demo_relabelled <= 1.0:
+            raise ScrimpError(f"TrainConfig.demo_relabelled must be <= 1 (< 0: as stored), got {self.demo_relabelled!r}")
+        parse_mix(self.demo_families)
+        if not 0.0 <= self.expert_lacam_time_limit < math.inf:
+            raise ScrimpError(f"TrainConfig.expert_lacam_time_limit must be >= 0 seconds (0 = off), got {self.expert_lacam_time_limit!r}")
         if self.demo_replay and not self.demo_store:
             raise ScrimpError("TrainConfig.demo_replay needs demo_store (the folder to replay from)")
         for name in ("imitation_ratio", "demo_replay"):

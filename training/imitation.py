@@ -14,7 +14,7 @@ from scrimp_runtime.world.rules import STAY
 
 from .clock import NO_LIMIT, SessionClock
 from .config import TrainConfig
-from .demonstrations import DemonstrationStore
+from .demonstrations import DemonstrationStore, family_of, parse_mix
 from .expert import ExpertConfig, plan
 from .replay import optimize, replay, sequence_batches
 from .rollouts import Rollout, collect
@@ -48,7 +48,8 @@ def imitation_loss(net, config: TrainConfig, rollout: Rollout, labels: np.ndarra
 def expert_plan(instance, starts, goals, config: TrainConfig, seed: int, solvers: Counter | None = None):
     """The expert's plan from a state; ``solvers`` counts what produced each plan ("ecbs", "cbs",
     "lacam", "pibt") and how many plans ended unsolved ("unsolved")."""
-    expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality)
+    expert = ExpertConfig(time_limit=config.expert_time_limit, max_steps=config.max_episode_steps, seed=seed, suboptimality=config.expert_suboptimality,
+                          lacam_time_limit=config.expert_lacam_time_limit)
     result = plan(instance.grid, starts, goals, expert)
     if solvers is not None:
         _count_solvers(solvers, result)
@@ -69,7 +70,8 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
     store = DemonstrationStore(config.demo_store) if config.demo_store else None
     replayed = None
     if store is not None and float(rng.random()) < config.demo_replay:
-        replayed = store.sample(num_worlds, n, rng, env.config.tile_shape())
+        relabelled = None if config.demo_relabelled < 0 else config.demo_relabelled
+        replayed = store.sample(num_worlds, n, rng, env.config.tile_shape(), relabelled, parse_mix(config.demo_families))
     if replayed is not None:  # clone stored demonstrations: no expert call
         instances, plans = [d.instance for d in replayed], [d.actions for d in replayed]
     else:
@@ -81,7 +83,7 @@ def imitation_iteration(env, agents, net, optimizer, config: TrainConfig, seed: 
             _count_solvers(solvers, result)
             plans.append(result.actions)
             if store is not None:
-                store.add(instance, result.actions, result.solver, result.solved)
+                store.add(instance, result.actions, result.solver, result.solved, family=family_of(instance.grid))
     length = max(1, max(len(p) for p in plans))
     steps = int(math.ceil(length / config.sequence_length) * config.sequence_length)
     demo = np.full((steps, num_worlds * n), -1, dtype=np.int64)

@@ -10,7 +10,7 @@ search across steps under a per-step budget and executes one step of it at a tim
 ``RealTimeLaCAM.step`` does that for one team:
 
 1. it expands the search by up to ``node_budget`` configurations (and ``ms_budget`` milliseconds) from
-   where the depth-first search stands, as ``training/expert/lacam.py`` does offline (the same PIBT:
+   where the depth-first search stands (PIBT as the generator:
    ``pibt.joint_move`` without rotations, candidates by ``pibt.CandidateOrder``; compiled, where the
    extension is built, as ``_pibt.lacam_successor``: the same step and checks, equal moves);
 2. until the search has met the goal configuration, the team heads for the explored configuration with
@@ -57,7 +57,8 @@ PIBT generates successors with LaCAM*'s swap operation (``pibt.SwapRule``, ``swa
 the search backs off too rarely to matter in corridors (``benchmarks/bench_lookahead.py``).
 
 ``Planner(tie_break="lacam")`` settles with it (``Planner._lookahead``; the Zenoh agents alike), and
-``solve_reference`` is the search by distance alone for ``scrimp-eval --reference lacam``, the floor of
+``solve`` runs the search offline by distance alone (the expert's LaCAM, ``training/expert/lacam.py``), and
+``solve_reference`` is that search for ``scrimp-eval --reference lacam``, the floor of
 the learned order. Measured figures: the README (settling modes) and ``docs/evaluation/`` (``lacam-paper-*``,
 ``families-lacam.json``, ``bench-lookahead.json``).
 """
@@ -343,26 +344,49 @@ def _has_cycle(here: list[int], target: list[int], occupant: list[int]) -> bool:
     return False
 
 
+def solve(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, *, seed: int = 0,
+          deadline: float | None = None, node_budget: int = DEFAULT_NODE_BUDGET) -> tuple[np.ndarray, str]:
+    """The search offline, by distance alone: the team starts at ``starts`` and follows it one step per
+    ``node_budget`` configurations expanded, as the lookahead does online, until it stands on ``goals``
+    (both ``(N, 2)`` cells). The search's first PIBT priorities are each agent's distance to its goal, as
+    ``pibt.own_priorities("distance")`` gives them to ``Planner``'s search.
+
+    Returns ``(ids, outcome)``: the configurations walked, ``(T + 1, N)`` compact ids of
+    ``distances.graph``, and ``"solved"``; ``"gave up"`` (not there after ``max_steps`` steps: a plan
+    may exist); ``"timed out"`` (past ``deadline``, a ``time.perf_counter()`` value); or ``"unsolvable"``
+    (the search explored every configuration reachable from the starts and never met the goals: a proof).
+    """
+    graph = distances.graph
+    n = len(starts)
+    search = RealTimeLaCAM(distances, goals, seed=seed, node_budget=node_budget, ms_budget=None)
+    position = graph.index[starts[:, 0], starts[:, 1]]
+    goal = graph.index[goals[:, 0], goals[:, 1]]
+    priorities = distances.distances(goals, starts).astype(np.float64) + priority_fractions(seed, np.arange(n))
+    history = [position]
+    outcome = "solved"
+    while not (position == goal).all():
+        if len(history) > max_steps:
+            outcome = "gave up"
+            break
+        if deadline is not None and time.perf_counter() > deadline:
+            outcome = "timed out"
+            break
+        position = search.step(position, priorities, step=len(history) - 1)
+        if search.found is None and not search.stack:
+            outcome = "unsolvable"  # every configuration reachable was explored
+            break
+        history.append(position)
+    return np.stack(history), outcome
+
+
 def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
     """The lookahead with candidates by distance alone (no model) as a reference planner of ``scrimp-eval``
-    (``--reference lacam``): ``(paths (T + 1, N, 2), solved)``, under the budget and the priority rule ``Planner``
-    uses by default (``DEFAULT_NODE_BUDGET`` configurations a step, no time budget; the search's first PIBT
-    priorities each agent's distance to its goal, as ``pibt.own_priorities("distance")`` gives them to
-    ``Planner``'s search). The floor a learned order must beat: the same settling without the policy."""
+    (``--reference lacam``): ``(paths (T + 1, N, 2), solved)`` of ``solve`` (``DEFAULT_NODE_BUDGET``
+    configurations a step, no time budget, seed 0), the budget and the priority rule ``Planner`` uses by
+    default. The floor a learned order must beat: the same settling without the policy."""
     distances = DistanceCache(instance.grid)
-    graph = distances.graph
-    n = instance.num_agents
-    search = RealTimeLaCAM(distances, instance.goals, seed=0, ms_budget=None)
-    position = graph.index[instance.starts[:, 0], instance.starts[:, 1]]
-    goal = graph.index[instance.goals[:, 0], instance.goals[:, 1]]
-    priorities = distances.distances(instance.goals, instance.starts).astype(np.float64) + priority_fractions(0, np.arange(n))
-    history = [position]
-    for t in range(max_steps):
-        if (position == goal).all():
-            break
-        position = search.step(position, priorities, step=t)
-        history.append(position)
-    return graph.cells[np.stack(history)], bool((position == goal).all())
+    ids, outcome = solve(distances, instance.starts, instance.goals, max_steps)
+    return distances.graph.cells[ids], outcome == "solved"
 
 
-__all__ = ["DEFAULT_MS_BUDGET", "DEFAULT_NODE_BUDGET", "RealTimeLaCAM", "solve_reference"]
+__all__ = ["DEFAULT_MS_BUDGET", "DEFAULT_NODE_BUDGET", "RealTimeLaCAM", "solve", "solve_reference"]
