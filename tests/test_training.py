@@ -389,3 +389,21 @@ def test_a_device_torch_cannot_use_is_refused(tmp_path):
         config = make_config("compact", None, ["device=cuda"], run_dir=str(tmp_path))
         with pytest.raises(ScrimpError, match="torch sees no CUDA GPU"):
             train(config, progress=False, max_iterations=1)
+
+
+def test_a_value_only_run_changes_the_value_heads_alone(tmp_path):
+    base = ["imitation_ratio=0", "dagger_states=0", "tie_break=pibt", "learning_rate=0.01"]
+    torch.manual_seed(0)
+    start = SCRIMPNet(tiny(tmp_path, *base).network())
+    save_checkpoint(tmp_path / "start.pt", start, torch.optim.Adam(start.parameters()), tiny(tmp_path, *base), {})
+    config = tiny(tmp_path, *base, "trainable=value", f"init_weights={tmp_path / 'start.pt'}")
+    after = train(config, progress=False, max_iterations=2)["net"].state_dict()
+    value_keys = {"heads.value_ex.weight", "heads.value_ex.bias", "heads.value_in.weight", "heads.value_in.bias"}
+    changed = {key for key, value in start.state_dict().items() if not torch.equal(value, after[key])}
+    assert changed and changed <= value_keys and "heads.value_ex.weight" in changed
+    with pytest.raises(ScrimpError, match="imitation_ratio=0"):
+        tiny(tmp_path, "trainable=value", "imitation_ratio=0.5")
+    with pytest.raises(ScrimpError, match="trainable"):
+        tiny(tmp_path, "trainable=heads")
+    with pytest.raises(ScrimpError, match="other parameters"):  # resuming it as a full run: Adam holds the value heads' state only
+        train(tiny(tmp_path, *base), resume=True, progress=False, max_iterations=1)

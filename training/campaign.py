@@ -10,8 +10,8 @@ Each round of a campaign (folder ``--run-dir``, outside the repository):
 3. train: behaviour cloning on sequences of the store (``scrimp-train`` with ``imitation_ratio=1`` and
    ``demo_replay=1``; the recurrent state and messages carried as the trainer does, Adam's state kept in
    the checkpoint), ``--iterations`` a round;
-4. select: the new weights, exported, play the selection set (instances of every family from seeds that
-   neither training nor the evaluation sets draw) with the shield alone and with the default settling;
+4. select: the new weights, exported, play the selection set (instances of every family, by default 32
+   agents on 32x32 maps, from seeds that neither training nor the evaluation sets draw) with the shield alone and with the default settling;
    the round's score is the success rate summed over both, ties broken by the lower sum of costs. The
    best round's weights, if they beat the initial weights' score (``baseline`` in ``campaign.json``),
    are kept as ``best.pt`` (weights only) and ``models/best``: a checkpoint is chosen by the selection
@@ -125,7 +125,7 @@ def run_campaign(run_dir: Path, settings: dict, rounds: int, max_minutes: float,
     families = settings["families"]
     store = DemonstrationStore(settings["store"])
     checkpoint = run_dir / "train" / "checkpoint.pt"
-    selection = selection_instances(families, settings["side"], settings["agents"], settings["selection_instances"])
+    selection = selection_instances(families, settings["selection_side"], settings["selection_agents"], settings["selection_instances"])
     expert = ExpertConfig(time_limit=settings["expert_time_limit"], max_steps=256, lacam_time_limit=5.0)
     if "baseline" not in state:  # the round-0 weights on the selection set: a round is kept only if it beats them
         export(Path(settings["init_weights"]), run_dir / "models" / "init")
@@ -204,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--relabel-instances", type=int, default=4, help="instances per family relabelled each round")
     parser.add_argument("--window", type=int, default=16, help="steps between the expert's checkpoints")
     parser.add_argument("--selection-instances", type=int, default=8, help="selection instances per family")
+    parser.add_argument("--selection-side", type=int, default=32, help="map side of the selection instances")
+    parser.add_argument("--selection-agents", type=int, default=32, help="agents per selection instance")
     parser.add_argument("--iterations", type=int, default=20, help="behaviour-cloning iterations per round")
     parser.add_argument("--num-worlds", type=int, default=4, help="demonstrations per imitation iteration")
     parser.add_argument("--learning-rate", type=float, default=1e-4, help="Adam's step size")
@@ -222,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = Path(args.run_dir).expanduser()
     settings = {"families": [f for f in args.families.split(",") if f], "side": args.side, "agents": args.agents,
                 "relabel_instances": args.relabel_instances, "window": args.window, "selection_instances": args.selection_instances,
+                "selection_side": args.selection_side, "selection_agents": args.selection_agents,
                 "iterations": args.iterations, "seed": args.seed, "init_weights": str(Path(args.init_weights).expanduser().resolve()),
                 "store": str(Path(args.store).expanduser().resolve()) if args.store else str(run_dir.resolve() / "demos"),
                 "learning_rate": args.learning_rate, "num_worlds": args.num_worlds, "expert_time_limit": args.expert_time_limit,
@@ -230,8 +233,10 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [f for f in settings["families"] if f not in DEMO_FAMILIES]
         if unknown or not settings["families"]:
             raise ScrimpError(f"--families must be some of {', '.join(DEMO_FAMILIES)}, got {args.families!r}")
-        if min(args.side, args.agents, args.relabel_instances, args.window, args.selection_instances, args.iterations, args.num_worlds) < 1:
-            raise ScrimpError("--side, --agents, --relabel-instances, --window, --selection-instances, --iterations and --num-worlds must be >= 1")
+        if min(args.side, args.agents, args.relabel_instances, args.window, args.selection_instances, args.selection_side, args.selection_agents,
+               args.iterations, args.num_worlds) < 1:
+            raise ScrimpError("--side, --agents, --relabel-instances, --window, --selection-instances, --selection-side, --selection-agents, "
+                              "--iterations and --num-worlds must be >= 1")
         if not (run_dir / "campaign.json").exists() and not Path(settings["init_weights"]).is_file():
             raise ScrimpError(f"--init-weights {args.init_weights}: no such file")
         state = run_campaign(run_dir, settings, args.rounds, args.max_minutes, log=lambda line: print(line, flush=True))

@@ -63,5 +63,9 @@ def load_checkpoint(path: Path, net, optimizer) -> dict:
     if optimizer is not None:
         if payload.get("optimizer") is None:
             raise ScrimpError(f"{path}: a weights file without optimizer state cannot be resumed; use init_weights")
-        optimizer.load_state_dict(payload["optimizer"])
+        try:
+            optimizer.load_state_dict(payload["optimizer"])
+        except ValueError as error:  # another set of learned parameters (TrainConfig.trainable)
+            raise ScrimpError(f"{path}: its optimizer state learns other parameters than this run ({error}); "
+                              "start a new run with init_weights to change trainable") from None
     return payload["state"]

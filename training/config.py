@@ -73,6 +73,9 @@ class TrainConfig:
     blocking_coef: float = field(default=0.5, metadata={"help": "blocking BCE"})
     intrinsic_start: int = field(default=1_000_000, metadata={"help": "world steps before intrinsic rewards start"})
     intrinsic_weight: float = field(default=0.2, metadata={"help": "weight of the intrinsic value and advantage"})
+    trainable: str = field(default="all", metadata={"help": (
+        "all, or value: only the two value heads learn, from PPO's value losses on the rollouts (the policy, the encoder, the "
+        "communication and the shared head layer frozen); needs imitation_ratio=0 and dagger_states=0")})
     # imitation
     imitation_ratio: float = field(default=0.1, metadata={"help": "probability that an iteration is behaviour cloning"})
     imitation_coef: float = field(default=1.0, metadata={"help": "weight of the cross-entropy on expert actions"})
@@ -109,6 +112,10 @@ class TrainConfig:
         parse_mix(self.demo_families)
         if not 0.0 <= self.expert_lacam_time_limit < math.inf:
             raise ScrimpError(f"TrainConfig.expert_lacam_time_limit must be >= 0 seconds (0 = off), got {self.expert_lacam_time_limit!r}")
+        if self.trainable not in ("all", "value"):
+            raise ScrimpError(f"TrainConfig.trainable must be all or value, got {self.trainable!r}")
+        if self.trainable == "value" and (self.imitation_ratio or self.dagger_states):
+            raise ScrimpError("TrainConfig.trainable=value trains the value heads from PPO rollouts only: set imitation_ratio=0 and dagger_states=0")
         if self.demo_replay and not self.demo_store:
             raise ScrimpError("TrainConfig.demo_replay needs demo_store (the folder to replay from)")
         for name in ("imitation_ratio", "demo_replay"):

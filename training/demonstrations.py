@@ -154,16 +154,20 @@ class DemonstrationStore:
             groups[key] = [groups[key][k] for k in rng.permutation(len(groups[key]))]
         order = []
         while any(groups.values()):
-            kinds = sorted({kind for (kind, _), items in groups.items() if items})
-            kind = kinds[0]
-            if len(kinds) == 2:  # both kinds left: relabelled with probability ``relabelled`` (as stored: by their counts)
-                counts = {k: sum(len(items) for (g, _), items in groups.items() if g == k) for k in kinds}
-                share = counts["relabelled"] / sum(counts.values()) if relabelled is None else relabelled
-                kind = "relabelled" if float(rng.random()) < share else "fresh"
-            left = [key for key, items in groups.items() if items and key[0] == kind]
-            weights = np.array([families.get(family, 0.0) if families else float(len(groups[(kind, family)])) for _, family in left])
-            if not weights.sum() > 0:
-                weights = np.array([float(len(groups[key])) for key in left])  # only families outside the mix are left: as they come
+            left = [key for key, items in groups.items() if items]
+            kinds = {kind for kind, _ in left}
+            if relabelled is not None and len(kinds) == 2:  # relabelled with probability ``relabelled``
+                kind = "relabelled" if float(rng.random()) < relabelled else "fresh"
+                left = [key for key in left if key[0] == kind]
+            sizes = np.array([float(len(groups[key])) for key in left])
+            weights = sizes
+            if families:  # each family by its weight, the groups of one family by their sizes
+                totals = {}
+                for key, size in zip(left, sizes):
+                    totals[key[1]] = totals.get(key[1], 0.0) + size
+                weights = np.array([families.get(family, 0.0) * size / totals[family] for (_, family), size in zip(left, sizes)])
+                if not weights.sum() > 0:
+                    weights = sizes  # only families outside the mix are left: as they come
             key = left[int(rng.choice(len(left), p=weights / weights.sum()))]
             order.append(groups[key].pop())
         return order

@@ -226,6 +226,10 @@ class SCRIMPNet(nn.Module):
         self.comm = Comm(config)
         self.heads = Heads(config)
 
+    def value_parameters(self) -> list[nn.Parameter]:
+        """The two value heads' weights (``heads.value_ex``, ``heads.value_in``): all that a value-only run trains."""
+        return [*self.heads.value_ex.parameters(), *self.heads.value_in.parameters()]
+
     def initial_state(self, num_agents: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Zero LSTM state and zero messages for ``num_agents`` agents."""
         c = self.config

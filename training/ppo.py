@@ -54,6 +54,9 @@ def ppo_losses(config: TrainConfig, outputs, rollout: Rollout, adv, ret_ex, ret_
     entropy = -(log_probs.exp() * log_probs).sum(dim=1).mean()
     valid = F.binary_cross_entropy_with_logits(logits, tensor(rollout.valid[t, rows]))
     blocking_loss = F.binary_cross_entropy(blocking.clamp(1e-6, 1 - 1e-6), tensor(rollout.blocking[t, rows]))
+    if config.trainable == "value":  # the policy frozen: the value losses alone (only the value heads are in the optimizer)
+        total = config.value_coef * (value_ex_loss + value_in_loss)
+        return total, {"value_ex": value_ex_loss, "value_in": value_in_loss}
     total = (
         policy
         + config.value_coef * (value_ex_loss + value_in_loss)

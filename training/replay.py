@@ -57,8 +57,10 @@ def sequence_batches(config: TrainConfig, num_worlds: int, steps: int, rng: np.r
 
 
 def optimize(net, optimizer, config, loss) -> float:
-    optimizer.zero_grad()
+    """One Adam step on ``loss``, its gradient's norm (over the parameters the optimizer learns) clipped."""
+    net.zero_grad()  # (every parameter's: a value-only run's frozen ones collect gradients too)
     loss.backward()
-    norm = torch.nn.utils.clip_grad_norm_(net.parameters(), config.grad_clip)
+    learned = [p for group in optimizer.param_groups for p in group["params"]]
+    norm = torch.nn.utils.clip_grad_norm_(learned, config.grad_clip)
     optimizer.step()
     return float(norm)

@@ -95,7 +95,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     run_dir.mkdir(parents=True, exist_ok=True)
     device = learner_device(config.device)
     net = SCRIMPNet(config.network()).to(device)  # the learner
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
+    learned = net.value_parameters() if config.trainable == "value" else net.parameters()  # (a value-only run: the policy frozen)
+    optimizer = torch.optim.Adam(learned, lr=config.learning_rate)
     policy = SCRIMPNet(config.network()) if needs_policy_copy(device) else net  # what acts: always on the CPU
     checkpoint = run_dir / "checkpoint.pt"
     state = {"iteration": 0, "world_steps": 0, "wall_seconds": 0.0}
