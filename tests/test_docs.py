@@ -151,3 +151,23 @@ def test_every_scrimp_eval_command_of_the_docs_parses(line):
     words = shlex.split(line.split("#")[0])[1:]
     words = [w.replace("~/models/compact", str(ROOT / "scrimp_runtime" / "models" / "default")) for w in words]
     build_parser().parse_args(words)  # exits (SystemExit) on an unknown option or a refused value
+
+
+def _train_subcommand_lines():
+    for path in MARKDOWN:
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if line.startswith((".venv/bin/scrimp-train relabel ", ".venv/bin/scrimp-train campaign ")):
+                yield pytest.param(line, id=f"{path.name}:{number}")
+
+
+@pytest.mark.parametrize("line", list(_train_subcommand_lines()))
+def test_every_scrimp_train_relabel_and_campaign_command_of_the_docs_parses(line):
+    """The docs' relabel and campaign lines name options that exist (running them takes minutes to hours)."""
+    import shlex
+
+    pytest.importorskip("torch")
+    from training import campaign, relabel
+
+    words = shlex.split(line.split("#")[0])[1:]
+    parser = {"relabel": relabel.build_parser, "campaign": campaign.build_parser}[words[0]]()
+    parser.parse_args(words[1:])
