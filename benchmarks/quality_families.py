@@ -12,8 +12,9 @@ shield and sampled actions on goals too (``hold_goals=False``, the rule before h
 value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
 model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
 alone, the same shield rules), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
-limit, then PIBT). Prints SR (%) and the mean episode length of solved episodes per family and method;
-every row of one run uses the same instances.
+limit, then PIBT, then 5 s of LaCAM). Prints SR (%) and the mean episode length of solved episodes per
+family and method, and with the expert each row's sum of costs against the expert's (the mean ratio over
+the instances both solve); every row of one run uses the same instances.
 """
 
 from __future__ import annotations

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -38,9 +37,9 @@ import numpy as np
 
 from .distributed import FunctionActor, actor_count, cluster_nodes, connect, ordered_map, remote_class
 from .errors import ScrimpError
-from .world.grid import GridMap, load_map
+from .world.grid import load_map
 from .world.keyed_random import keyed_hash
-from .world.metrics import COLUMNS, EpisodeMetrics, EpisodeRecorder, summarize
+from .world.metrics import COLUMNS, EpisodeMetrics, path_metrics, summarize
 from .planning.pibt import CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, SHIELD_PRIORITIES
 from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from .planning.tie_breaking import holds_goals
@@ -157,12 +156,7 @@ def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float, tuple[str
     outcome, reason = answer[2:] if len(answer) == 4 else ("solved" if solved else "gave up", None)
     if outcome not in OUTCOMES or (outcome == "solved") != bool(solved):
         raise ScrimpError(f"a reference planner's outcome is one of {', '.join(OUTCOMES)}, 'solved' exactly when solved; got {outcome!r} with solved={solved}")
-    paths = np.asarray(paths, dtype=np.int64)
-    recorder = EpisodeRecorder(np.all(instance.starts == instance.goals, axis=1))
-    hit = np.zeros(instance.num_agents, dtype=bool)
-    for positions in paths[1:]:
-        recorder.record(hit, np.all(positions == instance.goals, axis=1))
-    metrics = recorder.finish()
+    metrics = path_metrics(paths, instance.goals)
     if not solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
         metrics = EpisodeMetrics(MAX_STEPS, False, metrics.max_reached, 0.0, metrics.num_agents, metrics.individual_success_rate, metrics.sum_of_costs, metrics.makespan)
     return metrics, seconds / max(1, len(paths) - 1), (outcome, reason)

@@ -106,6 +106,7 @@ def test_reference_rows_say_why_each_unsolved_instance_ended(package, monkeypatc
 
     monkeypatch.setattr(evaluation, "MAX_STEPS", 8)
     monkeypatch.setattr(reference, "TIME_LIMIT", 1e-6)  # CBS stops at once; PIBT still plans
+    monkeypatch.setattr(reference, "LACAM_TIME_LIMIT", 0.0)  # (LaCAM would prove the second unsolvable: test_expert)
     instances = [
         Instance(GridMap(np.zeros((5, 5), dtype=bool)), np.array([[0, 0], [4, 4]]), np.array([[0, 4], [4, 0]])),  # easy
         Instance(GridMap(np.zeros((1, 3), dtype=bool)), np.array([[0, 0], [0, 2]]), np.array([[0, 2], [0, 0]])),  # no passing

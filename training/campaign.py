@@ -52,6 +52,7 @@ from .demonstrations import DEMO_FAMILIES, DemonstrationStore
 from .expert import ExpertConfig
 from .relabel import RANDOM_DENSITY, relabel
 
+BUNDLED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "compact-paper-754k.pt"
 SELECTION_KEY = 0x5E1EC7  # selection instances: seeds keyed by it, below 2**32 (training draws seeds with bit 62 set)
 
 
@@ -197,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="scrimp-train campaign", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run-dir", required=True, help="the campaign's folder (outside the repository)")
     parser.add_argument("--store", help="demonstration store folder (default RUN_DIR/demos)")
-    parser.add_argument("--init-weights", default="training/weights/compact-paper-754k.pt", help="weights of round 0")
+    parser.add_argument("--init-weights", default=str(BUNDLED_WEIGHTS), help="weights of round 0 (default: the bundled model's)")
     parser.add_argument("--families", default="maze,warehouse,rooms,random", help=f"comma-separated, of {', '.join(DEMO_FAMILIES)}")
     parser.add_argument("--side", type=int, default=24, help="map side of the relabelled and the selection instances")
     parser.add_argument("--agents", type=int, default=16, help="agents per instance (and per training world)")

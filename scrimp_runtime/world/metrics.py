@@ -111,6 +111,18 @@ class EpisodeRecorder:
         )
 
 
+def path_metrics(paths: np.ndarray, goals: np.ndarray) -> EpisodeMetrics:
+    """The metrics of an episode given as every agent's cells ``(T + 1, N, 2)`` (no obstacle collisions
+    counted: a plan's moves never hit one), as ``EpisodeRecorder`` accounts them step by step."""
+    paths = np.asarray(paths, dtype=np.int64)
+    goals = np.asarray(goals, dtype=np.int64)
+    recorder = EpisodeRecorder(np.all(paths[0] == goals, axis=1))
+    hit = np.zeros(len(goals), dtype=bool)
+    for positions in paths[1:]:
+        recorder.record(hit, np.all(positions == goals, axis=1))
+    return recorder.finish()
+
+
 def summarize(episodes: Iterable[EpisodeMetrics]) -> dict[str, float | int | None]:
     """Means and standard deviations over episodes, shaped like the paper's tables.
 
