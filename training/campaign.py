@@ -4,9 +4,9 @@ Each round of a campaign (folder ``--run-dir``, outside the repository):
 
 1. export: the current weights (the last round's checkpoint; round 0: ``--init-weights``) become an ONNX
    model package, ``models/round-R``, which deployment would load;
-2. relabel: that model plays fresh instances of every family with the deployed settling, and the
-   windows where it falls furthest behind the expert go into the demonstration store
-   (``training.relabel``);
+2. relabel: that model plays fresh instances of every family with the deployed settling (or the one
+   ``--relabel-tie-break`` names), and the windows where it falls furthest behind the expert go into the
+   demonstration store (``training.relabel``);
 3. train: behaviour cloning on sequences of the store (``scrimp-train`` with ``imitation_ratio=1`` and
    ``demo_replay=1``; the recurrent state and messages carried as the trainer does, Adam's state kept in
    the checkpoint), ``--iterations`` a round;
@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from scrimp_runtime.errors import ScrimpError
-from scrimp_runtime.planning.planner import Planner
+from scrimp_runtime.planning.planner import SETTLE_MODES, Planner
 from scrimp_runtime.world.families import family_map
 from scrimp_runtime.world.keyed_random import keyed_hash
 from scrimp_runtime.world.scenario import random_instance, random_instance_on
@@ -148,8 +148,8 @@ def run_campaign(run_dir: Path, settings: dict, rounds: int, max_minutes: float,
         if state["phase"] == "relabel":
             started = time.perf_counter()
             record["relabel"] = relabel(load_model(model_dir), store, families, settings["side"], settings["agents"], settings["relabel_instances"],
-                                        int(keyed_hash(settings["seed"], 0xDD6, r)[0] >> np.uint64(2)), settings["window"], fresh=settings["fresh"],
-                                        expert=expert)
+                                        int(keyed_hash(settings["seed"], 0xDD6, r)[0] >> np.uint64(2)), settings["window"], tie_break=settings["relabel_tie_break"],
+                                        fresh=settings["fresh"], expert=expert)
             record["relabel_seconds"] = time.perf_counter() - started
             state["phase"] = "train"
             save()
@@ -211,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--num-worlds", type=int, default=4, help="demonstrations per imitation iteration")
     parser.add_argument("--learning-rate", type=float, default=1e-4, help="Adam's step size")
     parser.add_argument("--expert-time-limit", type=float, default=1.0, help="seconds of CBS/ECBS per expert plan (then PIBT, then LaCAM)")
+    parser.add_argument("--relabel-tie-break", default="auto", choices=SETTLE_MODES, help=(
+        "the settling the model plays the relabelled instances with (default: the deployed one; pibt: the shield alone, where the "
+        "policy decides the most)"))
     parser.add_argument("--fresh", type=float, default=0.25, help="share of relabelled instances whose expert plan from the starts is stored too")
     parser.add_argument("--mix-relabelled", type=float, default=-1.0, help="share of relabelled windows among replayed demonstrations (< 0: as stored)")
     parser.add_argument("--mix-families", default="", help="relative weights of the families among replayed demonstrations, e.g. maze=2,random=1")
@@ -229,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
                 "iterations": args.iterations, "seed": args.seed, "init_weights": str(Path(args.init_weights).expanduser().resolve()),
                 "store": str(Path(args.store).expanduser().resolve()) if args.store else str(run_dir.resolve() / "demos"),
                 "learning_rate": args.learning_rate, "num_worlds": args.num_worlds, "expert_time_limit": args.expert_time_limit,
-                "mix_relabelled": args.mix_relabelled, "mix_families": args.mix_families, "fresh": args.fresh}
+                "mix_relabelled": args.mix_relabelled, "mix_families": args.mix_families, "fresh": args.fresh,
+                "relabel_tie_break": args.relabel_tie_break}
     try:
         unknown = [f for f in settings["families"] if f not in DEMO_FAMILIES]
         if unknown or not settings["families"]:
