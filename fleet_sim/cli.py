@@ -21,7 +21,7 @@ from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
 from scrimp_runtime.world.scenario import Instance, load_instance, random_instance, random_instance_on
 
-from .config import MAX_DT, MAX_SEED, MAX_TIME_LIMIT, MIN_DT, Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
+from .config import EXECUTIONS, MAX_DT, MAX_SEED, MAX_TIME_LIMIT, MIN_DT, Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
 from .planners import InProcessPlanner
 from .render import render
 from .sim import FleetSim, SimReport
@@ -72,6 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--greedy", action="store_true", help="take the most likely action instead of sampling")
     plan.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
                       help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors), auto (the lookahead, then in lifelong runs the shield with the congestion-aware order) (default {DEFAULT_TIE_BREAK})")
+    execute = run.add_argument_group("execution")
+    execute.add_argument("--execution", choices=EXECUTIONS, default="barrier", help=(
+        "barrier: the planner steps when every vehicle has settled on its cell; adg: the planner decides ahead from the committed "
+        "cells and vehicles enter cells in the plan's order, driving through straight runs (fleet_sim/flow.py) (default barrier)"))
+    execute.add_argument("--window", type=int, default=2, help="adg: planner steps committed ahead of the slowest moving vehicle (default 2)")
+    execute.add_argument("--turn-speed", type=float, default=0.3, help="adg: m/s at which a vehicle takes a turn (default 0.3)")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
     physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")
@@ -121,6 +127,9 @@ def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
         dt=args.dt,
         time_limit=args.time_limit,
         lifelong=args.lifelong,
+        execution=args.execution,
+        window=args.window,
+        turn_speed=args.turn_speed,
         vehicle=VehicleConfig(radius=args.radius, mass=args.mass, max_speed=args.max_speed, max_acceleration=args.max_accel),
         disturbances=Disturbances(speed_spread=args.speed_spread, actuator_noise=args.actuator_noise, stops=stops),
     )

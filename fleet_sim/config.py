@@ -14,6 +14,7 @@ MAX_SEED = 2**64 - 1  # the planner's keyed draws take the seed as one 64-bit wo
 # The physics step: contacts are missed above 50 ms; below 1 ms a 1200 s run takes over a million steps
 # for nothing (the default, 20 ms, integrates the vehicles' 1 m/s^2 within a millimetre).
 MIN_DT, MAX_DT = 1e-3, 0.05
+EXECUTIONS = ("barrier", "adg")
 MAX_TIME_LIMIT = 86400.0  # one simulated day: a lifelong run stops only at its time limit
 
 
@@ -109,12 +110,20 @@ class SimConfig:
     min_step_interval: float = 0.25  # s
     velocity_time_constant: float = 0.15  # s, of the speed loop
     lifelong: bool = False  # a vehicle on its goal gets a new one
+    execution: str = "barrier"  # barrier: the planner steps when every vehicle has settled; adg: decide ahead, enter in the plan's order
+    window: int = 2  # adg: planner steps committed ahead of the slowest vehicle that is not stopped
+    turn_speed: float = 0.3  # m/s, adg: the speed a vehicle takes a turn at (it drives straight runs at its top speed)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     disturbances: Disturbances = field(default_factory=Disturbances)
 
     def __post_init__(self) -> None:
         for name in ("cell_size", "dt", "time_limit", "waypoint_tolerance", "settle_speed", "min_step_interval", "velocity_time_constant"):
             _positive("SimConfig", name, getattr(self, name))
+        if self.execution not in EXECUTIONS:
+            raise FleetSimError(f"SimConfig.execution must be one of {', '.join(EXECUTIONS)}, got {self.execution!r}")
+        if isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < 1:
+            raise FleetSimError(f"SimConfig.window must be an integer >= 1 (planner steps ahead), got {self.window!r}")
+        _positive("SimConfig", "turn_speed", self.turn_speed)
         if not (isinstance(self.clearance, (int, float)) and self.clearance >= 0):
             raise FleetSimError(f"SimConfig.clearance must be >= 0 m, got {self.clearance!r}")
         if not MIN_DT <= self.dt <= MAX_DT:

@@ -11,7 +11,9 @@ vehicle, holding (target = the vehicle's own cell) every vehicle whose answer is
   cycle move at one instant, but vehicles that wait for the cell ahead to be empty would wait forever;
   the cycle holds, and so do the vehicles that were to follow it.
 
-The first three are planner faults (reported); the last is the executor's choice (counted).
+The first three are planner faults (reported); the last is the executor's choice (counted), and so are
+the vehicles ``hold`` names (stopped ones, which the executor keeps in place) and those that were to
+follow them.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ class Dispatch:
     targets: np.ndarray  # (N, 2) the next cell of each vehicle (its own cell when held)
     faults: list[str] = field(default_factory=list)  # "vehicle k: why it was held"
     held_in_rotation: int = 0
+    held_behind_stopped: int = 0  # vehicles held because they were to follow a held (stopped) vehicle
 
 
 def _action_of(cell: np.ndarray, answer: object) -> tuple[int | None, str]:
@@ -47,8 +50,9 @@ def _action_of(cell: np.ndarray, answer: object) -> tuple[int | None, str]:
     return int(matches[0]), ""
 
 
-def dispatch(grid: GridMap, cells: np.ndarray, answer: Mapping | None, ids: np.ndarray) -> Dispatch:
-    """Check a planner's answer for vehicles ``ids`` on ``cells`` and return their next cells."""
+def dispatch(grid: GridMap, cells: np.ndarray, answer: Mapping | None, ids: np.ndarray, hold: np.ndarray | None = None) -> Dispatch:
+    """Check a planner's answer for vehicles ``ids`` on ``cells`` and return their next cells; ``hold``
+    (optional ``(N,)`` bool) marks vehicles that stay whatever the answer (stopped ones)."""
     cells = np.asarray(cells, dtype=np.int64)
     actions = np.full(len(cells), STAY, dtype=np.int64)
     faults = []
@@ -69,10 +73,16 @@ def dispatch(grid: GridMap, cells: np.ndarray, answer: Mapping | None, ids: np.n
         actions[k] = action
     actions, stopped, _ = resolve_by_stopping(grid, cells, actions)
     faults += [f"vehicle {vehicle}: move conflicts with another vehicle's" for vehicle in ids[stopped].tolist()]
+    behind = 0
+    if hold is not None and np.any(hold & (actions != STAY)):
+        before = actions != STAY
+        actions[np.asarray(hold, dtype=bool)] = STAY
+        actions, _, _ = resolve_by_stopping(grid, cells, actions)
+        behind = int((before & (actions == STAY) & ~np.asarray(hold, dtype=bool)).sum())
     rotating = rotation_cycles(grid, cells, actions)
     held = 0
     if rotating.any():
         actions[rotating] = STAY
         actions, followers, _ = resolve_by_stopping(grid, cells, actions)
         held = int((rotating | followers).sum())
-    return Dispatch(cells + ACTION_DELTAS[actions], faults, held)
+    return Dispatch(cells + ACTION_DELTAS[actions], faults, held, behind)

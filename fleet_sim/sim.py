@@ -83,6 +83,10 @@ class SimReport:
     goals_reached: int  # lifelong: every goal reached (each vehicle then gets a new one); else = arrived
     throughput: float | None = None  # lifelong: goals reached per planner step (scrimp-eval --lifelong's definition)
     tasks_per_hour: float | None = None  # lifelong: goals reached per hour of simulated time
+    execution: str = "barrier"  # how the plan was executed (SimConfig.execution), and the cells the planner saw:
+    planner_view: str = "true cells"  # "true cells" (barrier: where the settled vehicles are) or "committed cells" (adg)
+    window: int | None = None  # adg: planner steps committed ahead
+    time_stopped_per_vehicle_s: float | None = None  # mean time a vehicle stood still (slower than settle_speed)
     frames: list[Frame] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
@@ -222,6 +226,10 @@ class FleetSim:
 
     # ------------------------------------------------------------------ the run
     def run(self, progress: Callable[[float, int, int], None] | None = None) -> SimReport:
+        if self.config.execution == "adg":  # decide ahead, enter in the plan's order (fleet_sim.flow)
+            from .flow import FlowExecutor
+
+            return FlowExecutor(self).run(progress)
         config, world = self.config, self.world
         radius = config.vehicle.radius
         stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0}
@@ -232,10 +240,12 @@ class FleetSim:
         frames: list[Frame] = []
         next_frame = 0.0
         upper = np.triu_indices(len(self.ids), k=1)
+        stopped_time = np.zeros(len(self.ids))
         began = time.perf_counter()
         while True:
             positions, velocities = world.state()
             speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+            stopped_time += (speeds < config.settle_speed) * config.dt
             stopped = self._stopped_now()
             settled = self._arrivals(positions, speeds)
             if len(self.ids) > 1:
@@ -273,7 +283,9 @@ class FleetSim:
             positions, _ = world.state()
             frames.append(Frame(world.time, positions.copy(), self.targets.copy(), self.goals.copy()))
         extremes = (min_separation, max_tracking, max_speed, max_accel)
-        return self._report(stats, steps, goals_reached, completed_at, extremes, wall, frames)
+        report = self._report(stats, steps, goals_reached, completed_at, extremes, wall, frames)
+        report.time_stopped_per_vehicle_s = round(float(stopped_time.mean()), 3)
+        return report
 
     def _report(self, stats, steps, goals_reached, completed_at, extremes, wall, frames) -> SimReport:
         min_separation, max_tracking, max_speed, max_accel = extremes
@@ -322,5 +334,8 @@ class FleetSim:
             goals_reached=goals_reached,
             throughput=goals_reached / max(1, steps) if self.config.lifelong else None,
             tasks_per_hour=3600.0 * goals_reached / max(self.world.time, 1e-9) if self.config.lifelong else None,
+            execution=self.config.execution,
+            planner_view="committed cells" if self.config.execution == "adg" else "true cells",
+            window=self.config.window if self.config.execution == "adg" else None,
             frames=frames,
         )

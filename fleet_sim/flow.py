@@ -1,0 +1,257 @@
+"""Execution without a global barrier: vehicles follow the committed plan and keep moving.
+
+``SimConfig.execution = "adg"`` (``fleet-sim run --execution adg``), the alternative to the barrier of
+``sim.py``'s docstring:
+
+1. Decide ahead. The planner plans from the cells the vehicles are committed to (the schedule's
+   frontier, ``schedule.Schedule``), not from where they stand, and runs up to ``window`` steps ahead
+   of the slowest vehicle that is not stopped. So a vehicle that reaches a cell already has its next
+   one. A planner step takes at least ``min_step_interval`` of simulated time, as in the barrier.
+2. Enter in the plan's order. A vehicle may be cleared into its next cell once the schedule's
+   dependencies allow it (every vehicle before it in that cell has started to leave) and no other
+   vehicle's footprint (plus ``clearance``) is in the cell; it may be cleared up to two cells ahead of
+   the one it is driving to. A delayed or stopped vehicle holds only those that depend on it.
+3. Drive through. Each vehicle tracks the polyline through the centres of its cleared cells: its speed
+   is the least of its top speed, what lets it stop at the end of its cleared path, and what lets it
+   take the next turn at ``turn_speed`` (the disc changes direction within the cell's margin). On a
+   straight run of cleared cells it does not slow down.
+4. Stopped vehicles (``Disturbances.stops``: the fleet knows which are paused) are held in every new
+   plan step (``execution.dispatch(hold=...)``) and do not count for the window, so the planner goes on
+   for the others around them.
+
+Why this is safe: a vehicle's footprint stays within the cells of its cleared path (it tracks the
+segments between their centres; the tracking error is measured), a cell is cleared to one vehicle at
+a time in the plan's order, and only once the footprint of the vehicle before it has left.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from .execution import dispatch
+from .schedule import Schedule
+
+_BRAKING_MARGIN = 0.7  # plan braking at 70% of the acceleration limit (the speed loop lags)
+_APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
+_CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
+_SWITCH = 0.06  # m: within this of a waypoint with another after it, the vehicle drives on to the next
+_AHEAD = 2  # cells a vehicle may be cleared into beyond the one it stands on
+
+
+class FlowExecutor:
+    """Runs one ``FleetSim`` with decide-ahead planning and dependency-ordered, continuous execution."""
+
+    def __init__(self, sim) -> None:
+        self.sim = sim
+        n = len(sim.ids)
+        self.schedule = Schedule(sim.cells)
+        # each vehicle's cleared path: its last reached cell, then up to _AHEAD cells it is cleared into, with their steps
+        self.path_cells = np.zeros((n, _AHEAD + 1, 2), dtype=np.int64)
+        self.path_cells[:, 0] = sim.cells
+        self.path_steps = np.zeros((n, _AHEAD + 1), dtype=np.int64)
+        self.length = np.ones(n, dtype=np.int64)  # cells in each path (1: holding its cell)
+        self.goals = sim.goals.copy()  # the goals the planner plans toward at the frontier
+        self.pending: list[list[int]] = [[] for _ in range(n)]  # lifelong: steps at which a goal is reached, not yet driven
+        self.reached_goals = 0
+        self.stopped_time = np.zeros(n)
+
+    # ------------------------------------------------------------------ the plan
+    def progress(self) -> np.ndarray:
+        """Each vehicle's last done step: it stood on its last reached cell until the step before its next move."""
+        driving = self.length > 1
+        return np.where(driving, self.path_steps[:, 1] - 1, self.schedule.progress())
+
+    def plan(self, stats: dict, stopped: np.ndarray) -> None:
+        """One planner step from the frontier; stopped vehicles are held in it."""
+        sim, schedule = self.sim, self.schedule
+        frontier = schedule.cells()
+        on_goal = np.all(frontier == self.goals, axis=1)
+        if sim.config.lifelong and on_goal.any():
+            for k in np.flatnonzero(on_goal).tolist():
+                self.pending[k].append(schedule.frontier)
+                sim.task_index[k] += 1
+                self.goals[k] = sim.tasks.goal(k, int(sim.task_index[k]))
+        agents = {int(k): (tuple(frontier[k].tolist()), tuple(self.goals[k].tolist())) for k in sim.ids}
+        began = time.perf_counter()
+        try:
+            answer = sim.planner.step(agents)
+        except Exception as error:  # noqa: BLE001 - a failing planner must not crash the vehicles: all hold
+            answer = None
+            stats["faults"].append(f"planner raised {type(error).__name__}: {error}")
+        stats["step_seconds"].append(time.perf_counter() - began)
+        if answer is None:
+            schedule.append(frontier)
+            return
+        result = dispatch(sim.grid, frontier, answer, sim.ids, hold=stopped)
+        stats["faults"] += result.faults
+        stats["held_in_rotation"] += result.held_in_rotation
+        schedule.append(result.targets)
+
+    # ------------------------------------------------------------------ clearing cells
+    def clear(self, positions: np.ndarray, stopped: np.ndarray) -> None:
+        """Clear every vehicle into its next cells as far as the order and the footprints allow."""
+        sim, schedule = self.sim, self.schedule
+        half = sim.config.cell_size / 2
+        reach = sim.config.vehicle.radius + sim.config.clearance
+        changed = False
+        for k in np.flatnonzero(~stopped & (self.length <= _AHEAD)).tolist():
+            while self.length[k] <= _AHEAD:
+                move = schedule.ready(k)
+                if move is None:
+                    break
+                cell = np.array(move[1])
+                centre = sim.world.cell_centres(cell[None])[0]
+                gap = np.maximum(np.abs(positions - centre) - half, 0.0)
+                inside = np.hypot(gap[:, 0], gap[:, 1]) < reach
+                inside[k] = False
+                if inside.any():
+                    break
+                step, _ = schedule.enter(k)
+                self.path_cells[k, self.length[k]] = cell
+                self.path_steps[k, self.length[k]] = step
+                self.length[k] += 1
+                changed = True
+        if changed:
+            schedule.trim()
+
+    def _advance(self, k: int) -> None:
+        """Vehicle k reached the next cell of its path."""
+        self.path_cells[k, :-1] = self.path_cells[k, 1:].copy()
+        self.path_steps[k, :-1] = self.path_steps[k, 1:].copy()
+        self.length[k] -= 1
+        self.schedule.reach(k, int(self.path_steps[k, 0]))
+
+    # ------------------------------------------------------------------ control
+    def controls(self, positions: np.ndarray, velocities: np.ndarray, stopped: np.ndarray) -> tuple[np.ndarray, float]:
+        """The accelerations that track each path, and the largest distance from a vehicle to its path."""
+        sim = self.sim
+        vehicle, config = sim.config.vehicle, sim.config
+        centres = sim.world.cell_centres
+        points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)  # (N, 3, 2)
+        through = np.flatnonzero((self.length > 2) & (np.hypot(*(points[:, 1] - positions).T) < _SWITCH))
+        for k in through.tolist():  # through the waypoint: on along the next segment
+            self._advance(k)
+        if len(through):
+            points = centres(self.path_cells.reshape(-1, 2)).reshape(points.shape)
+        speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+        lag = speeds * config.velocity_time_constant  # what the speed loop lags by, in metres
+        brake = _BRAKING_MARGIN * vehicle.max_acceleration
+        driving = self.length > 1
+        a = points[:, 0]
+        b = np.where(driving[:, None], points[:, 1], a)
+        ab = b - a
+        length = np.hypot(ab[:, 0], ab[:, 1])
+        tangent = ab / np.maximum(length, 1e-12)[:, None]
+        along = np.clip(((positions - a) * tangent).sum(axis=1), 0.0, length)
+        error = a + tangent * along[:, None] - positions  # back onto the segment (holding: onto the centre)
+        to_next = length - along
+        third = self.length > 2
+        beyond = np.where(third, np.hypot(*(points[:, 2] - points[:, 1]).T), 0.0)
+        remaining = np.where(driving, to_next + beyond, np.hypot(error[:, 0], error[:, 1]))
+        turning = third & (np.abs((tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1)) < 0.99)
+        speed = np.minimum(sim.max_speed, np.sqrt(2.0 * brake * np.maximum(remaining - lag, 0.0)))
+        speed = np.minimum(speed, _APPROACH_GAIN * remaining)
+        speed = np.where(turning, np.minimum(speed, np.sqrt(config.turn_speed**2 + 2.0 * brake * np.maximum(to_next - lag, 0.0))), speed)
+        speed[stopped] = 0.0
+        holding = ~driving
+        direction = np.where(holding[:, None], error / np.maximum(remaining, 1e-9)[:, None], tangent)
+        desired = direction * speed[:, None] + np.where(holding[:, None], 0.0, _CROSS_GAIN * error)
+        norm = np.hypot(desired[:, 0], desired[:, 1])
+        desired *= np.minimum(1.0, sim.max_speed / np.maximum(norm, 1e-12))[:, None]  # never above the top speed
+        worst = float(np.hypot(error[:, 0], error[:, 1]).max())
+        arrived = np.flatnonzero((self.length == 2) & (np.hypot(*(b - positions).T) < config.waypoint_tolerance) & (speeds < config.settle_speed))
+        for k in arrived.tolist():  # arrived, and slow, at the end of its cleared path
+            self._advance(k)
+        commands = (desired - velocities) / config.velocity_time_constant
+        noise = config.disturbances.actuator_noise
+        if noise:
+            commands = commands + sim.rng.normal(0.0, noise * vehicle.max_acceleration, commands.shape)
+        norm = np.hypot(commands[:, 0], commands[:, 1])
+        scale = np.minimum(1.0, vehicle.max_acceleration / np.maximum(norm, 1e-12))
+        return commands * scale[:, None], worst
+
+    def cells_now(self) -> np.ndarray:
+        """The cell each vehicle last reached."""
+        return self.path_cells[:, 0].copy()
+
+    def idle(self) -> bool:
+        """No vehicle drives or has a move left in the plan."""
+        return bool((self.length == 1).all()) and all(not moves for moves in self.schedule.moves)
+
+    # ------------------------------------------------------------------ the run
+    def run(self, progress: Callable[[float, int, int], None] | None = None):
+        from .sim import Frame
+
+        sim = self.sim
+        config, world = sim.config, sim.world
+        radius = config.vehicle.radius
+        stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0}
+        steps, completed_at = 0, None
+        last_step_time = -np.inf
+        min_separation, max_tracking, max_speed, max_accel = np.inf, 0.0, 0.0, 0.0
+        previous_velocities = None
+        frames = []
+        next_frame = 0.0
+        upper = np.triu_indices(len(sim.ids), k=1)
+        began = time.perf_counter()
+        while True:
+            positions, velocities = world.state()
+            speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+            stopped = sim._stopped_now()
+            if len(sim.ids) > 1:
+                delta = positions[:, None, :] - positions[None, :, :]
+                separation = np.hypot(delta[..., 0], delta[..., 1])[upper] - 2 * radius
+                min_separation = min(min_separation, float(separation.min()))
+            max_speed = max(max_speed, float(speeds.max()))
+            if previous_velocities is not None:
+                change = (velocities - previous_velocities) / config.dt
+                max_accel = max(max_accel, float(np.hypot(change[:, 0], change[:, 1]).max()))
+            previous_velocities = velocities
+            done = self.progress()
+            for k, arrivals in enumerate(self.pending):  # lifelong: a goal counts once the vehicle has driven there
+                while arrivals and done[k] >= arrivals[0]:
+                    arrivals.pop(0)
+                    self.reached_goals += 1
+            self.stopped_time += (speeds < config.settle_speed) * config.dt
+            if sim.frame_interval is not None and world.time >= next_frame:
+                frames.append(Frame(world.time, positions.copy(), self._ends(), self.goals.copy()))
+                next_frame += sim.frame_interval
+            if not config.lifelong and np.all(self.cells_now() == self.goals) and self.idle() and (speeds < config.settle_speed).all():
+                completed_at = world.time
+                break
+            awake = ~stopped
+            ahead = self.schedule.frontier - (int(done[awake].min()) if awake.any() else self.schedule.frontier)
+            planned_out = not config.lifelong and np.all(self.schedule.cells() == self.goals)
+            if ahead < config.window and not planned_out and world.time - last_step_time >= config.min_step_interval - 1e-9:
+                self.plan(stats, stopped)
+                steps += 1
+                last_step_time = world.time
+                if progress is not None:
+                    progress(world.time, steps, int(np.all(self.cells_now() == self.goals, axis=1).sum()))
+            if world.time >= config.time_limit:
+                break
+            self.clear(positions, stopped)
+            commands, tracking = self.controls(positions, velocities, stopped)
+            max_tracking = max(max_tracking, tracking)
+            world.step(commands)
+        wall = time.perf_counter() - began
+        sim.cells, sim.targets, sim.goals = self.cells_now(), self._ends(), self.goals
+        if sim.frame_interval is not None:
+            positions, _ = world.state()
+            frames.append(Frame(world.time, positions.copy(), sim.targets.copy(), self.goals.copy()))
+        extremes = (min_separation, max_tracking, max_speed, max_accel)
+        report = sim._report(stats, steps, self.reached_goals, completed_at, extremes, wall, frames)
+        report.time_stopped_per_vehicle_s = round(float(self.stopped_time.mean()), 3)
+        return report
+
+    def _ends(self) -> np.ndarray:
+        """The last cell of each vehicle's cleared path (where it is heading)."""
+        return self.path_cells[np.arange(len(self.length)), self.length - 1].copy()
+
+
+def _units(vectors: np.ndarray) -> np.ndarray:
+    norm = np.hypot(vectors[:, 0], vectors[:, 1])
+    return vectors / np.maximum(norm, 1e-12)[:, None]
