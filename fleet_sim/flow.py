@@ -15,9 +15,10 @@
    is the least of its top speed, what lets it stop at the end of its cleared path, and what lets it
    take the next turn at ``turn_speed`` (the disc changes direction within the cell's margin). On a
    straight run of cleared cells it does not slow down.
-4. Stopped vehicles (``Disturbances.stops``: the fleet knows which are paused) are held in every new
-   plan step (``execution.dispatch(hold=...)``) and do not count for the window, so the planner goes on
-   for the others around them.
+4. Stopped vehicles (``Disturbances.stops``: the fleet knows which are paused), and those that have
+   waited ``BLOCKED_AFTER`` seconds for a move the order does not allow yet (behind a stopped one), are
+   held in every new plan step (``execution.dispatch(hold=...)``) and do not count for the window, so the
+   planner goes on for the others around them.
 
 Why this is safe: a vehicle's footprint stays within the cells of its cleared path (it tracks the
 segments between their centres; the tracking error is measured), a cell is cleared to one vehicle at
@@ -39,6 +40,7 @@ _APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
 _CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
 _SWITCH = 0.06  # m: within this of a waypoint with another after it, the vehicle drives on to the next
 _AHEAD = 2  # cells a vehicle may be cleared into beyond the one it stands on
+BLOCKED_AFTER = 3.0  # s: a vehicle waiting this long for its next move counts as held (not for the window)
 
 
 class FlowExecutor:
@@ -57,6 +59,7 @@ class FlowExecutor:
         self.pending: list[list[int]] = [[] for _ in range(n)]  # lifelong: steps at which a goal is reached, not yet driven
         self.reached_goals = 0
         self.stopped_time = np.zeros(n)
+        self.waiting_since = np.full(n, np.inf)  # when each vehicle began to wait for a move it may not take yet
 
     # ------------------------------------------------------------------ the plan
     def progress(self) -> np.ndarray:
@@ -64,8 +67,8 @@ class FlowExecutor:
         driving = self.length > 1
         return np.where(driving, self.path_steps[:, 1] - 1, self.schedule.progress())
 
-    def plan(self, stats: dict, stopped: np.ndarray) -> None:
-        """One planner step from the frontier; stopped vehicles are held in it."""
+    def plan(self, stats: dict, held: np.ndarray) -> None:
+        """One planner step from the frontier; the ``held`` vehicles stay in it."""
         sim, schedule = self.sim, self.schedule
         frontier = schedule.cells()
         on_goal = np.all(frontier == self.goals, axis=1)
@@ -85,7 +88,7 @@ class FlowExecutor:
         if answer is None:
             schedule.append(frontier)
             return
-        result = dispatch(sim.grid, frontier, answer, sim.ids, hold=stopped)
+        result = dispatch(sim.grid, frontier, answer, sim.ids, hold=held)
         stats["faults"] += result.faults
         stats["held_in_rotation"] += result.held_in_rotation
         schedule.append(result.targets)
@@ -97,10 +100,13 @@ class FlowExecutor:
         half = sim.config.cell_size / 2
         reach = sim.config.vehicle.radius + sim.config.clearance
         changed = False
+        now = sim.world.time
         for k in np.flatnonzero(~stopped & (self.length <= _AHEAD)).tolist():
             while self.length[k] <= _AHEAD:
                 move = schedule.ready(k)
                 if move is None:
+                    if self.length[k] == 1 and schedule.next_move(k) is not None:
+                        self.waiting_since[k] = min(self.waiting_since[k], now)  # it stands and waits for the order
                     break
                 cell = np.array(move[1])
                 centre = sim.world.cell_centres(cell[None])[0]
@@ -108,7 +114,10 @@ class FlowExecutor:
                 inside = np.hypot(gap[:, 0], gap[:, 1]) < reach
                 inside[k] = False
                 if inside.any():
+                    if self.length[k] == 1:
+                        self.waiting_since[k] = min(self.waiting_since[k], now)  # it stands and waits for a footprint to go
                     break
+                self.waiting_since[k] = np.inf
                 step, _ = schedule.enter(k)
                 self.path_cells[k, self.length[k]] = cell
                 self.path_steps[k, self.length[k]] = step
@@ -131,7 +140,10 @@ class FlowExecutor:
         vehicle, config = sim.config.vehicle, sim.config
         centres = sim.world.cell_centres
         points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)  # (N, 3, 2)
-        through = np.flatnonzero((self.length > 2) & (np.hypot(*(points[:, 1] - positions).T) < _SWITCH))
+        near = np.hypot(*(points[:, 1] - positions).T) < _SWITCH
+        back = (((points[:, 1] - points[:, 0]) * (points[:, 2] - points[:, 1])).sum(axis=1) < 0)  # the path turns back there
+        slow = np.hypot(velocities[:, 0], velocities[:, 1]) < config.settle_speed
+        through = np.flatnonzero((self.length > 2) & near & (~back | slow))
         for k in through.tolist():  # through the waypoint: on along the next segment
             self._advance(k)
         if len(through):
@@ -151,10 +163,12 @@ class FlowExecutor:
         third = self.length > 2
         beyond = np.where(third, np.hypot(*(points[:, 2] - points[:, 1]).T), 0.0)
         remaining = np.where(driving, to_next + beyond, np.hypot(error[:, 0], error[:, 1]))
-        turning = third & (np.abs((tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1)) < 0.99)
+        cosine = (tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1)
+        corner = np.where(cosine > 0.99, np.inf, np.where(cosine > -0.5, config.turn_speed, 0.0))  # straight on, a turn, back
+        corner = np.where(third, corner, np.inf)
         speed = np.minimum(sim.max_speed, np.sqrt(2.0 * brake * np.maximum(remaining - lag, 0.0)))
         speed = np.minimum(speed, _APPROACH_GAIN * remaining)
-        speed = np.where(turning, np.minimum(speed, np.sqrt(config.turn_speed**2 + 2.0 * brake * np.maximum(to_next - lag, 0.0))), speed)
+        speed = np.minimum(speed, np.sqrt(np.minimum(corner, 1e6) ** 2 + 2.0 * brake * np.maximum(to_next - lag, 0.0)))
         speed[stopped] = 0.0
         holding = ~driving
         direction = np.where(holding[:, None], error / np.maximum(remaining, 1e-9)[:, None], tangent)
@@ -222,11 +236,12 @@ class FlowExecutor:
             if not config.lifelong and np.all(self.cells_now() == self.goals) and self.idle() and (speeds < config.settle_speed).all():
                 completed_at = world.time
                 break
-            awake = ~stopped
+            held = stopped | (world.time - self.waiting_since >= BLOCKED_AFTER)
+            awake = ~held
             ahead = self.schedule.frontier - (int(done[awake].min()) if awake.any() else self.schedule.frontier)
             planned_out = not config.lifelong and np.all(self.schedule.cells() == self.goals)
             if ahead < config.window and not planned_out and world.time - last_step_time >= config.min_step_interval - 1e-9:
-                self.plan(stats, stopped)
+                self.plan(stats, held)
                 steps += 1
                 last_step_time = world.time
                 if progress is not None:
