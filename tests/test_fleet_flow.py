@@ -1,0 +1,147 @@
+"""fleet_sim's execution without a barrier (``execution="adg"``): the schedule's order, driving through,
+a stopped vehicle that holds only its dependents, zero contacts under disturbances, determinism."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet_sim import Disturbances, FleetSim, InProcessPlanner, ReplayPlanner, SimConfig, Stop
+from fleet_sim.cli import main
+from fleet_sim.schedule import Schedule
+from scrimp_runtime import GridMap
+from scrimp_runtime.world.rules import ACTION_DELTAS, resolve_by_stopping, rotation_cycles
+from scrimp_runtime.world.scenario import random_instance_on
+
+ADG = SimConfig(execution="adg")
+
+
+def random_plan(grid: GridMap, starts: np.ndarray, steps: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Joint moves drawn at random and made legal as the executor's dispatch makes them (stop rule, no rotations)."""
+    cells, plan = starts.copy(), []
+    for _ in range(steps):
+        actions = rng.integers(0, 5, len(cells))
+        actions, _, _ = resolve_by_stopping(grid, cells, actions)
+        rotating = rotation_cycles(grid, cells, actions)
+        actions[rotating] = 0
+        actions, _, _ = resolve_by_stopping(grid, cells, actions)
+        cells = cells + ACTION_DELTAS[actions]
+        plan.append(cells.copy())
+    return plan
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31), st.integers(2, 7))
+def test_the_schedule_never_gives_one_cell_to_two_vehicles_and_never_deadlocks(seed, agents):
+    """Vehicles cleared (into a cell the order allows and no other vehicle holds) and arriving in any order:
+    the cells each holds (the one it reached up to the last it was cleared into) never overlap, and some
+    vehicle can always go on until every move is done."""
+    rng = np.random.default_rng(seed)
+    grid = GridMap.builtin("empty-10") if seed % 2 else GridMap.from_text(".....\n.#.#.\n.....\n")
+    starts = random_instance_on(grid, agents, seed).starts
+    schedule = Schedule(starts)
+    for cells in random_plan(grid, starts, 12, rng):
+        schedule.append(cells)
+    held = [[(tuple(cell), 0)] for cell in starts.tolist()]  # per vehicle: (cell, step) from its reached one on
+    def free(k: int) -> bool:  # the footprint rule: nobody else holds the cell (as the simulator checks bodies)
+        cell = schedule.ready(k)[1]
+        return all(cell not in {c for c, _ in held[j]} for j in range(agents) if j != k)
+
+    while True:
+        ready = [k for k in range(agents) if len(held[k]) < 3 and schedule.ready(k) is not None and free(k)]
+        arriving = [k for k in range(agents) if len(held[k]) > 1]
+        if not ready and not arriving:
+            break
+        options = [("enter", k) for k in ready] + [("reach", k) for k in arriving]
+        what, k = options[int(rng.integers(len(options)))]
+        if what == "enter":
+            step, cell = schedule.enter(k)
+            held[k].append((cell, step))
+        else:
+            held[k].pop(0)
+            schedule.reach(k, held[k][0][1])
+        schedule.trim()
+        taken = [cell for cells in held for cell in {c for c, _ in cells}]  # (a vehicle that turns back holds a cell twice)
+        assert len(taken) == len(set(taken)), held
+    assert all(not moves for moves in schedule.moves)  # every committed move was driven
+    final = schedule.cells()
+    assert [cells[0][0] for cells in held] == [tuple(c) for c in final.tolist()]
+
+
+def test_a_straight_corridor_is_driven_without_stopping():
+    grid = GridMap.from_text("." * 14 + "\n")
+    path = [(0, c) for c in range(14)]
+    reports = {}
+    for execution in ("adg", "barrier"):
+        sim = FleetSim(grid, np.array([path[0]]), np.array([path[-1]]), ReplayPlanner([{0: cell} for cell in path[1:]]),
+                       SimConfig(execution=execution), frame_interval=0.05)
+        reports[execution] = sim.run()
+    for execution, report in reports.items():
+        assert report.validation_passed, (execution, report.failures)
+        frames = report.frames
+        speeds = [np.hypot(*(b.positions[0] - a.positions[0])) / (b.time - a.time) if b.time > a.time else np.inf for a, b in zip(frames, frames[1:])]
+        middle = [v for f, v in zip(frames, speeds) if 3.0 < f.positions[0][0] < 11.0]
+        if execution == "adg":  # at its top speed from the third cell to the eleventh
+            assert min(middle) > 0.95 * SimConfig().vehicle.max_speed
+        else:  # the barrier stops it at every cell
+            assert min(middle) < 0.1
+    assert reports["adg"].makespan_s < 0.6 * reports["barrier"].makespan_s
+    assert reports["adg"].max_speed_mps <= SimConfig().vehicle.max_speed + 1e-6
+
+
+def test_a_stopped_vehicle_holds_only_the_vehicles_that_depend_on_it():
+    grid = GridMap.builtin("empty-20")
+    rows = [(2, 5, 15), (6, 5, 15), (10, 15, 5), (14, 5, 15)]  # one row each: nobody's path crosses another's
+    starts = np.array([(r, a) for r, a, _ in rows])
+    goals = np.array([(r, b) for r, _, b in rows])
+    stops = (Stop(vehicle=0, start=1.0, duration=30.0),)
+    sim = FleetSim(grid, starts, goals, InProcessPlanner(grid, tie_break="pibt"), SimConfig(execution="adg", disturbances=Disturbances(stops=stops)),
+                   frame_interval=0.5)
+    report = sim.run()
+    assert report.validation_passed, report.failures
+    arrival = {k: next(f.time for f in report.frames if (np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05)) for k in range(4)}
+    assert max(arrival[k] for k in (1, 2, 3)) < 20.0  # the others finished while vehicle 0 stood
+    assert arrival[0] > 31.0 and report.makespan_s > 31.0
+    barrier = FleetSim(grid, starts, goals, InProcessPlanner(grid, tie_break="pibt"), SimConfig(disturbances=Disturbances(stops=stops)),
+                       frame_interval=0.5).run()
+    first = {k: next(f.time for f in barrier.frames if np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05) for k in range(4)}
+    assert min(first[k] for k in (1, 2, 3)) > 30.0  # (the barrier: everyone waited for it)
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_disturbed_warehouse_runs_keep_zero_contacts(seed):
+    grid = GridMap.builtin("warehouse")
+    instance = random_instance_on(grid, 16, seed)
+    disturbances = Disturbances(speed_spread=0.3, actuator_noise=0.2, stops=Disturbances.random_stops(2, 16, seed))
+    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=seed), SimConfig(execution="adg", disturbances=disturbances), seed)
+    report = sim.run()
+    assert report.validation_passed, report.failures
+    assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
+    assert report.max_tracking_error_m < SimConfig().wall_gap - SimConfig().clearance
+    assert report.execution == "adg" and report.planner_view == "committed cells" and report.window == 2
+
+
+def test_adg_runs_are_deterministic_and_lifelong_counts_driven_goals():
+    grid = GridMap.builtin("empty-20")
+    instance = random_instance_on(grid, 8, seed=3)
+    config = SimConfig(execution="adg", lifelong=True, time_limit=90.0, disturbances=Disturbances(actuator_noise=0.2))
+
+    def run():
+        sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=3), config, seed=3)
+        return sim, sim.run()
+
+    (sim, a), (_, b) = run(), run()
+    keep = lambda r: {k: v for k, v in r.to_json().items() if k not in ("wall_s", "real_time_factor", "planner_mean_step_ms", "planner_max_step_ms")}  # noqa: E731
+    assert keep(a) == keep(b)
+    assert a.validation_passed and a.goals_reached > 8
+    assert a.goals_reached <= int(sim.task_index.sum())  # goals handed out at the plan's frontier, counted when driven to
+
+
+def test_the_execution_flags(capsys):
+    assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--window", "0", "--no-progress"]) == 2
+    assert "window" in capsys.readouterr().err
+    assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--turn-speed", "-1", "--no-progress"]) == 2
+    assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--json", "--no-progress"]) == 0
+    assert '"execution": "adg"' in capsys.readouterr().out
