@@ -31,6 +31,18 @@ from .sim import FleetSim, SimReport
 MAX_RANDOM_SIDE = 1024
 
 
+def _slow(text: str) -> tuple[int, float]:
+    """``--slow 3:0.5``: vehicle 3 at half the top speed."""
+    vehicle, sep, factor = text.partition(":")
+    try:
+        pair = (int(vehicle), float(factor))
+    except ValueError:
+        pair = None
+    if not sep or pair is None or pair[0] < 0 or not 0.0 < pair[1] <= 1.0:
+        raise argparse.ArgumentTypeError(f"--slow is VEHICLE:FACTOR with a vehicle >= 0 and a factor in (0, 1], got {text!r}")
+    return pair
+
+
 def _stop(text: str) -> Stop:
     try:
         vehicle, start, duration = text.split(":")
@@ -93,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     disturb.add_argument("--stops", type=int, default=0, help="this many vehicles stop once, at a random time in the first minute")
     disturb.add_argument("--stop-duration", type=float, default=10.0, help="seconds each random stop lasts (default 10)")
     disturb.add_argument("--stop", type=_stop, action="append", default=[], metavar="V:T:D", help="vehicle V stops at T s for D s (repeatable)")
+    disturb.add_argument("--pause-rate", type=float, default=0.0, help="each vehicle pauses this often per second (random, seeded; default 0)")
+    disturb.add_argument("--pause-duration", type=float, default=5.0, help="seconds each random pause lasts (default 5)")
+    disturb.add_argument("--slow", type=_slow, action="append", default=[], metavar="V:F", help="vehicle V drives at F (0..1] of the top speed (repeatable)")
     out = run.add_argument_group("output")
     out.add_argument("--render", help="write a picture: .gif (animation) or .png (last frame with trails)")
     out.add_argument("--frame-interval", type=float, default=0.5, help="simulated seconds between rendered frames (default 0.5)")
@@ -122,6 +137,7 @@ def _scenario(args: argparse.Namespace, seed: int) -> Instance:
 
 def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
     stops = tuple(args.stop) + Disturbances.random_stops(args.stops, vehicles, seed, duration=args.stop_duration)
+    stops += Disturbances.random_pauses(args.pause_rate, args.pause_duration, vehicles, seed, args.time_limit)
     return SimConfig(
         cell_size=args.cell_size,
         dt=args.dt,
@@ -131,7 +147,7 @@ def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
         window=args.window,
         turn_speed=args.turn_speed,
         vehicle=VehicleConfig(radius=args.radius, mass=args.mass, max_speed=args.max_speed, max_acceleration=args.max_accel),
-        disturbances=Disturbances(speed_spread=args.speed_spread, actuator_noise=args.actuator_noise, stops=stops),
+        disturbances=Disturbances(speed_spread=args.speed_spread, actuator_noise=args.actuator_noise, stops=stops, slow=tuple(args.slow)),
     )
 
 

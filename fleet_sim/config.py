@@ -64,12 +64,15 @@ class Disturbances:
     - ``speed_spread``: vehicle ``k``'s top speed is ``max_speed * (1 - speed_spread * u_k)``, u ~ U[0, 1).
     - ``actuator_noise``: each control step adds Gaussian noise of this standard deviation (a fraction of
       ``max_acceleration``) to the commanded acceleration, before the acceleration limit.
-    - ``stops``: vehicles that brake to a standstill for a while (see ``Stop``); ``random_stops`` draws them.
+    - ``stops``: vehicles that brake to a standstill for a while (see ``Stop``); ``random_stops`` draws them,
+      and ``random_pauses`` the pauses a fleet sees all day (a person in the aisle: a rate per second).
+    - ``slow``: ``(vehicle, factor)`` pairs: that vehicle's top speed is ``factor`` of the others' (a weaker motor).
     """
 
     speed_spread: float = 0.0
     actuator_noise: float = 0.0
     stops: tuple[Stop, ...] = ()
+    slow: tuple[tuple[int, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not (isinstance(self.speed_spread, (int, float)) and 0.0 <= self.speed_spread < 1.0):
@@ -79,6 +82,28 @@ class Disturbances:
         for stop in self.stops:
             if not isinstance(stop, Stop):
                 raise FleetSimError(f"Disturbances.stops must hold Stop entries, got {stop!r}")
+        for entry in self.slow:
+            ok = isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], (int, np.integer)) and not isinstance(entry[0], bool)
+            if not ok or entry[0] < 0 or not (isinstance(entry[1], (int, float)) and 0.0 < entry[1] <= 1.0):
+                raise FleetSimError(f"Disturbances.slow holds (vehicle >= 0, factor in (0, 1]) pairs, got {entry!r}")
+
+    @staticmethod
+    def random_pauses(rate: float, duration: float, num_vehicles: int, seed: int, until: float) -> tuple[Stop, ...]:
+        """Pauses of ``duration`` seconds, each vehicle pausing at ``rate`` per second of ``[0, until)`` (a
+        Poisson process, drawn from the seed; a pause does not begin while the vehicle is still paused)."""
+        if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate >= 0):
+            raise FleetSimError(f"random pauses: the rate must be >= 0 per second, got {rate!r}")
+        if rate == 0:
+            return ()
+        _positive("random pauses", "duration", duration)
+        rng = np.random.default_rng([int(seed), 0x9A05E])
+        pauses = []
+        for vehicle in range(num_vehicles):
+            t = float(rng.exponential(1.0 / rate))
+            while t < until:
+                pauses.append(Stop(vehicle, t, float(duration)))
+                t += float(duration) + float(rng.exponential(1.0 / rate))
+        return tuple(pauses)
 
     @staticmethod
     def random_stops(count: int, num_vehicles: int, seed: int, window: float = 60.0, duration: float = 10.0) -> tuple[Stop, ...]:

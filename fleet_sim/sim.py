@@ -131,6 +131,10 @@ class FleetSim:
         self.rng = np.random.default_rng([self.seed, 0xF1EE7])
         vehicle, spread = self.config.vehicle, self.config.disturbances.speed_spread
         self.max_speed = vehicle.max_speed * (1.0 - spread * self.rng.uniform(0.0, 1.0, len(starts)))
+        for k, factor in self.config.disturbances.slow:
+            if k >= len(starts):
+                raise FleetSimError(f"Disturbances.slow names vehicle {k}: the fleet has vehicles 0..{len(starts) - 1}")
+            self.max_speed[k] *= factor
         self.tasks = TaskStream(grid, starts, self.seed, first=goals) if self.config.lifelong else None  # each vehicle's goals after its first (keyed)
         self.task_index = np.zeros(len(starts), dtype=np.int64)
         self.frame_interval = frame_interval
