@@ -85,11 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--tie-break", choices=SETTLE_MODES, default=DEFAULT_TIE_BREAK,
                       help=f"how conflicts are settled: pibt (the collision shield), value (the paper's), random, stop, lacam (a real-time LaCAM lookahead over the shield's PIBT: backs off in corridors), auto (the lookahead, then in lifelong runs the shield with the congestion-aware order) (default {DEFAULT_TIE_BREAK})")
     execute = run.add_argument_group("execution")
-    execute.add_argument("--execution", choices=EXECUTIONS, default="barrier", help=(
+    execute.add_argument("--execution", choices=EXECUTIONS, default="adg", help=(
         "barrier: the planner steps when every vehicle has settled on its cell; adg: the planner decides ahead from the committed "
-        "cells and vehicles enter cells in the plan's order, driving through straight runs (fleet_sim/flow.py) (default barrier)"))
+        "cells and vehicles enter cells in the plan's order, driving through straight runs (fleet_sim/flow.py) (default adg)"))
     execute.add_argument("--window", type=int, default=2, help="adg: planner steps committed ahead of the slowest moving vehicle (default 2)")
-    execute.add_argument("--turn-speed", type=float, default=0.3, help="adg: m/s at which a vehicle takes a turn (default 0.3)")
+    execute.add_argument("--turn-speed", type=float, default=0.2, help="adg: m/s at which a vehicle takes a turn (default 0.2)")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
     physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")

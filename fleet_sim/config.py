@@ -135,9 +135,9 @@ class SimConfig:
     min_step_interval: float = 0.25  # s
     velocity_time_constant: float = 0.15  # s, of the speed loop
     lifelong: bool = False  # a vehicle on its goal gets a new one
-    execution: str = "barrier"  # barrier: the planner steps when every vehicle has settled; adg: decide ahead, enter in the plan's order
+    execution: str = "adg"  # adg: decide ahead, enter cells in the plan's order (fleet_sim.flow); barrier: the planner steps when every vehicle has settled
     window: int = 2  # adg: planner steps committed ahead of the slowest vehicle that is not stopped
-    turn_speed: float = 0.3  # m/s, adg: the speed a vehicle takes a turn at (it drives straight runs at its top speed)
+    turn_speed: float = 0.2  # m/s, adg: the speed a vehicle takes a turn at (it drives straight runs at its top speed)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     disturbances: Disturbances = field(default_factory=Disturbances)
 

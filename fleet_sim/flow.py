@@ -18,7 +18,9 @@
 4. Stopped vehicles (``Disturbances.stops``: the fleet knows which are paused), and those that have
    waited ``BLOCKED_AFTER`` seconds for a move the order does not allow yet (behind a stopped one), are
    held in every new plan step (``execution.dispatch(hold=...)``) and do not count for the window, so the
-   planner goes on for the others around them.
+   planner goes on for the others around them. (Not with the Zenoh agents, ``ZenohPlanner.follows_holds``:
+   each agent steps from its own last decision and the protocol has no hold; there a stopped vehicle's
+   moves stay in the plan and wait for it, with the moves that depend on them.)
 
 Why this is safe: a vehicle's footprint stays within the cells of its cleared path (it tracks the
 segments between their centres; the tracking error is measured), a cell is cleared to one vehicle at
@@ -38,7 +40,8 @@ from .schedule import Schedule
 _BRAKING_MARGIN = 0.7  # plan braking at 70% of the acceleration limit (the speed loop lags)
 _APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
 _CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
-_SWITCH = 0.06  # m: within this of a waypoint with another after it, the vehicle drives on to the next
+_SWITCH = 0.01  # m: this short of a waypoint with another after it (plus a tick's travel), the vehicle drives on to the next
+_SETTLE_CROSS = 0.05  # m/s: sideways speed above which a vehicle does not speed up along its segment
 _AHEAD = 2  # cells a vehicle may be cleared into beyond the one it stands on
 BLOCKED_AFTER = 3.0  # s: a vehicle waiting this long for its next move counts as held (not for the window)
 
@@ -88,7 +91,10 @@ class FlowExecutor:
         if answer is None:
             schedule.append(frontier)
             return
-        result = dispatch(sim.grid, frontier, answer, sim.ids, hold=held)
+        # a backend whose agents keep their own state (Zenoh: each agent steps from its last decision) is not told of
+        # holds, so nothing is held there: a stopped vehicle's moves stay in the plan and wait for it, and so do its dependents
+        hold = held if getattr(sim.planner, "follows_holds", True) else None
+        result = dispatch(sim.grid, frontier, answer, sim.ids, hold=hold)
         stats["faults"] += result.faults
         stats["held_in_rotation"] += result.held_in_rotation
         schedule.append(result.targets)
@@ -140,15 +146,16 @@ class FlowExecutor:
         vehicle, config = sim.config.vehicle, sim.config
         centres = sim.world.cell_centres
         points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)  # (N, 3, 2)
-        near = np.hypot(*(points[:, 1] - positions).T) < _SWITCH
-        back = (((points[:, 1] - points[:, 0]) * (points[:, 2] - points[:, 1])).sum(axis=1) < 0)  # the path turns back there
-        slow = np.hypot(velocities[:, 0], velocities[:, 1]) < config.settle_speed
-        through = np.flatnonzero((self.length > 2) & near & (~back | slow))
+        segment = points[:, 1] - points[:, 0]
+        speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+        before = ((points[:, 1] - positions) * segment).sum(axis=1) / np.maximum(np.hypot(segment[:, 0], segment[:, 1]), 1e-12)
+        near = (before < _SWITCH + speeds * config.dt) & (np.hypot(*(points[:, 1] - positions).T) < 3 * _SWITCH + speeds * config.dt)
+        back = ((segment * (points[:, 2] - points[:, 1])).sum(axis=1) < 0)  # the path turns back there
+        through = np.flatnonzero((self.length > 2) & near & (~back | (speeds < config.settle_speed)))
         for k in through.tolist():  # through the waypoint: on along the next segment
             self._advance(k)
         if len(through):
             points = centres(self.path_cells.reshape(-1, 2)).reshape(points.shape)
-        speeds = np.hypot(velocities[:, 0], velocities[:, 1])
         lag = speeds * config.velocity_time_constant  # what the speed loop lags by, in metres
         brake = _BRAKING_MARGIN * vehicle.max_acceleration
         driving = self.length > 1
@@ -169,6 +176,10 @@ class FlowExecutor:
         speed = np.minimum(sim.max_speed, np.sqrt(2.0 * brake * np.maximum(remaining - lag, 0.0)))
         speed = np.minimum(speed, _APPROACH_GAIN * remaining)
         speed = np.minimum(speed, np.sqrt(np.minimum(corner, 1e6) ** 2 + 2.0 * brake * np.maximum(to_next - lag, 0.0)))
+        along_speed = (velocities * tangent).sum(axis=1)
+        cross_speed = np.hypot(*(velocities - tangent * along_speed[:, None]).T)
+        settling = driving & (cross_speed > _SETTLE_CROSS)  # out of a turn: take out the sideways speed before speeding up
+        speed = np.where(settling, np.minimum(speed, np.maximum(along_speed, 0.0)), speed)
         speed[stopped] = 0.0
         holding = ~driving
         direction = np.where(holding[:, None], error / np.maximum(remaining, 1e-9)[:, None], tangent)

@@ -68,6 +68,7 @@ class RecordingPlanner:
     def __init__(self, backend: PlannerBackend) -> None:
         self.backend = backend
         self.name = backend.name
+        self.follows_holds = getattr(backend, "follows_holds", True)
         self.answers: list[dict[int, Cell]] = []
 
     def step(self, agents: Mapping[int, tuple[Cell, Cell]]) -> Mapping[int, object]:
@@ -104,6 +105,7 @@ class ZenohPlanner:
             self.local.close()
             raise
         self.name = f"zenoh ({len(self.ids)} agent processes, fleet {fleet!r}, tie-break {tie_break})"
+        self.follows_holds = False  # each agent steps from its own last decision: the executor may not hold one (fleet_sim.flow)
         self.steps = 0
         self.goals: dict[int, Cell] = {}
 

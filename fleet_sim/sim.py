@@ -83,7 +83,7 @@ class SimReport:
     goals_reached: int  # lifelong: every goal reached (each vehicle then gets a new one); else = arrived
     throughput: float | None = None  # lifelong: goals reached per planner step (scrimp-eval --lifelong's definition)
     tasks_per_hour: float | None = None  # lifelong: goals reached per hour of simulated time
-    execution: str = "barrier"  # how the plan was executed (SimConfig.execution), and the cells the planner saw:
+    execution: str = "adg"  # how the plan was executed (SimConfig.execution), and the cells the planner saw:
     planner_view: str = "true cells"  # "true cells" (barrier: where the settled vehicles are) or "committed cells" (adg)
     window: int | None = None  # adg: planner steps committed ahead
     time_stopped_per_vehicle_s: float | None = None  # mean time a vehicle stood still (slower than settle_speed)

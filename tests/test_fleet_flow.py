@@ -104,7 +104,7 @@ def test_a_stopped_vehicle_holds_only_the_vehicles_that_depend_on_it():
     arrival = {k: next(f.time for f in report.frames if (np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05)) for k in range(4)}
     assert max(arrival[k] for k in (1, 2, 3)) < 20.0  # the others finished while vehicle 0 stood
     assert arrival[0] > 31.0 and report.makespan_s > 31.0
-    barrier = FleetSim(grid, starts, goals, InProcessPlanner(grid, tie_break="pibt"), SimConfig(disturbances=Disturbances(stops=stops)),
+    barrier = FleetSim(grid, starts, goals, InProcessPlanner(grid, tie_break="pibt"), SimConfig(execution="barrier", disturbances=Disturbances(stops=stops)),
                        frame_interval=0.5).run()
     first = {k: next(f.time for f in barrier.frames if np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05) for k in range(4)}
     assert min(first[k] for k in (1, 2, 3)) > 30.0  # (the barrier: everyone waited for it)
@@ -145,3 +145,24 @@ def test_the_execution_flags(capsys):
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--turn-speed", "-1", "--no-progress"]) == 2
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--json", "--no-progress"]) == 0
     assert '"execution": "adg"' in capsys.readouterr().out
+
+
+def test_zenoh_agents_run_ahead_too_and_a_stop_holds_no_agent():
+    """With the Zenoh agents the executor holds nobody (each agent steps from its own decision): a stopped
+    vehicle's moves wait in the plan for it, and no answer is ever a fault."""
+    pytest.importorskip("zenoh")
+    from fleet_sim import RecordingPlanner
+    from fleet_sim.planners import ZenohPlanner
+
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 6, seed=3)
+    stops = (Stop(1, 0.3, 15.0), Stop(2, 0.3, 15.0))
+    planner = RecordingPlanner(ZenohPlanner(grid, "empty-10", instance.starts, seed=3, fleet="simtestadg"))
+    try:
+        report = FleetSim(grid, instance.starts, instance.goals, planner, SimConfig(execution="adg", time_limit=120.0,
+                          disturbances=Disturbances(stops=stops)), seed=3).run()
+    finally:
+        planner.close()
+    assert report.validation_passed, report.failures
+    assert report.planner_faults == report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
+    assert report.makespan_s > 15.3  # the stopped vehicles finished after their stop

@@ -136,7 +136,7 @@ def test_a_follower_waits_until_the_stopped_vehicle_ahead_has_left():
     lead = [(5, c) for c in range(2, 8)]
     follow = [(5, c) for c in range(1, 7)]
     stops = (Stop(vehicle=0, start=0.6, duration=8.0),)
-    config = SimConfig(disturbances=Disturbances(stops=stops))
+    config = SimConfig(execution="barrier", disturbances=Disturbances(stops=stops))  # (the barrier's rule; adg: test_fleet_flow)
     sim = FleetSim(EMPTY, np.array([lead[0], follow[0]]), np.array([lead[-1], follow[-1]]), path_planner({0: lead, 1: follow}), config, frame_interval=0.05)
     report = sim.run()
     assert report.validation_passed, report.failures
