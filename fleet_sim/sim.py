@@ -1,6 +1,10 @@
 """The fleet simulation: vehicles with mass and limits track the grid waypoints a planner issues.
 
-How the planner's one-step view and the vehicles' continuous motion agree:
+Two executions (``SimConfig.execution``). The default, ``adg``, is ``fleet_sim.flow``'s: the planner
+decides ahead from the cells the vehicles are committed to and vehicles enter cells in the plan's
+order, driving through straight runs. ``barrier``, described here, steps the planner only when the
+whole fleet has settled. How the planner's one-step view and the vehicles' continuous motion agree
+under the barrier:
 
 1. The planner is stepped only when every vehicle has *settled*: it is within ``waypoint_tolerance`` of
    the centre of the cell it holds and slower than ``settle_speed``. The cells it is told are exactly
