@@ -21,7 +21,7 @@ from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
 from scrimp_runtime.world.scenario import Instance, load_instance, random_instance, random_instance_on
 
-from .config import EXECUTIONS, MAX_DT, MAX_SEED, MAX_TIME_LIMIT, MIN_DT, Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
+from .config import EXECUTIONS, MAX_DT, VEHICLE_MODELS, MAX_SEED, MAX_TIME_LIMIT, MIN_DT, Disturbances, FleetSimError, SimConfig, Stop, VehicleConfig
 from .planners import InProcessPlanner
 from .render import render
 from .sim import FleetSim, SimReport
@@ -91,6 +91,11 @@ def build_parser() -> argparse.ArgumentParser:
     execute.add_argument("--window", type=int, default=2, help="adg: planner steps committed ahead of the slowest moving vehicle (default 2)")
     execute.add_argument("--turn-speed", type=float, default=0.2, help="adg: m/s at which a vehicle takes a turn (default 0.2)")
     physics = run.add_argument_group("vehicles and physics")
+    physics.add_argument("--vehicle-model", choices=VEHICLE_MODELS, default="disc", help=(
+        "disc: pushed by a force in any direction; diff: differential drive, along its heading only, turning in place at cell "
+        "centres (with --execution adg) (default disc)"))
+    physics.add_argument("--max-turn-rate", type=float, default=2.0, help="diff: rad/s (default 2.0)")
+    physics.add_argument("--max-turn-accel", type=float, default=4.0, help="diff: rad/s^2 (default 4.0)")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")
     physics.add_argument("--radius", type=float, default=0.3, help="vehicle radius, m (default 0.3)")
     physics.add_argument("--mass", type=float, default=20.0, help="vehicle mass, kg (default 20)")
@@ -146,7 +151,8 @@ def _config(args: argparse.Namespace, seed: int, vehicles: int) -> SimConfig:
         execution=args.execution,
         window=args.window,
         turn_speed=args.turn_speed,
-        vehicle=VehicleConfig(radius=args.radius, mass=args.mass, max_speed=args.max_speed, max_acceleration=args.max_accel),
+        vehicle=VehicleConfig(radius=args.radius, mass=args.mass, max_speed=args.max_speed, max_acceleration=args.max_accel,
+                              model=args.vehicle_model, max_turn_rate=args.max_turn_rate, max_turn_acceleration=args.max_turn_accel),
         disturbances=Disturbances(speed_spread=args.speed_spread, actuator_noise=args.actuator_noise, stops=stops, slow=tuple(args.slow)),
     )
 
@@ -197,6 +203,10 @@ def summary(report: SimReport) -> str:
             f"{report.contacts_vehicle_wall} vehicle-wall",
             f"  min separation {_metres(report.min_separation_m)}, max tracking error {report.max_tracking_error_m:.3f} m, "
             f"top speed {report.max_speed_mps:.2f} m/s, top acceleration {report.max_acceleration_mps2:.2f} m/s^2",
+            *([f"  differential drive: top turn rate {report.max_turn_rate_rps:.2f} rad/s, top turn acceleration "
+               f"{report.max_turn_acceleration_rps2:.2f} rad/s^2"] if report.vehicle_model == "diff" else []),
+            f"  execution {report.execution}" + (f" (window {report.window})" if report.window else "") + f", the planner saw the {report.planner_view}; "
+            f"time stopped {report.time_stopped_per_vehicle_s:.1f} s per vehicle",
             f"  planner faults {report.planner_faults}, held in rotations {report.held_in_rotation}",
             f"  {report.real_time_factor:.0f}x real time ({report.wall_s:.1f} s wall), planner {report.planner_mean_step_ms:.2f} ms per step",
         ]

@@ -27,18 +27,32 @@ def _positive(owner: str, name: str, value: object) -> None:
         raise FleetSimError(f"{owner}.{name} must be a finite number > 0, got {value!r}")
 
 
+VEHICLE_MODELS = ("disc", "diff")
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
-    """One ground vehicle: a disc with mass and limits (defaults: a small warehouse robot, 0.6 m across)."""
+    """One ground vehicle, 0.6 m across by default (a small warehouse robot), of one of two models:
+
+    - ``disc``: a disc pushed by a force in any direction, within ``max_speed`` and ``max_acceleration``;
+    - ``diff``: differential drive, a round robot that drives only along its heading: forward speed
+      within ``max_speed`` (forward only), its change within ``max_acceleration``, turn rate within
+      ``max_turn_rate`` and its change within ``max_turn_acceleration``. It turns in place at cell centres.
+    """
 
     radius: float = 0.3  # m
     mass: float = 20.0  # kg
     max_speed: float = 1.0  # m/s
     max_acceleration: float = 1.0  # m/s^2, braking too
+    model: str = "disc"
+    max_turn_rate: float = 2.0  # rad/s (diff)
+    max_turn_acceleration: float = 4.0  # rad/s^2 (diff)
 
     def __post_init__(self) -> None:
-        for name in ("radius", "mass", "max_speed", "max_acceleration"):
+        for name in ("radius", "mass", "max_speed", "max_acceleration", "max_turn_rate", "max_turn_acceleration"):
             _positive("VehicleConfig", name, getattr(self, name))
+        if self.model not in VEHICLE_MODELS:
+            raise FleetSimError(f"VehicleConfig.model must be one of {', '.join(VEHICLE_MODELS)}, got {self.model!r}")
 
 
 @dataclass(frozen=True)
@@ -146,6 +160,8 @@ class SimConfig:
             _positive("SimConfig", name, getattr(self, name))
         if self.execution not in EXECUTIONS:
             raise FleetSimError(f"SimConfig.execution must be one of {', '.join(EXECUTIONS)}, got {self.execution!r}")
+        if self.vehicle.model == "diff" and self.execution != "adg":
+            raise FleetSimError("a differential-drive vehicle (VehicleConfig.model 'diff') runs with execution 'adg' only")
         if isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < 1:
             raise FleetSimError(f"SimConfig.window must be an integer >= 1 (planner steps ahead), got {self.window!r}")
         _positive("SimConfig", "turn_speed", self.turn_speed)

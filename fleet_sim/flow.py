@@ -41,6 +41,9 @@ _BRAKING_MARGIN = 0.7  # plan braking at 70% of the acceleration limit (the spee
 _APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
 _CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
 _SWITCH = 0.01  # m: this short of a waypoint with another after it (plus a tick's travel), the vehicle drives on to the next
+_ALIGNED = 0.03  # rad: a differential-drive vehicle rotates in place until its heading is this close to the segment's
+_STEER_LIMIT = 0.3  # rad: a moving one steers back onto its segment below this heading error, else stops and rotates
+_HEADING_GAIN = 4.0  # 1/s: its turn rate per radian of heading error while driving
 _SETTLE_CROSS = 0.05  # m/s: sideways speed above which a vehicle does not speed up along its segment
 _AHEAD = 2  # cells a vehicle may be cleared into beyond the one it stands on
 BLOCKED_AFTER = 3.0  # s: a vehicle waiting this long for its next move counts as held (not for the window)
@@ -63,6 +66,9 @@ class FlowExecutor:
         self.reached_goals = 0
         self.stopped_time = np.zeros(n)
         self.waiting_since = np.full(n, np.inf)  # when each vehicle began to wait for a move it may not take yet
+        self.diff = sim.config.vehicle.model == "diff"
+        self.forward = np.zeros(n)  # differential drive: forward speed and turn rate, as the wheels hold them
+        self.turn = np.zeros(n)
 
     # ------------------------------------------------------------------ the plan
     def progress(self) -> np.ndarray:
@@ -198,6 +204,66 @@ class FlowExecutor:
         scale = np.minimum(1.0, vehicle.max_acceleration / np.maximum(norm, 1e-12))
         return commands * scale[:, None], worst
 
+    def drive(self, positions: np.ndarray, stopped: np.ndarray) -> float:
+        """Differential drive: the forward speed and turn rate that follow each path, within the wheels'
+        limits, applied for one step; returns the largest distance from a vehicle to its path. A vehicle
+        turns only in place, at a cell centre: it stops at every turn of its path, then rotates."""
+        sim = self.sim
+        vehicle, config = sim.config.vehicle, sim.config
+        dt = config.dt
+        centres = sim.world.cell_centres
+        points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)
+        heading = sim.world.headings()
+        brake = _BRAKING_MARGIN * vehicle.max_acceleration
+        worst = 0.0
+        speed_goal, turn_goal = np.zeros(len(positions)), np.zeros(len(positions))
+        for k in range(len(positions)):
+            if self.length[k] > 2:
+                segment, after = points[k, 1] - points[k, 0], points[k, 2] - points[k, 1]
+                straight = float(np.dot(_units(segment[None])[0], _units(after[None])[0])) > 0.99
+                before = float(np.dot(points[k, 1] - positions[k], _units(segment[None])[0]))
+                if (straight and before < _SWITCH + self.forward[k] * dt) or (not straight and np.hypot(*(points[k, 1] - positions[k])) < config.waypoint_tolerance
+                                                                           and self.forward[k] < config.settle_speed):
+                    self._advance(k)  # on along the next segment (at a turn: stopped there, it rotates next)
+                    points[k] = centres(self.path_cells[k])
+            a = points[k, 0]
+            if self.length[k] == 1:  # holding its cell
+                worst = max(worst, float(np.hypot(*(a - positions[k]))))
+                continue
+            b = points[k, 1]
+            length = float(np.hypot(*(b - a)))
+            tangent = (b - a) / length
+            along = float(np.clip(np.dot(positions[k] - a, tangent), 0.0, length))
+            offset = positions[k] - (a + tangent * along)
+            worst = max(worst, float(np.hypot(*offset)))
+            error = _wrap(np.arctan2(tangent[1], tangent[0]) - heading[k])
+            if (abs(error) > _ALIGNED and self.forward[k] < config.settle_speed) or abs(error) > _STEER_LIMIT:  # rotate in place first
+                turn_goal[k] = np.sign(error) * min(vehicle.max_turn_rate, np.sqrt(2.0 * _BRAKING_MARGIN * vehicle.max_turn_acceleration * abs(error)),
+                                                    _APPROACH_GAIN * 2 * abs(error))
+                continue
+            remaining = length - along
+            if self.length[k] > 2:
+                after = points[k, 2] - points[k, 1]
+                if float(np.dot(tangent, _units(after[None])[0])) > 0.99:
+                    remaining += float(np.hypot(*after))  # straight on through the next cell
+            speed = min(sim.max_speed[k], np.sqrt(2.0 * brake * remaining), _APPROACH_GAIN * remaining)
+            speed_goal[k] = 0.0 if stopped[k] else speed * max(0.0, np.cos(error))
+            cross = tangent[0] * offset[1] - tangent[1] * offset[0]  # signed: left of the segment is positive
+            turn_goal[k] = float(np.clip(_HEADING_GAIN * error - _CROSS_GAIN * cross * 4.0, -vehicle.max_turn_rate, vehicle.max_turn_rate))
+        noise = config.disturbances.actuator_noise
+        if noise:
+            speed_goal = speed_goal + sim.rng.normal(0.0, noise * vehicle.max_acceleration * dt, len(speed_goal))
+        step_v = vehicle.max_acceleration * dt
+        self.forward = np.clip(self.forward + np.clip(speed_goal - self.forward, -step_v, step_v), 0.0, sim.max_speed)
+        step_w = vehicle.max_turn_acceleration * dt
+        self.turn = np.clip(self.turn + np.clip(turn_goal - self.turn, -step_w, step_w), -vehicle.max_turn_rate, vehicle.max_turn_rate)
+        self.forward[stopped] = np.maximum(self.forward[stopped] - step_v, 0.0)
+        arrived = np.flatnonzero((self.length == 2) & (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed))
+        for k in arrived.tolist():
+            self._advance(k)
+        sim.world.drive(self.forward, self.turn)
+        return worst
+
     def cells_now(self) -> np.ndarray:
         """The cell each vehicle last reached."""
         return self.path_cells[:, 0].copy()
@@ -218,6 +284,7 @@ class FlowExecutor:
         last_step_time = -np.inf
         min_separation, max_tracking, max_speed, max_accel = np.inf, 0.0, 0.0, 0.0
         previous_velocities = None
+        max_forward_accel = max_turn_rate = max_turn_accel = 0.0  # differential drive: the wheels' own limits
         frames = []
         next_frame = 0.0
         upper = np.triu_indices(len(sim.ids), k=1)
@@ -231,7 +298,7 @@ class FlowExecutor:
                 separation = np.hypot(delta[..., 0], delta[..., 1])[upper] - 2 * radius
                 min_separation = min(min_separation, float(separation.min()))
             max_speed = max(max_speed, float(speeds.max()))
-            if previous_velocities is not None:
+            if previous_velocities is not None and not self.diff:
                 change = (velocities - previous_velocities) / config.dt
                 max_accel = max(max_accel, float(np.hypot(change[:, 0], change[:, 1]).max()))
             previous_velocities = velocities
@@ -260,22 +327,39 @@ class FlowExecutor:
             if world.time >= config.time_limit:
                 break
             self.clear(positions, stopped)
-            commands, tracking = self.controls(positions, velocities, stopped)
-            max_tracking = max(max_tracking, tracking)
-            world.step(commands)
+            if self.diff:
+                before = self.forward.copy(), self.turn.copy()
+                max_tracking = max(max_tracking, self.drive(positions, stopped))
+                max_forward_accel = max(max_forward_accel, float(np.abs(self.forward - before[0]).max()) / config.dt)
+                max_turn_rate = max(max_turn_rate, float(np.abs(self.turn).max()))
+                max_turn_accel = max(max_turn_accel, float(np.abs(self.turn - before[1]).max()) / config.dt)
+            else:
+                commands, tracking = self.controls(positions, velocities, stopped)
+                max_tracking = max(max_tracking, tracking)
+                world.step(commands)
         wall = time.perf_counter() - began
         sim.cells, sim.targets, sim.goals = self.cells_now(), self._ends(), self.goals
         if sim.frame_interval is not None:
             positions, _ = world.state()
             frames.append(Frame(world.time, positions.copy(), sim.targets.copy(), self.goals.copy()))
+        if self.diff:
+            max_accel = max_forward_accel  # (the acceleration along the heading: a turning wheel base has no other limit)
         extremes = (min_separation, max_tracking, max_speed, max_accel)
         report = sim._report(stats, steps, self.reached_goals, completed_at, extremes, wall, frames)
         report.time_stopped_per_vehicle_s = round(float(self.stopped_time.mean()), 3)
+        if self.diff:
+            report.max_turn_rate_rps = round(max_turn_rate, 4)
+            report.max_turn_acceleration_rps2 = round(max_turn_accel, 4)
         return report
 
     def _ends(self) -> np.ndarray:
         """The last cell of each vehicle's cleared path (where it is heading)."""
         return self.path_cells[np.arange(len(self.length)), self.length - 1].copy()
+
+
+def _wrap(angle: float) -> float:
+    """An angle in (-pi, pi]."""
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
 def _units(vectors: np.ndarray) -> np.ndarray:

@@ -129,6 +129,20 @@ class PhysicsWorld:
         velocities = np.array([tuple(body.velocity) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
         return positions, velocities
 
+    def headings(self) -> np.ndarray:
+        """Each body's heading, radians from the +x axis (the differential-drive model steers it)."""
+        return np.array([body.angle for body in self.bodies], dtype=np.float64)
+
+    def drive(self, speeds: np.ndarray, turn_rates: np.ndarray) -> None:
+        """Differential drive for one ``dt``: each body moves at ``speeds[k]`` along its heading and turns at
+        ``turn_rates[k]`` (the wheels hold it: no sideways motion); a contact still pushes within the step."""
+        for body, v, w in zip(self.bodies, speeds.tolist(), turn_rates.tolist()):
+            body.velocity = (v * np.cos(body.angle), v * np.sin(body.angle))
+            body.angular_velocity = w
+            body.force = (0.0, 0.0)
+        self.space.step(self.config.dt)
+        self.time += self.config.dt
+
     def step(self, accelerations: np.ndarray) -> None:
         """Apply ``(N, 2)`` accelerations as forces for one ``dt`` and integrate."""
         mass = self.config.vehicle.mass

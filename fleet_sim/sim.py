@@ -91,6 +91,9 @@ class SimReport:
     planner_view: str = "true cells"  # "true cells" (barrier: where the settled vehicles are) or "committed cells" (adg)
     window: int | None = None  # adg: planner steps committed ahead
     time_stopped_per_vehicle_s: float | None = None  # mean time a vehicle stood still (slower than settle_speed)
+    vehicle_model: str = "disc"  # VehicleConfig.model
+    max_turn_rate_rps: float | None = None  # differential drive: the largest turn rate, and its largest change per second
+    max_turn_acceleration_rps2: float | None = None
     frames: list[Frame] = field(default_factory=list, repr=False)
 
     def to_json(self) -> dict:
@@ -343,6 +346,7 @@ class FleetSim:
             throughput=goals_reached / max(1, steps) if self.config.lifelong else None,
             tasks_per_hour=3600.0 * goals_reached / max(self.world.time, 1e-9) if self.config.lifelong else None,
             execution=self.config.execution,
+            vehicle_model=self.config.vehicle.model,
             planner_view="committed cells" if self.config.execution == "adg" else "true cells",
             window=self.config.window if self.config.execution == "adg" else None,
             frames=frames,
