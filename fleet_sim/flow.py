@@ -251,8 +251,8 @@ class FlowExecutor:
             cross = tangent[0] * offset[1] - tangent[1] * offset[0]  # signed: left of the segment is positive
             turn_goal[k] = float(np.clip(_HEADING_GAIN * error - _CROSS_GAIN * cross * 4.0, -vehicle.max_turn_rate, vehicle.max_turn_rate))
         noise = config.disturbances.actuator_noise
-        if noise:
-            speed_goal = speed_goal + sim.rng.normal(0.0, noise * vehicle.max_acceleration * dt, len(speed_goal))
+        if noise:  # (on a moving vehicle's speed only: a standing one holds its brakes)
+            speed_goal = np.where(speed_goal > 0, speed_goal + sim.rng.normal(0.0, noise * vehicle.max_acceleration * dt, len(speed_goal)), 0.0)
         step_v = vehicle.max_acceleration * dt
         self.forward = np.clip(self.forward + np.clip(speed_goal - self.forward, -step_v, step_v), 0.0, sim.max_speed)
         step_w = vehicle.max_turn_acceleration * dt

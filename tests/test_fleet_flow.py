@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet_sim import Disturbances, FleetSim, InProcessPlanner, ReplayPlanner, SimConfig, Stop
+from fleet_sim import Disturbances, FleetSim, FleetSimError, InProcessPlanner, ReplayPlanner, SimConfig, Stop, VehicleConfig
 from fleet_sim.cli import main
 from fleet_sim.schedule import Schedule
 from scrimp_runtime import GridMap
@@ -110,13 +110,15 @@ def test_a_stopped_vehicle_holds_only_the_vehicles_that_depend_on_it():
     assert min(first[k] for k in (1, 2, 3)) > 30.0  # (the barrier: everyone waited for it)
 
 
-@pytest.mark.parametrize("seed", [1, 4])
-def test_disturbed_warehouse_runs_keep_zero_contacts(seed):
+@pytest.mark.parametrize("seed, model", [(1, "disc"), (4, "disc"), (1, "diff")])
+def test_disturbed_warehouse_runs_keep_zero_contacts(seed, model):
     grid = GridMap.builtin("warehouse")
     instance = random_instance_on(grid, 16, seed)
     disturbances = Disturbances(speed_spread=0.3, actuator_noise=0.2, stops=Disturbances.random_stops(2, 16, seed))
-    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=seed), SimConfig(execution="adg", disturbances=disturbances), seed)
+    config = SimConfig(execution="adg", disturbances=disturbances, vehicle=VehicleConfig(model=model))
+    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=seed), config, seed)
     report = sim.run()
+    assert report.vehicle_model == model
     assert report.validation_passed, report.failures
     assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
     assert report.max_tracking_error_m < SimConfig().wall_gap - SimConfig().clearance
@@ -166,3 +168,31 @@ def test_zenoh_agents_run_ahead_too_and_a_stop_holds_no_agent():
     assert report.validation_passed, report.failures
     assert report.planner_faults == report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
     assert report.makespan_s > 15.3  # the stopped vehicles finished after their stop
+
+
+def test_a_differential_drive_vehicle_keeps_its_limits_and_never_slides():
+    grid = GridMap.builtin("empty-20")
+    instance = random_instance_on(grid, 10, seed=6)
+    vehicle = VehicleConfig(model="diff", max_turn_rate=1.5, max_turn_acceleration=3.0)
+    sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=6), SimConfig(vehicle=vehicle), seed=6)
+    world, sideways, commands = sim.world, [], []
+    drive = world.drive
+
+    def recording_drive(speeds, turn_rates):
+        _, velocities = world.state()
+        heading = world.headings()
+        sideways.append(float(np.abs(velocities[:, 0] * np.sin(heading) - velocities[:, 1] * np.cos(heading)).max()))
+        commands.append((speeds.copy(), turn_rates.copy()))
+        drive(speeds, turn_rates)
+
+    world.drive = recording_drive
+    report = sim.run()
+    assert report.validation_passed, report.failures
+    assert report.max_speed_mps <= vehicle.max_speed + 1e-6 and report.max_acceleration_mps2 <= vehicle.max_acceleration + 1e-6
+    assert report.max_turn_rate_rps <= 1.5 + 1e-9 and report.max_turn_acceleration_rps2 <= 3.0 + 1e-6
+    # it moves along its heading only (up to the heading's turn within one physics step)
+    assert max(sideways) <= vehicle.max_speed * np.sin(1.5 * SimConfig().dt) + 1e-9
+    speeds = np.stack([c[0] for c in commands])
+    assert speeds.min() >= 0.0 and report.max_turn_rate_rps > 1.0  # it drove forward only, and turned
+    with pytest.raises(FleetSimError, match="adg"):
+        SimConfig(execution="barrier", vehicle=vehicle)
