@@ -61,6 +61,7 @@ class FlowExecutor:
         self.path_cells[:, 0] = sim.cells
         self.path_steps = np.zeros((n, _AHEAD + 1), dtype=np.int64)
         self.length = np.ones(n, dtype=np.int64)  # cells in each path (1: holding its cell)
+        self.points = np.repeat(sim.world.cell_centres(sim.cells)[:, None, :], _AHEAD + 1, axis=1)  # their centres, in metres
         self.goals = sim.goals.copy()  # the goals the planner plans toward at the frontier
         self.pending: list[list[int]] = [[] for _ in range(n)]  # lifelong: steps at which a goal is reached, not yet driven
         self.reached_goals = 0
@@ -132,6 +133,7 @@ class FlowExecutor:
                 self.waiting_since[k] = np.inf
                 step, _ = schedule.enter(k)
                 self.path_cells[k, self.length[k]] = cell
+                self.points[k, self.length[k]] = centre
                 self.path_steps[k, self.length[k]] = step
                 self.length[k] += 1
                 changed = True
@@ -141,6 +143,7 @@ class FlowExecutor:
     def _advance(self, k: int) -> None:
         """Vehicle k reached the next cell of its path."""
         self.path_cells[k, :-1] = self.path_cells[k, 1:].copy()
+        self.points[k, :-1] = self.points[k, 1:].copy()
         self.path_steps[k, :-1] = self.path_steps[k, 1:].copy()
         self.length[k] -= 1
         self.schedule.reach(k, int(self.path_steps[k, 0]))
@@ -150,8 +153,7 @@ class FlowExecutor:
         """The accelerations that track each path, and the largest distance from a vehicle to its path."""
         sim = self.sim
         vehicle, config = sim.config.vehicle, sim.config
-        centres = sim.world.cell_centres
-        points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)  # (N, 3, 2)
+        points = self.points  # (N, 3, 2): kept with the paths
         segment = points[:, 1] - points[:, 0]
         speeds = np.hypot(velocities[:, 0], velocities[:, 1])
         before = ((points[:, 1] - positions) * segment).sum(axis=1) / np.maximum(np.hypot(segment[:, 0], segment[:, 1]), 1e-12)
@@ -160,8 +162,6 @@ class FlowExecutor:
         through = np.flatnonzero((self.length > 2) & near & (~back | (speeds < config.settle_speed)))
         for k in through.tolist():  # through the waypoint: on along the next segment
             self._advance(k)
-        if len(through):
-            points = centres(self.path_cells.reshape(-1, 2)).reshape(points.shape)
         lag = speeds * config.velocity_time_constant  # what the speed loop lags by, in metres
         brake = _BRAKING_MARGIN * vehicle.max_acceleration
         driving = self.length > 1
@@ -211,8 +211,7 @@ class FlowExecutor:
         sim = self.sim
         vehicle, config = sim.config.vehicle, sim.config
         dt = config.dt
-        centres = sim.world.cell_centres
-        points = centres(self.path_cells.reshape(-1, 2)).reshape(self.path_cells.shape[0], -1, 2)
+        points = self.points
         heading = sim.world.headings()
         brake = _BRAKING_MARGIN * vehicle.max_acceleration
         worst = 0.0
@@ -225,7 +224,6 @@ class FlowExecutor:
                 if (straight and before < _SWITCH + self.forward[k] * dt) or (not straight and np.hypot(*(points[k, 1] - positions[k])) < config.waypoint_tolerance
                                                                            and self.forward[k] < config.settle_speed):
                     self._advance(k)  # on along the next segment (at a turn: stopped there, it rotates next)
-                    points[k] = centres(self.path_cells[k])
             a = points[k, 0]
             if self.length[k] == 1:  # holding its cell
                 worst = max(worst, float(np.hypot(*(a - positions[k]))))
