@@ -212,42 +212,34 @@ class FlowExecutor:
         vehicle, config = sim.config.vehicle, sim.config
         dt = config.dt
         points = self.points
+        segment, after = points[:, 1] - points[:, 0], points[:, 2] - points[:, 1]
+        straight = (_units(segment) * _units(after)).sum(axis=1) > 0.99
+        before = ((points[:, 1] - positions) * _units(segment)).sum(axis=1)
+        at_turn = (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed)
+        through = (self.length > 2) & np.where(straight, before < _SWITCH + self.forward * dt, at_turn)
+        for k in np.flatnonzero(through).tolist():
+            self._advance(k)  # on along the next segment (at a turn: stopped there, it rotates next)
         heading = sim.world.headings()
+        driving = self.length > 1
+        a = points[:, 0]
+        b = np.where(driving[:, None], points[:, 1], a)
+        length = np.hypot(*(b - a).T)
+        tangent = (b - a) / np.maximum(length, 1e-12)[:, None]
+        along = np.clip(((positions - a) * tangent).sum(axis=1), 0.0, length)
+        offset = positions - (a + tangent * along[:, None])
+        worst = float(np.hypot(*offset.T).max())
+        error = (np.arctan2(tangent[:, 1], tangent[:, 0]) - heading + np.pi) % (2 * np.pi) - np.pi
+        rotate = driving & (((np.abs(error) > _ALIGNED) & (self.forward < config.settle_speed)) | (np.abs(error) > _STEER_LIMIT))
+        on = (self.length > 2) & ((tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1) > 0.99)
+        remaining = length - along + np.where(on, np.hypot(*(points[:, 2] - points[:, 1]).T), 0.0)  # straight on through the next cell
         brake = _BRAKING_MARGIN * vehicle.max_acceleration
-        worst = 0.0
-        speed_goal, turn_goal = np.zeros(len(positions)), np.zeros(len(positions))
-        for k in range(len(positions)):
-            if self.length[k] > 2:
-                segment, after = points[k, 1] - points[k, 0], points[k, 2] - points[k, 1]
-                straight = float(np.dot(_units(segment[None])[0], _units(after[None])[0])) > 0.99
-                before = float(np.dot(points[k, 1] - positions[k], _units(segment[None])[0]))
-                if (straight and before < _SWITCH + self.forward[k] * dt) or (not straight and np.hypot(*(points[k, 1] - positions[k])) < config.waypoint_tolerance
-                                                                           and self.forward[k] < config.settle_speed):
-                    self._advance(k)  # on along the next segment (at a turn: stopped there, it rotates next)
-            a = points[k, 0]
-            if self.length[k] == 1:  # holding its cell
-                worst = max(worst, float(np.hypot(*(a - positions[k]))))
-                continue
-            b = points[k, 1]
-            length = float(np.hypot(*(b - a)))
-            tangent = (b - a) / length
-            along = float(np.clip(np.dot(positions[k] - a, tangent), 0.0, length))
-            offset = positions[k] - (a + tangent * along)
-            worst = max(worst, float(np.hypot(*offset)))
-            error = _wrap(np.arctan2(tangent[1], tangent[0]) - heading[k])
-            if (abs(error) > _ALIGNED and self.forward[k] < config.settle_speed) or abs(error) > _STEER_LIMIT:  # rotate in place first
-                turn_goal[k] = np.sign(error) * min(vehicle.max_turn_rate, np.sqrt(2.0 * _BRAKING_MARGIN * vehicle.max_turn_acceleration * abs(error)),
-                                                    _APPROACH_GAIN * 2 * abs(error))
-                continue
-            remaining = length - along
-            if self.length[k] > 2:
-                after = points[k, 2] - points[k, 1]
-                if float(np.dot(tangent, _units(after[None])[0])) > 0.99:
-                    remaining += float(np.hypot(*after))  # straight on through the next cell
-            speed = min(sim.max_speed[k], np.sqrt(2.0 * brake * remaining), _APPROACH_GAIN * remaining)
-            speed_goal[k] = 0.0 if stopped[k] else speed * max(0.0, np.cos(error))
-            cross = tangent[0] * offset[1] - tangent[1] * offset[0]  # signed: left of the segment is positive
-            turn_goal[k] = float(np.clip(_HEADING_GAIN * error - _CROSS_GAIN * cross * 4.0, -vehicle.max_turn_rate, vehicle.max_turn_rate))
+        speed = np.minimum(sim.max_speed, np.minimum(np.sqrt(2.0 * brake * remaining), _APPROACH_GAIN * remaining))
+        speed_goal = np.where(driving & ~rotate & ~stopped, speed * np.maximum(0.0, np.cos(error)), 0.0)
+        cross = tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]  # signed: left of the segment is positive
+        steer = np.clip(_HEADING_GAIN * error - 4.0 * _CROSS_GAIN * cross, -vehicle.max_turn_rate, vehicle.max_turn_rate)
+        spin = np.sign(error) * np.minimum(vehicle.max_turn_rate, np.minimum(np.sqrt(2.0 * _BRAKING_MARGIN * vehicle.max_turn_acceleration * np.abs(error)),
+                                                                              2 * _APPROACH_GAIN * np.abs(error)))
+        turn_goal = np.where(rotate, spin, np.where(driving, steer, 0.0))
         noise = config.disturbances.actuator_noise
         if noise:  # (on a moving vehicle's speed only: a standing one holds its brakes)
             speed_goal = np.where(speed_goal > 0, speed_goal + sim.rng.normal(0.0, noise * vehicle.max_acceleration * dt, len(speed_goal)), 0.0)
@@ -255,7 +247,6 @@ class FlowExecutor:
         self.forward = np.clip(self.forward + np.clip(speed_goal - self.forward, -step_v, step_v), 0.0, sim.max_speed)
         step_w = vehicle.max_turn_acceleration * dt
         self.turn = np.clip(self.turn + np.clip(turn_goal - self.turn, -step_w, step_w), -vehicle.max_turn_rate, vehicle.max_turn_rate)
-        self.forward[stopped] = np.maximum(self.forward[stopped] - step_v, 0.0)
         arrived = np.flatnonzero((self.length == 2) & (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed))
         for k in arrived.tolist():
             self._advance(k)
