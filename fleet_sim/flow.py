@@ -62,7 +62,6 @@ class FlowExecutor:
         self.path_steps = np.zeros((n, _AHEAD + 1), dtype=np.int64)
         self.length = np.ones(n, dtype=np.int64)  # cells in each path (1: holding its cell)
         self.points = np.repeat(sim.world.cell_centres(sim.cells)[:, None, :], _AHEAD + 1, axis=1)  # their centres, in metres
-        self.goals = sim.goals.copy()  # the goals the planner plans toward at the frontier
         self.pending: list[list[int]] = [[] for _ in range(n)]  # lifelong: steps at which a goal is reached, not yet driven
         self.reached_goals = 0
         self.stopped_time = np.zeros(n)
@@ -81,20 +80,12 @@ class FlowExecutor:
         """One planner step from the frontier; the ``held`` vehicles stay in it."""
         sim, schedule = self.sim, self.schedule
         frontier = schedule.cells()
-        on_goal = np.all(frontier == self.goals, axis=1)
+        on_goal = np.all(frontier == sim.goals, axis=1)  # (sim.goals: the goals at the frontier, the planner's)
         if sim.config.lifelong and on_goal.any():
             for k in np.flatnonzero(on_goal).tolist():
                 self.pending[k].append(schedule.frontier)
-                sim.task_index[k] += 1
-                self.goals[k] = sim.tasks.goal(k, int(sim.task_index[k]))
-        agents = {int(k): (tuple(frontier[k].tolist()), tuple(self.goals[k].tolist())) for k in sim.ids}
-        began = time.perf_counter()
-        try:
-            answer = sim.planner.step(agents)
-        except Exception as error:  # noqa: BLE001 - a failing planner must not crash the vehicles: all hold
-            answer = None
-            stats["faults"].append(f"planner raised {type(error).__name__}: {error}")
-        stats["step_seconds"].append(time.perf_counter() - began)
+            sim._new_goals(np.flatnonzero(on_goal))
+        answer = sim._ask(frontier, stats)
         if answer is None:
             schedule.append(frontier)
             return
@@ -298,21 +289,21 @@ class FlowExecutor:
                     self.reached_goals += 1
             self.stopped_time += (speeds < config.settle_speed) * config.dt
             if sim.frame_interval is not None and world.time >= next_frame:
-                frames.append(Frame(world.time, positions.copy(), self._ends(), self.goals.copy()))
+                frames.append(Frame(world.time, positions.copy(), self._ends(), sim.goals.copy()))
                 next_frame += sim.frame_interval
-            if not config.lifelong and np.all(self.cells_now() == self.goals) and self.idle() and (speeds < config.settle_speed).all():
+            if not config.lifelong and np.all(self.cells_now() == sim.goals) and self.idle() and (speeds < config.settle_speed).all():
                 completed_at = world.time
                 break
             held = stopped | (world.time - self.waiting_since >= BLOCKED_AFTER)
             awake = ~held
             ahead = self.schedule.frontier - (int(done[awake].min()) if awake.any() else self.schedule.frontier)
-            planned_out = not config.lifelong and np.all(self.schedule.cells() == self.goals)
+            planned_out = not config.lifelong and np.all(self.schedule.cells() == sim.goals)
             if ahead < config.window and not planned_out and world.time - last_step_time >= config.min_step_interval - 1e-9:
                 self.plan(stats, held)
                 steps += 1
                 last_step_time = world.time
                 if progress is not None:
-                    progress(world.time, steps, int(np.all(self.cells_now() == self.goals, axis=1).sum()))
+                    progress(world.time, steps, int(np.all(self.cells_now() == sim.goals, axis=1).sum()))
             if world.time >= config.time_limit:
                 break
             self.clear(positions, stopped)
@@ -327,10 +318,10 @@ class FlowExecutor:
                 max_tracking = max(max_tracking, tracking)
                 world.step(commands)
         wall = time.perf_counter() - began
-        sim.cells, sim.targets, sim.goals = self.cells_now(), self._ends(), self.goals
+        sim.cells, sim.targets = self.cells_now(), self._ends()
         if sim.frame_interval is not None:
             positions, _ = world.state()
-            frames.append(Frame(world.time, positions.copy(), sim.targets.copy(), self.goals.copy()))
+            frames.append(Frame(world.time, positions.copy(), sim.targets.copy(), sim.goals.copy()))
         if self.diff:
             max_accel = max_forward_accel  # (the acceleration along the heading: a turning wheel base has no other limit)
         extremes = (min_separation, max_tracking, max_speed, max_accel)

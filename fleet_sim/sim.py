@@ -218,8 +218,9 @@ class FleetSim:
             self.task_index[k] += 1
             self.goals[k] = self.tasks.goal(k, int(self.task_index[k]))
 
-    def _plan(self, stats: dict) -> None:
-        agents = {int(k): (tuple(self.cells[k].tolist()), tuple(self.goals[k].tolist())) for k in self.ids}
+    def _ask(self, cells: np.ndarray, stats: dict):
+        """The planner's answer for the vehicles on ``cells`` with their goals (timed), or None when it raised."""
+        agents = {int(k): (tuple(cells[k].tolist()), tuple(self.goals[k].tolist())) for k in self.ids}
         began = time.perf_counter()
         try:
             answer = self.planner.step(agents)
@@ -227,6 +228,10 @@ class FleetSim:
             answer = None
             stats["faults"].append(f"planner raised {type(error).__name__}: {error}")
         stats["step_seconds"].append(time.perf_counter() - began)
+        return answer
+
+    def _plan(self, stats: dict) -> None:
+        answer = self._ask(self.cells, stats)
         if answer is None:
             self.targets = self.cells.copy()
             return
