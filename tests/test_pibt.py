@@ -56,13 +56,28 @@ def test_the_shield_never_returns_a_conflict_an_obstacle_or_a_rotation(state, by
     if not by_distance:
         assert np.all(actions[frozen] == STAY)  # all on "stay": never pushed
         assert np.all(first[~frozen] == np.argmax(np.where(_usable(instance, preference), preference, -1), axis=1)[~frozen])
-    # the highest-priority agent gets its first choice when no agent stands there now (nobody outranks it)
+    # the highest-priority agent gets its first choice when no agent stands there now (nobody outranks it),
+    # unless it may start a swap: LaCAM*'s swap lets it step aside for a neighbour that must pass (its "clear")
     from scrimp_runtime.world.rules import ACTION_DELTAS
 
     top = int(np.argmax(priorities))
     wanted = instance.starts[top] + ACTION_DELTAS[first[top]]
-    if first[top] == STAY or not np.any(np.all(instance.starts == wanted, axis=1)):
+    if (first[top] == STAY or not np.any(np.all(instance.starts == wanted, axis=1))) and (swappers is None or not swappers[top]):
         assert actions[top] == first[top]
+
+
+def test_a_top_agent_that_may_swap_steps_aside_for_a_neighbour_entering_its_goal():
+    """The case hypothesis found: agent 2 must enter agent 0's cell, its goal; agent 0 (the top priority,
+    allowed to swap) clears the way as LaCAM*'s swap does (case c) instead of taking its free first choice."""
+    grid = GridMap(np.zeros((3, 3), dtype=bool))
+    starts, goals = np.array([[1, 0], [2, 1], [0, 0]]), np.array([[2, 0], [0, 1], [1, 0]])
+    preference = np.array([[0.08, 0.08, 0.22, 0.13, 0.49], [0.08, 0.06, 0.63, 0.21, 0.01], [0.0, 0.73, 0.06, 0.06, 0.15]])
+    priorities, ids = np.array([0.6, 0.05, 0.04]), np.array([1812, 3445, 4654])
+    distances = DistanceCache(grid)
+    plain, first = shield(distances, starts, goals, preference, priorities, seed=957, step=3, agent_ids=ids)
+    assert plain[0] == first[0] == 4  # without swaps: its first choice, right
+    swapping, _ = shield(distances, starts, goals, preference, priorities, seed=957, step=3, agent_ids=ids, swappers=np.array([True, True, False]))
+    assert swapping[0] != first[0] and check_joint_move(grid, starts, swapping).conflict_free
 
 
 @pytest.mark.skipif(__import__("scrimp_runtime.planning.pibt", fromlist=["_pibt"])._pibt is None,
