@@ -147,6 +147,13 @@ def test_the_execution_flags(capsys):
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--turn-speed", "-1", "--no-progress"]) == 2
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--execution", "adg", "--json", "--no-progress"]) == 0
     assert '"execution": "adg"' in capsys.readouterr().out
+    for argv, message in ((["--vehicle-model", "diff", "--execution", "barrier"], "'adg' only"), (["--pause-rate", "-1"], "rate must be >= 0"),
+                          (["--slow", "7:0.5"], "vehicle 7"), (["--pause-rate", "0.1", "--pause-duration", "0"], "duration")):
+        assert main(["run", "--map", "empty-10", "--vehicles", "3", "--no-progress", *argv]) == 2
+        assert message in capsys.readouterr().err, argv
+    with pytest.raises(SystemExit):  # argparse refuses the form itself
+        main(["run", "--map", "empty-10", "--vehicles", "3", "--slow", "1:2"])
+    assert "VEHICLE:FACTOR" in capsys.readouterr().err
 
 
 def test_zenoh_agents_run_ahead_too_and_a_stop_holds_no_agent():
