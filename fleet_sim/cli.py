@@ -92,8 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     execute.add_argument("--turn-speed", type=float, default=0.2, help="adg: m/s at which a vehicle takes a turn (default 0.2)")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--vehicle-model", choices=VEHICLE_MODELS, default="disc", help=(
-        "disc: pushed by a force in any direction; diff: differential drive, along its heading only, turning in place at cell "
-        "centres (with --execution adg) (default disc)"))
+        "disc: pushed by a force in any direction; diff: differential drive, along its heading only, taking a right-angle turn "
+        "on a quarter circle when its next cell is cleared in time, else in place (with --execution adg) (default disc)"))
     physics.add_argument("--max-turn-rate", type=float, default=2.0, help="diff: rad/s (default 2.0)")
     physics.add_argument("--max-turn-accel", type=float, default=4.0, help="diff: rad/s^2 (default 4.0)")
     physics.add_argument("--cell-size", type=float, default=1.0, help="metres per grid cell (default 1.0)")

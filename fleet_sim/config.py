@@ -37,7 +37,8 @@ class VehicleConfig:
     - ``disc``: a disc pushed by a force in any direction, within ``max_speed`` and ``max_acceleration``;
     - ``diff``: differential drive, a round robot that drives only along its heading: forward speed
       within ``max_speed`` (forward only), its change within ``max_acceleration``, turn rate within
-      ``max_turn_rate`` and its change within ``max_turn_acceleration``. It turns in place at cell centres.
+      ``max_turn_rate`` and its change within ``max_turn_acceleration``. It takes a right-angle turn on a
+      quarter circle through the turning cell when its next cell is cleared in time, else in place.
     """
 
     radius: float = 0.3  # m

@@ -42,6 +42,8 @@ _APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
 _CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
 _SWITCH = 0.01  # m: this short of a waypoint with another after it (plus a tick's travel), the vehicle drives on to the next
 _ALIGNED = 0.03  # rad: a differential-drive vehicle rotates in place until its heading is this close to the segment's
+_ARC_SPEED = 0.5  # m/s: a differential-drive vehicle takes a right-angle turn on a quarter circle at this speed
+_ARC_GAIN = 2.0  # rad/s per metre off the circle
 _STEER_LIMIT = 0.3  # rad: a moving one steers back onto its segment below this heading error, else stops and rotates
 _HEADING_GAIN = 4.0  # 1/s: its turn rate per radian of heading error while driving
 _SETTLE_CROSS = 0.05  # m/s: sideways speed above which a vehicle does not speed up along its segment
@@ -69,6 +71,10 @@ class FlowExecutor:
         self.diff = sim.config.vehicle.model == "diff"
         self.forward = np.zeros(n)  # differential drive: forward speed and turn rate, as the wheels hold them
         self.turn = np.zeros(n)
+        self.arc = np.zeros(n, dtype=bool)  # on the quarter circle through the cell where its path turns
+        self.arc_centre = np.zeros((n, 2))  # that cell's inner corner
+        self.arc_sign = np.zeros(n)  # +1 or -1: the way it turns
+        self.arc_exit = np.zeros((n, 2))  # the direction it leaves along
 
     # ------------------------------------------------------------------ the plan
     def progress(self) -> np.ndarray:
@@ -197,8 +203,10 @@ class FlowExecutor:
 
     def drive(self, positions: np.ndarray, stopped: np.ndarray) -> float:
         """Differential drive: the forward speed and turn rate that follow each path, within the wheels'
-        limits, applied for one step; returns the largest distance from a vehicle to its path. A vehicle
-        turns only in place, at a cell centre: it stops at every turn of its path, then rotates."""
+        limits, applied for one step; returns the largest distance from a vehicle to its path. A right-angle
+        turn whose next cell is cleared when the vehicle reaches the turning cell's edge is taken on a
+        quarter circle of half a cell at ``_ARC_SPEED``; any other turn (cleared later, or back the way it
+        came) in place: it stops at the cell centre, then rotates."""
         sim = self.sim
         vehicle, config = sim.config.vehicle, sim.config
         dt = config.dt
@@ -207,10 +215,28 @@ class FlowExecutor:
         straight = (_units(segment) * _units(after)).sum(axis=1) > 0.99
         before = ((points[:, 1] - positions) * _units(segment)).sum(axis=1)
         at_turn = (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed)
-        through = (self.length > 2) & np.where(straight, before < _SWITCH + self.forward * dt, at_turn)
+        through = (self.length > 2) & ~self.arc & np.where(straight, before < _SWITCH + self.forward * dt, at_turn)
         for k in np.flatnonzero(through).tolist():
             self._advance(k)  # on along the next segment (at a turn: stopped there, it rotates next)
         heading = sim.world.headings()
+        radius = config.cell_size / 2
+        # a right-angle turn whose next cell is cleared: a quarter circle of half a cell round the turning cell's inner
+        # corner, from the middle of the edge it enters by to the middle of the edge it leaves by (the disc stays in the
+        # three cells: half a cell from that corner, it clears the diagonal cell by radius - vehicle radius)
+        square = (self.length > 2) & (np.abs((_units(segment) * _units(after)).sum(axis=1)) < 0.01)
+        starts = square & ~self.arc & ~through & (before <= radius + self.forward * dt) & (before > radius - config.waypoint_tolerance)
+        starts &= self.forward > config.settle_speed  # (at the circle's start only: cleared later, it stops at the centre and rotates)
+        for k in np.flatnonzero(starts).tolist():
+            t1, t2 = _units(segment[k : k + 1])[0], _units(after[k : k + 1])[0]
+            if abs(_wrap(np.arctan2(t1[1], t1[0]) - heading[k])) < 0.1:
+                self.arc[k] = True
+                self.arc_centre[k] = points[k, 1] + radius * (t2 - t1)
+                self.arc_sign[k] = np.sign(t1[0] * t2[1] - t1[1] * t2[0])
+                self.arc_exit[k] = t2
+        done = self.arc & (np.abs((np.arctan2(self.arc_exit[:, 1], self.arc_exit[:, 0]) - heading + np.pi) % (2 * np.pi) - np.pi) < 0.02)
+        for k in np.flatnonzero(done).tolist():
+            self.arc[k] = False
+            self._advance(k)  # out of the turn, along the next segment
         driving = self.length > 1
         a = points[:, 0]
         b = np.where(driving[:, None], points[:, 1], a)
@@ -220,7 +246,7 @@ class FlowExecutor:
         offset = positions - (a + tangent * along[:, None])
         worst = float(np.hypot(*offset.T).max())
         error = (np.arctan2(tangent[:, 1], tangent[:, 0]) - heading + np.pi) % (2 * np.pi) - np.pi
-        rotate = driving & (((np.abs(error) > _ALIGNED) & (self.forward < config.settle_speed)) | (np.abs(error) > _STEER_LIMIT))
+        rotate = driving & ~self.arc & (((np.abs(error) > _ALIGNED) & (self.forward < config.settle_speed)) | (np.abs(error) > _STEER_LIMIT))
         on = (self.length > 2) & ((tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1) > 0.99)
         remaining = length - along + np.where(on, np.hypot(*(points[:, 2] - points[:, 1]).T), 0.0)  # straight on through the next cell
         brake = _BRAKING_MARGIN * vehicle.max_acceleration
@@ -231,6 +257,18 @@ class FlowExecutor:
         spin = np.sign(error) * np.minimum(vehicle.max_turn_rate, np.minimum(np.sqrt(2.0 * _BRAKING_MARGIN * vehicle.max_turn_acceleration * np.abs(error)),
                                                                               2 * _APPROACH_GAIN * np.abs(error)))
         turn_goal = np.where(rotate, spin, np.where(driving, steer, 0.0))
+        if square.any():  # slow to the turning speed by the start of the quarter circle
+            entry = np.maximum(before - radius, 0.0)
+            cap = np.sqrt(_ARC_SPEED**2 + 2.0 * brake * entry)
+            speed_goal = np.where(square & ~self.arc & ~rotate, np.minimum(speed_goal, cap), speed_goal)
+        if self.arc.any():  # on the quarter circle: its speed, and the turn rate that keeps it half a cell from the corner
+            out = np.hypot(*(positions - self.arc_centre).T) - radius
+            arc_speed = np.where(stopped, 0.0, min(_ARC_SPEED, vehicle.max_turn_rate * radius * 0.8))
+            arc_turn = self.arc_sign * (self.forward / radius + _ARC_GAIN * out)
+            speed_goal = np.where(self.arc, arc_speed, speed_goal)
+            turn_goal = np.where(self.arc, np.clip(arc_turn, -vehicle.max_turn_rate, vehicle.max_turn_rate), turn_goal)
+            worst = max(worst, float(np.abs(np.where(self.arc, out, 0.0)).max()))
+            worst = max(float(np.hypot(*np.where(self.arc[:, None], 0.0, offset).T).max()), float(np.abs(np.where(self.arc, out, 0.0)).max()))
         noise = config.disturbances.actuator_noise
         if noise:  # (on a moving vehicle's speed only: a standing one holds its brakes)
             speed_goal = np.where(speed_goal > 0, speed_goal + sim.rng.normal(0.0, noise * vehicle.max_acceleration * dt, len(speed_goal)), 0.0)
@@ -238,7 +276,11 @@ class FlowExecutor:
         self.forward = np.clip(self.forward + np.clip(speed_goal - self.forward, -step_v, step_v), 0.0, sim.max_speed)
         step_w = vehicle.max_turn_acceleration * dt
         self.turn = np.clip(self.turn + np.clip(turn_goal - self.turn, -step_w, step_w), -vehicle.max_turn_rate, vehicle.max_turn_rate)
-        arrived = np.flatnonzero((self.length == 2) & (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed))
+        # arrived and slow at the end of its path: along it within the tolerance (it cannot move sideways to take out the
+        # last centimetres across, so those may be up to twice the tolerance)
+        short = np.abs(length - along) < config.waypoint_tolerance
+        arrived = np.flatnonzero((self.length == 2) & ~self.arc & short & (np.hypot(*offset.T) < 2 * config.waypoint_tolerance)
+                                 & (self.forward < config.settle_speed))
         for k in arrived.tolist():
             self._advance(k)
         sim.world.drive(self.forward, self.turn)
