@@ -267,7 +267,7 @@ class FlowExecutor:
             arc_turn = self.arc_sign * (self.forward / radius + _ARC_GAIN * out)
             speed_goal = np.where(self.arc, arc_speed, speed_goal)
             turn_goal = np.where(self.arc, np.clip(arc_turn, -vehicle.max_turn_rate, vehicle.max_turn_rate), turn_goal)
-            worst = max(worst, float(np.abs(np.where(self.arc, out, 0.0)).max()))
+            # (on the circle, the distance from it; elsewhere from the segment)
             worst = max(float(np.hypot(*np.where(self.arc[:, None], 0.0, offset).T).max()), float(np.abs(np.where(self.arc, out, 0.0)).max()))
         noise = config.disturbances.actuator_noise
         if noise:  # (on a moving vehicle's speed only: a standing one holds its brakes)
