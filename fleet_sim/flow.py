@@ -66,7 +66,6 @@ class FlowExecutor:
         self.points = np.repeat(sim.world.cell_centres(sim.cells)[:, None, :], _AHEAD + 1, axis=1)  # their centres, in metres
         self.pending: list[list[int]] = [[] for _ in range(n)]  # lifelong: steps at which a goal is reached, not yet driven
         self.reached_goals = 0
-        self.stopped_time = np.zeros(n)
         self.waiting_since = np.full(n, np.inf)  # when each vehicle began to wait for a move it may not take yet
         self.diff = sim.config.vehicle.model == "diff"
         self.forward = np.zeros(n)  # differential drive: forward speed and turn rate, as the wheels hold them
@@ -107,8 +106,6 @@ class FlowExecutor:
     def clear(self, positions: np.ndarray, stopped: np.ndarray) -> None:
         """Clear every vehicle into its next cells as far as the order and the footprints allow."""
         sim, schedule = self.sim, self.schedule
-        half = sim.config.cell_size / 2
-        reach = sim.config.vehicle.radius + sim.config.clearance
         changed = False
         now = sim.world.time
         for k in np.flatnonzero(~stopped & (self.length <= _AHEAD)).tolist():
@@ -119,9 +116,7 @@ class FlowExecutor:
                         self.waiting_since[k] = min(self.waiting_since[k], now)  # it stands and waits for the order
                     break
                 cell = np.array(move[1])
-                centre = sim.world.cell_centres(cell[None])[0]
-                gap = np.maximum(np.abs(positions - centre) - half, 0.0)
-                inside = np.hypot(gap[:, 0], gap[:, 1]) < reach
+                inside = sim.footprints_in(positions, cell[None])[0]
                 inside[k] = False
                 if inside.any():
                     if self.length[k] == 1:
@@ -130,7 +125,7 @@ class FlowExecutor:
                 self.waiting_since[k] = np.inf
                 step, _ = schedule.enter(k)
                 self.path_cells[k, self.length[k]] = cell
-                self.points[k, self.length[k]] = centre
+                self.points[k, self.length[k]] = sim.world.cell_centres(cell[None])[0]
                 self.path_steps[k, self.length[k]] = step
                 self.length[k] += 1
                 changed = True
@@ -233,7 +228,7 @@ class FlowExecutor:
                 self.arc_centre[k] = points[k, 1] + radius * (t2 - t1)
                 self.arc_sign[k] = np.sign(t1[0] * t2[1] - t1[1] * t2[0])
                 self.arc_exit[k] = t2
-        done = self.arc & (np.abs((np.arctan2(self.arc_exit[:, 1], self.arc_exit[:, 0]) - heading + np.pi) % (2 * np.pi) - np.pi) < 0.02)
+        done = self.arc & (np.abs(_wrap(np.arctan2(self.arc_exit[:, 1], self.arc_exit[:, 0]) - heading)) < 0.02)
         for k in np.flatnonzero(done).tolist():
             self.arc[k] = False
             self._advance(k)  # out of the turn, along the next segment
@@ -245,7 +240,7 @@ class FlowExecutor:
         along = np.clip(((positions - a) * tangent).sum(axis=1), 0.0, length)
         offset = positions - (a + tangent * along[:, None])
         worst = float(np.hypot(*offset.T).max())
-        error = (np.arctan2(tangent[:, 1], tangent[:, 0]) - heading + np.pi) % (2 * np.pi) - np.pi
+        error = _wrap(np.arctan2(tangent[:, 1], tangent[:, 0]) - heading)
         rotate = driving & ~self.arc & (((np.abs(error) > _ALIGNED) & (self.forward < config.settle_speed)) | (np.abs(error) > _STEER_LIMIT))
         on = (self.length > 2) & ((tangent * _units(points[:, 2] - points[:, 1])).sum(axis=1) > 0.99)
         remaining = length - along + np.where(on, np.hypot(*(points[:, 2] - points[:, 1]).T), 0.0)  # straight on through the next cell
@@ -296,40 +291,28 @@ class FlowExecutor:
 
     # ------------------------------------------------------------------ the run
     def run(self, progress: Callable[[float, int, int], None] | None = None):
-        from .sim import Frame
+        from .sim import Frame, Watch
 
         sim = self.sim
         config, world = sim.config, sim.world
-        radius = config.vehicle.radius
         stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0}
         steps, completed_at = 0, None
         last_step_time = -np.inf
-        min_separation, max_tracking, max_speed, max_accel = np.inf, 0.0, 0.0, 0.0
-        previous_velocities = None
+        max_tracking = 0.0
+        watch = Watch(config, len(sim.ids), accelerations=not self.diff)  # (a diff drive's: along its heading, below)
         max_forward_accel = max_turn_rate = max_turn_accel = 0.0  # differential drive: the wheels' own limits
         frames = []
         next_frame = 0.0
-        upper = np.triu_indices(len(sim.ids), k=1)
         began = time.perf_counter()
         while True:
             positions, velocities = world.state()
-            speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+            speeds = watch.observe(positions, velocities)
             stopped = sim._stopped_now()
-            if len(sim.ids) > 1:
-                delta = positions[:, None, :] - positions[None, :, :]
-                separation = np.hypot(delta[..., 0], delta[..., 1])[upper] - 2 * radius
-                min_separation = min(min_separation, float(separation.min()))
-            max_speed = max(max_speed, float(speeds.max()))
-            if previous_velocities is not None and not self.diff:
-                change = (velocities - previous_velocities) / config.dt
-                max_accel = max(max_accel, float(np.hypot(change[:, 0], change[:, 1]).max()))
-            previous_velocities = velocities
             done = self.progress()
             for k, arrivals in enumerate(self.pending):  # lifelong: a goal counts once the vehicle has driven there
                 while arrivals and done[k] >= arrivals[0]:
                     arrivals.pop(0)
                     self.reached_goals += 1
-            self.stopped_time += (speeds < config.settle_speed) * config.dt
             if sim.frame_interval is not None and world.time >= next_frame:
                 frames.append(Frame(world.time, positions.copy(), self._ends(), sim.goals.copy()))
                 next_frame += sim.frame_interval
@@ -364,11 +347,10 @@ class FlowExecutor:
         if sim.frame_interval is not None:
             positions, _ = world.state()
             frames.append(Frame(world.time, positions.copy(), sim.targets.copy(), sim.goals.copy()))
-        if self.diff:
-            max_accel = max_forward_accel  # (the acceleration along the heading: a turning wheel base has no other limit)
-        extremes = (min_separation, max_tracking, max_speed, max_accel)
+        max_accel = max_forward_accel if self.diff else watch.max_accel  # (a diff drive's along its heading: it has no other limit)
+        extremes = (watch.min_separation, max_tracking, watch.max_speed, max_accel)
         report = sim._report(stats, steps, self.reached_goals, completed_at, extremes, wall, frames)
-        report.time_stopped_per_vehicle_s = round(float(self.stopped_time.mean()), 3)
+        report.time_stopped_per_vehicle_s = round(float(watch.stopped_time.mean()), 3)
         if self.diff:
             report.max_turn_rate_rps = round(max_turn_rate, 4)
             report.max_turn_acceleration_rps2 = round(max_turn_accel, 4)
@@ -379,9 +361,9 @@ class FlowExecutor:
         return self.path_cells[np.arange(len(self.length)), self.length - 1].copy()
 
 
-def _wrap(angle: float) -> float:
-    """An angle in (-pi, pi]."""
-    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+def _wrap(angle):
+    """Angles (a number or an array) into [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
 def _units(vectors: np.ndarray) -> np.ndarray:

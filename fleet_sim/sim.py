@@ -102,6 +102,35 @@ class SimReport:
         return data
 
 
+class Watch:
+    """What every tick of a run measures, whichever the execution: the least gap between two vehicles, the
+    top speed, the top acceleration (of the velocity vector; ``accelerations=False`` leaves it to the caller)
+    and how long each vehicle stood still (slower than ``settle_speed``)."""
+
+    def __init__(self, config: SimConfig, vehicles: int, accelerations: bool = True) -> None:
+        self.config, self.accelerations = config, accelerations
+        self.upper = np.triu_indices(vehicles, k=1)
+        self.min_separation, self.max_speed, self.max_accel = np.inf, 0.0, 0.0
+        self.previous = None
+        self.stopped_time = np.zeros(vehicles)
+
+    def observe(self, positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+        """Account one tick; returns the vehicles' speeds."""
+        config = self.config
+        speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+        self.stopped_time += (speeds < config.settle_speed) * config.dt
+        if len(positions) > 1:
+            delta = positions[:, None, :] - positions[None, :, :]
+            separation = np.hypot(delta[..., 0], delta[..., 1])[self.upper] - 2 * config.vehicle.radius
+            self.min_separation = min(self.min_separation, float(separation.min()))
+        self.max_speed = max(self.max_speed, float(speeds.max()))
+        if self.accelerations and self.previous is not None:
+            change = (velocities - self.previous) / config.dt
+            self.max_accel = max(self.max_accel, float(np.hypot(change[:, 0], change[:, 1]).max()))
+        self.previous = velocities
+        return speeds
+
+
 class FleetSim:
     """One run: ``FleetSim(grid, starts, goals, planner, config, seed).run() -> SimReport``."""
 
@@ -178,17 +207,21 @@ class FleetSim:
         waiting = np.flatnonzero(np.any(self.targets != self.cells, axis=1) & ~self.entering & ~stopped)
         if not len(waiting):
             return
-        half = self.config.cell_size / 2
-        reach = self.config.vehicle.radius + self.config.clearance
-        centres = self.world.cell_centres(self.targets[waiting])  # (W, 2)
-        gap = np.maximum(np.abs(positions[None, :, :] - centres[:, None, :]) - half, 0.0)  # (W, N, 2)
-        inside = np.hypot(gap[..., 0], gap[..., 1]) < reach
+        inside = self.footprints_in(positions, self.targets[waiting])  # (W, N)
         inside[np.arange(len(waiting)), waiting] = False
         flat = self.targets[:, 0] * self.grid.width + self.targets[:, 1]
         claimed = np.zeros(self.grid.height * self.grid.width, dtype=bool)
         claimed[flat[self.entering]] = True
         clear = ~inside.any(axis=1) & ~claimed[flat[waiting]]
         self.entering[waiting[clear]] = True
+
+    def footprints_in(self, positions: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """``(C, N)``: whether vehicle n's footprint, plus ``clearance``, reaches into cell c (of ``cells (C, 2)``)."""
+        half = self.config.cell_size / 2
+        reach = self.config.vehicle.radius + self.config.clearance
+        centres = self.world.cell_centres(cells)  # (C, 2)
+        gap = np.maximum(np.abs(positions[None, :, :] - centres[:, None, :]) - half, 0.0)  # (C, N, 2)
+        return np.hypot(gap[..., 0], gap[..., 1]) < reach
 
     def _arrivals(self, positions: np.ndarray, speeds: np.ndarray) -> np.ndarray:
         """Mark vehicles that reached their target; returns the ``(N,)`` bool of settled vehicles."""
@@ -247,33 +280,20 @@ class FleetSim:
 
             return FlowExecutor(self).run(progress)
         config, world = self.config, self.world
-        radius = config.vehicle.radius
         stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0}
         steps, goals_reached, completed_at = 0, 0, None
         last_step_time = -np.inf
-        min_separation, max_tracking, max_speed, max_accel = np.inf, 0.0, 0.0, 0.0
-        previous_velocities = None
+        max_tracking = 0.0
+        watch = Watch(config, len(self.ids))
         frames: list[Frame] = []
         next_frame = 0.0
-        upper = np.triu_indices(len(self.ids), k=1)
-        stopped_time = np.zeros(len(self.ids))
         began = time.perf_counter()
         while True:
             positions, velocities = world.state()
-            speeds = np.hypot(velocities[:, 0], velocities[:, 1])
-            stopped_time += (speeds < config.settle_speed) * config.dt
+            speeds = watch.observe(positions, velocities)
             stopped = self._stopped_now()
             settled = self._arrivals(positions, speeds)
-            if len(self.ids) > 1:
-                delta = positions[:, None, :] - positions[None, :, :]
-                separation = np.hypot(delta[..., 0], delta[..., 1])[upper] - 2 * radius
-                min_separation = min(min_separation, float(separation.min()))
             max_tracking = max(max_tracking, self._tracking_error(positions))
-            max_speed = max(max_speed, float(speeds.max()))
-            if previous_velocities is not None:
-                change = (velocities - previous_velocities) / config.dt
-                max_accel = max(max_accel, float(np.hypot(change[:, 0], change[:, 1]).max()))
-            previous_velocities = velocities
             if self.frame_interval is not None and world.time >= next_frame:
                 frames.append(Frame(world.time, positions.copy(), self.targets.copy(), self.goals.copy()))
                 next_frame += self.frame_interval
@@ -298,9 +318,9 @@ class FleetSim:
         if self.frame_interval is not None:
             positions, _ = world.state()
             frames.append(Frame(world.time, positions.copy(), self.targets.copy(), self.goals.copy()))
-        extremes = (min_separation, max_tracking, max_speed, max_accel)
+        extremes = (watch.min_separation, max_tracking, watch.max_speed, watch.max_accel)
         report = self._report(stats, steps, goals_reached, completed_at, extremes, wall, frames)
-        report.time_stopped_per_vehicle_s = round(float(stopped_time.mean()), 3)
+        report.time_stopped_per_vehicle_s = round(float(watch.stopped_time.mean()), 3)
         return report
 
     def _report(self, stats, steps, goals_reached, completed_at, extremes, wall, frames) -> SimReport:

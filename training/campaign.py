@@ -42,15 +42,13 @@ import numpy as np
 
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import SETTLE_MODES, Planner
-from scrimp_runtime.world.families import family_map
 from scrimp_runtime.world.keyed_random import keyed_hash
-from scrimp_runtime.world.scenario import random_instance, random_instance_on
 
 from .checkpoints import save_weights
 from .config import make_config
 from .demonstrations import DEMO_FAMILIES, DemonstrationStore
 from .expert import ExpertConfig
-from .relabel import RANDOM_DENSITY, relabel
+from .relabel import family_instance, relabel
 
 BUNDLED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "compact-paper-754k.pt"
 SELECTION_KEY = 0x5E1EC7  # selection instances: seeds keyed by it, below 2**32 (training draws seeds with bit 62 set)
@@ -62,14 +60,8 @@ def selection_instances(families: list[str], side: int, agents: int, count: int)
     for family in families:
         for index in range(count):
             seed = int(keyed_hash(SELECTION_KEY, DEMO_FAMILIES.index(family), index)[0] & np.uint64(0x7FFFFFFF)) | 0x80000000
-            out.append((family, _selection_instance(family, side, agents, seed)))
+            out.append((family, family_instance(family, side, agents, seed)))
     return out
-
-
-def _selection_instance(family: str, side: int, agents: int, seed: int):
-    if family == "random":
-        return random_instance(seed, agents, side, RANDOM_DENSITY)
-    return random_instance_on(family_map(family, side, seed), agents, seed)
 
 
 def select(model, instances: list[tuple[str, object]], max_steps: int = 256) -> dict:

@@ -46,12 +46,16 @@ RELABEL_FAMILIES = DEMO_FAMILIES  # "random": the paper's random worlds (30% obs
 RANDOM_DENSITY = 0.3
 
 
+def family_instance(family: str, side: int, agents: int, seed: int) -> Instance:
+    """An instance of ``family`` (``RELABEL_FAMILIES``) of ``side`` cells and ``agents`` agents from ``seed``."""
+    if family == "random":
+        return random_instance(seed, agents, side, RANDOM_DENSITY)
+    return random_instance_on(family_map(family, side, seed), agents, seed)
+
+
 def training_instance(family: str, side: int, agents: int, seed: int) -> Instance:
     """An instance of ``family`` from a seed with ``TRAINING_SEED_BIT`` set (never an evaluation set's)."""
-    key = TRAINING_SEED_BIT | (int(seed) & (TRAINING_SEED_BIT - 1))
-    if family == "random":
-        return random_instance(key, agents, side, RANDOM_DENSITY)
-    return random_instance_on(family_map(family, side, key), agents, key)
+    return family_instance(family, side, agents, TRAINING_SEED_BIT | (int(seed) & (TRAINING_SEED_BIT - 1)))
 
 
 @dataclass(frozen=True)
