@@ -10,7 +10,7 @@ The distance fields of the 1024 goals are computed before timing and reported se
 
     python benchmarks/bench_world.py --json [--reference-python .venv-pogema/bin/python]
 
-POGEMA pins numpy <= 1.26: give an interpreter that has it (``benchmarks/setup_pogema.sh`` makes one),
+POGEMA pins numpy <= 1.26: give an interpreter that has it (``scripts/setup_pogema.sh`` makes one),
 or run where ``import pogema`` works. Ours and the reference alternate, ``--repeats`` times each, and
 the medians are compared: on a shared machine only the ratio is meaningful.
 """
@@ -135,7 +135,7 @@ def main() -> int:
         cases.append(single_world_rates(1024, 256, args.seconds, args.seed))
     result = {"benchmark": "bench_world", "numpy": np.__version__, "repeats": args.repeats, "cases": cases}
     if pogema is None:
-        result["note"] = "POGEMA reference not measured: run benchmarks/setup_pogema.sh and pass --reference-python"
+        result["note"] = "POGEMA reference not measured: run scripts/setup_pogema.sh and pass --reference-python"
     print(json.dumps(result, indent=2))
     return 0
 

@@ -1,6 +1,6 @@
 """POGEMA's random-action step rate, the reference of bench_world.py (run in an interpreter with pogema).
 
-POGEMA pins numpy <= 1.26, so it lives in its own virtual environment (benchmarks/setup_pogema.sh);
+POGEMA pins numpy <= 1.26, so it lives in its own virtual environment (scripts/setup_pogema.sh);
 bench_world.py runs this script there, interleaved with its own measurements. Prints one JSON object.
 """
 
