@@ -25,6 +25,7 @@ order of the instances, so every way gives the same rows (timings aside).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -105,7 +106,7 @@ def _worker_planner(instance: Instance):
 
 
 def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
-    result = _worker_planner(instance).solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
+    result = _worker_planner(instance).solve(instance.starts, instance.goals, max_steps=instance.max_steps or MAX_STEPS)
     return result.metrics, result.seconds_per_step
 
 
@@ -147,8 +148,9 @@ def load_reference(name: str):
 
 def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float, tuple[str, str | None]]:
     solve = _WORKER["reference"]
+    max_steps = instance.max_steps or MAX_STEPS
     started = time.perf_counter()
-    answer = tuple(solve(instance, MAX_STEPS))
+    answer = tuple(solve(instance, max_steps))
     seconds = time.perf_counter() - started
     if len(answer) not in (2, 4):
         raise ScrimpError(f"a reference planner returns (paths, solved) or (paths, solved, outcome, reason), got {len(answer)} items")
@@ -158,7 +160,7 @@ def _run_reference(instance: Instance) -> tuple[EpisodeMetrics, float, tuple[str
         raise ScrimpError(f"a reference planner's outcome is one of {', '.join(OUTCOMES)}, 'solved' exactly when solved; got {outcome!r} with solved={solved}")
     metrics = path_metrics(paths, instance.goals)
     if not solved:  # the planner gave up: no solution, as the paper counts ODrM*'s time-outs
-        metrics = EpisodeMetrics(MAX_STEPS, False, metrics.max_reached, 0.0, metrics.num_agents, metrics.individual_success_rate, metrics.sum_of_costs, metrics.makespan)
+        metrics = dataclasses.replace(metrics, episode_length=max_steps, solved=False, collision_rate=0.0)
     return metrics, seconds / max(1, len(paths) - 1), (outcome, reason)
 
 

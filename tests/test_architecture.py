@@ -15,9 +15,12 @@ ALLOWED = {
     "env": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.env"},
     "planning": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.planning"},
     "fleet": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.planning", "scrimp_runtime.fleet"},
+    # glue to other ecosystems, on top of the deployment path (the runtime's layers never import it)
+    "integrations": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.planning", "scrimp_runtime.integrations"},
 }
 # third-party packages that only some layers may touch (even lazily, inside a function)
-EXTERNAL = {"onnxruntime": {"planning"}, "zenoh": {"fleet"}}
+EXTERNAL = {"onnxruntime": {"planning"}, "zenoh": {"fleet"}, "pogema": {"integrations"}, "pogema_toolbox": {"integrations"},
+            "gymnasium": {"integrations"}, "pydantic": {"integrations"}}
 NEVER = {"torch", "training", "exporter", "fleet_sim", "onnx"}
 
 
@@ -57,7 +60,7 @@ MODULES = sorted(RUNTIME.rglob("*.py"))
 
 
 def test_the_layers_are_subpackages():
-    assert {p.parent.name for p in MODULES if p.parent != RUNTIME} == set(ALLOWED)
+    assert {p.relative_to(RUNTIME).parts[0] for p in MODULES if p.parent != RUNTIME} == set(ALLOWED)
     top = {p.stem for p in MODULES if p.parent == RUNTIME}
     assert top == {"__init__", "__main__", "errors", "evaluation", "cli", "distributed"}
 

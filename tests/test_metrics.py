@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from scrimp_runtime import EpisodeMetrics, EpisodeRecorder, summarize
+from scrimp_runtime.world.metrics import pogema_metrics, summarize_pogema
 
 F, T = False, True
 
@@ -52,6 +53,7 @@ def test_hand_computed_solved_episode():
         "individual_success_rate": 1.0,
         "sum_of_costs": 9,
         "makespan": 5,
+        "on_goal_throughout": 0,
         "cooperative_success_rate": 1.0,
     }
 
@@ -129,7 +131,7 @@ def test_batched_recorder_restart_leaves_other_worlds_alone():
 
     recorder.restart(np.array([0]), np.array([[F, T]]))
     assert recorder.finish(1) == before_world_1
-    assert recorder.finish(0) == EpisodeMetrics(0, False, 1, 0.0, 2, 0.5, 0 + 0, 0)
+    assert recorder.finish(0) == EpisodeMetrics(0, False, 1, 0.0, 2, 0.5, 0 + 0, 0, on_goal_throughout=1)
 
     recorder.record(np.array([[F, F], [T, F]]), np.array([[F, T], [F, T]]))
     assert recorder.finish(0) == EpisodeMetrics(
@@ -141,6 +143,7 @@ def test_batched_recorder_restart_leaves_other_worlds_alone():
         individual_success_rate=0.5,
         sum_of_costs=1 + 0,
         makespan=1,
+        on_goal_throughout=1,  # agent 1, on its goal from the restart on
     )
     assert recorder.finish(1) == EpisodeMetrics(
         episode_length=3,
@@ -202,3 +205,23 @@ def test_summarize_single_episode():
 def test_summarize_refuses_an_empty_list():
     with pytest.raises(ValueError, match="at least one episode"):
         summarize([])
+
+
+# ----------------------------------------------------------------------------- POGEMA's definitions
+def test_pogema_counts_an_agent_resting_on_its_goal_as_one_step_and_an_episode_as_at_least_one():
+    recorder = EpisodeRecorder(np.array([T, F]))  # agent 0 starts on its goal and never leaves it
+    play(recorder, [([F, F], [T, F]), ([F, F], [T, T])])
+    m = recorder.finish()
+    assert (m.sum_of_costs, m.makespan, m.on_goal_throughout) == (0 + 2, 2, 1)
+    assert pogema_metrics(m) == {"CSR": 1.0, "ISR": 1.0, "SoC": 1 + 2, "makespan": 2, "ep_length": 2}
+    solved_at_start = EpisodeRecorder(np.array([T, T])).finish()
+    assert pogema_metrics(solved_at_start) == {"CSR": 1.0, "ISR": 1.0, "SoC": 2, "makespan": 1, "ep_length": 1}
+
+
+def test_pogema_and_our_definitions_agree_when_no_agent_rests_on_its_goal_throughout():
+    recorder = EpisodeRecorder(np.array([F, F]))
+    play(recorder, SCRIPT)
+    m = recorder.finish()
+    assert pogema_metrics(m) == {"CSR": 1.0, "ISR": 1.0, "SoC": m.sum_of_costs, "makespan": m.makespan, "ep_length": m.episode_length}
+    assert summarize_pogema([m, EpisodeRecorder(np.array([T, T])).finish()]) == {
+        "CSR": 1.0, "ISR": 1.0, "SoC": (9 + 2) / 2, "makespan": (5 + 1) / 2, "ep_length": (5 + 1) / 2}

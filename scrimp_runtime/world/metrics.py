@@ -11,6 +11,14 @@
   it equals SR).
 - Sum of costs: per agent, the step after which it never left its goal again (the episode length for
   agents not on goal at the end), summed. Makespan: the largest of those.
+
+POGEMA's own definitions (``pogema.wrappers.metrics`` for ``on_target="nothing"``, its one-shot mode where
+agents stay on their targets, as here) are ``pogema_metrics`` of the same episode. They differ from ours
+in one case only: POGEMA checks who is on goal after each step, never before the first, so an agent that
+stands on its goal from the start to the end costs 1 there and 0 here, and an episode lasts at least one
+step (``ep_length``, which is our EL of a solved episode and the step limit otherwise). CSR and ISR are the
+same numbers. Lifelong throughput (arrivals per step, ``planning.lifelong``) is POGEMA's
+``avg_throughput`` as it is.
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ class EpisodeMetrics:
     individual_success_rate: float
     sum_of_costs: int
     makespan: int
+    on_goal_throughout: int = 0  # agents on their goal from the start to the end (cost 0 here, 1 in POGEMA)
 
     @property
     def cooperative_success_rate(self) -> float:
@@ -108,6 +117,7 @@ class EpisodeRecorder:
             individual_success_rate=float((arrival_row >= 0).mean()) if num else 1.0,
             sum_of_costs=int(arrival.sum()),
             makespan=int(arrival.max()) if num else 0,
+            on_goal_throughout=int((arrival_row == 0).sum()),
         )
 
 
@@ -121,6 +131,26 @@ def path_metrics(paths: np.ndarray, goals: np.ndarray) -> EpisodeMetrics:
     for positions in paths[1:]:
         recorder.record(hit, np.all(positions == goals, axis=1))
     return recorder.finish()
+
+
+def pogema_metrics(metrics: EpisodeMetrics) -> dict[str, float | int]:
+    """The episode in POGEMA's definitions (``on_target="nothing"``, this module's docstring): ``CSR``, ``ISR``,
+    ``SoC``, ``makespan`` and ``ep_length``, the numbers POGEMA's metric wrappers report at its end."""
+    return {
+        "CSR": metrics.cooperative_success_rate,
+        "ISR": metrics.individual_success_rate,
+        "SoC": metrics.sum_of_costs + metrics.on_goal_throughout,
+        "makespan": max(1, metrics.makespan),
+        "ep_length": max(1, metrics.episode_length),
+    }
+
+
+def summarize_pogema(episodes: Iterable[EpisodeMetrics]) -> dict[str, float]:
+    """The means over episodes of ``pogema_metrics`` (what pogema-toolbox's tables average)."""
+    rows = [pogema_metrics(e) for e in episodes]
+    if not rows:
+        raise ValueError("summarize_pogema needs at least one episode")
+    return {key: float(np.mean([row[key] for row in rows])) for key in rows[0]}
 
 
 def summarize(episodes: Iterable[EpisodeMetrics]) -> dict[str, float | int | None]:

@@ -33,15 +33,23 @@ PAPER_NUM_AGENTS = 8
 
 @dataclass(frozen=True, eq=False)
 class Instance:
-    """A MAPF instance: ``grid``, ``starts (N, 2)`` and ``goals (N, 2)`` as ``(row, col)``."""
+    """A MAPF instance: ``grid``, ``starts (N, 2)`` and ``goals (N, 2)`` as ``(row, col)``.
+
+    ``max_steps`` is the instance's own step limit where it comes with one (a POGEMA config's
+    ``max_episode_steps``); ``None``: the evaluation's.
+    """
 
     grid: GridMap
     starts: np.ndarray
     goals: np.ndarray
     name: str = ""
     seed: int | None = field(default=None, compare=False)
+    max_steps: int | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
+        if self.max_steps is not None and (isinstance(self.max_steps, (bool, np.bool_)) or not isinstance(self.max_steps, (int, np.integer))
+                                           or self.max_steps < 1):
+            raise InstanceError(f"an instance's max_steps must be None or an integer >= 1, got {self.max_steps!r}")
         starts = _as_cells(self.starts, "starts")
         goals = _as_cells(self.goals, "goals")
         if len(starts) != len(goals):

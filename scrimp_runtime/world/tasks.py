@@ -88,19 +88,22 @@ class TaskStream:
 def free_flow_arrivals(distances: DistanceCache, stream: TaskStream, steps: int) -> np.ndarray:
     """``(N,)``: the goals each agent of ``stream`` would reach within ``steps`` steps alone on the map,
     one cell a step along shortest paths from its start (the bound of lifelong throughput)."""
-    counts = np.zeros(stream.num_agents, dtype=np.int64)
-    for agent in range(stream.num_agents):
-        if not stream.has_tasks(agent):
-            continue
-        here, spent, j = tuple(int(v) for v in stream.starts[agent]), 0, 0
-        while True:
-            goal = stream.goal(agent, j)
-            spent += int(distances.distances(np.array([goal]), np.array([here]))[0])
-            if spent > steps:
-                break
-            counts[agent] += 1
-            here, j = goal, j + 1
-    return counts
+    return np.array([len(free_flow_goals(distances, stream, agent, steps)) - 1 if stream.has_tasks(agent) else 0
+                     for agent in range(stream.num_agents)], dtype=np.int64)
 
 
-__all__ = ["TaskStream", "free_flow_arrivals"]
+def free_flow_goals(distances: DistanceCache, stream: TaskStream, agent: int, steps: int) -> list[tuple[int, int]]:
+    """Agent ``agent``'s goals in order, up to the first it would not reach within ``steps`` steps alone on the
+    map (``free_flow_arrivals``' walk), that one included: no planner reaches more of them in ``steps`` steps, so
+    these goals are every task a run of that length can hand out (a finite goal list for another simulator)."""
+    here, spent, j, goals = tuple(int(v) for v in stream.starts[agent]), 0, 0, []
+    while True:
+        goal = stream.goal(agent, j)
+        goals.append(goal)
+        spent += int(distances.distances(np.array([goal]), np.array([here]))[0])
+        if spent > steps or not stream.has_tasks(agent):
+            return goals
+        here, j = goal, j + 1
+
+
+__all__ = ["TaskStream", "free_flow_arrivals", "free_flow_goals"]
