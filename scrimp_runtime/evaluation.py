@@ -38,9 +38,9 @@ import numpy as np
 
 from .distributed import FunctionActor, actor_count, cluster_nodes, connect, ordered_map, remote_class
 from .errors import ScrimpError
-from .world.grid import load_map
+from .world.grid import load_map, read_text_file
 from .world.keyed_random import keyed_hash
-from .world.metrics import COLUMNS, EpisodeMetrics, path_metrics, summarize
+from .world.metrics import COLUMNS, EpisodeMetrics, path_metrics, summarize, summarize_pogema
 from .planning.pibt import CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, SHIELD_PRIORITIES
 from .planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from .planning.tie_breaking import holds_goals
@@ -57,6 +57,7 @@ class Case:
     side: int
     density: float
     label: str = ""
+    pogema: bool = False  # POGEMA's instances (--pogema): the rows report POGEMA's metric definitions too
 
     @property
     def name(self) -> str:
@@ -271,6 +272,8 @@ def _rows(method: str, runner, cases: list[tuple[Case, list[Instance]]], results
                | summarize(metrics) | {"seconds_per_step": float(np.mean(times))})
         if runner is _run_reference:
             row |= _outcomes(instances, [r[2] for r in results[k]])
+        if case.pogema:
+            row["pogema"] = summarize_pogema(metrics)
         rows.append(row)
     return rows
 
@@ -444,6 +447,12 @@ def markdown_table(rows: list[dict]) -> str:
     why = [f"- {r['method']}, {r['case']}: {outcome_summary(r['outcomes'])}" for r in rows if r.get("unsolved")]
     if why:
         lines += ["", "Unsolved by the reference planners (proved unsolvable: no plan within the step limit exists):", *why]
+    pogema = [r for r in rows if "pogema" in r]
+    if pogema:
+        lines += ["", "The same episodes in POGEMA's definitions (pogema-toolbox's columns; docs/pogema.md says where they differ from ours):", "",
+                  "| method | case | CSR | ISR | SoC | makespan | ep_length |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['case']} | {p['CSR']:.3f} | {p['ISR']:.3f} | {p['SoC']:.1f} | {p['makespan']:.1f} | {p['ep_length']:.1f} |"
+                  for r in rows if (p := r.get("pogema"))]
     return "\n".join(lines) + "\n\n" + COLUMNS + "\n"
 
 
@@ -484,6 +493,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--map", help="a MovingAI .map file (with --scen)")
     parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map")
     parser.add_argument("--agents", default="", help="team sizes for --scen, comma separated")
+    parser.add_argument("--pogema", metavar="CONFIG",
+                        help="POGEMA's instances: a pogema-toolbox evaluation config (YAML or JSON; its environment section: GridConfig"
+                             " fields, grid_search lists, on_target 'nothing'), each variant built as the toolbox builds it and played for"
+                             " its max_episode_steps; the rows add POGEMA's metric definitions (needs the pogema extra, in"
+                             " .venv-pogema: scripts/setup_pogema.sh)")
+    parser.add_argument("--pogema-maps", action="append", default=[], metavar="MAPS",
+                        help="with --pogema: a YAML file of named maps to register with the toolbox (its map_name entries), repeatable")
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
     parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
@@ -527,6 +543,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def pogema_cases(path: str, maps: list[str] = ()) -> list[tuple[Case, list[Instance]]]:
+    """The instances of a pogema-toolbox evaluation config (``integrations.pogema.evaluation_instances``), one case
+    per variant with its seeds left out, in the config's order; ``maps``: YAML files of named maps to register first."""
+    try:
+        from .integrations.pogema import evaluation_instances
+        import yaml
+        from pogema_toolbox.registry import ToolboxRegistry
+    except ImportError as error:
+        raise ScrimpError(f"--pogema needs POGEMA and its toolbox ({error}): pip install 'scrimp[pogema]' (it pins numpy <= 1.26:"
+                          " scripts/setup_pogema.sh makes .venv-pogema)") from None
+    for file in maps:
+        named = yaml.safe_load(read_text_file(Path(file), "a maps file"))
+        if not isinstance(named, dict):
+            raise ScrimpError(f"{file}: a maps file maps names to map texts")
+        ToolboxRegistry.get_state()  # (sets the registry's logger up, which registering a known name warns through)
+        ToolboxRegistry.register_maps(named)
+    text = read_text_file(Path(path), "a POGEMA config")
+    try:
+        config = json.loads(text) if Path(path).suffix == ".json" else yaml.safe_load(text)
+    except (ValueError, yaml.YAMLError) as error:
+        raise ScrimpError(f"{path}: not a YAML or JSON config: {error}") from None
+    section = config.get("environment", config) if isinstance(config, dict) else None
+    on_target = section.get("on_target") if isinstance(section, dict) else None
+    if "restart" in (on_target.get("grid_search", ()) if isinstance(on_target, dict) else (on_target,)):
+        raise ScrimpError(f"{path}: on_target 'restart' (lifelong): scrimp-eval --pogema plays one-shot instances; run a lifelong POGEMA"
+                          " config through pogema-toolbox with the registered algorithm (docs/pogema.md)")
+    grouped: dict[str, list[Instance]] = {}
+    for label, instance in evaluation_instances(config):
+        if instance.max_steps is None:
+            raise ScrimpError(f"{path}: {label}: no max_episode_steps")
+        grouped.setdefault(label, []).append(instance)
+    cases = []
+    for label, instances in grouped.items():
+        first = instances[0]
+        cases.append((Case(first.num_agents, max(first.grid.shape), float(first.grid.obstacles.mean()), f"pogema: {label}", pogema=True), instances))
+    return cases
+
+
 def _team_sizes(text: str) -> list[int]:
     try:
         sizes = [int(a) for a in text.split(",")]
@@ -556,6 +610,10 @@ def main(argv: list[str] | None = None) -> int:
             chosen = [c for c in chosen if c.agents <= args.max_agents]
         for case in chosen:
             cases.append((case, case.instances(args.episodes, args.seed)))
+        if args.pogema:
+            cases += pogema_cases(args.pogema, args.pogema_maps)
+        elif args.pogema_maps:
+            raise ScrimpError("--pogema-maps goes with --pogema")
         if args.scen:
             if not args.map or not args.agents:
                 raise ScrimpError("--scen needs --map and --agents")
@@ -566,7 +624,7 @@ def main(argv: list[str] | None = None) -> int:
                     label = f"{Path(scen).stem} / {n} agents"
                     cases.append((Case(n, max(grid.shape), float(grid.obstacles.mean()), label), [Instance(grid, starts, goals, name=label)]))
         if not cases:
-            raise ScrimpError("nothing to evaluate: give --paper, --case or --map/--scen")
+            raise ScrimpError("nothing to evaluate: give --paper, --case, --map/--scen or --pogema")
         if args.write_instances:
             folder = Path(args.write_instances)
             for case, instances in cases:

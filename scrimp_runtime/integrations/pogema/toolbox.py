@@ -68,6 +68,7 @@ def algorithm_config(**fields):
             device: str = "cpu"
             preprocessing: Optional[str] = "global_state_env"
 
+        ScrimpAlgorithmConfig.update_forward_refs(Optional=Optional, Literal=Literal)  # (this module's annotations are strings)
         _CONFIG = ScrimpAlgorithmConfig
     return _CONFIG(**fields)
 
