@@ -42,6 +42,8 @@ def test_hand_computed_solved_episode():
         individual_success_rate=1.0,
         sum_of_costs=4 + 5,  # agent 0 is on its goal for good from step 4, agent 1 from step 5
         makespan=5,
+        pogema_sum_of_costs=4 + 5,
+        pogema_makespan=5,
     )
     assert metrics.cooperative_success_rate == 1.0
     assert metrics.as_dict() == {
@@ -53,7 +55,8 @@ def test_hand_computed_solved_episode():
         "individual_success_rate": 1.0,
         "sum_of_costs": 9,
         "makespan": 5,
-        "on_goal_throughout": 0,
+        "pogema_sum_of_costs": 9,
+        "pogema_makespan": 5,
         "cooperative_success_rate": 1.0,
     }
 
@@ -125,13 +128,13 @@ def test_batched_recorder_restart_leaves_other_worlds_alone():
     recorder.record(np.array([[T, F], [F, F]]), np.array([[T, F], [F, T]]))
     recorder.record(np.array([[F, F], [F, T]]), np.array([[T, T], [F, T]]))
     solved_world_0 = recorder.finish(0)
-    assert solved_world_0 == EpisodeMetrics(2, True, 2, 25.0, 2, 1.0, 1 + 2, 2)
+    assert solved_world_0 == EpisodeMetrics(2, True, 2, 25.0, 2, 1.0, 1 + 2, 2, 1 + 2, 2)
     before_world_1 = recorder.finish(1)
-    assert before_world_1 == EpisodeMetrics(2, False, 1, 25.0, 2, 0.5, 2 + 1, 2)
+    assert before_world_1 == EpisodeMetrics(2, False, 1, 25.0, 2, 0.5, 2 + 1, 2, 2 + 1, 2)
 
     recorder.restart(np.array([0]), np.array([[F, T]]))
     assert recorder.finish(1) == before_world_1
-    assert recorder.finish(0) == EpisodeMetrics(0, False, 1, 0.0, 2, 0.5, 0 + 0, 0, on_goal_throughout=1)
+    assert recorder.finish(0) == EpisodeMetrics(0, False, 1, 0.0, 2, 0.5, 0 + 0, 0, 1 + 1, 1)
 
     recorder.record(np.array([[F, F], [T, F]]), np.array([[F, T], [F, T]]))
     assert recorder.finish(0) == EpisodeMetrics(
@@ -143,7 +146,8 @@ def test_batched_recorder_restart_leaves_other_worlds_alone():
         individual_success_rate=0.5,
         sum_of_costs=1 + 0,
         makespan=1,
-        on_goal_throughout=1,  # agent 1, on its goal from the restart on
+        pogema_sum_of_costs=1 + 1,  # agent 1, on its goal from the restart on, costs a step in POGEMA
+        pogema_makespan=1,
     )
     assert recorder.finish(1) == EpisodeMetrics(
         episode_length=3,
@@ -154,6 +158,8 @@ def test_batched_recorder_restart_leaves_other_worlds_alone():
         individual_success_rate=0.5,
         sum_of_costs=3 + 1,
         makespan=3,
+        pogema_sum_of_costs=3 + 1,
+        pogema_makespan=3,
     )
 
 
@@ -212,13 +218,23 @@ def test_pogema_counts_an_agent_resting_on_its_goal_as_one_step_and_an_episode_a
     recorder = EpisodeRecorder(np.array([T, F]))  # agent 0 starts on its goal and never leaves it
     play(recorder, [([F, F], [T, F]), ([F, F], [T, T])])
     m = recorder.finish()
-    assert (m.sum_of_costs, m.makespan, m.on_goal_throughout) == (0 + 2, 2, 1)
+    assert (m.sum_of_costs, m.makespan) == (0 + 2, 2)
     assert pogema_metrics(m) == {"CSR": 1.0, "ISR": 1.0, "SoC": 1 + 2, "makespan": 2, "ep_length": 2}
     solved_at_start = EpisodeRecorder(np.array([T, T])).finish()
     assert pogema_metrics(solved_at_start) == {"CSR": 1.0, "ISR": 1.0, "SoC": 2, "makespan": 1, "ep_length": 1}
 
 
-def test_pogema_and_our_definitions_agree_when_no_agent_rests_on_its_goal_throughout():
+def test_pogema_keeps_the_arrival_of_an_agent_that_leaves_its_goal_in_the_last_step():
+    recorder = EpisodeRecorder(np.array([F, F]))
+    play(recorder, [([F, F], [T, F]), ([F, F], [T, F]), ([F, F], [F, F])])  # agent 0 on goal from step 1, off at step 3 (the last)
+    m = recorder.finish()
+    assert (m.sum_of_costs, m.makespan) == (3 + 3, 3)
+    assert (m.pogema_sum_of_costs, m.pogema_makespan) == (1 + 3, 3)
+    play(recorder, [([F, F], [F, F])])  # one step more: now it left before the last step
+    assert recorder.finish().pogema_sum_of_costs == 4 + 4
+
+
+def test_pogema_and_our_definitions_agree_otherwise():
     recorder = EpisodeRecorder(np.array([F, F]))
     play(recorder, SCRIPT)
     m = recorder.finish()

@@ -13,12 +13,14 @@
   agents not on goal at the end), summed. Makespan: the largest of those.
 
 POGEMA's own definitions (``pogema.wrappers.metrics`` for ``on_target="nothing"``, its one-shot mode where
-agents stay on their targets, as here) are ``pogema_metrics`` of the same episode. They differ from ours
-in one case only: POGEMA checks who is on goal after each step, never before the first, so an agent that
-stands on its goal from the start to the end costs 1 there and 0 here, and an episode lasts at least one
-step (``ep_length``, which is our EL of a solved episode and the step limit otherwise). CSR and ISR are the
-same numbers. Lifelong throughput (arrivals per step, ``planning.lifelong``) is POGEMA's
-``avg_throughput`` as it is.
+agents stay on their targets, as here) are ``pogema_metrics`` of the same episode. CSR and ISR are the
+same numbers; ``ep_length`` is our EL of a solved episode and the step limit otherwise, but at least one
+step (POGEMA's env always takes one). Its per-agent cost (of SoC and makespan) differs from ours in two
+cases: POGEMA looks at who is on goal after each step, never before the first, so an agent on its goal
+from the start costs 1 there and 0 here; and at the last step it forgets no arrival, so an agent that
+steps off its goal in the episode's last step costs the step since which it had stood there (here: the
+whole episode). The recorder accounts both (``EpisodeMetrics.pogema_sum_of_costs``, ``pogema_makespan``).
+Lifelong throughput (arrivals per step, ``planning.lifelong``) is POGEMA's ``avg_throughput`` as it is.
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ class EpisodeMetrics:
     individual_success_rate: float
     sum_of_costs: int
     makespan: int
-    on_goal_throughout: int = 0  # agents on their goal from the start to the end (cost 0 here, 1 in POGEMA)
+    pogema_sum_of_costs: int = 0  # the same in POGEMA's definitions (the module's docstring)
+    pogema_makespan: int = 0
 
     @property
     def cooperative_success_rate(self) -> float:
@@ -79,6 +82,7 @@ class EpisodeRecorder:
         self.obstacle_collisions = np.zeros(num_worlds, dtype=np.int64)
         self.max_reached = np.zeros(num_worlds, dtype=np.int64)
         self.arrival = np.zeros(on_goal.shape, dtype=np.int64)  # step since which on goal, -1 if not
+        self.arrival_before = np.zeros(on_goal.shape, dtype=np.int64)  # the same one step earlier (POGEMA's cost: finish)
         self.solved_at = np.zeros(num_worlds, dtype=np.int64)  # -1 while unsolved
         self.restart(np.arange(num_worlds), on_goal)
 
@@ -89,6 +93,7 @@ class EpisodeRecorder:
         self.obstacle_collisions[worlds] = 0
         self.max_reached[worlds] = on_goal.sum(axis=1)
         self.arrival[worlds] = np.where(on_goal, 0, -1)
+        self.arrival_before[worlds] = -1
         self.solved_at[worlds] = np.where(on_goal.all(axis=1), 0, -1)
 
     def record(self, hit_obstacle: np.ndarray, on_goal: np.ndarray) -> None:
@@ -98,6 +103,7 @@ class EpisodeRecorder:
         self.steps += 1
         self.obstacle_collisions += hit.sum(axis=1)
         np.maximum(self.max_reached, on_goal.sum(axis=1), out=self.max_reached)
+        self.arrival_before = self.arrival
         self.arrival = np.where(on_goal, np.where(self.arrival >= 0, self.arrival, self.steps[:, None]), -1)
         newly_solved = on_goal.all(axis=1) & (self.solved_at < 0)
         self.solved_at[newly_solved] = self.steps[newly_solved]
@@ -107,6 +113,8 @@ class EpisodeRecorder:
         solved = bool(self.solved_at[world] >= 0)
         arrival_row = self.arrival[world]
         arrival = np.where(arrival_row >= 0, arrival_row, steps)
+        before = self.arrival_before[world]  # POGEMA: an agent off its goal only after the last step keeps its arrival
+        pogema_cost = np.maximum(1, np.where((arrival_row < 0) & (before >= 0) & (steps > 0), before, arrival))
         num = self.num_agents
         return EpisodeMetrics(
             episode_length=int(self.solved_at[world]) if solved else steps,
@@ -117,7 +125,8 @@ class EpisodeRecorder:
             individual_success_rate=float((arrival_row >= 0).mean()) if num else 1.0,
             sum_of_costs=int(arrival.sum()),
             makespan=int(arrival.max()) if num else 0,
-            on_goal_throughout=int((arrival_row == 0).sum()),
+            pogema_sum_of_costs=int(pogema_cost.sum()),
+            pogema_makespan=int(pogema_cost.max()) if num else 1,
         )
 
 
@@ -139,8 +148,8 @@ def pogema_metrics(metrics: EpisodeMetrics) -> dict[str, float | int]:
     return {
         "CSR": metrics.cooperative_success_rate,
         "ISR": metrics.individual_success_rate,
-        "SoC": metrics.sum_of_costs + metrics.on_goal_throughout,
-        "makespan": max(1, metrics.makespan),
+        "SoC": metrics.pogema_sum_of_costs,
+        "makespan": metrics.pogema_makespan,
         "ep_length": max(1, metrics.episode_length),
     }
 
