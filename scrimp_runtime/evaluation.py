@@ -577,7 +577,7 @@ def pogema_cases(path: str, maps: list[str] = ()) -> list[tuple[Case, list[Insta
     cases = []
     for label, instances in grouped.items():
         first = instances[0]
-        cases.append((Case(first.num_agents, max(first.grid.shape), float(first.grid.obstacles.mean()), f"pogema: {label}", pogema=True), instances))
+        cases.append((Case(first.num_agents, max(first.grid.shape), float(first.grid.obstacles.mean()), f"pogema: {label}" if label else "pogema", pogema=True), instances))
     return cases
 
 

@@ -87,7 +87,7 @@ def preprocess(env, config):
 def evaluation_instances(config: dict) -> list[tuple[str, object]]:
     """``(case label, Instance)`` for every variant of ``config``'s environment section (``config`` may be a
     whole evaluation config or the section alone), built as pogema-toolbox builds them; the label names the
-    variant's grid-search values except the seed. Maps named by ``map_name`` must be registered
+    variant's grid-search values except the seed ("" when it has none). Maps named by ``map_name`` must be registered
     (``ToolboxRegistry.register_maps``)."""
     from pogema_toolbox.config_variant_generator import generate_variants
     from pogema_toolbox.create_env import Environment, create_env_base
@@ -105,7 +105,7 @@ def evaluation_instances(config: dict) -> list[tuple[str, object]]:
             raise PogemaError(f"POGEMA refuses the environment {variant}: {error}") from None
         env = create_env_base(env_config)
         env.reset(seed=env.grid_config.seed)  # (as the toolbox's run_episode does)
-        label = ", ".join(f"{path[-1]}={value}" for path, value in changes.items() if path[-1] != "seed") or "pogema"
+        label = ", ".join(f"{path[-1]}={value}" for path, value in changes.items() if path[-1] != "seed")
         out.append((label, instance_from_env(env)))
     if not out:
         raise PogemaError("the evaluation config's environment section has no variant")
