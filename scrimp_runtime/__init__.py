@@ -10,6 +10,8 @@ importing only those above it in this list (``tests/test_architecture.py`` holds
 - ``planning``: the model contract, ``Planner`` and the settling of joint moves (beside ``env``, not
   on it);
 - ``fleet``: the Zenoh agents, manager and their command lines, on ``planning``;
+- ``integrations``: glue to other ecosystems, each behind its extra (``integrations.pogema``: POGEMA
+  and pogema-toolbox), on ``planning``; nothing here imports them;
 - ``evaluation`` (``scrimp-eval``), ``distributed`` (Ray helpers of ``--ray``) and ``cli``
   (``scrimp-world``) on top.
 

@@ -4,6 +4,7 @@
     scrimp-eval --case 8/10/0.3 --case 32/30/0.3 --model path/to/model --expert
     scrimp-eval --map warehouse.map --scen warehouse.scen --agents 16,32
     scrimp-eval --paper --ray HEAD:6379 --out results/             # the episodes on a Ray cluster
+    scrimp-eval --pogema config.yaml                               # POGEMA's instances (in .venv-pogema)
 
 Every case is ``agents/side/density``; its instances are ``random_instance(seed + i, ...)`` with a
 seed derived from the case, so a set regenerates bit-identically (``--write-instances DIR`` writes
@@ -16,6 +17,10 @@ unsolved instances ended (timed out, gave up, or proved unsolvable: counts below
 instance's index, seed and reason in the JSON). The row "pibt" is always there (unless
 ``--no-baseline``): plain PIBT that orders each agent's moves by distance to its goal alone, no
 learning, the floor a learned policy must beat.
+
+``--pogema CONFIG`` reads the instances of a pogema-toolbox evaluation config as the toolbox builds them
+(``integrations.pogema.evaluation_instances``), each played for its ``max_episode_steps``, and its rows
+add the same episodes in POGEMA's metric definitions (``world.metrics.pogema_metrics``).
 
 ``--workers N`` runs the episodes in N processes, ``--ray [ADDRESS]`` on Ray actors (a local instance,
 or the cluster at ADDRESS); each worker is initialised once per method, and the results come in the

@@ -217,18 +217,22 @@ class PogemaTasks:
 
     @property
     def num_agents(self) -> int:
+        """The team's size."""
         return len(self.starts)
 
     def goal(self, agent: int, index: int) -> tuple[int, int]:
+        """Agent ``agent``'s goal number ``index`` (0 the env's first target), unpadded ``(row, col)``."""
         known = self._goals[agent]
         while len(known) <= index:
             known.append(self._next(agent, len(known), known[-1]))
         return known[index]
 
     def first_goals(self) -> np.ndarray:
+        """``(N, 2)``: every agent's first target."""
         return np.array([goals[0] for goals in self._goals], dtype=np.int64).reshape(-1, 2)
 
     def has_tasks(self, agent: int) -> bool:
+        """Always: every agent of a POGEMA env gets targets."""
         return True  # (POGEMA's generator has no answer for a region of one cell: it draws forever)
 
 
