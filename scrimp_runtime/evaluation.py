@@ -551,19 +551,16 @@ def build_parser() -> argparse.ArgumentParser:
 def pogema_cases(path: str, maps: list[str] = ()) -> list[tuple[Case, list[Instance]]]:
     """The instances of a pogema-toolbox evaluation config (``integrations.pogema.evaluation_instances``), one case
     per variant with its seeds left out, in the config's order; ``maps``: YAML files of named maps to register first."""
-    try:
-        from .integrations.pogema import evaluation_instances
-        import yaml
-        from pogema_toolbox.registry import ToolboxRegistry
-    except ImportError as error:
-        raise ScrimpError(f"--pogema needs POGEMA and its toolbox ({error}): pip install 'scrimp[pogema]' (it pins numpy <= 1.26:"
-                          " scripts/setup_pogema.sh makes .venv-pogema)") from None
+    from .integrations.pogema.toolbox import evaluation_instances, register_maps, require_toolbox
+
+    require_toolbox()  # (a PogemaError, a ScrimpError, saying how to install it)
+    import yaml  # (the toolbox's dependency)
+
     for file in maps:
         named = yaml.safe_load(read_text_file(Path(file), "a maps file"))
-        if not isinstance(named, dict):
-            raise ScrimpError(f"{file}: a maps file maps names to map texts")
-        ToolboxRegistry.get_state()  # (sets the registry's logger up, which registering a known name warns through)
-        ToolboxRegistry.register_maps(named)
+        if not isinstance(named, dict) or not all(isinstance(text, str) for text in named.values()):
+            raise ScrimpError(f"{file}: a maps file maps names to map texts ('.' free, '#' blocked)")
+        register_maps(named)
     text = read_text_file(Path(path), "a POGEMA config")
     try:
         config = json.loads(text) if Path(path).suffix == ".json" else yaml.safe_load(text)

@@ -203,3 +203,14 @@ def test_help_explains_the_columns(capsys):
         main(["--help"])
     text = capsys.readouterr().out
     assert "over the solved episodes only" in text and "makespan: the largest of those" in text
+
+
+def test_the_pogema_input_where_pogema_is_not_installed_says_how_to_install_it(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("pogema_toolbox") is not None:
+        pytest.skip("POGEMA is installed here: tests/test_pogema_toolbox.py runs the input")
+    (tmp_path / "config.yaml").write_text("environment: {on_target: nothing}\n")
+    assert main(["--pogema", str(tmp_path / "config.yaml"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "pip install 'scrimp[pogema]'" in err and "scripts/setup_pogema.sh" in err

@@ -35,6 +35,16 @@ ENVIRONMENTS = ("Environment", "Pogema-v0")  # the names pogema-toolbox's own ex
 _CONFIG = None
 
 
+def require_toolbox():
+    """``import pogema_toolbox``, or a ``PogemaError`` saying how to install it."""
+    try:
+        import pogema_toolbox
+    except ImportError:
+        raise PogemaError("pogema-toolbox is not installed: pip install 'scrimp[pogema]' (POGEMA pins numpy <= 1.26:"
+                          " scripts/setup_pogema.sh makes a separate .venv-pogema)") from None
+    return pogema_toolbox
+
+
 def register(environments: tuple[str, ...] = ENVIRONMENTS) -> None:
     """Register the algorithm "SCRIMP" with pogema-toolbox, and its environment under ``environments`` where
     those names are free."""
@@ -46,6 +56,14 @@ def register(environments: tuple[str, ...] = ENVIRONMENTS) -> None:
     for name in environments:
         if name not in registered["envs"]:
             ToolboxRegistry.register_env(name, create_env_base, Environment)
+
+
+def register_maps(named: dict[str, str]) -> None:
+    """Register named map texts (``.`` free, ``#`` blocked) with the toolbox, for ``map_name`` in configs."""
+    from pogema_toolbox.registry import ToolboxRegistry
+
+    ToolboxRegistry.get_state()  # (sets the registry's logger up, which registering a known name warns through)
+    ToolboxRegistry.register_maps(named)
 
 
 def algorithm_config(**fields):
@@ -112,4 +130,4 @@ def evaluation_instances(config: dict) -> list[tuple[str, object]]:
     return out
 
 
-__all__ = ["ALGORITHM", "algorithm_config", "evaluation_instances", "make_algorithm", "preprocess", "register"]
+__all__ = ["ALGORITHM", "algorithm_config", "evaluation_instances", "make_algorithm", "preprocess", "register", "register_maps", "require_toolbox"]
