@@ -171,3 +171,20 @@ def test_every_scrimp_train_relabel_and_campaign_command_of_the_docs_parses(line
     words = shlex.split(line.split("#")[0])[1:]
     parser = {"relabel": relabel.build_parser, "campaign": campaign.build_parser}[words[0]]()
     parser.parse_args(words[1:])
+
+
+def test_the_pogema_figures_are_those_of_the_committed_run():
+    """docs/pogema.md and the README quote docs/evaluation/pogema-adapter.json (benchmarks/pogema_adapter.py): a rerun must update them."""
+    import json
+
+    run = json.loads((ROOT / "docs" / "evaluation" / "pogema-adapter.json").read_text())
+    guide, readme = (ROOT / "docs" / "pogema.md").read_text(), (ROOT / "README.md").read_text()
+    for name, label in (("random", "random 32x32"), ("maze", "maze 33x33")):
+        ours, pibt = run["generators"][name]["scrimp"], run["generators"][name]["pibt"]
+        row = (f"| {label} | {ours['CSR']:.2f} | {pibt['CSR']:.2f} | {ours['ISR']:.3f} | {pibt['ISR']:.3f} | {ours['makespan']:.1f} |"
+               f" {pibt['makespan']:.1f} |")
+        assert row in guide, row
+    overhead = run["overhead"]
+    assert f"{100 * overhead['adapter_overhead_vs_planner_step']:.1f}% ({overhead['act_ms_per_step']:.2f} against" in guide
+    assert f"adapter adds {100 * overhead['adapter_overhead_vs_planner_step']:.1f}% to" in readme
+    assert f"{overhead['steps']:,} steps" in guide and f"took {overhead['env_step_vs_planner_step']:.2f} of" in guide
