@@ -194,6 +194,16 @@ def test_on_target_finish_is_refused_by_name():
         grid_config_from_instance(random_instance(0, 2, 8, 0.0), on_target="finish")
 
 
+@pytest.mark.parametrize("planner", ["scrimp", "pibt"])
+def test_two_agents_on_one_cell_as_arrived_agents_of_on_target_finish_are_refused_by_name(planner):
+    observations, _ = pogema_v0(config(obs_radius=2)).reset()  # (an env of on_target='finish' met without the wrapper)
+    observations = [dict(o) for o in observations]
+    observations[5]["global_xy"] = observations[2]["global_xy"]
+    cell = tuple(v - 2 for v in observations[2]["global_xy"])
+    with pytest.raises(PogemaError, match=f"agents 2 and 5 stand on one cell \\({cell[0]}, {cell[1]}\\).*on_target='finish'"):
+        ScrimpPolicy(planner=planner).act(observations)
+
+
 def test_observations_without_the_global_state_are_refused_with_the_fix():
     observations, _ = pogema_v0(config(observation_type="POMAPF")).reset()
     with pytest.raises(PogemaError, match="observation_type='MAPF'.*global_state_env"):

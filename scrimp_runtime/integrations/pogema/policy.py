@@ -89,6 +89,13 @@ class ScrimpPolicy:
             self._start(padded, radius, len(cells))
         cells = inside(self.grid, cells - radius, "position", radius)
         targets = inside(self.grid, targets - radius, "target", radius)
+        flat = np.sort(cells[:, 0] * self.grid.width + cells[:, 1])
+        if np.any(flat[1:] == flat[:-1]):
+            cell = int(flat[1:][flat[1:] == flat[:-1]][0])
+            pair = np.flatnonzero(cells[:, 0] * self.grid.width + cells[:, 1] == cell)[:2].tolist()
+            raise PogemaError(f"agents {pair[0]} and {pair[1]} stand on one cell {tuple(int(v) for v in cells[pair[0]])}: in POGEMA only"
+                              " arrived agents of on_target='finish' do (they leave the map); use 'nothing' or 'restart'"
+                              " (global_state_env checks the env at each reset)")
         if self.planner is not None:
             decisions = self.planner.step({k: (cell, target) for k, (cell, target) in enumerate(zip(cells.tolist(), targets.tolist()))})
             actions = [decisions[k].action for k in range(len(cells))]
