@@ -18,9 +18,13 @@
 4. Stopped vehicles (``Disturbances.stops``: the fleet knows which are paused), and those that have
    waited ``BLOCKED_AFTER`` seconds for a move the order does not allow yet (behind a stopped one), are
    held in every new plan step (``execution.dispatch(hold=...)``) and do not count for the window, so the
-   planner goes on for the others around them. (Not with the Zenoh agents, ``ZenohPlanner.follows_holds``:
-   each agent steps from its own last decision and the protocol has no hold; there a stopped vehicle's
-   moves stay in the plan and wait for it, with the moves that depend on them.)
+   planner goes on for the others around them. Once a stopped vehicle stands (``replan``), it gives back
+   the cells it was cleared into that its footprint does not reach, and every move not yet cleared is
+   dropped: the plan is made again from the cells the vehicles are cleared to, so the vehicles whose
+   committed moves ran through the stopped one's cells are planned round it instead of waiting for it.
+   (Not with the Zenoh agents, ``ZenohPlanner.follows_holds``: each agent steps from its own last decision
+   and the protocol has no hold; there a stopped vehicle's moves stay in the plan and wait for it, with
+   the moves that depend on them.)
 
 Why this is safe: a vehicle's footprint stays within the cells of its cleared path (it tracks the
 segments between their centres; the tracking error is measured), a cell is cleared to one vehicle at
@@ -90,17 +94,42 @@ class FlowExecutor:
             for k in np.flatnonzero(on_goal).tolist():
                 self.pending[k].append(schedule.frontier)
             sim._new_goals(np.flatnonzero(on_goal))
+        # a backend whose agents keep their own state (Zenoh: each agent steps from its last decision) is not told of
+        # holds, so nothing is held there: a stopped vehicle's moves stay in the plan and wait for it, and so do its dependents
+        hold = held if getattr(sim.planner, "follows_holds", True) else None
         answer = sim._ask(frontier, stats)
         if answer is None:
             schedule.append(frontier)
             return
-        # a backend whose agents keep their own state (Zenoh: each agent steps from its last decision) is not told of
-        # holds, so nothing is held there: a stopped vehicle's moves stay in the plan and wait for it, and so do its dependents
-        hold = held if getattr(sim.planner, "follows_holds", True) else None
         result = dispatch(sim.grid, frontier, answer, sim.ids, hold=hold)
         stats["faults"] += result.faults
         stats["held_in_rotation"] += result.held_in_rotation
         schedule.append(result.targets)
+
+    def replan(self, resting: np.ndarray, positions: np.ndarray) -> int:
+        """Stopped vehicles (``resting``) have come to rest: each gives back the cells it was cleared into that
+        its footprint does not reach, every move not yet cleared is dropped, and the next plan steps go round
+        the stopped ones from the cells the vehicles are cleared to (a stopped one held there), rather than
+        leave the vehicles whose committed moves depend on them waiting. Lifelong: an arrival in the dropped
+        plan is undone, and its vehicle takes back the goal it had. Returns the number of moves dropped."""
+        sim, schedule = self.sim, self.schedule
+        for k in np.flatnonzero(resting & ~self.arc).tolist():  # (on a quarter circle, its path stays: the arc runs through it)
+            n = int(self.length[k])
+            touched = np.flatnonzero(sim.footprints_in(positions, self.path_cells[k, :n])[:, k])
+            keep = int(touched.max()) + 1 if len(touched) else 1
+            if keep < n:
+                schedule.release(k, int(self.path_steps[k, keep - 1]))
+                self.length[k] = keep
+        dropped = sum(len(moves) for moves in schedule.moves)
+        first = schedule.rewind(self._ends())
+        for k, arrivals in enumerate(self.pending):
+            undone = [step for step in arrivals if step >= first[k]]
+            if undone:
+                del arrivals[len(arrivals) - len(undone):]
+                sim.task_index[k] -= len(undone)
+                sim.goals[k] = sim.tasks.goal(k, int(sim.task_index[k]))
+        self.waiting_since[:] = np.inf
+        return dropped
 
     # ------------------------------------------------------------------ clearing cells
     def clear(self, positions: np.ndarray, stopped: np.ndarray) -> None:
@@ -207,8 +236,10 @@ class FlowExecutor:
         dt = config.dt
         points = self.points
         segment, after = points[:, 1] - points[:, 0], points[:, 2] - points[:, 1]
-        straight = (_units(segment) * _units(after)).sum(axis=1) > 0.99
-        before = ((points[:, 1] - positions) * _units(segment)).sum(axis=1)
+        along_segment, along_after = _units(segment), _units(after)
+        cosine = (along_segment * along_after).sum(axis=1)
+        straight = cosine > 0.99
+        before = ((points[:, 1] - positions) * along_segment).sum(axis=1)
         at_turn = (np.hypot(*(points[:, 1] - positions).T) < config.waypoint_tolerance) & (self.forward < config.settle_speed)
         through = (self.length > 2) & ~self.arc & np.where(straight, before < _SWITCH + self.forward * dt, at_turn)
         for k in np.flatnonzero(through).tolist():
@@ -218,11 +249,11 @@ class FlowExecutor:
         # a right-angle turn whose next cell is cleared: a quarter circle of half a cell round the turning cell's inner
         # corner, from the middle of the edge it enters by to the middle of the edge it leaves by (the disc stays in the
         # three cells: half a cell from that corner, it clears the diagonal cell by radius - vehicle radius)
-        square = (self.length > 2) & (np.abs((_units(segment) * _units(after)).sum(axis=1)) < 0.01)
+        square = (self.length > 2) & (np.abs(cosine) < 0.01)
         starts = square & ~self.arc & ~through & (before <= radius + self.forward * dt) & (before > radius - config.waypoint_tolerance)
         starts &= self.forward > config.settle_speed  # (at the circle's start only: cleared later, it stops at the centre and rotates)
         for k in np.flatnonzero(starts).tolist():
-            t1, t2 = _units(segment[k : k + 1])[0], _units(after[k : k + 1])[0]
+            t1, t2 = along_segment[k], along_after[k]
             if abs(_wrap(np.arctan2(t1[1], t1[0]) - heading[k])) < 0.1:
                 self.arc[k] = True
                 self.arc_centre[k] = points[k, 1] + radius * (t2 - t1)
@@ -278,7 +309,7 @@ class FlowExecutor:
                                  & (self.forward < config.settle_speed))
         for k in arrived.tolist():
             self._advance(k)
-        sim.world.drive(self.forward, self.turn)
+        sim.world.drive(self.forward, self.turn, heading)
         return worst
 
     def cells_now(self) -> np.ndarray:
@@ -295,7 +326,9 @@ class FlowExecutor:
 
         sim = self.sim
         config, world = sim.config, sim.world
-        stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0}
+        stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0, "replans": 0}
+        replans = getattr(sim.planner, "follows_holds", True)  # (see the module's point 4)
+        rested = np.zeros(len(sim.ids), dtype=bool)  # stopped vehicles that came to rest in this stop
         steps, completed_at = 0, None
         last_step_time = -np.inf
         max_tracking = 0.0
@@ -308,6 +341,11 @@ class FlowExecutor:
             positions, velocities = world.state()
             speeds = watch.observe(positions, velocities)
             stopped = sim._stopped_now()
+            resting = stopped & ~rested & (speeds < config.settle_speed)
+            rested = (rested | resting) & stopped
+            if replans and resting.any():
+                self.replan(resting, positions)
+                stats["replans"] += 1
             done = self.progress()
             for k, arrivals in enumerate(self.pending):  # lifelong: a goal counts once the vehicle has driven there
                 while arrivals and done[k] >= arrivals[0]:

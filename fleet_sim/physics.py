@@ -133,13 +133,15 @@ class PhysicsWorld:
         """Each body's heading, radians from the +x axis (the differential-drive model steers it)."""
         return np.array([body.angle for body in self.bodies], dtype=np.float64)
 
-    def drive(self, speeds: np.ndarray, turn_rates: np.ndarray) -> None:
-        """Differential drive for one ``dt``: each body moves at ``speeds[k]`` along its heading and turns at
-        ``turn_rates[k]`` (the wheels hold it: no sideways motion); a contact still pushes within the step."""
-        for body, v, w in zip(self.bodies, speeds.tolist(), turn_rates.tolist()):
-            body.velocity = (v * np.cos(body.angle), v * np.sin(body.angle))
+    def drive(self, speeds: np.ndarray, turn_rates: np.ndarray, headings: np.ndarray | None = None) -> None:
+        """Differential drive for one ``dt``: each body moves at ``speeds[k]`` along its heading (``headings``, if
+        given, are ``headings()``'s, read this tick) and turns at ``turn_rates[k]`` (the wheels hold it: no sideways
+        motion); a contact still pushes within the step. (No force acts: ``step`` is the disc's.)"""
+        headings = self.headings() if headings is None else headings
+        vx, vy = (speeds * np.cos(headings)).tolist(), (speeds * np.sin(headings)).tolist()
+        for body, x, y, w in zip(self.bodies, vx, vy, turn_rates.tolist()):
+            body.velocity = (x, y)
             body.angular_velocity = w
-            body.force = (0.0, 0.0)
         self.space.step(self.config.dt)
         self.time += self.config.dt
 

@@ -96,6 +96,41 @@ class Schedule:
         its next move, the frontier if it has none (``flow`` takes the step before the cell it drives to)."""
         return np.array([moves[0][0] - 1 if moves else self.frontier for moves in self.moves], dtype=np.int64)
 
+    def release(self, k: int, step: int) -> None:
+        """Vehicle k gives back the moves it was cleared into after ``step`` (it stopped short of their cells):
+        their visits are forgotten and its last cleared step is ``step`` again. (``rewind`` follows: the moves
+        given back are not in ``moves`` any more.)"""
+        for cell in list(self.visits):
+            kept = [visit for visit in self.visits[cell] if not (visit[0] == k and visit[1] > step and visit[1] <= self.entered[k])]
+            if kept:
+                self.visits[cell] = kept
+            else:
+                del self.visits[cell]
+        self.entered[k] = step
+
+    def rewind(self, ends: np.ndarray) -> list[int]:
+        """Drop every move not yet cleared, so the plan can be made again from ``ends`` (N, 2): each vehicle's
+        last cleared cell. The frontier becomes the latest step any vehicle was cleared into, and each vehicle
+        waits on its last cleared cell until then. Returns, per vehicle, the step of its first dropped move
+        (the frontier + 1 when it had none): the plan beyond it no longer holds for that vehicle."""
+        frontier = int(self.entered.max())
+        first_dropped = []
+        for k, moves in enumerate(self.moves):
+            first_dropped.append(moves[0][0] if moves else frontier + 1)
+            for step, cell in moves:
+                kept = [visit for visit in self.visits[cell] if not (visit[0] == k and visit[1] == step)]
+                if kept:
+                    self.visits[cell] = kept
+                else:
+                    del self.visits[cell]
+            moves.clear()
+            end = (int(ends[k][0]), int(ends[k][1]))
+            self.current[k] = next(visit for visit in reversed(self.visits[end]) if visit[0] == k)
+            self.current[k][2] = frontier  # (its waits in the dropped plan went beyond: they would hold others)
+        self.last = np.asarray(ends, dtype=np.int64).copy()
+        self.frontier = frontier
+        return first_dropped
+
     def trim(self) -> None:
         """Forget the visits their vehicle has left behind (it reached a later cell: no dependency waits on them)."""
         for cell in list(self.visits):

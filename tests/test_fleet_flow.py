@@ -37,13 +37,15 @@ def random_plan(grid: GridMap, starts: np.ndarray, steps: int, rng: np.random.Ge
 def test_the_schedule_never_gives_one_cell_to_two_vehicles_and_never_deadlocks(seed, agents):
     """Vehicles cleared (into a cell the order allows and no other vehicle holds) and arriving in any order:
     the cells each holds (the one it reached up to the last it was cleared into) never overlap, and some
-    vehicle can always go on until every move is done."""
+    vehicle can always go on until every move is done; so too when, now and then, a vehicle gives back
+    cells it was cleared into and the moves not cleared yet are dropped for a new plan from there."""
     rng = np.random.default_rng(seed)
     grid = GridMap.builtin("empty-10") if seed % 2 else GridMap.from_text(".....\n.#.#.\n.....\n")
     starts = random_instance_on(grid, agents, seed).starts
     schedule = Schedule(starts)
     for cells in random_plan(grid, starts, 12, rng):
         schedule.append(cells)
+    replans = 3 if seed % 3 else 0  # (Schedule.release and rewind, as the executor replans round a stopped vehicle)
     held = [[(tuple(cell), 0)] for cell in starts.tolist()]  # per vehicle: (cell, step) from its reached one on
     def free(k: int) -> bool:  # the footprint rule: nobody else holds the cell (as the simulator checks bodies)
         cell = schedule.ready(k)[1]
@@ -55,6 +57,17 @@ def test_the_schedule_never_gives_one_cell_to_two_vehicles_and_never_deadlocks(s
         if not ready and not arriving:
             break
         options = [("enter", k) for k in ready] + [("reach", k) for k in arriving]
+        if replans and rng.random() < 0.05:  # a vehicle stops short: it gives back cleared cells, and the plan is made again
+            replans -= 1
+            k = int(rng.integers(agents))
+            keep = int(rng.integers(1, len(held[k]) + 1))
+            schedule.release(k, held[k][keep - 1][1])
+            held[k] = held[k][:keep]
+            ends = np.array([cells[-1][0] for cells in held])
+            schedule.rewind(ends)
+            for cells in random_plan(grid, ends, 6, rng):
+                schedule.append(cells)
+            continue
         what, k = options[int(rng.integers(len(options)))]
         if what == "enter":
             step, cell = schedule.enter(k)
@@ -108,6 +121,19 @@ def test_a_stopped_vehicle_holds_only_the_vehicles_that_depend_on_it():
                        frame_interval=0.5).run()
     first = {k: next(f.time for f in barrier.frames if np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05) for k in range(4)}
     assert min(first[k] for k in (1, 2, 3)) > 30.0  # (the barrier: everyone waited for it)
+
+
+@pytest.mark.parametrize("model", ["disc", "diff"])
+def test_the_vehicles_behind_a_stopped_one_are_planned_round_it(model):
+    """Vehicle 1 follows vehicle 0 down a row when 0 stops dead for 60 s: its committed moves into 0's cells are
+    dropped once 0 stands, and it goes round (before, it waited the whole minute behind)."""
+    grid = GridMap.builtin("empty-10")
+    starts, goals = np.array([(5, 2), (5, 0)]), np.array([(5, 8), (5, 9)])
+    config = SimConfig(execution="adg", disturbances=Disturbances(stops=(Stop(0, 1.0, 60.0),)), vehicle=VehicleConfig(model=model))
+    report = FleetSim(grid, starts, goals, InProcessPlanner(grid), config, frame_interval=0.5).run()
+    assert report.validation_passed, report.failures
+    arrival = {k: next(f.time for f in report.frames if np.hypot(*(f.positions[k] - (goals[k][::-1] + 0.5))) < 0.05) for k in range(2)}
+    assert arrival[1] < 40.0 and arrival[0] > 61.0
 
 
 @pytest.mark.parametrize("seed, model", [(1, "disc"), (4, "disc"), (1, "diff")])
@@ -185,12 +211,13 @@ def test_a_differential_drive_vehicle_keeps_its_limits_and_never_slides():
     world, sideways, commands = sim.world, [], []
     drive = world.drive
 
-    def recording_drive(speeds, turn_rates):
+    def recording_drive(speeds, turn_rates, headings):
         _, velocities = world.state()
         heading = world.headings()
+        assert np.array_equal(headings, heading)  # (the executor passes the headings it read this tick)
         sideways.append(float(np.abs(velocities[:, 0] * np.sin(heading) - velocities[:, 1] * np.cos(heading)).max()))
         commands.append((speeds.copy(), turn_rates.copy()))
-        drive(speeds, turn_rates)
+        drive(speeds, turn_rates, headings)
 
     world.drive = recording_drive
     report = sim.run()

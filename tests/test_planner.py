@@ -200,6 +200,44 @@ def test_no_returned_joint_move_ever_conflicts(model, seed, agents, size, densit
         cells = targets
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 5000), agents=st.integers(2, 30), size=st.integers(6, 12), density=st.sampled_from([0.0, 0.2]),
+       mode=st.sampled_from(["auto", "pibt", "value", "random", "lacam"]), share=st.sampled_from([0.1, 0.3, 0.6]))
+def test_held_agents_stay_and_the_others_settle_around_them(model, seed, agents, size, density, mode, share):
+    """``Planner.step(held=...)``: the held agents stay, every step, whatever the mode (and after goal changes,
+    the lifelong settling of "auto"); the joint move stays conflict-free, so nobody enters a held agent's cell."""
+    try:
+        instance = random_instance(seed, agents, size, density)
+    except ScrimpError:
+        return
+    rng = np.random.default_rng(seed)
+    planner = Planner(instance.grid, model, seed=seed, tie_break=mode)
+    cells, goals = instance.starts.copy(), instance.goals.copy()
+    for step in range(6):
+        held = [int(k) for k in np.flatnonzero(rng.random(agents) < share)]
+        decisions = planner.step({k: (tuple(cells[k].tolist()), tuple(goals[k].tolist())) for k in range(agents)}, held=held)
+        actions = np.array([decisions[k].action for k in range(agents)])
+        assert (actions[held] == 0).all()
+        report = check_joint_move(instance.grid, cells, actions)
+        assert report.conflict_free
+        cells = np.array([decisions[k].next_cell for k in range(agents)])
+        if step == 2 and density == 0.0:  # new goals, one another's cells (the lifelong settling from here)
+            goals = np.roll(cells, 1, axis=0)
+
+
+def test_a_held_agent_is_gone_round_and_bad_holds_are_refused(model):
+    grid = GridMap.builtin("empty-10")
+    planner = Planner(grid, model, seed=0, tie_break="pibt")
+    team = {0: ((5, 3), (5, 3)), 1: ((5, 2), (5, 8))}  # 1 wants through 0's cell
+    assert planner.step(team, held=[0])[0].next_cell == (5, 3)
+    for bad, message in [(5, "held must be a collection of agent ids"), ([7], "held: agent 7 is not among the reported agents"),
+                         (["0"], "held: '0' is not an agent id"), ([True], "held: True is not an agent id")]:
+        snapshot = (planner.step_count, planner.h.copy())
+        with pytest.raises(PlannerInputError, match=re.escape(message)):
+            planner.step(team, held=bad)
+        assert planner.step_count == snapshot[0] and np.array_equal(planner.h, snapshot[1])
+
+
 def test_batched_tie_breaking_decides_like_the_naive_one(model):
     for seed in range(4):
         instance = random_instance(seed, 40, 12, 0.2)

@@ -416,9 +416,15 @@ class Planner:
         return self.h, self.c, self.messages, self.buffer.copy(), histories, (counters, self.waits)
 
     # ------------------------------------------------------------------ the step
-    def step(self, observations: Mapping) -> dict:
-        """Decide one joint move for the reported agents: ``{id: Decision}`` (see the module docstring)."""
+    def step(self, observations: Mapping, held=()) -> dict:
+        """Decide one joint move for the reported agents: ``{id: Decision}`` (see the module docstring).
+
+        ``held`` (optional, agent ids): agents that cannot move this step (paused for a person, stopped by a
+        fault). They stay, and the others' moves are settled around them, as around a peer whose policy is
+        all on "stay": none is planned into a held agent's cell. (Their network outputs are still computed
+        and reported: they keep their recurrent state.)"""
         ids, cells, goals = self._validate(observations)
+        hold = self._held_rows(ids, held)
         n = len(ids)
         if n == 0:
             self.reset()
@@ -427,13 +433,17 @@ class Planner:
         h, c, messages, buffer, histories, (counters, waits) = self._carry_state(ids, cells, goals)
         known, encoded = self.encoded, EncodedRows()
         out = self.forward(ids, cells, goals, messages, h, c, histories, np.arange(n), step, encoded=known)
+        proposed, policies = out.proposed, out.policies
+        if hold.any():  # (copies: the decisions report the network's own outputs)
+            proposed, policies = proposed.copy(), policies.copy()
+            proposed[hold], policies[hold] = STAY, np.eye(len(policies[0]))[STAY]
         priorities = self.own_priorities(cells, goals, out.values, counters, waits)
         costs = None
         if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
             self.guidance.update(ids, cells, goals)
             costs = self.guidance.costs(ids, cells, goals)
         swappers = waits >= STUCK_SWAP_AFTER if self.lifelong else None
-        team = Team(out.proposed, out.policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
+        team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
         # commit: nothing above changed the planner's state
@@ -572,10 +582,10 @@ class Planner:
         then the policies); deeper ones by distance. Rows whose policy is all on "stay" (a Zenoh agent's
         blocked cells and missing members) never move."""
         graph = self.distances.graph
-        key = (ids.tobytes(), np.asarray(goals, dtype=np.int64).tobytes())
+        immovable = team.policies[:, STAY] >= 1.0
+        key = (ids.tobytes(), np.asarray(goals, dtype=np.int64).tobytes(), immovable.tobytes())  # (a new hold: a new search)
         search = self._search if self._search is not None and self._search_key == key else None
         if search is None:
-            immovable = team.policies[:, STAY] >= 1.0
             search = RealTimeLaCAM(self.distances, goals, seed=self.seed, agent_ids=ids, node_budget=self.lookahead_nodes,
                                    ms_budget=self.lookahead_ms, fixed=immovable)
             self._search, self._search_key = search, key
@@ -676,6 +686,22 @@ class Planner:
                 goal, cell = tuple(goals[k].tolist()), tuple(cells[k].tolist())
                 raise PlannerInputError(f"agent {int(ids[k])}: goal {goal} is unreachable from cell {cell}")
         return ids, cells, goals
+
+    def _held_rows(self, ids: np.ndarray, held) -> np.ndarray:
+        """``(N,)`` bool: the team's rows (sorted ``ids``) of the ``held`` agent ids; each must be a reported agent."""
+        hold = np.zeros(len(ids), dtype=bool)
+        try:
+            wanted = [] if held is None else list(held)
+        except TypeError:
+            raise PlannerInputError(f"held must be a collection of agent ids, got {type(held).__name__}") from None
+        for agent in wanted:
+            if not isinstance(agent, (int, np.integer)) or isinstance(agent, (bool, np.bool_)):
+                raise PlannerInputError(f"held: {agent!r} is not an agent id")
+            row = int(np.searchsorted(ids, int(agent)))
+            if row == len(ids) or ids[row] != int(agent):
+                raise PlannerInputError(f"held: agent {int(agent)} is not among the reported agents")
+            hold[row] = True
+        return hold
 
     def _items(self, observations: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each agent's id, cell and goal, checked item by item (the error names the agent and what is wrong)."""
