@@ -35,6 +35,7 @@ import onnxruntime as ort
 import torch
 from torch import nn
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.model import MODEL_FORMAT_VERSION, GRAPH_SPECS, package_metadata
 from scrimp_runtime.world.observation import NUM_CHANNELS, VECTOR_SIZE
@@ -264,7 +265,7 @@ def load_network(checkpoint: str | os.PathLike) -> tuple[SCRIMPNet, dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="scrimp-export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-export", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", nargs="?", help="a scrimp-train checkpoint.pt (or a weights file with the same keys)")
     parser.add_argument("out", help="model package folder to write")
     parser.add_argument("--random", action="store_true", help="export a randomly initialised network instead of a checkpoint")

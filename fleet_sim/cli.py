@@ -4,7 +4,8 @@
     fleet-sim run --map warehouse --vehicles 16 --seed 0 --headless --json
     fleet-sim run --runs 10 --speed-spread 0.3 --actuator-noise 0.2 --stops 3
     fleet-sim run --map random --size 20 --density 0.15 --vehicles 12 --render run.gif
-    fleet-sim run --map maps/den312d.map --scen maps/den312d-even-1.scen --vehicles 32
+    scrimp-world instance --map warehouse --agents 32 --seed 5 --out wh    # a MovingAI pair: wh.map and wh.scen
+    fleet-sim run --map wh.map --scen wh.scen --vehicles 32
 
 Exit code: 0 when every run passed its validation (no contact, every vehicle arrived within the time
 limit, no planner fault; in lifelong mode no contact and no fault), 1 when one failed, 2 on bad input.
@@ -16,6 +17,7 @@ import argparse
 import json
 import sys
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
@@ -66,7 +68,7 @@ def _attach_dash_values(argv: list[str]) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="fleet-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run the vehicles to completion or the time limit and validate what happened")
     where = run.add_argument_group("scenario")

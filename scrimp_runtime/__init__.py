@@ -3,7 +3,8 @@
 numpy only (onnxruntime joins for model inference, zenoh for the fleet); never torch. Its layers, each
 importing only those above it in this list (``tests/test_architecture.py`` holds them to it):
 
-- ``errors``: the project's error classes;
+- ``errors``: the project's error classes; ``console``: what the command lines share (their
+  ``ArgumentParser``);
 - ``world``: maps, instances, distance fields, observations, joint-move rules, rewards, episodic
   buffer, metrics, keyed randomness;
 - ``env``: the training environment (batched worlds with rewards and resets);

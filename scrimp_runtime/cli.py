@@ -16,6 +16,7 @@ import numpy as np
 
 from . import __version__
 from .planning.baselines import greedy_actions
+from .console import ArgumentParser
 from .errors import ScrimpError
 from .world.grid import GridMap, builtin_map_names, load_map
 from .world.metrics import EpisodeRecorder
@@ -129,7 +130,7 @@ def run_map(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-world", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-world", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"scrimp {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
 

@@ -2,12 +2,17 @@
 
     scrimp-eval --paper --episodes 100 --workers 2 --out results/   # the paper's grid of cases
     scrimp-eval --case 8/10/0.3 --case 32/30/0.3 --model path/to/model --expert
-    scrimp-eval --map warehouse.map --scen warehouse.scen --agents 16,32
+    scrimp-eval --map warehouse --agents 16,32 --episodes 20        # random starts and goals on a built-in map or a .map file
+    scrimp-world instance --map warehouse --agents 32 --out wh      # a MovingAI pair: wh.map and wh.scen
+    scrimp-eval --map wh.map --scen wh.scen --agents 16,32          # the first 16 and 32 agents of the scenario
     scrimp-eval --paper --ray HEAD:6379 --out results/             # the episodes on a Ray cluster
 
 Every case is ``agents/side/density``; its instances are ``random_instance(seed + i, ...)`` with a
 seed derived from the case, so a set regenerates bit-identically (``--write-instances DIR`` writes
-them as ``.map`` + ``.scen``). Reported per case: EL, MR, CO, SR with standard deviations (docs/method.md),
+them as ``.map`` + ``.scen``). ``--map`` with ``--agents`` draws ``--episodes`` instances per team
+size on that map the same way (``random_instance_on``), or with ``--scen`` takes the scenario's first
+agents. Progress goes to stderr: one line redrawn in place on a terminal, one line per finished case
+in a log file. Reported per case: EL, MR, CO, SR with standard deviations (docs/method.md),
 ISR, sum of costs, makespan and planning time per step; as JSON, a markdown table shaped like the
 paper's, and a PNG of SR per case (when matplotlib is installed). ``--expert`` adds the centralized
 planner on the same instances as a reference row (``--reference NAME`` any installed reference
@@ -35,9 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .console import ArgumentParser
 from .distributed import FunctionActor, actor_count, cluster_nodes, connect, ordered_map, remote_class
 from .errors import ScrimpError
-from .world.grid import load_map
+from .world.grid import builtin_map_names, load_map
 from .world.keyed_random import keyed_hash
 from .world.metrics import COLUMNS, EpisodeMetrics, path_metrics, summarize
 from .planning.pibt import CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, SHIELD_PRIORITIES
@@ -70,14 +76,28 @@ class Case:
 
 
 def parse_case(text: str) -> Case:
+    """``AGENTS/SIDE/DENSITY``, for example 8/10/0.3; the error names the field that is wrong."""
+    parts = text.split("/")
+    if len(parts) != 3:
+        raise ScrimpError(f"a case is AGENTS/SIDE/DENSITY, for example 8/10/0.3; got {text!r}")
+    what = f"case {text!r}"
+    return Case(_case_field(what, "number of agents", parts[0], int, 1), _case_field(what, "side", parts[1], int, 2),
+                _case_field(what, "density", parts[2], float))
+
+
+def _case_field(what: str, field: str, raw: str, kind: type, least: int | None = None):
+    """Field ``field`` of a case (``what`` names it in the error): an integer >= ``least``, or (``kind`` float) a
+    density in [0, 1)."""
     try:
-        agents, side, density = text.split("/")
-        case = Case(int(agents), int(side), float(density))
+        value = kind(raw)
     except ValueError:
-        raise ScrimpError(f"a case is AGENTS/SIDE/DENSITY, for example 8/10/0.3; got {text!r}") from None
-    if case.agents < 1 or case.side < 2 or not 0.0 <= case.density < 1.0:  # (nan fails the range check too)
-        raise ScrimpError(f"case {text!r}: agents must be >= 1, the side >= 2 and the density in [0, 1)")
-    return case
+        value = None
+    if kind is float:
+        if value is None or not 0.0 <= value < 1.0:  # (nan fails the range check too)
+            raise ScrimpError(f"{what}: the {field} must be a fraction in [0, 1) (0.3 for 30% obstacles), got {raw!r}")
+    elif value is None or value < least:
+        raise ScrimpError(f"{what}: the {field} must be >= {least} (an integer), got {raw!r}")
+    return value
 
 
 def paper_cases() -> list[Case]:
@@ -119,6 +139,9 @@ def _run_planner(instance: Instance) -> tuple[EpisodeMetrics, float]:
 REFERENCE_GROUP = "scrimp.reference_planners"
 OUTCOMES = ("solved", "timed out", "unsolvable", "gave up")
 _OUTCOME_WORDS = {"unsolvable": "proved unsolvable"}
+_OUTCOME_MEANINGS = {"timed out": "the planner's time limit ran out (a plan may exist)",
+                     "gave up": "the planner stopped without a plan and without a proof that none exists",
+                     "unsolvable": "no plan within the step limit exists"}
 
 
 def outcome_summary(counts: dict) -> str:
@@ -210,27 +233,29 @@ def evaluate_cases(
     methods = [("SCRIMP", _run_planner, _init_worker, (model_path, tie_break, greedy, seed, hold_goals, shield_priority, candidate_order))]
     methods += [(name, _run_reference, _init_reference, (name,)) for name in references]
     rows: list[dict] = []
-    for results, (method, runner, _, _) in zip(_run_methods(methods, tasks, len(cases), workers, ray_address, progress), methods):  # (the run first: it ends, closing Ray, when the methods do)
+    for results, (method, runner, _, _) in zip(_run_methods(methods, tasks, [c.name for c, _ in cases], workers, ray_address, progress), methods):  # (the run first: it ends, closing Ray, when the methods do)
         rows += _rows(method, runner, cases, results)
     return rows
 
 
-def _run_methods(methods: list[tuple], tasks: list[tuple[int, Instance]], num_cases: int, workers: int | None, ray_address: str | None,
+def _run_methods(methods: list[tuple], tasks: list[tuple[int, Instance]], case_names: list[str], workers: int | None, ray_address: str | None,
                  progress: bool):
     """For each ``(method, runner, initializer, initargs)`` in turn: its results by case index (``tasks``: ``(case index,
-    instance)``), in the order of the instances, from ``workers`` processes or Ray actors."""
+    instance)``, each case's together), in the order of the instances, from ``workers`` processes or Ray actors."""
     with connect(ray_address, num_cpus=workers) if ray_address is not None else nullcontext():
         if ray_address is not None:
             workers = min(actor_count(workers), len(tasks))
             print(f"scrimp-eval: running on Ray: {workers} actor(s) on {cluster_nodes()} node(s)", file=sys.stderr)
         for method, runner, initializer, initargs in methods:
-            results: dict[int, list] = {k: [] for k in range(num_cases)}
+            results: dict[int, list] = {k: [] for k in range(len(case_names))}
             outcomes = _run(runner, initializer, initargs, [t[1] for t in tasks], workers or 1, ray_address is not None, progress)
             for done, outcome in enumerate(outcomes, start=1):
-                results[tasks[done - 1][0]].append(outcome)
-                _progress(progress, method, done, len(tasks))
+                case = tasks[done - 1][0]
+                results[case].append(outcome)
+                finished = done == len(tasks) or tasks[done][0] != case
+                _progress(progress, method, done, len(tasks), case_names[case] if finished else None)
             yield results
-    if progress:
+    if _on_terminal(progress):
         print(file=sys.stderr)
 
 
@@ -243,7 +268,7 @@ def _run(runner, initializer, initargs, instances: list[Instance], workers: int,
         actor = remote_class(FunctionActor)
 
         def replaced(index: int, error: Exception) -> None:
-            start = "\n" if progress else ""  # (below the progress line)
+            start = "\n" if _on_terminal(progress) else ""  # (below the progress line)
             print(f"{start}scrimp-eval: a Ray actor died ({type(error).__name__}) on episode {index + 1} of {len(instances)};"
                   " replaced it and running that episode again", file=sys.stderr)
 
@@ -273,9 +298,17 @@ def _rows(method: str, runner, cases: list[tuple[Case, list[Instance]]], results
     return rows
 
 
-def _progress(enabled: bool, method: str, done: int, total: int) -> None:
-    if enabled:
+def _on_terminal(progress: bool) -> bool:
+    """Whether the progress is one line redrawn in place: stderr is a terminal (not a log file)."""
+    return progress and sys.stderr.isatty()
+
+
+def _progress(enabled: bool, method: str, done: int, total: int, finished_case: str | None) -> None:
+    """``done`` of ``total`` episodes: on a terminal one line redrawn in place; in a log file one line per finished case."""
+    if _on_terminal(enabled):
         print(f"\r{method}: {done}/{total} episodes", end="", file=sys.stderr, flush=True)
+    elif enabled and finished_case is not None:
+        print(f"{method}: {finished_case} done ({done}/{total} episodes)", file=sys.stderr, flush=True)
 
 
 # ------------------------------------------------------------------------------------------ lifelong
@@ -322,19 +355,17 @@ def lifelong_cases() -> list[LifelongCase]:
 
 
 def parse_lifelong_case(text: str) -> LifelongCase:
-    """``FAMILY/SIDE/AGENTS`` or ``random/SIDE/AGENTS/DENSITY``, for example warehouse/40/128."""
+    """``FAMILY/SIDE/AGENTS`` or ``random/SIDE/AGENTS/DENSITY``, for example warehouse/40/128; the error names
+    the field that is wrong."""
     parts = text.split("/")
-    try:
-        if len(parts) not in (3, 4) or (len(parts) == 4) != (parts[0] == "random"):
-            raise ValueError
-        case = LifelongCase(parts[0], int(parts[1]), int(parts[2]), *(float(parts[3]),) if len(parts) == 4 else ())
-    except ValueError:
-        raise ScrimpError(f"a lifelong case is FAMILY/SIDE/AGENTS (random/SIDE/AGENTS/DENSITY), for example warehouse/40/128; got {text!r}") from None
-    if case.family not in LIFELONG_FAMILIES:
-        raise ScrimpError(f"lifelong case {text!r}: the family must be one of {', '.join(LIFELONG_FAMILIES)}")
-    if case.side < (2 if case.family == "random" else 9) or case.agents < 1 or not 0.0 <= case.density < 1.0:
-        raise ScrimpError(f"lifelong case {text!r}: the side must be >= 9 (random: >= 2), agents >= 1, the density in [0, 1)")
-    return case
+    if len(parts) not in (3, 4) or (len(parts) == 4) != (parts[0] == "random"):
+        raise ScrimpError(f"a lifelong case is FAMILY/SIDE/AGENTS (random/SIDE/AGENTS/DENSITY), for example warehouse/40/128; got {text!r}")
+    if parts[0] not in LIFELONG_FAMILIES:
+        raise ScrimpError(f"lifelong case {text!r}: the family must be one of {', '.join(LIFELONG_FAMILIES)}, got {parts[0]!r}")
+    what = f"lifelong case {text!r}"
+    side = _case_field(what, "side", parts[1], int, 2 if parts[0] == "random" else 9)
+    agents = _case_field(what, "number of agents", parts[2], int, 1)
+    return LifelongCase(parts[0], side, agents, *(_case_field(what, "density", parts[3], float),) if len(parts) == 4 else ())
 
 
 def _lifelong(stepper, instance: Instance) -> tuple[int, int, int, float]:
@@ -396,7 +427,7 @@ def evaluate_lifelong(
     methods = [("SCRIMP", _run_lifelong_planner, _init_lifelong_worker, (model_path, tie_break, greedy, seed, hold_goals, steps, shield_priority, candidate_order))]
     methods += [(name, _run_lifelong_reference, _init_lifelong_reference, (name, steps)) for name in references]
     rows: list[dict] = []
-    for results, (method, _, _, _) in zip(_run_methods(methods, tasks, len(cases), workers, ray_address, progress), methods):
+    for results, (method, _, _, _) in zip(_run_methods(methods, tasks, [c.name for c, _ in cases], workers, ray_address, progress), methods):
         for k, (case, _) in enumerate(cases):
             arrivals, bound, starved, seconds = (np.array(column, dtype=np.float64) for column in zip(*results[k]))
             throughput = arrivals / steps
@@ -441,7 +472,9 @@ def markdown_table(rows: list[dict]) -> str:
         )
     why = [f"- {r['method']}, {r['case']}: {outcome_summary(r['outcomes'])}" for r in rows if r.get("unsolved")]
     if why:
-        lines += ["", "Unsolved by the reference planners (proved unsolvable: no plan within the step limit exists):", *why]
+        ended = [name for name in OUTCOMES[1:] if any(r.get("outcomes", {}).get(name) for r in rows)]  # (what the lines below count)
+        meanings = "; ".join(f"{_OUTCOME_WORDS.get(name, name)}: {_OUTCOME_MEANINGS[name]}" for name in ended)
+        lines += ["", f"Unsolved by the reference planners ({meanings}):", *why]
     return "\n".join(lines) + "\n\n" + COLUMNS + "\n"
 
 
@@ -474,14 +507,15 @@ def plot_success(rows: list[dict], path: Path) -> Path | None:
 
 # ------------------------------------------------------------------------------------------ CLI
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-eval", description=__doc__, epilog=COLUMNS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-eval", description=__doc__, epilog=COLUMNS, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--paper", action="store_true", help="the paper's 18 cases (8/10x10 ... 256/40x40 at 0/15/30%%)")
     parser.add_argument("--case", action="append", default=[], help="AGENTS/SIDE/DENSITY (repeatable)")
     parser.add_argument("--max-agents", type=int, default=0, help="with --paper: leave out cases with more agents")
-    parser.add_argument("--map", help="a MovingAI .map file (with --scen)")
-    parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map")
-    parser.add_argument("--agents", default="", help="team sizes for --scen, comma separated")
+    parser.add_argument("--map", help=f"a built-in map ({', '.join(builtin_map_names())}) or a MovingAI .map file: with --agents,"
+                                      " --episodes instances of random starts and goals per team size (with --scen, the scenario's)")
+    parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map: their first --agents agents")
+    parser.add_argument("--agents", default="", help="team sizes on --map, comma separated")
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
     parser.add_argument("--tie-break", default=DEFAULT_TIE_BREAK, choices=SETTLE_MODES,
@@ -535,6 +569,31 @@ def _team_sizes(text: str) -> list[int]:
     return sizes
 
 
+def _map_cases(args) -> list[tuple[Case, list[Instance]]]:
+    """``--map`` (a built-in map or a .map file) with ``--agents``: per team size ``--episodes`` instances of random
+    starts and goals on it (``random_instance_on``, seeds keyed like a case's), or with ``--scen`` each scenario's
+    first agents."""
+    if not args.map:
+        raise ScrimpError(f"{'--scen' if args.scen else '--agents'} needs --map: a built-in map ({', '.join(builtin_map_names())}) or a .map file")
+    if not args.agents:
+        raise ScrimpError(f"--map needs --agents: the team sizes, comma separated (for example 16,32){' for --scen' if args.scen else ''}")
+    grid = load_map(args.map)
+    density = float(grid.obstacles.mean())
+    cases = []
+    for scen in args.scen:
+        for n in _team_sizes(args.agents):
+            starts, goals = load_scenario(scen, n, grid)
+            label = f"{Path(scen).stem} / {n} agents"
+            cases.append((Case(n, max(grid.shape), density, label), [Instance(grid, starts, goals, name=label)]))
+    if not args.scen:
+        name = Path(args.map).stem if str(args.map).endswith(".map") else str(args.map)
+        for n in _team_sizes(args.agents):
+            case = Case(n, max(grid.shape), density, f"{name} / {n} agents")
+            first = case.seed(args.seed)
+            cases.append((case, [random_instance_on(grid, n, first + i) for i in range(args.episodes)]))
+    return cases
+
+
 def _references(args) -> tuple[str, ...]:
     chosen = ([] if args.no_baseline else ["pibt"]) + [name for name in args.reference if name != "pibt" or args.no_baseline]
     return tuple(dict.fromkeys(chosen))
@@ -554,17 +613,10 @@ def main(argv: list[str] | None = None) -> int:
             chosen = [c for c in chosen if c.agents <= args.max_agents]
         for case in chosen:
             cases.append((case, case.instances(args.episodes, args.seed)))
-        if args.scen:
-            if not args.map or not args.agents:
-                raise ScrimpError("--scen needs --map and --agents")
-            grid = load_map(args.map)
-            for scen in args.scen:
-                for n in _team_sizes(args.agents):
-                    starts, goals = load_scenario(scen, n, grid)
-                    label = f"{Path(scen).stem} / {n} agents"
-                    cases.append((Case(n, max(grid.shape), float(grid.obstacles.mean()), label), [Instance(grid, starts, goals, name=label)]))
+        if args.map or args.scen or args.agents:
+            cases += _map_cases(args)
         if not cases:
-            raise ScrimpError("nothing to evaluate: give --paper, --case or --map/--scen")
+            raise ScrimpError("nothing to evaluate: give --paper, --case, or --map with --agents (and --scen for a MovingAI scenario)")
         if args.write_instances:
             folder = Path(args.write_instances)
             for case, instances in cases:

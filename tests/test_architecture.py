@@ -14,7 +14,7 @@ ALLOWED = {
     "world": {"scrimp_runtime.errors", "scrimp_runtime.world"},
     "env": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.env"},
     "planning": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.planning"},
-    "fleet": {"scrimp_runtime.errors", "scrimp_runtime.world", "scrimp_runtime.planning", "scrimp_runtime.fleet"},
+    "fleet": {"scrimp_runtime.errors", "scrimp_runtime.console", "scrimp_runtime.world", "scrimp_runtime.planning", "scrimp_runtime.fleet"},
 }
 # third-party packages that only some layers may touch (even lazily, inside a function)
 EXTERNAL = {"onnxruntime": {"planning"}, "zenoh": {"fleet"}}
@@ -59,7 +59,7 @@ MODULES = sorted(RUNTIME.rglob("*.py"))
 def test_the_layers_are_subpackages():
     assert {p.parent.name for p in MODULES if p.parent != RUNTIME} == set(ALLOWED)
     top = {p.stem for p in MODULES if p.parent == RUNTIME}
-    assert top == {"__init__", "__main__", "errors", "evaluation", "cli", "distributed"}
+    assert top == {"__init__", "__main__", "errors", "console", "evaluation", "cli", "distributed"}
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(RUNTIME)))

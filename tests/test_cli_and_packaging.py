@@ -209,3 +209,80 @@ def test_the_demo_help_says_it_runs_scrimp(capsys):
         main(["--help"])
     text = capsys.readouterr().out
     assert "demo" in text and "with SCRIMP" in text and "greedy reference policy and print" not in text
+
+
+def _cli_helps():
+    """``(command, main, argv)`` of every command line of the project and each of its subcommands."""
+    from fleet_sim.cli import main as fleet_sim
+    from scrimp_runtime.evaluation import main as scrimp_eval
+    from scrimp_runtime.fleet.cli import agent_main, fleet_main, router_main
+
+    yield from [("scrimp-world", main, []), ("scrimp-world demo", main, ["demo"]), ("scrimp-world instance", main, ["instance"]),
+                ("scrimp-world map", main, ["map"]), ("scrimp-eval", scrimp_eval, []), ("fleet-sim", fleet_sim, []),
+                ("fleet-sim run", fleet_sim, ["run"]), ("scrimp-agent", agent_main, []), ("scrimp-router", router_main, []),
+                ("scrimp-fleet", fleet_main, [])]
+    yield from [(f"scrimp-fleet {sub}", fleet_main, [sub]) for sub in ("launch", "credentials", "manage", "judge")]
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        return
+    from exporter.export import main as scrimp_export
+    from training.cli import main as scrimp_train
+    from training.expert.report import main as expert_report
+
+    yield from [("scrimp-train", scrimp_train, []), ("scrimp-export", scrimp_export, []), ("expert report", expert_report, [])]
+    yield from [(f"scrimp-train {sub}", scrimp_train, [sub]) for sub in ("plot", "weights", "relabel", "campaign")]
+
+
+def _help_of(entry, capsys) -> str:
+    _, command, argv = entry
+    with pytest.raises(SystemExit) as exit_info:
+        command([*argv, "--help"])
+    assert exit_info.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("entry", list(_cli_helps()), ids=lambda entry: entry[0])
+def test_every_help_is_plain_text(entry, capsys):
+    """The descriptions come from reST docstrings: no ``double backticks`` in what a person reads."""
+    text = _help_of(entry, capsys)
+    assert "usage:" in text and "``" not in text
+
+
+def test_the_help_strips_markup_in_one_place():
+    from scrimp_runtime.console import ArgumentParser, plain_text
+
+    assert plain_text("``--out DIR`` writes ``results.json``") == "--out DIR writes results.json"
+    parser = ArgumentParser(prog="tool", description="see ``a``")
+    parser.add_subparsers().add_parser("sub", description="and ``b``").add_argument("--x", help="``c``")
+    assert "``" not in parser.format_help() and type(parser._subparsers._group_actions[0].choices["sub"]) is ArgumentParser
+
+
+@pytest.mark.parametrize("entry", [e for e in _cli_helps() if e[0] in ("scrimp-world", "scrimp-eval", "fleet-sim", "scrimp-train")],
+                         ids=lambda entry: entry[0])
+def test_the_help_examples_name_only_files_there_are(entry, capsys):
+    """Every .map or .scen an example of a --help names is in the repository or written by an example above it
+    (``scrimp-world instance --out PREFIX``), and the examples of the runtime's tools parse."""
+    import re
+    import shlex
+
+    from fleet_sim.cli import build_parser as fleet_sim_parser
+    from scrimp_runtime.cli import build_parser as world_parser
+    from scrimp_runtime.evaluation import build_parser as eval_parser
+
+    parsers = {"scrimp-world": world_parser, "scrimp-eval": eval_parser, "fleet-sim": fleet_sim_parser}
+    written, examples = set(), 0
+    for line in _help_of(entry, capsys).splitlines():
+        if not line.startswith("    ") or line.split()[0] not in (*parsers, "scrimp-train"):
+            continue
+        words = shlex.split(re.sub(r"\[[^]]*\]", "", line.split("#")[0]))  # ([optional] words left out)
+        examples += 1
+        for word in words:
+            if word.endswith((".map", ".scen")):
+                assert word in written or (ROOT / word).is_file(), f"{line.strip()}: no file {word}"
+        if words[0] in parsers:
+            parsers[words[0]]().parse_args(words[1:])
+        if words[:2] == ["scrimp-world", "instance"]:
+            prefix = words[words.index("--out") + 1]
+            written |= {f"{prefix}.map", f"{prefix}.scen"}
+    assert examples >= 3

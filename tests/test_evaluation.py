@@ -203,3 +203,59 @@ def test_help_explains_the_columns(capsys):
         main(["--help"])
     text = capsys.readouterr().out
     assert "over the solved episodes only" in text and "makespan: the largest of those" in text
+
+
+def _row(method: str, outcomes: dict) -> dict:
+    """A summary row as evaluate_cases gives one, with ``outcomes`` counted for a reference planner."""
+    unsolved = [{"index": 0, "seed": 0, "outcome": name, "reason": None} for name, count in outcomes.items() if name != "solved" for _ in range(count)]
+    return {"method": method, "case": "hand", "EL": 5.0, "EL_std": 0.0, "MR": 2.0, "MR_std": 0.0, "CO": 0.0, "CO_std": 0.0, "SR": 90.0,
+            "ISR": 1.0, "sum_of_costs": 8.0, "makespan": 5.0, "seconds_per_step": 0.001,
+            "outcomes": dict.fromkeys(("solved", "timed out", "unsolvable", "gave up"), 0) | outcomes, "unsolved": unsolved}
+
+
+def test_the_heading_of_the_unsolved_says_only_what_its_lines_count():
+    from scrimp_runtime.evaluation import markdown_table
+
+    table = markdown_table([_row("pibt", {"solved": 9, "gave up": 1}), _row("expert", {"solved": 9, "timed out": 1})])
+    heading = next(line for line in table.splitlines() if line.startswith("Unsolved"))
+    assert "unsolvable" not in heading and "no plan within the step limit exists" not in heading  # neither was proved unsolvable
+    assert "gave up: " in heading and "timed out: " in heading and "a plan may exist" in heading
+    table = markdown_table([_row("expert", {"solved": 9, "unsolvable": 1})])
+    heading = next(line for line in table.splitlines() if line.startswith("Unsolved"))
+    assert "proved unsolvable: no plan within the step limit exists" in heading and "gave up" not in heading
+
+
+def test_a_built_in_map_with_team_sizes_is_evaluated_on_random_starts_and_goals(capsys):
+    """``scrimp-eval --map warehouse --agents 16`` (it said "nothing to evaluate"): --episodes instances per team size."""
+    from scrimp_runtime import GridMap, random_instance_on
+
+    assert main(["--map", "warehouse", "--agents", "16,8", "--episodes", "2", "--no-baseline", "--json", "--no-progress"]) == 0
+    rows = json.loads(capsys.readouterr().out)["cases"]
+    assert [(r["case"], r["agents"], r["episodes"]) for r in rows] == [("warehouse / 16 agents", 16, 2), ("warehouse / 8 agents", 8, 2)]
+    assert all(r["MR"] > 0 for r in rows)
+    grid = GridMap.builtin("warehouse")
+    seed = Case(16, max(grid.shape), float(grid.obstacles.mean()), "warehouse / 16 agents").seed(0)
+    assert random_instance_on(grid, 16, seed) == random_instance_on(grid, 16, seed)  # (keyed: the set regenerates)
+    assert main(["--map", "warehouse", "--episodes", "1"]) == 2
+    assert "--map needs --agents" in capsys.readouterr().err
+    assert main(["--agents", "16", "--episodes", "1"]) == 2
+    assert "--agents needs --map: a built-in map (" in capsys.readouterr().err
+
+
+def test_a_case_that_cannot_be_read_names_its_wrong_field():
+    from scrimp_runtime.errors import ScrimpError
+
+    for text, message in (("32/30/03", "case '32/30/03': the density must be a fraction in [0, 1) (0.3 for 30% obstacles), got '03'"),
+                          ("x/30/0.3", "case 'x/30/0.3': the number of agents must be >= 1 (an integer), got 'x'"),
+                          ("8/1/0.3", "case '8/1/0.3': the side must be >= 2 (an integer), got '1'")):
+        with pytest.raises(ScrimpError) as error:
+            parse_case(text)
+        assert str(error.value) == message
+
+
+def test_progress_into_a_log_file_is_one_line_per_finished_case(capsys):
+    """stderr not a terminal (a log file; capsys is none): no carriage returns, a line as each case ends."""
+    assert main(["--case", "2/5/0.0", "--case", "3/6/0.0", "--episodes", "2", "--no-baseline"]) == 0
+    err = capsys.readouterr().err
+    assert "\r" not in err
+    assert err.splitlines() == ["SCRIMP: 2 agents / 5x5 / 0% done (2/4 episodes)", "SCRIMP: 3 agents / 6x6 / 0% done (4/4 episodes)"]

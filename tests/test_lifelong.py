@@ -164,7 +164,8 @@ def test_lifelong_cases_parse_and_regenerate_bit_identically():
     assert parse_lifelong_case("warehouse/40/128") == LifelongCase("warehouse", 40, 128)
     assert parse_lifelong_case("random/20/64/0.3") == LifelongCase("random", 20, 64, 0.3)
     for bad, words in (("warehouse/40", "FAMILY/SIDE/AGENTS"), ("forest/40/8", "family must be one of"), ("maze/5/8", "side must be >= 9"),
-                       ("random/20/8", "FAMILY/SIDE/AGENTS"), ("maze/21/x", "FAMILY/SIDE/AGENTS"), ("random/20/8/1.5", "density")):
+                       ("random/20/8", "FAMILY/SIDE/AGENTS"), ("maze/21/x", r"'maze/21/x': the number of agents must be >= 1 \(an integer\), got 'x'"),
+                       ("random/20/8/1.5", "density")):
         with pytest.raises(ScrimpError, match=words):
             parse_lifelong_case(bad)
     case = LifelongCase("maze", 21, 16)

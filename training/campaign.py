@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import SETTLE_MODES, Planner
 from scrimp_runtime.world.keyed_random import keyed_hash
@@ -187,7 +188,7 @@ def run_campaign(run_dir: Path, settings: dict, rounds: int, max_minutes: float,
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-train campaign", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-train campaign", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run-dir", required=True, help="the campaign's folder (outside the repository)")
     parser.add_argument("--store", help="demonstration store folder (default RUN_DIR/demos)")
     parser.add_argument("--init-weights", default=str(BUNDLED_WEIGHTS), help="weights of round 0 (default: the bundled model's)")

@@ -19,6 +19,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 
 from .checkpoints import save_weights
@@ -62,7 +63,7 @@ def summary(result: dict, config: TrainConfig, resume_command: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", help="TOML file with TrainConfig keys")
     parser.add_argument("--preset", choices=sorted(PRESETS), help="network preset (default compact)")
     parser.add_argument("--run-dir", help="run folder (checkpoints, log.jsonl, curves.png)")
@@ -83,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["weights"]:
-        weights_parser = argparse.ArgumentParser(prog="scrimp-train weights", description="write a checkpoint's weights (no optimizer) to a small file")
+        weights_parser = ArgumentParser(prog="scrimp-train weights", description="write a checkpoint's weights (no optimizer) to a small file")
         weights_parser.add_argument("checkpoint")
         weights_parser.add_argument("out")
         args = weights_parser.parse_args(argv[1:])
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return relabel_main(argv[1:])
     if argv[:1] == ["plot"]:
-        plot_parser = argparse.ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
+        plot_parser = ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
         plot_parser.add_argument("run_dir")
         plot_parser.add_argument("--out", help="PNG path (default RUN_DIR/curves.png)")
         args = plot_parser.parse_args(argv[1:])

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import SETTLE_MODES, Planner
 from scrimp_runtime.world.families import TRAINING_SEED_BIT, family_map
@@ -143,7 +144,7 @@ def relabel(model, store: DemonstrationStore, families: list[str], side: int, ag
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-train relabel", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-train relabel", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", help="model package folder (scrimp-export; default: the bundled model)")
     parser.add_argument("--store", required=True, help="demonstration store folder (outside the repository)")
     parser.add_argument("--families", default="maze,warehouse,rooms,random", help=f"comma-separated, of {', '.join(RELABEL_FAMILIES)}")

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 
+from ..console import ArgumentParser
 from ..errors import ScrimpError
 from .protocol import validate_agent_id, validate_fleet_name
 from .scheduling import SCHED_POLICIES, one_runtime_thread, set_scheduling, shared_cores_policy
@@ -82,7 +83,7 @@ def _tie_break_argument(parser: argparse.ArgumentParser, note: str) -> None:
 
 # ------------------------------------------------------------------------------------ scrimp-agent
 def agent_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="scrimp-agent", description="One robot's SCRIMP agent over Zenoh (see scrimp_runtime.fleet.agent).",
         epilog="Zenoh's runtime runs in one thread (its receive, send and network work handed over to one worker) unless the "
                "environment sets ZENOH_RUNTIME (ZENOH_RUNTIME='()' gives Zenoh's defaults).")
@@ -167,7 +168,7 @@ def agent_main(argv: list[str] | None = None) -> int:
 
 # ------------------------------------------------------------------------------------ scrimp-router
 def router_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-router", description="A Zenoh router for a fleet with no other infrastructure; runs until interrupted.")
+    parser = ArgumentParser(prog="scrimp-router", description="A Zenoh router for a fleet with no other infrastructure; runs until interrupted.")
     _zenoh_arguments(parser, "router", [])
     parser.set_defaults(listen=None)
     return parser
@@ -198,7 +199,7 @@ def router_main(argv: list[str] | None = None) -> int:
 
 # ------------------------------------------------------------------------------------ scrimp-fleet
 def fleet_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-fleet", description="Run a fleet of Zenoh agents on this machine.")
+    parser = ArgumentParser(prog="scrimp-fleet", description="Run a fleet of Zenoh agents on this machine.")
     commands = parser.add_subparsers(dest="command", required=True)
     launch = commands.add_parser("launch", help="start a router and N agent processes, assign goals, run to completion, stop, report")
     launch.add_argument("--agents", type=int, default=16, help="number of agents (default 16)")

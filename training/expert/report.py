@@ -21,6 +21,7 @@ from collections import Counter
 
 import numpy as np
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.evaluation import OUTCOMES, outcome_summary
 from scrimp_runtime.world.scenario import random_instance
 
@@ -93,7 +94,7 @@ def describe(row: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.expert.report", description=__doc__.split("\n\n")[0],
+    parser = ArgumentParser(prog="python -m training.expert.report", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument("--seed", type=int, default=0, help="seed of the first instance of each case (then seed+1, ...)")
     parser.add_argument("--instances", type=int, default=10, help="instances per 8-agent case")
