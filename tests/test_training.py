@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +29,9 @@ from training.rollouts import collect
 from training.train import train
 from scrimp_runtime.env.environment import VectorScrimpEnv
 from scrimp_runtime.world.rules import STAY
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent  # the environment's scripts: .venv/bin when run as the README says
 
 TINY = [
     "num_worlds=2",
@@ -407,3 +416,101 @@ def test_a_value_only_run_changes_the_value_heads_alone(tmp_path):
         tiny(tmp_path, "trainable=heads")
     with pytest.raises(ScrimpError, match="other parameters"):  # resuming it as a full run: Adam holds the value heads' state only
         train(tiny(tmp_path, *base), resume=True, progress=False, max_iterations=1)
+
+
+def _sets(settings: list[str]) -> list[str]:
+    return [word for item in settings for word in ("--set", item)]
+
+
+def test_the_readme_resume_line_keeps_the_settings_the_run_was_started_with(tmp_path, capsys):
+    """The README's resume line, run as written (HOME a fresh folder), after a session with a time limit: it
+    goes on with the run's own settings, so it stops by the same limit, and config.json keeps it (it used to
+    train toward 3e7 steps with the defaults, config.json rewritten with max_minutes 0)."""
+    lines = [line.split("#")[0].strip() for line in (ROOT / "README.md").read_text().splitlines()]
+    (resume_line,) = [line for line in lines if line.startswith(".venv/bin/scrimp-train ") and line.endswith(" --resume")]
+    run_dir = tmp_path / "runs" / "compact"  # ~/runs/compact
+    first = _sets(TINY + ["imitation_ratio=0", "dagger_states=0", "epochs=100000", "max_minutes=0.05"])  # iterations of hours: cut at 3 s
+    assert main(["--preset", "compact", "--run-dir", str(run_dir), "--no-progress", *first]) == 0
+    assert "scrimp-train stopped: max_minutes=0.05 reached (iteration 0; redone on resume)" in capsys.readouterr().out
+    started_with = json.loads((run_dir / "config.json").read_text())
+    command = resume_line.replace(".venv/bin/", f"{BIN}/", 1)
+    began = time.perf_counter()
+    done = subprocess.run(["bash", "-c", command], cwd=ROOT, env={**os.environ, "HOME": str(tmp_path)}, capture_output=True, text=True,
+                          timeout=150)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "scrimp-train stopped: max_minutes=0.05 reached (iteration 0; redone on resume)" in done.stdout
+    assert time.perf_counter() - began < 150
+    assert json.loads((run_dir / "config.json").read_text()) == started_with  # max_minutes 0.05, the tiny worlds, 100000 epochs
+
+
+def test_settings_given_with_resume_win_over_the_saved_ones(tmp_path):
+    from training.config import make_config
+
+    train(tiny(tmp_path, "imitation_ratio=0", "dagger_states=0", "max_minutes=30"), progress=False, max_iterations=1)
+    run_dir = str(tmp_path / "run")
+    resumed = make_config(None, None, ["epochs=2"], resume=True, run_dir=run_dir)
+    assert (resumed.max_minutes, resumed.num_worlds, resumed.epochs, resumed.learning_rate) == (30.0, 2, 2, 3e-4)
+    assert make_config("compact", None, [], resume=True, run_dir=run_dir).epochs == 1  # the preset's defaults do not come back
+    with pytest.raises(ScrimpError, match="no run to resume in .*nothing.*no config.json"):
+        make_config(None, None, [], resume=True, run_dir=str(tmp_path / "nothing"))
+
+
+def test_ctrl_c_inside_an_iteration_stops_like_the_time_limit(tmp_path, monkeypatch, capsys):
+    """Ctrl-C in the PPO epochs of iteration 2: exit 130, the summary with the checkpoint and the resume line,
+    the checkpoint of the state after iteration 1, and the resumed run takes the step of an uninterrupted one."""
+    import training.ppo as ppo
+
+    base = ["imitation_ratio=0", "dagger_states=0"]
+    full = train(tiny(tmp_path / "a", *base), progress=False, max_iterations=3)["net"]
+    real_optimize, calls = ppo.optimize, []
+
+    def optimize_then_ctrl_c(*args):  # 2 minibatches an iteration: the 5th is iteration 2's first
+        calls.append(real_optimize(*args))
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return calls[-1]
+
+    monkeypatch.setattr(ppo, "optimize", optimize_then_ctrl_c)
+    run_dir = tmp_path / "b" / "run"
+    args = ["--preset", "compact", "--run-dir", str(run_dir), "--no-progress", *_sets(TINY + base)]
+    try:
+        code = main(args + ["--iterations", "3"])
+    except KeyboardInterrupt:  # (pytest would take it for the user's and stop the whole run)
+        pytest.fail("Ctrl-C escaped scrimp-train as a KeyboardInterrupt")
+    assert code == 130
+    out = capsys.readouterr().out
+    assert "scrimp-train stopped: interrupted (Ctrl-C; iteration 2; redone on resume)" in out
+    assert f"  checkpoint       {run_dir / 'checkpoint.pt'}" in out and "  iterations       2 (2 this session)" in out
+    assert out.split("  resume           ")[1].strip().endswith("--set checkpoint_every=1 --set threads=1 --set imitation_ratio=0"
+                                                                 " --set dagger_states=0 --iterations 3 --resume")
+    monkeypatch.setattr(ppo, "optimize", real_optimize)
+    assert main(["--run-dir", str(run_dir), "--no-progress", "--resume", "--iterations", "1"]) == 0
+    net = SCRIMPNet(tiny(tmp_path).network())
+    assert load_checkpoint(run_dir / "checkpoint.pt", net, None)["iteration"] == 3
+    for a, b in zip(full.parameters(), net.parameters()):
+        assert torch.equal(a, b)
+    log = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log] == [0, 1, 2]  # the interrupted iteration was not logged, then done once
+
+
+def test_ctrl_c_prints_where_the_checkpoint_is_and_no_traceback(tmp_path):
+    """A real SIGINT into a long iteration of a real scrimp-train process (it printed a KeyboardInterrupt
+    traceback from inside torch)."""
+    run_dir = tmp_path / "run"
+    command = [str(BIN / "scrimp-train"), "--preset", "compact", "--run-dir", str(run_dir), "--no-progress",
+               *_sets(TINY + ["imitation_ratio=0", "dagger_states=0", "epochs=100000"])]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / "config.json").exists() and time.monotonic() < deadline and process.poll() is None:
+            time.sleep(0.1)
+        time.sleep(3.0)  # into iteration 0's epochs
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert "scrimp-train stopped: interrupted (Ctrl-C; iteration 0; redone on resume)" in out
+    assert f"  checkpoint       {run_dir / 'checkpoint.pt'}" in out and "  resume           scrimp-train --preset compact" in out
+    assert load_checkpoint(run_dir / "checkpoint.pt", SCRIMPNet(tiny(tmp_path).network()), None)["iteration"] == 0

@@ -1,7 +1,8 @@
 """scrimp-train: PPO + imitation learning of SCRIMPNet (the loop: training/train.py).
 
     scrimp-train --preset compact --run-dir runs/compact --set total_steps=200000
-    scrimp-train --preset compact --run-dir runs/compact --set max_minutes=20    # then the same with --resume
+    scrimp-train --preset compact --run-dir runs/compact --set max_minutes=20    # stops with a checkpoint (so does Ctrl-C)
+    scrimp-train --run-dir runs/compact --resume                                   # goes on with the run's own settings
     scrimp-train --config my.toml --resume
     scrimp-train plot runs/compact
     scrimp-train weights runs/compact/checkpoint.pt weights.pt     # weights only, to fine-tune from
@@ -33,9 +34,11 @@ from .train import train
 def summary(result: dict, config: TrainConfig, resume_command: str) -> str:
     """What a finished session did, why it stopped, where its files are and how to go on."""
     state, evaluation = result["state"], result["last_eval"]
+    redo = "nothing to redo" if result["cut"] == "between iterations" else "redone on resume"
     if result["stopped"] == "max_minutes":
-        redo = "nothing to redo" if result["cut"] == "between iterations" else "redone on resume"
         reason = f"max_minutes={config.max_minutes:g} reached ({result['cut']}; {redo})"
+    elif result["stopped"] == "interrupted":
+        reason = f"interrupted (Ctrl-C; {result['cut']}; {redo})"
     elif result["stopped"] == "iterations":
         reason = f"--iterations {result['iterations_done']} done"
     else:
@@ -69,7 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", help="run folder (checkpoints, log.jsonl, curves.png)")
     parser.add_argument("--seed", type=int, help="seed of the whole run")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
-    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    parser.add_argument("--resume", action="store_true", help=(
+        "continue from RUN_DIR/checkpoint.pt with the settings the run was started with (RUN_DIR/config.json); what this "
+        "command line gives (--preset, --config, --seed, --set) wins over them and is kept for the sessions after. max_minutes "
+        "bounds each session, the resumed one too"))
     parser.add_argument("--iterations", type=int, help="stop after this many iterations (total_steps still bounds)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the final state as JSON")
@@ -118,18 +124,24 @@ def main(argv: list[str] | None = None) -> int:
         for item in dataclasses.fields(TrainConfig):
             print(f"{item.name} = {item.default!r}  # {item.metadata.get('help', '')}")
         return 0
+    resume_command = shlex.join(["scrimp-train", *(a for a in argv if a != "--resume"), "--resume"])
+    config = None
     try:
         extra = {k: v for k, v in (("run_dir", args.run_dir), ("seed", args.seed)) if v is not None}
-        config = make_config(args.preset, args.config, args.set, **extra)
+        config = make_config(args.preset, args.config, args.set, resume=args.resume, **extra)
         result = train(config, resume=args.resume, progress=not args.no_progress, max_iterations=args.iterations, ray_address=args.ray)
     except ScrimpError as error:
         print(f"scrimp-train: error: {error}", file=sys.stderr)
         return 2
-    resume_command = shlex.join(["scrimp-train", *(a for a in argv if a != "--resume"), "--resume"])
+    except KeyboardInterrupt:  # before training began, or again while the stop was written: the last checkpoint stands
+        checkpoint = Path(config.run_dir) / "checkpoint.pt" if config is not None else None
+        where = f"checkpoint at {checkpoint}; resume with {resume_command}" if checkpoint is not None and checkpoint.exists() else "no checkpoint written"
+        print(f"\nscrimp-train: stopped (Ctrl-C); {where}", file=sys.stderr)
+        return 130
     print(summary(result, config, resume_command), file=sys.stderr if args.json else sys.stdout)  # stdout stays one JSON document
     if args.json:
         print(json.dumps({"state": result["state"], "last": result["last"], "stopped": result["stopped"]}, default=str))
-    return 0
+    return 130 if result["stopped"] == "interrupted" else 0
 
 
 if __name__ == "__main__":

@@ -1,9 +1,12 @@
-"""The wall clock of one training session and its ``max_minutes`` limit."""
+"""The wall clock of one training session and its ``max_minutes`` limit; Ctrl-C held off where it must not fall."""
 
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
+from contextlib import contextmanager
 
 
 class TimeLimitReached(Exception):
@@ -40,3 +43,23 @@ class SessionClock:
 
 
 NO_LIMIT = SessionClock()
+
+
+@contextmanager
+def interrupts_deferred():
+    """Ctrl-C inside the block is held until the block ends, then raised (``KeyboardInterrupt``): the bookkeeping
+    of a finished iteration (counters, log line, checkpoint) is done whole, never half. Elsewhere a session
+    stops on Ctrl-C wherever it falls (``train`` goes back to the start of the unfinished iteration). Outside
+    the main thread, where Python delivers no signal, and where SIGINT is ignored, the block runs as it is."""
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or previous in (signal.SIG_IGN, None):
+        yield
+        return
+    caught = []
+    signal.signal(signal.SIGINT, lambda number, frame: caught.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt

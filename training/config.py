@@ -5,6 +5,7 @@ overrides (``scrimp-train --set``)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -165,8 +166,14 @@ class TrainConfig:
 COMPACT_DEFAULTS = {"learning_rate": 3e-4, "epochs": 4, "imitation_ratio": 0.5, "num_worlds": 16, "rollout_steps": 64}
 
 
-def make_config(preset: str | None = None, toml_path: str | None = None, overrides: list[str] | None = None, **kwargs) -> TrainConfig:
-    """Defaults, then the preset's training defaults, then a TOML file, then ``key=value`` overrides."""
+def make_config(preset: str | None = None, toml_path: str | None = None, overrides: list[str] | None = None, resume: bool = False,
+                **kwargs) -> TrainConfig:
+    """Defaults, then the preset's training defaults, then a TOML file, then ``kwargs`` (the command line's
+    ``--run-dir``, ``--seed``), then ``key=value`` overrides.
+
+    ``resume``: a run goes on with the settings it was started with: the run folder's ``config.json``
+    (written by every session) takes the place of the defaults and the preset's, and only what is given
+    here (``preset``, the TOML file, ``kwargs``, the overrides) changes them."""
     values: dict = {}
     if toml_path:
         try:
@@ -174,16 +181,21 @@ def make_config(preset: str | None = None, toml_path: str | None = None, overrid
         except (OSError, tomllib.TOMLDecodeError) as error:
             raise ScrimpError(f"{toml_path}: cannot read the config: {error}") from error
     values.update(kwargs)
-    chosen = preset or values.get("preset") or TrainConfig.preset
-    merged = (COMPACT_DEFAULTS if chosen == "compact" else {}) | values | {"preset": chosen}
     known = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    given = {}
     for item in overrides or []:
         key, sep, raw = item.partition("=")
         if not sep:
             raise ScrimpError(f"override {item!r} must look like key=value")
         if key not in known:
             raise ScrimpError(f"unknown config key {key!r}; known: {', '.join(known)}")
-        merged[key] = _parse_value(raw, type(getattr(TrainConfig(), key)), key)
+        given[key] = _parse_value(raw, type(getattr(TrainConfig(), key)), key)
+    if resume:
+        saved = saved_settings(Path(given.get("run_dir", values.get("run_dir", TrainConfig.run_dir))))
+        merged = saved | values | ({"preset": preset} if preset else {}) | given
+    else:
+        chosen = preset or values.get("preset") or TrainConfig.preset
+        merged = (COMPACT_DEFAULTS if chosen == "compact" else {}) | values | {"preset": chosen} | given
     unknown = set(merged) - set(known)
     if unknown:
         raise ScrimpError(f"unknown config keys {sorted(unknown)}; known: {', '.join(known)}")
@@ -194,6 +206,20 @@ def make_config(preset: str | None = None, toml_path: str | None = None, overrid
         elif not isinstance(merged[key], expected):
             raise ScrimpError(f"config key {key!r} must be {expected.__name__}, got {value!r}")
     return TrainConfig(**merged)
+
+
+def saved_settings(run_dir: Path) -> dict:
+    """The settings a run was started with: its folder's ``config.json`` (``train`` writes it at every session's start)."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise ScrimpError(f"--resume: no run to resume in {run_dir} (no config.json; start the run without --resume)")
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ScrimpError(f"{path}: cannot read the run's settings: {error}") from None
+    if not isinstance(saved, dict):
+        raise ScrimpError(f"{path}: the run's settings must be a JSON object of TrainConfig keys")
+    return saved
 
 
 def _parse_value(raw: str, kind: type, key: str = "value"):

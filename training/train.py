@@ -40,7 +40,7 @@ from scrimp_runtime.world.keyed_random import keyed_hash, keyed_uniform
 
 from .agents import Agents
 from .checkpoints import load_checkpoint, save_checkpoint
-from .clock import SessionClock, TimeLimitReached
+from .clock import SessionClock, TimeLimitReached, interrupts_deferred
 from .config import TrainConfig
 from .device import learner_device, needs_policy_copy
 from .evaluation import evaluate
@@ -78,10 +78,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
     to where it started, nothing of it is logged, and the checkpoint is written of that last complete
     state. A resumed run redoes the iteration from its key ``(seed, iteration)``, so it takes exactly
     the steps of an uninterrupted run. A first evaluation cut short is redone on resume likewise.
+    Ctrl-C (``KeyboardInterrupt``) stops the session the same way, wherever it falls.
 
     Returns ``state`` (the counters saved), ``last`` (the last iteration's record), ``net``,
-    ``stopped`` ("total_steps", "iterations" or "max_minutes"), ``cut`` (where the time limit fell:
-    "iteration N", "the first evaluation", "between iterations"; None otherwise), ``iterations_done`` (this session),
+    ``stopped`` ("total_steps", "iterations", "max_minutes" or "interrupted"), ``cut`` (where the time limit
+    or the interruption fell: "iteration N", "the first evaluation", "between iterations"; None otherwise), ``iterations_done`` (this session),
     ``session_seconds``, ``checkpoint`` and ``last_eval`` (the last evaluation record in the log, or None).
 
     ``ray_address`` (``--ray``; "local" for a local instance, else a cluster's address) collects the
@@ -147,8 +148,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             replaced_before = workers.replaced
             iteration = state["iteration"]
             phase = f"iteration {iteration}"
-            if clock.limited:  # what a cut-short iteration goes back to
-                start_of_iteration = copy.deepcopy((net.state_dict(), optimizer.state_dict()))
+            start_of_iteration = copy.deepcopy((net.state_dict(), optimizer.state_dict()))  # what a cut-short iteration goes back to
             sync_policy()
             set_learning_rate(optimizer, learning_rate_at(config, iteration))
             seed = iteration_seed(config.seed, iteration)
@@ -180,25 +180,27 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
             if config.eval_every and (iteration + 1) % config.eval_every == 0:
                 sync_policy()
                 record |= evaluate(policy, config, config.eval_episodes, clock=clock)
-            start_of_iteration = None  # the iteration is complete: nothing below is undone
-            state["iteration"] = iteration + 1
-            state["world_steps"] += world_steps
-            state["wall_seconds"] += seconds
-            record |= {"world_steps": state["world_steps"], "seconds": seconds, "world_steps_per_second": world_steps / seconds, "wall_seconds": state["wall_seconds"]}
-            with log_path.open("a") as log:
-                log.write(json.dumps(record) + "\n")
-            if writer is not None:
-                for key, value in record.items():
-                    if isinstance(value, (int, float)) and not isinstance(value, bool):
-                        writer.add_scalar(key, value, state["world_steps"])
-            if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
-                save_checkpoint(checkpoint, net, optimizer, config, state)
-            bar.advance(world_steps, clock.elapsed())
-            bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "episodes_solved")})
-            last = record
-            iterations_done += 1
-    except TimeLimitReached:
-        stopped = "max_minutes"
+            with interrupts_deferred():  # the iteration is complete: it is booked whole, and nothing of it is undone
+                start_of_iteration = None
+                state["iteration"] = iteration + 1
+                state["world_steps"] += world_steps
+                state["wall_seconds"] += seconds
+                record |= {"world_steps": state["world_steps"], "seconds": seconds, "world_steps_per_second": world_steps / seconds, "wall_seconds": state["wall_seconds"]}
+                with log_path.open("a") as log:
+                    log.write(json.dumps(record) + "\n")
+                if writer is not None:
+                    for key, value in record.items():
+                        if isinstance(value, (int, float)) and not isinstance(value, bool):
+                            writer.add_scalar(key, value, state["world_steps"])
+                if config.checkpoint_every and state["iteration"] % config.checkpoint_every == 0:
+                    save_checkpoint(checkpoint, net, optimizer, config, state)
+                bar.advance(world_steps, clock.elapsed())
+                bar.set_postfix({k: (round(v, 3) if isinstance(v, float) else v) for k, v in record.items() if k in ("kind", "imitation", "policy", "eval_sr", "episodes_solved")})
+                last = record
+                iterations_done += 1
+                phase = "between iterations"
+    except (TimeLimitReached, KeyboardInterrupt) as stop:  # (Ctrl-C: wherever it falls, as the time limit at a safe point)
+        stopped = "max_minutes" if isinstance(stop, TimeLimitReached) else "interrupted"
         if start_of_iteration is not None:
             net.load_state_dict(start_of_iteration[0])
             optimizer.load_state_dict(start_of_iteration[1])
@@ -206,7 +208,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, max_
         workers.close()
     save_checkpoint(checkpoint, net, optimizer, config, state)
     bar.close()
-    return {"state": state, "last": last, "net": net, "stopped": stopped, "cut": phase if stopped == "max_minutes" else None,
+    return {"state": state, "last": last, "net": net, "stopped": stopped, "cut": phase if stopped in ("max_minutes", "interrupted") else None,
             "iterations_done": iterations_done, "session_seconds": clock.elapsed(), "checkpoint": checkpoint, "last_eval": _last_evaluation(log_path)}
 
 
