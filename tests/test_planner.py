@@ -889,3 +889,21 @@ def test_the_tiled_comm_block_equals_the_masked_whole_team_block(monkeypatch):
         monkeypatch.setattr(planner_module, "TILED_COMM_AGENTS", 1)
         assert max(float(np.abs(np.asarray(got[k].probabilities) - np.asarray(want[k].probabilities)).max()) for k in range(300)) < 1e-4
         cells = np.array([got[k].next_cell for k in range(300)])
+
+
+def test_a_shared_goal_is_refused_by_solve_before_any_step_and_accepted_by_step(model):
+    """Two robots with one goal: ``solve`` can never end (it ran to max_steps, solved=False), so it refuses the
+    instance at once, the planner's agents kept; ``step`` takes it (a lifelong pick station) and stays conflict-free."""
+    planner = Planner(GridMap.builtin("empty-10"), model, seed=0)
+    planner.step({4: ((2, 2), (7, 7))})
+    with pytest.raises(PlannerInputError, match=r"^agents 0 and 1: two goals in cell \(5, 5\) \(an instance is solved only when every agent"):
+        planner.solve([[0, 0], [9, 9]], [[5, 5], [5, 5]], max_steps=64)
+    assert planner.ids.tolist() == [4]  # nothing lost
+    with pytest.raises(PlannerInputError, match=r"agent 1: start \(1, 1\) is on an obstacle"):
+        Planner(GridMap.from_text("...\n.@."), model, seed=0).solve([[0, 0], [1, 1]], [[0, 2], [1, 2]])
+    cells = {0: (0, 0), 1: (9, 9)}
+    for _ in range(25):
+        decisions = planner.step({k: (cell, (5, 5)) for k, cell in cells.items()})
+        cells = {k: decisions[k].next_cell for k in cells}
+        assert cells[0] != cells[1]
+    assert (5, 5) in cells.values()

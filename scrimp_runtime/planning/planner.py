@@ -46,6 +46,7 @@ from .model import Model, load_model
 from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
 from ..world.rules import STAY, check_joint_move, move_targets
+from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
@@ -264,8 +265,11 @@ class Planner:
     calls: an id seen for the first time joins with a fresh state, an id left out has left and is
     forgotten, and an id reported with a new goal starts a new episode. Two agents may not report the
     same cell, and each goal must be reachable from its agent's cell; otherwise ``PlannerInputError``
-    is raised and nothing changes. ``solve(starts, goals)`` runs a whole instance and reports the
-    paper's metrics; ``reset()`` forgets every agent.
+    is raised and nothing changes. Two agents may share a goal (one pick station for several robots; the
+    lifelong task streams of ``world.tasks`` give such goals): the joint moves stay conflict-free, so at
+    most one of them stands on it at a time, and in a lifelong run the one that arrives gets its next goal
+    and leaves the cell to the other. A team with a shared goal can never stand on all its goals at once, so ``solve(starts, goals)``, which runs a whole
+    instance and reports the paper's metrics, refuses one; ``reset()`` forgets every agent.
     """
 
     def __init__(
@@ -588,13 +592,18 @@ class Planner:
         return TieBreakResult(actions, outcome_codes(team.proposed, actions), rounds=0, evaluations=0, callback_calls=0)
 
     def solve(self, starts: np.ndarray, goals: np.ndarray, max_steps: int = 256) -> SolveResult:
-        """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal."""
+        """Run a whole instance from a fresh state: agent ``k`` has id ``k``. Stops when all are on goal.
+
+        The instance must be one (``world.scenario.validate_agents``): every start and goal a free cell, no
+        two starts and no two goals in one cell (a team with a shared goal can never stand on all its goals
+        at once), each goal reachable; otherwise ``PlannerInputError`` names the agents, before any step."""
         if isinstance(max_steps, (bool, np.bool_)) or not isinstance(max_steps, (int, np.integer)) or max_steps < 0:
             raise PlannerInputError(f"max_steps must be a non-negative integer, got {max_steps!r}")
         starts = integer_array(starts, "starts", PlannerInputError)
         goals = integer_array(goals, "goals", PlannerInputError)
         if starts.ndim != 2 or starts.shape[1:] != (2,) or goals.shape != starts.shape:
             raise PlannerInputError(f"starts and goals must be (N, 2) arrays of the same shape, got {starts.shape} and {goals.shape}")
+        validate_agents(self.grid, starts, goals, error=PlannerInputError)
         self.reset()
         positions = starts.astype(np.int64).copy()
         goals = goals.astype(np.int64)

@@ -80,34 +80,37 @@ class Instance:
     __hash__ = None  # type: ignore[assignment]
 
 
-def validate_agents(grid: GridMap, starts: np.ndarray, goals: np.ndarray, what: str = "agent") -> None:
-    """Raise ``InstanceError`` naming the first agent whose start or goal makes the instance invalid.
+def validate_agents(grid: GridMap, starts: np.ndarray, goals: np.ndarray, what: str = "agent",
+                    error: type[ScrimpError] = InstanceError) -> None:
+    """Raise ``error`` (``InstanceError``) naming the first agent whose start or goal makes the instance invalid.
 
-    Checks, in order: inside the map, not on an obstacle, no two starts and no two goals in one cell,
-    and the goal reachable from the start.
+    Checks, in order: inside the map, not on an obstacle, no two starts and no two goals in one cell
+    (an instance is solved when every agent stands on its own goal, all at once), and the goal
+    reachable from the start.
     """
     for name, cells in (("start", starts), ("goal", goals)):
         inside = grid.in_bounds(cells)
         if not inside.all():
             agent = int(np.argmin(inside))
-            raise InstanceError(f"{what} {agent}: {name} {_cell(cells[agent])} is outside the {grid.height}x{grid.width} map")
+            raise error(f"{what} {agent}: {name} {_cell(cells[agent])} is outside the {grid.height}x{grid.width} map")
         free = grid.is_free(cells)
         if not free.all():
             agent = int(np.argmin(free))
-            raise InstanceError(f"{what} {agent}: {name} {_cell(cells[agent])} is on an obstacle")
+            raise error(f"{what} {agent}: {name} {_cell(cells[agent])} is on an obstacle")
         flat = cells[:, 0] * grid.width + cells[:, 1]
         _, first, counts = np.unique(flat, return_index=True, return_counts=True)
         if (counts > 1).any():
             cell = flat[first[np.argmax(counts > 1)]]
             agents = np.flatnonzero(flat == cell)
-            raise InstanceError(
-                f"{what}s {int(agents[0])} and {int(agents[1])}: two {name}s in cell {_cell(cells[agents[0]])}"
+            shared = " (an instance is solved only when every agent stands on its own goal)" if name == "goal" else ""
+            raise error(
+                f"{what}s {int(agents[0])} and {int(agents[1])}: two {name}s in cell {_cell(cells[agents[0]])}{shared}"
             )
     labels = grid.components()
     reachable = labels[starts[:, 0], starts[:, 1]] == labels[goals[:, 0], goals[:, 1]]
     if not reachable.all():
         agent = int(np.argmin(reachable))
-        raise InstanceError(f"{what} {agent}: goal {_cell(goals[agent])} is unreachable from start {_cell(starts[agent])}")
+        raise error(f"{what} {agent}: goal {_cell(goals[agent])} is unreachable from start {_cell(starts[agent])}")
 
 
 # -------------------------------------------------------------------- MovingAI scenarios
