@@ -171,3 +171,26 @@ def test_every_scrimp_train_relabel_and_campaign_command_of_the_docs_parses(line
     words = shlex.split(line.split("#")[0])[1:]
     parser = {"relabel": relabel.build_parser, "campaign": campaign.build_parser}[words[0]]()
     parser.parse_args(words[1:])
+
+
+def _shell_lines():
+    fence = re.compile(r"^```(?:bash|sh|shell)\n(.*?)^```", re.S | re.M)
+    for path in MARKDOWN:
+        text = path.read_text()
+        for match in fence.finditer(text):
+            first = text[: match.start()].count("\n") + 2
+            for k, line in enumerate(match.group(1).splitlines()):
+                if line.strip() and not line.startswith((" ", "#")):
+                    yield pytest.param(line, id=f"{path.name}:{first + k}")
+
+
+@pytest.mark.parametrize("line", list(_shell_lines()))
+def test_every_shell_command_of_the_docs_runs_the_checkouts_environment(line):
+    """As the README: the project's commands and Python from .venv/bin (a bare python is another one unless the venv is
+    active, and lacks the project)."""
+    import shlex
+
+    command = shlex.split(line.split("  #")[0].split(" # ")[0].rstrip(" \\"))[0]
+    entry_points = ("scrimp-world", "scrimp-train", "scrimp-export", "scrimp-eval", "fleet-sim", "scrimp-agent", "scrimp-router", "scrimp-fleet",
+                    "python", "python3", "pip", "pytest", "ray")
+    assert command not in entry_points, f"{line}: run it as .venv/bin/{command}"
