@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
@@ -116,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     disturb.add_argument("--pause-duration", type=float, default=5.0, help="seconds each random pause lasts (default 5)")
     disturb.add_argument("--slow", type=_slow, action="append", default=[], metavar="V:F", help="vehicle V drives at F (0..1] of the top speed (repeatable)")
     out = run.add_argument_group("output")
-    out.add_argument("--render", help="write a picture: .gif (animation) or .png (last frame with trails)")
+    out.add_argument("--render", help="write a picture of the first run: .gif (animation) or .png (last frame with trails); a missing folder is created")
     out.add_argument("--frame-interval", type=float, default=0.5, help="simulated seconds between rendered frames (default 0.5)")
     out.add_argument("--json", action="store_true", help="print the report(s) as JSON")
     out.add_argument("--headless", action="store_true", help="accepted for scripts: fleet-sim never opens a window")
@@ -238,10 +239,14 @@ def run_command(args: argparse.Namespace) -> int:
         if not args.no_progress and sys.stderr.isatty():
             print(file=sys.stderr)
         if record:
-            render(args.render, instance.grid, config, report.frames, f"{report.map} seed {seed}")
+            folder = Path(args.render).parent
+            created = "" if folder.is_dir() else f" (created the folder {folder})"
+            written = render(args.render, instance.grid, config, report.frames, f"{report.map} seed {seed}")
         reports.append(report)
         if not args.json:
             print(summary(report))
+        if record:  # (after the summary; on stderr with --json, whose stdout is the JSON alone)
+            print(f"fleet-sim: wrote {written}{created}", file=sys.stderr if args.json else sys.stdout)
     passed = all(r.validation_passed for r in reports)
     if args.json:
         data = [r.to_json() for r in reports]

@@ -1,9 +1,9 @@
 """Pictures of a run for a person to look at: an animated GIF, or a PNG of the last frame with trails.
 
-Obstacles are dark, free cells light; each vehicle is a disc in its own colour (to scale), its goal a
-square outline of that colour, its trail the path its centre drove from its start (a dot), and a thin
-grey line joins a vehicle to the waypoint it is heading for. A strip under the map holds a legend of
-those marks and a scale bar in metres.
+Obstacles are dark, free cells light; each vehicle is a disc in its own colour (to scale; 20 colours far
+apart), its goal a square outline of that colour, its trail the path its centre drove from its start (a
+dot), and a thin grey line joins a vehicle to the waypoint it is heading for. A strip under the map holds
+a legend of those marks and a scale bar in metres; the title line above it says the time.
 """
 
 from __future__ import annotations
@@ -20,16 +20,21 @@ from scrimp_runtime.world.grid import GridMap
 from .config import FleetSimError, SimConfig
 from .sim import Frame
 
+# The vehicles' colours, vehicle k the k-th (mod 20): picked one after the other from the sRGB cube (steps of 15,
+# CIELAB lightness 30..85) as the colour farthest in CIELAB (CIE76) from those before it and from the picture's own
+# colours below, so that the first vehicles differ most; no two of them, nor one and a colour of the map, closer
+# than a distance of 40 (the palette before had two pinks at 7).
 _PALETTE = [
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-    (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207), (57, 59, 121), (173, 73, 74),
-    (99, 121, 57), (206, 109, 189), (0, 128, 128), (189, 158, 57),
+    (0, 0, 255), (0, 240, 0), (255, 0, 0), (255, 30, 180), (240, 195, 0), (0, 135, 255), (30, 120, 15),
+    (150, 0, 45), (0, 240, 180), (240, 165, 240), (135, 90, 0), (120, 30, 180), (0, 180, 225), (255, 150, 135),
+    (195, 210, 120), (240, 0, 255), (120, 45, 105), (255, 135, 30), (150, 210, 15), (60, 150, 120),
 ]
 _FREE, _OBSTACLE, _GRID = (245, 245, 240), (60, 60, 66), (225, 225, 218)
 _INK, _WAYPOINT_LINE, _PAPER = (20, 20, 20), (90, 90, 90), (255, 255, 255)
-_TOP = 18  # the title line above the map
-_PAD, _GAP, _SPACING = 8, 6, 16  # legend: margin, mark to label, between entries
-_FONT = ImageFont.load_default(size=12)
+_TITLE_FONT = ImageFont.load_default(size=18)
+_FONT = ImageFont.load_default(size=16)  # the legend's labels
+_TOP = 30  # the title line above the map
+_PAD, _GAP, _SPACING = 8, 6, 18  # legend: margin, mark to label, between entries
 MAX_GIF_FRAMES = 400
 
 
@@ -92,7 +97,7 @@ def _legend_layout(grid: GridMap, config: SimConfig, px: int) -> tuple[list[tupl
     ]
     sizes = [mark + _GAP + math.ceil(_FONT.getlength(label)) for _, mark, label in entries]
     width = max(grid.width * px, max(sizes) + 2 * _PAD)
-    row = max(px, 2 * math.ceil(radius), 14) + 6
+    row = max(px, 2 * math.ceil(radius), _FONT.size + 4) + 6
     top = _TOP + grid.height * px
     x, y = _PAD, top + _PAD // 2 + row // 2
     placed = []
@@ -132,8 +137,13 @@ def _draw_legend(draw: ImageDraw.ImageDraw, grid: GridMap, config: SimConfig, px
 
 
 # ---------------------------------------------------------------------------- the pictures
-def _background(grid: GridMap, config: SimConfig, px: int) -> Image.Image:
+def _title(title: str, seconds: float) -> str:
+    return f"{title}   t = {seconds:6.1f} s"
+
+
+def _background(grid: GridMap, config: SimConfig, px: int, title: str = "") -> Image.Image:
     _, width, strip = _legend_layout(grid, config, px)
+    width = max(width, 12 + math.ceil(_TITLE_FONT.getlength(_title(title, 9999.9))))  # (wide enough for the title, too)
     image = Image.new("RGB", (width, _TOP + grid.height * px + strip), _PAPER)
     draw = ImageDraw.Draw(image)
     for row in range(grid.height):
@@ -167,7 +177,7 @@ def _draw(base: Image.Image, grid: GridMap, config: SimConfig, frames: list[Fram
         tx, ty = (frame.targets[k][::-1] + 0.5) * config.cell_size
         draw.line([point((x, y)), point((tx, ty))], fill=_WAYPOINT_LINE, width=1)
         _vehicle_disc(draw, *point((x, y)), radius, colour)
-    draw.text((4, 3), f"{title}   t = {frame.time:6.1f} s", fill=(0, 0, 0))
+    draw.text((6, _TOP // 2), _title(title, frame.time), fill=_INK, font=_TITLE_FONT, anchor="lm")
     return image
 
 
@@ -179,7 +189,7 @@ def render(path: str | Path, grid: GridMap, config: SimConfig, frames: list[Fram
     if not frames:
         raise FleetSimError("render: the run recorded no frames (give a frame interval)")
     px = _scale(grid)
-    base = _background(grid, config, px)
+    base = _background(grid, config, px, title)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix.lower() == ".png":
         _draw(base, grid, config, frames, len(frames) - 1, px, title).save(path)

@@ -325,6 +325,46 @@ def test_a_gif_keeps_the_legend_and_the_map_still_while_the_vehicles_move(tmp_pa
     assert not (pictures[0][_TOP + 180 : _TOP + 200] == pictures[3][_TOP + 180 : _TOP + 200]).all()  # the vehicle moved
 
 
+def _cielab(rgb) -> np.ndarray:
+    """sRGB (0..255) to CIELAB (D65)."""
+    c = np.asarray(rgb, dtype=float) / 255
+    c = np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92)
+    xyz = c @ np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]).T / [0.95047, 1.0, 1.08883]
+    f = np.where(xyz > (6 / 29) ** 3, np.cbrt(xyz), xyz / (3 * (6 / 29) ** 2) + 4 / 29)
+    return np.stack([116 * f[..., 1] - 16, 500 * (f[..., 0] - f[..., 1]), 200 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def test_no_two_vehicles_nor_a_vehicle_and_the_map_share_nearly_one_colour():
+    """The 16 vehicles of the warehouse run (and up to 20) in colours far apart (CIE76 distance; about 2.3 is
+    the least a person sees, the palette before had two pinks at 7 and a grey like the waypoint line)."""
+    from fleet_sim.render import _FREE, _GRID, _OBSTACLE, _PAPER
+
+    vehicles = _cielab(_PALETTE)
+    assert len(_PALETTE) >= 16
+    apart = np.linalg.norm(vehicles[:, None] - vehicles[None], axis=-1) + np.eye(len(_PALETTE)) * 1e9
+    assert apart.min() >= 30
+    scene = _cielab([_FREE, _GRID, _OBSTACLE, _PAPER, _INK, _WAYPOINT_LINE])
+    assert np.linalg.norm(vehicles[:, None] - scene[None], axis=-1).min() >= 30
+
+
+def test_the_pictures_text_is_large_enough_to_read(tmp_path):
+    """The title above the map and the labels of the legend, measured in the picture: the title's ink 15 pixels
+    tall or more, the labels' 11 to 15 or more (they were 10, and 9 to 12)."""
+    from fleet_sim.render import _FONT
+    config, corner = SimConfig(), np.array([[9, 9]])
+    frames = [Frame(0.0, centres(corner, config), corner, corner)]
+    picture = np.asarray(Image.open(render(tmp_path / "last.png", EMPTY, config, frames, "empty-10 seed 0")).convert("RGB"))
+    title = np.flatnonzero((picture[:_TOP].max(axis=2) < 100).any(axis=1))
+    assert title.max() - title.min() + 1 >= 15
+    assert (picture[:_TOP].max(axis=2) < 100).any(axis=0)[-12:].sum() == 0  # the whole title fits: nothing cut at the right
+    heights = []
+    for _, x, y, mark, label in _legend_layout(EMPTY, config, 20)[0]:
+        left = x + mark + 4
+        ink = np.flatnonzero((picture[y - 15 : y + 16, left : left + int(_FONT.getlength(label)) + 4].max(axis=2) < 100).any(axis=1))
+        heights.append(ink.max() - ink.min() + 1)
+    assert min(heights) >= 11 and max(heights) >= 15, heights
+
+
 # ---------------------------------------------------------------------------- the command line
 def test_cli_json_and_exit_codes(tmp_path, capsys):
     assert main(["run", "--map", "empty-10", "--vehicles", "4", "--seed", "3", "--json", "--headless"]) == 0
@@ -346,7 +386,16 @@ def test_cli_json_and_exit_codes(tmp_path, capsys):
     png = tmp_path / "last.png"
     assert main(["run", "--map", "empty-10", "--vehicles", "3", "--render", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "PASSED" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "PASSED" in out and out.endswith(f"fleet-sim: wrote {png}\n")  # as the other tools say what they wrote
+
+
+def test_render_says_what_it_wrote_and_which_folder_it_made(tmp_path, capsys):
+    gif = tmp_path / "new" / "runs" / "run.gif"
+    assert main(["run", "--map", "empty-10", "--vehicles", "2", "--render", str(gif), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert gif.is_file() and json.loads(captured.out)["validation_passed"]  # stdout stays the JSON
+    assert captured.err.splitlines()[-1] == f"fleet-sim: wrote {gif} (created the folder {gif.parent})"
 
 
 @pytest.mark.parametrize(
