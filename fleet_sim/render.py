@@ -22,8 +22,8 @@ from .sim import Frame
 
 # The vehicles' colours, vehicle k the k-th (mod 20): picked one after the other from the sRGB cube (steps of 15,
 # CIELAB lightness 30..85) as the colour farthest in CIELAB (CIE76) from those before it and from the picture's own
-# colours below, so that the first vehicles differ most; no two of them, nor one and a colour of the map, closer
-# than a distance of 40 (the palette before had two pinks at 7).
+# colours below, so that the first vehicles differ most: no two of them closer than a distance of 40, none closer
+# than 39 to a colour of the map, legend or lines (the palette before had two pinks at 7).
 _PALETTE = [
     (0, 0, 255), (0, 240, 0), (255, 0, 0), (255, 30, 180), (240, 195, 0), (0, 135, 255), (30, 120, 15),
     (150, 0, 45), (0, 240, 180), (240, 165, 240), (135, 90, 0), (120, 30, 180), (0, 180, 225), (255, 150, 135),
