@@ -514,3 +514,24 @@ def test_ctrl_c_prints_where_the_checkpoint_is_and_no_traceback(tmp_path):
     assert "scrimp-train stopped: interrupted (Ctrl-C; iteration 0; redone on resume)" in out
     assert f"  checkpoint       {run_dir / 'checkpoint.pt'}" in out and "  resume           scrimp-train --preset compact" in out
     assert load_checkpoint(run_dir / "checkpoint.pt", SCRIMPNet(tiny(tmp_path).network()), None)["iteration"] == 0
+
+
+def test_equal_evaluation_curves_stay_visible_one_over_the_other():
+    """In curves.png the evaluation at 0% and at 15% obstacles are often both 100%: each curve of a panel has its
+    own line style and marker, the one drawn first the widest, so the one under the other shows (it was hidden)."""
+    import matplotlib.pyplot as plt
+
+    from training.plots import curves_figure
+
+    records = [{"iteration": i, "world_steps": 16 * i, "eval_sr_0": 100.0, "eval_sr_15": 100.0, "eval_sr_30": 50.0 + i} for i in range(80)]
+    figure = curves_figure(records)
+    try:
+        panel = next(axis for axis in figure.axes if axis.get_title().startswith("evaluation success"))
+        lines = panel.get_lines()
+        assert [line.get_label() for line in lines] == ["eval_sr_0", "eval_sr_15", "eval_sr_30"]
+        assert len({(line.get_linestyle(), line.get_marker()) for line in lines}) == 3
+        assert all(line.get_marker() not in (None, "None", "") for line in lines)  # markers on long curves too (80 points)
+        first, over = lines[0], lines[1]  # equal: the first stays visible round the second
+        assert first.get_linewidth() > over.get_linewidth() and first.get_markersize() > over.get_markersize()
+    finally:
+        plt.close(figure)
