@@ -451,7 +451,7 @@ def test_settings_given_with_resume_win_over_the_saved_ones(tmp_path):
     resumed = make_config(None, None, ["epochs=2"], resume=True, run_dir=run_dir)
     assert (resumed.max_minutes, resumed.num_worlds, resumed.epochs, resumed.learning_rate) == (30.0, 2, 2, 3e-4)
     assert make_config("compact", None, [], resume=True, run_dir=run_dir).epochs == 1  # the preset's defaults do not come back
-    with pytest.raises(ScrimpError, match="no run to resume in .*nothing.*no config.json"):
+    with pytest.raises(ScrimpError, match="--resume: no .*nothing/config.json: the settings the run was started with"):
         make_config(None, None, [], resume=True, run_dir=str(tmp_path / "nothing"))
 
 

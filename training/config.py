@@ -212,7 +212,7 @@ def saved_settings(run_dir: Path) -> dict:
     """The settings a run was started with: its folder's ``config.json`` (``train`` writes it at every session's start)."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
-        raise ScrimpError(f"--resume: no run to resume in {run_dir} (no config.json; start the run without --resume)")
+        raise ScrimpError(f"--resume: no {path}: the settings the run was started with (every session writes them beside checkpoint.pt)")
     try:
         saved = json.loads(path.read_text())
     except (OSError, ValueError) as error:
