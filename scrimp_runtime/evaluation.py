@@ -472,7 +472,7 @@ def markdown_table(rows: list[dict]) -> str:
         )
     why = [f"- {r['method']}, {r['case']}: {outcome_summary(r['outcomes'])}" for r in rows if r.get("unsolved")]
     if why:
-        ended = [name for name in OUTCOMES[1:] if any(r.get("outcomes", {}).get(name) for r in rows)]  # (what the lines below count)
+        ended = [name for name in OUTCOMES[1:] if any(r.get("outcomes", {}).get(name) for r in rows)]  # what the lines below count
         meanings = "; ".join(f"{_OUTCOME_WORDS.get(name, name)}: {_OUTCOME_MEANINGS[name]}" for name in ended)
         lines += ["", f"Unsolved by the reference planners ({meanings}):", *why]
     return "\n".join(lines) + "\n\n" + COLUMNS + "\n"
@@ -514,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-agents", type=int, default=0, help="with --paper: leave out cases with more agents")
     parser.add_argument("--map", help=f"a built-in map ({', '.join(builtin_map_names())}) or a MovingAI .map file: with --agents,"
                                       " --episodes instances of random starts and goals per team size (with --scen, the scenario's)")
-    parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map: their first --agents agents")
+    parser.add_argument("--scen", action="append", default=[], help="MovingAI .scen file(s) on --map: their first --agents")
     parser.add_argument("--agents", default="", help="team sizes on --map, comma separated")
     parser.add_argument("--episodes", type=int, default=100, help="instances per case")
     parser.add_argument("--seed", type=int, default=0, help="base seed of the instance sets and of the planner")
@@ -574,9 +574,10 @@ def _map_cases(args) -> list[tuple[Case, list[Instance]]]:
     starts and goals on it (``random_instance_on``, seeds keyed like a case's), or with ``--scen`` each scenario's
     first agents."""
     if not args.map:
-        raise ScrimpError(f"{'--scen' if args.scen else '--agents'} needs --map: a built-in map ({', '.join(builtin_map_names())}) or a .map file")
+        given = "--scen" if args.scen else "--agents"
+        raise ScrimpError(f"{given} needs --map: a built-in map ({', '.join(builtin_map_names())}) or a .map file")
     if not args.agents:
-        raise ScrimpError(f"--map needs --agents: the team sizes, comma separated (for example 16,32){' for --scen' if args.scen else ''}")
+        raise ScrimpError("--map needs --agents: the team sizes, comma separated (for example 16,32)")
     grid = load_map(args.map)
     density = float(grid.obstacles.mean())
     cases = []
@@ -616,7 +617,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.map or args.scen or args.agents:
             cases += _map_cases(args)
         if not cases:
-            raise ScrimpError("nothing to evaluate: give --paper, --case, or --map with --agents (and --scen for a MovingAI scenario)")
+            raise ScrimpError("nothing to evaluate: give --paper, --case, or --map with --agents (and --scen for a MovingAI"
+                              " scenario)")
         if args.write_instances:
             folder = Path(args.write_instances)
             for case, instances in cases:

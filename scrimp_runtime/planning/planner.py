@@ -268,8 +268,9 @@ class Planner:
     is raised and nothing changes. Two agents may share a goal (one pick station for several robots; the
     lifelong task streams of ``world.tasks`` give such goals): the joint moves stay conflict-free, so at
     most one of them stands on it at a time, and in a lifelong run the one that arrives gets its next goal
-    and leaves the cell to the other. A team with a shared goal can never stand on all its goals at once, so ``solve(starts, goals)``, which runs a whole
-    instance and reports the paper's metrics, refuses one; ``reset()`` forgets every agent.
+    and leaves the cell to the other. A team with a shared goal can never stand on all its goals at
+    once, so ``solve(starts, goals)``, which runs a whole instance and reports the paper's metrics,
+    refuses one; ``reset()`` forgets every agent.
     """
 
     def __init__(
