@@ -1,7 +1,8 @@
 """scrimp-train: PPO + imitation learning of SCRIMPNet (the loop: training/train.py).
 
     scrimp-train --preset compact --run-dir runs/compact --set total_steps=200000
-    scrimp-train --preset compact --run-dir runs/compact --set max_minutes=20    # then the same with --resume
+    scrimp-train --preset compact --run-dir runs/compact --set max_minutes=20    # stops with a checkpoint (so does Ctrl-C)
+    scrimp-train --run-dir runs/compact --resume                                   # goes on with the run's own settings
     scrimp-train --config my.toml --resume
     scrimp-train plot runs/compact
     scrimp-train weights runs/compact/checkpoint.pt weights.pt     # weights only, to fine-tune from
@@ -19,6 +20,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 
 from .checkpoints import save_weights
@@ -32,9 +34,11 @@ from .train import train
 def summary(result: dict, config: TrainConfig, resume_command: str) -> str:
     """What a finished session did, why it stopped, where its files are and how to go on."""
     state, evaluation = result["state"], result["last_eval"]
+    redo = "nothing to redo" if result["cut"] == "between iterations" else "redone on resume"
     if result["stopped"] == "max_minutes":
-        redo = "nothing to redo" if result["cut"] == "between iterations" else "redone on resume"
         reason = f"max_minutes={config.max_minutes:g} reached ({result['cut']}; {redo})"
+    elif result["stopped"] == "interrupted":
+        reason = f"interrupted (Ctrl-C; {result['cut']}; {redo})"
     elif result["stopped"] == "iterations":
         reason = f"--iterations {result['iterations_done']} done"
     else:
@@ -62,13 +66,16 @@ def summary(result: dict, config: TrainConfig, resume_command: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="scrimp-train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", help="TOML file with TrainConfig keys")
     parser.add_argument("--preset", choices=sorted(PRESETS), help="network preset (default compact)")
     parser.add_argument("--run-dir", help="run folder (checkpoints, log.jsonl, curves.png)")
     parser.add_argument("--seed", type=int, help="seed of the whole run")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key (repeatable)")
-    parser.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    parser.add_argument("--resume", action="store_true", help=(
+        "continue from RUN_DIR/checkpoint.pt with the settings the run was started with (RUN_DIR/config.json); what this "
+        "command line gives (--preset, --config, --seed, --set) wins over them and is kept for the sessions after. max_minutes "
+        "bounds each session, the resumed one too"))
     parser.add_argument("--iterations", type=int, help="stop after this many iterations (total_steps still bounds)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print the final state as JSON")
@@ -83,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["weights"]:
-        weights_parser = argparse.ArgumentParser(prog="scrimp-train weights", description="write a checkpoint's weights (no optimizer) to a small file")
+        weights_parser = ArgumentParser(prog="scrimp-train weights", description="write a checkpoint's weights (no optimizer) to a small file")
         weights_parser.add_argument("checkpoint")
         weights_parser.add_argument("out")
         args = weights_parser.parse_args(argv[1:])
@@ -102,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return relabel_main(argv[1:])
     if argv[:1] == ["plot"]:
-        plot_parser = argparse.ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
+        plot_parser = ArgumentParser(prog="scrimp-train plot", description="draw a run's training curves to RUN_DIR/curves.png")
         plot_parser.add_argument("run_dir")
         plot_parser.add_argument("--out", help="PNG path (default RUN_DIR/curves.png)")
         args = plot_parser.parse_args(argv[1:])
@@ -117,18 +124,24 @@ def main(argv: list[str] | None = None) -> int:
         for item in dataclasses.fields(TrainConfig):
             print(f"{item.name} = {item.default!r}  # {item.metadata.get('help', '')}")
         return 0
+    resume_command = shlex.join(["scrimp-train", *(a for a in argv if a != "--resume"), "--resume"])
+    config = None
     try:
         extra = {k: v for k, v in (("run_dir", args.run_dir), ("seed", args.seed)) if v is not None}
-        config = make_config(args.preset, args.config, args.set, **extra)
+        config = make_config(args.preset, args.config, args.set, resume=args.resume, **extra)
         result = train(config, resume=args.resume, progress=not args.no_progress, max_iterations=args.iterations, ray_address=args.ray)
     except ScrimpError as error:
         print(f"scrimp-train: error: {error}", file=sys.stderr)
         return 2
-    resume_command = shlex.join(["scrimp-train", *(a for a in argv if a != "--resume"), "--resume"])
+    except KeyboardInterrupt:  # before training began, or again while the stop was written: the last checkpoint stands
+        checkpoint = Path(config.run_dir) / "checkpoint.pt" if config is not None else None
+        where = f"checkpoint at {checkpoint}; resume with {resume_command}" if checkpoint is not None and checkpoint.exists() else "no checkpoint written"
+        print(f"\nscrimp-train: stopped (Ctrl-C); {where}", file=sys.stderr)
+        return 130
     print(summary(result, config, resume_command), file=sys.stderr if args.json else sys.stdout)  # stdout stays one JSON document
     if args.json:
         print(json.dumps({"state": result["state"], "last": result["last"], "stopped": result["stopped"]}, default=str))
-    return 0
+    return 130 if result["stopped"] == "interrupted" else 0
 
 
 if __name__ == "__main__":
