@@ -4,7 +4,8 @@
     fleet-sim run --map warehouse --vehicles 16 --seed 0 --headless --json
     fleet-sim run --runs 10 --speed-spread 0.3 --actuator-noise 0.2 --stops 3
     fleet-sim run --map random --size 20 --density 0.15 --vehicles 12 --render run.gif
-    fleet-sim run --map maps/den312d.map --scen maps/den312d-even-1.scen --vehicles 32
+    scrimp-world instance --map warehouse --agents 32 --seed 5 --out wh    # a MovingAI pair: wh.map and wh.scen
+    fleet-sim run --map wh.map --scen wh.scen --vehicles 32
 
 Exit code: 0 when every run passed its validation (no contact, every vehicle arrived within the time
 limit, no planner fault; in lifelong mode no contact and no fault), 1 when one failed, 2 on bad input.
@@ -15,7 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
+from scrimp_runtime.console import ArgumentParser
 from scrimp_runtime.errors import ScrimpError
 from scrimp_runtime.planning.planner import DEFAULT_TIE_BREAK, SETTLE_MODES
 from scrimp_runtime.world.grid import builtin_map_names, load_map
@@ -66,7 +69,7 @@ def _attach_dash_values(argv: list[str]) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="fleet-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(prog="fleet-sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run the vehicles to completion or the time limit and validate what happened")
     where = run.add_argument_group("scenario")
@@ -114,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     disturb.add_argument("--pause-duration", type=float, default=5.0, help="seconds each random pause lasts (default 5)")
     disturb.add_argument("--slow", type=_slow, action="append", default=[], metavar="V:F", help="vehicle V drives at F (0..1] of the top speed (repeatable)")
     out = run.add_argument_group("output")
-    out.add_argument("--render", help="write a picture: .gif (animation) or .png (last frame with trails)")
+    out.add_argument("--render", help="write a picture of the first run: .gif (animation) or .png (last frame with trails); a missing folder is created")
     out.add_argument("--frame-interval", type=float, default=0.5, help="simulated seconds between rendered frames (default 0.5)")
     out.add_argument("--json", action="store_true", help="print the report(s) as JSON")
     out.add_argument("--headless", action="store_true", help="accepted for scripts: fleet-sim never opens a window")
@@ -236,10 +239,14 @@ def run_command(args: argparse.Namespace) -> int:
         if not args.no_progress and sys.stderr.isatty():
             print(file=sys.stderr)
         if record:
-            render(args.render, instance.grid, config, report.frames, f"{report.map} seed {seed}")
+            folder = Path(args.render).parent
+            created = "" if folder.is_dir() else f" (created the folder {folder})"
+            written = render(args.render, instance.grid, config, report.frames, f"{report.map} seed {seed}")
         reports.append(report)
         if not args.json:
             print(summary(report))
+        if record:  # (after the summary; on stderr with --json, whose stdout is the JSON alone)
+            print(f"fleet-sim: wrote {written}{created}", file=sys.stderr if args.json else sys.stdout)
     passed = all(r.validation_passed for r in reports)
     if args.json:
         data = [r.to_json() for r in reports]

@@ -243,9 +243,9 @@ def test_agents_sharing_a_target_in_a_one_shot_env_are_refused():
     shared = config(map=[[0] * 6 for _ in range(6)], agents_xy=[[0, 0], [5, 5]], targets_xy=[[3, 3], [3, 3]], num_agents=2)
     env = pogema_v0(shared)
     env.reset()
-    with pytest.raises(PogemaError, match="two goals in cell \\(3, 3\\).*a target of its own"):
+    with pytest.raises(PogemaError, match="agents 0 and 1: two goals in cell \\(3, 3\\).*its own goal"):
         instance_from_env(env)
-    with pytest.raises(PogemaError, match="a target of its own"):
+    with pytest.raises(PogemaError, match="two goals in cell"):
         global_state_env(pogema_v0(shared)).reset()
 
 

@@ -133,9 +133,8 @@ def instance_from_env(env, name: str = "") -> Instance:
         name = f"pogema/{place}/{len(starts)}/seed{config.seed}"
     try:
         return Instance(world, starts, goals, name=name, seed=config.seed, max_steps=int(config.max_episode_steps))
-    except InstanceError as error:
-        shared = " (every agent needs a target of its own: two agents cannot both end on one cell)" if "two goals" in str(error) else ""
-        raise PogemaError(f"POGEMA's instance ({name}) is not one the runtime plays: {error}{shared}") from None
+    except InstanceError as error:  # (it says why: shared targets, an unreachable one)
+        raise PogemaError(f"POGEMA's instance ({name}) is not one the runtime plays: {error}") from None
 
 
 def instance_from_grid_config(config) -> Instance:
