@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=20, help="warehouse seeds 0 .. N-1 (default 20)")
     parser.add_argument("--windows", type=int, nargs="+", default=[2, 3, 4], help="adg windows to measure (default 2 3 4)")
-    parser.add_argument("--diff-windows", type=int, nargs="*", default=[2], help="adg windows to measure with the differential-drive model (default 2)")
+    parser.add_argument("--diff-windows", type=int, nargs="*", default=[2, 3, 4], help="adg windows to measure with the differential-drive model (default 2 3 4)")
     parser.add_argument("--no-lifelong", action="store_true", help="leave out the lifelong runs")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)

@@ -91,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     execute.add_argument("--execution", choices=EXECUTIONS, default="adg", help=(
         "barrier: the planner steps when every vehicle has settled on its cell; adg: the planner decides ahead from the committed "
         "cells and vehicles enter cells in the plan's order, driving through straight runs (fleet_sim/flow.py) (default adg)"))
-    execute.add_argument("--window", type=int, default=2, help="adg: planner steps committed ahead of the slowest moving vehicle (default 2)")
+    execute.add_argument("--window", type=int, default=None, help="adg: planner steps committed ahead of the slowest moving vehicle (default 3 for discs, 4 for differential drive)")
     execute.add_argument("--turn-speed", type=float, default=0.2, help="adg: m/s at which a vehicle takes a turn (default 0.2)")
     physics = run.add_argument_group("vehicles and physics")
     physics.add_argument("--vehicle-model", choices=VEHICLE_MODELS, default="disc", help=(

@@ -131,6 +131,12 @@ class Disturbances:
         return tuple(Stop(int(v), float(t), float(duration)) for v, t in zip(vehicles, starts))
 
 
+# adg's window by vehicle model, chosen by benchmarks/fleet_motion.py (the warehouse, 20 seeds, and lifelong seed 0 for 600 s;
+# the README's table): discs 3 (1.88x shorter than the barrier, 92% of the clean lifelong figure with a vehicle stopped
+# 300 s; window 4: 2.04x but 75%); differential drive 4 (1.66x; window 3: 1.50x)
+DEFAULT_WINDOW = {"disc": 3, "diff": 4}
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """The run: geometry, integration, tolerances, limits.
@@ -151,7 +157,7 @@ class SimConfig:
     velocity_time_constant: float = 0.15  # s, of the speed loop
     lifelong: bool = False  # a vehicle on its goal gets a new one
     execution: str = "adg"  # adg: decide ahead, enter cells in the plan's order (fleet_sim.flow); barrier: the planner steps when every vehicle has settled
-    window: int = 2  # adg: planner steps committed ahead of the slowest vehicle that is not stopped
+    window: int | None = None  # adg: planner steps committed ahead of the slowest vehicle that is not stopped (None: DEFAULT_WINDOW)
     turn_speed: float = 0.2  # m/s, adg: the speed a vehicle takes a turn at (it drives straight runs at its top speed)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     disturbances: Disturbances = field(default_factory=Disturbances)
@@ -163,8 +169,8 @@ class SimConfig:
             raise FleetSimError(f"SimConfig.execution must be one of {', '.join(EXECUTIONS)}, got {self.execution!r}")
         if self.vehicle.model == "diff" and self.execution != "adg":
             raise FleetSimError("a differential-drive vehicle (VehicleConfig.model 'diff') runs with execution 'adg' only")
-        if isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < 1:
-            raise FleetSimError(f"SimConfig.window must be an integer >= 1 (planner steps ahead), got {self.window!r}")
+        if self.window is not None and (isinstance(self.window, bool) or not isinstance(self.window, (int, np.integer)) or self.window < 1):
+            raise FleetSimError(f"SimConfig.window must be None or an integer >= 1 (planner steps ahead), got {self.window!r}")
         _positive("SimConfig", "turn_speed", self.turn_speed)
         if not (isinstance(self.clearance, (int, float)) and self.clearance >= 0):
             raise FleetSimError(f"SimConfig.clearance must be >= 0 m, got {self.clearance!r}")
@@ -180,6 +186,11 @@ class SimConfig:
                 f"a vehicle of radius {self.vehicle.radius} m does not fit a {self.cell_size} m cell: radius + waypoint "
                 f"tolerance + clearance must stay below half the cell ({self.cell_size / 2} m)"
             )
+
+    @property
+    def steps_ahead(self) -> int:
+        """The adg window: ``window``, or when None the measured default of the vehicle model (``DEFAULT_WINDOW``)."""
+        return int(self.window) if self.window is not None else DEFAULT_WINDOW[self.vehicle.model]
 
     @property
     def wall_gap(self) -> float:

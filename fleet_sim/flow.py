@@ -361,7 +361,7 @@ class FlowExecutor:
             awake = ~held
             ahead = self.schedule.frontier - (int(done[awake].min()) if awake.any() else self.schedule.frontier)
             planned_out = not config.lifelong and np.all(self.schedule.cells() == sim.goals)
-            if ahead < config.window and not planned_out and world.time - last_step_time >= config.min_step_interval - 1e-9:
+            if ahead < config.steps_ahead and not planned_out and world.time - last_step_time >= config.min_step_interval - 1e-9:
                 self.plan(stats, held)
                 steps += 1
                 last_step_time = world.time

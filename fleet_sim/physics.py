@@ -11,6 +11,11 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
+try:  # (pymunk's batch access: all bodies' state in one call; experimental in pymunk 7, so checked below and optional)
+    from pymunk import batch as _batch
+except ImportError:
+    _batch = None
+
 from scrimp_runtime.world.grid import GridMap
 
 from .config import SimConfig
@@ -64,6 +69,48 @@ class PhysicsWorld:
         self._vehicle_of = {shape: k for k, shape in enumerate(self.shapes)}
         self.space.on_collision(VEHICLE, VEHICLE, begin=self._on_vehicle_vehicle)
         self.space.on_collision(VEHICLE, WALL, begin=self._on_vehicle_wall)
+        self._batch = self._batched_access()
+        self._snapshot: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None  # (time, positions, velocities, headings)
+
+    def _batched_access(self):
+        """pymunk's batch functions for the vehicles' state, when they go through the vehicles' bodies first,
+        in the order of ``bodies`` (checked once by id; the space's static body follows, its records are
+        written back as they were); None otherwise, and the bodies are read one by one."""
+        try:
+            read = _batch.BodyFields.BODY_ID | _batch.BodyFields.POSITION | _batch.BodyFields.VELOCITY | _batch.BodyFields.ANGLE
+            layout = _batch.get_body_layout(read)
+            buffer = _batch.Buffer()
+            _batch.get_space_bodies(self.space, read, buffer)
+            ids = np.frombuffer(memoryview(buffer.int_buf()), dtype=np.uintp)
+            others = [body for body in self.space.bodies if body not in self.bodies] + [self.space.static_body]
+            if ids.tolist() != [body.id for body in self.bodies] + [body.id for body in others][: len(ids) - len(self.bodies)]:
+                return None
+            if any(body.velocity != (0, 0) or body.angular_velocity != 0 for body in others):
+                return None
+            write = _batch.BodyFields.VELOCITY | _batch.BodyFields.ANGULAR_VELOCITY
+            return read, layout, write, _batch.get_body_layout(write), len(ids)
+        except Exception:  # noqa: BLE001 - an older or changed pymunk: the plain accessors
+            return None
+
+    def _read(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, velocities and headings of the vehicles at this tick (read once a tick)."""
+        if self._snapshot is not None and self._snapshot[0] == self.time:
+            return self._snapshot[1:]
+        if self._batch is None:
+            positions = np.array([tuple(body.position) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
+            velocities = np.array([tuple(body.velocity) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
+            headings = np.array([body.angle for body in self.bodies], dtype=np.float64)
+        else:
+            read, layout, _, _, total = self._batch
+            buffer = _batch.Buffer()
+            _batch.get_space_bodies(self.space, read & ~_batch.BodyFields.BODY_ID, buffer)
+            records = np.frombuffer(memoryview(buffer.float_buf()), dtype=np.float64).reshape(total, layout.float_stride)[: len(self.bodies)]
+            at = lambda field, width: records[:, layout[field][0] : layout[field][0] + width]  # noqa: E731
+            positions = at(_batch.BodyFields.POSITION, 2).copy()
+            velocities = at(_batch.BodyFields.VELOCITY, 2).copy()
+            headings = at(_batch.BodyFields.ANGLE, 1)[:, 0].copy()
+        self._snapshot = (self.time, positions, velocities, headings)
+        return positions, velocities, headings
 
     def cell_centres(self, cells: np.ndarray) -> np.ndarray:
         """``(N, 2)`` cells -> ``(N, 2)`` points ``(x, y)`` in metres."""
@@ -125,23 +172,33 @@ class PhysicsWorld:
     # ------------------------------------------------------------------ stepping
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities, ``(N, 2)`` each, in metres and metres per second."""
-        positions = np.array([tuple(body.position) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
-        velocities = np.array([tuple(body.velocity) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
-        return positions, velocities
+        positions, velocities, _ = self._read()
+        return positions.copy(), velocities.copy()
 
     def headings(self) -> np.ndarray:
         """Each body's heading, radians from the +x axis (the differential-drive model steers it)."""
-        return np.array([body.angle for body in self.bodies], dtype=np.float64)
+        return self._read()[2].copy()
 
     def drive(self, speeds: np.ndarray, turn_rates: np.ndarray, headings: np.ndarray | None = None) -> None:
         """Differential drive for one ``dt``: each body moves at ``speeds[k]`` along its heading (``headings``, if
         given, are ``headings()``'s, read this tick) and turns at ``turn_rates[k]`` (the wheels hold it: no sideways
         motion); a contact still pushes within the step. (No force acts: ``step`` is the disc's.)"""
         headings = self.headings() if headings is None else headings
-        vx, vy = (speeds * np.cos(headings)).tolist(), (speeds * np.sin(headings)).tolist()
-        for body, x, y, w in zip(self.bodies, vx, vy, turn_rates.tolist()):
-            body.velocity = (x, y)
-            body.angular_velocity = w
+        vx, vy = speeds * np.cos(headings), speeds * np.sin(headings)
+        if self._batch is None:
+            for body, x, y, w in zip(self.bodies, vx.tolist(), vy.tolist(), turn_rates.tolist()):
+                body.velocity = (x, y)
+                body.angular_velocity = w
+        else:
+            _, _, write, layout, total = self._batch
+            records = np.zeros((total, layout.float_stride), dtype=np.float64)  # (the static body's rows: at rest)
+            at = layout[_batch.BodyFields.VELOCITY][0]
+            n = len(self.bodies)
+            records[:n, at], records[:n, at + 1] = vx, vy
+            records[:n, layout[_batch.BodyFields.ANGULAR_VELOCITY][0]] = turn_rates
+            buffer = _batch.Buffer()
+            buffer.set_float_buf(records.tobytes())
+            _batch.set_space_bodies(self.space, write, buffer)
         self.space.step(self.config.dt)
         self.time += self.config.dt
 

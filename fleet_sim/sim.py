@@ -373,6 +373,6 @@ class FleetSim:
             execution=self.config.execution,
             vehicle_model=self.config.vehicle.model,
             planner_view="committed cells" if self.config.execution == "adg" else "true cells",
-            window=self.config.window if self.config.execution == "adg" else None,
+            window=self.config.steps_ahead if self.config.execution == "adg" else None,
             frames=frames,
         )

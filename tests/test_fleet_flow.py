@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from fleet_sim import Disturbances, FleetSim, FleetSimError, InProcessPlanner, ReplayPlanner, SimConfig, Stop, VehicleConfig
 from fleet_sim.cli import main
+from fleet_sim.config import DEFAULT_WINDOW
 from fleet_sim.schedule import Schedule
 from scrimp_runtime import GridMap
 from scrimp_runtime.world.rules import ACTION_DELTAS, resolve_by_stopping, rotation_cycles
@@ -148,7 +149,7 @@ def test_disturbed_warehouse_runs_keep_zero_contacts(seed, model):
     assert report.validation_passed, report.failures
     assert report.contacts_vehicle_vehicle == report.contacts_vehicle_wall == 0
     assert report.max_tracking_error_m < SimConfig().wall_gap - SimConfig().clearance
-    assert report.execution == "adg" and report.planner_view == "committed cells" and report.window == 2
+    assert report.execution == "adg" and report.planner_view == "committed cells" and report.window == DEFAULT_WINDOW[model] == {"disc": 3, "diff": 4}[model]
 
 
 def test_adg_runs_are_deterministic_and_lifelong_counts_driven_goals():

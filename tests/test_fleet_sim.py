@@ -235,7 +235,8 @@ def test_lifelong_mode_keeps_assigning_goals():
     from scrimp_runtime.world.tasks import TaskStream
 
     stream = TaskStream(grid, instance.starts, 2, first=instance.goals)  # each vehicle's goals are its stream's, in order
-    assert sum(int(i) for i in sim.task_index) == report.goals_reached
+    handed_out = sum(int(i) for i in sim.task_index)  # (adg hands goals out at the plan's frontier and counts them when driven)
+    assert report.goals_reached <= handed_out <= report.goals_reached + 8 * SimConfig().steps_ahead
     assert all(tuple(sim.goals[k]) == stream.goal(k, int(sim.task_index[k])) for k in range(8))
     other = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=2, tie_break="pibt"),
                      SimConfig(lifelong=True, time_limit=60.0), seed=2)
