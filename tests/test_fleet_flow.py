@@ -231,3 +231,25 @@ def test_a_differential_drive_vehicle_keeps_its_limits_and_never_slides():
     assert speeds.min() >= 0.0 and report.max_turn_rate_rps > 1.0  # it drove forward only, and turned
     with pytest.raises(FleetSimError, match="adg"):
         SimConfig(execution="barrier", vehicle=vehicle)
+
+
+def test_the_batched_body_access_runs_exactly_as_the_body_by_body_one(monkeypatch):
+    """pymunk's batch reads and writes (``PhysicsWorld._batched_access``) change nothing of a run: without them,
+    body by body, the same report (differential drive: positions, headings and wheel speeds every tick)."""
+    import fleet_sim.physics as physics
+
+    grid = GridMap.builtin("empty-10")
+    instance = random_instance_on(grid, 6, seed=2)
+    config = SimConfig(vehicle=VehicleConfig(model="diff"), disturbances=Disturbances(actuator_noise=0.2))
+
+    def run():
+        sim = FleetSim(grid, instance.starts, instance.goals, InProcessPlanner(grid, seed=2), config, seed=2)
+        return sim, sim.run()
+
+    keep = lambda r: {k: v for k, v in r.to_json().items() if k not in ("wall_s", "real_time_factor", "planner_mean_step_ms", "planner_max_step_ms")}  # noqa: E731
+    batched, a = run()
+    assert batched.world._batch is not None  # (this pymunk has them)
+    monkeypatch.setattr(physics.PhysicsWorld, "_batched_access", lambda self: None)
+    plain, b = run()
+    assert plain.world._batch is None
+    assert keep(a) == keep(b) and a.validation_passed
