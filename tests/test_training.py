@@ -279,23 +279,31 @@ def test_lr_warmup_ramps_the_step_size_and_resumes_on_the_ramp(tmp_path):
             tiny(tmp_path, bad)
 
 
+def stop_in_iteration_two(monkeypatch, stop: BaseException):
+    """PPO's optimizer raises ``stop`` in its 5th minibatch (2 an iteration: iteration 2's first); returns
+    ``training.ppo`` and its real ``optimize``, to put back."""
+    import training.ppo as ppo
+
+    real_optimize, calls = ppo.optimize, []
+
+    def optimize_then_stop(*args):
+        calls.append(real_optimize(*args))
+        if len(calls) == 5:
+            raise stop
+        return calls[-1]
+
+    monkeypatch.setattr(ppo, "optimize", optimize_then_stop)
+    return ppo, real_optimize
+
+
 def test_a_time_limit_inside_an_iteration_is_discarded_and_redone_on_resume(tmp_path, monkeypatch):
     """The limit falls in the PPO epochs of iteration 2: the checkpoint is of the state after iteration 1,
     and the resumed run takes exactly the step of the uninterrupted one."""
-    import training.ppo as ppo
     from training.clock import TimeLimitReached
 
     base = ["imitation_ratio=0", "dagger_states=0"]
     full = train(tiny(tmp_path / "a", *base), progress=False, max_iterations=3)["net"]
-    real_optimize, calls = ppo.optimize, []
-
-    def optimize_then_run_out_of_time(*args):  # 2 minibatches an iteration: the 5th is iteration 2's first
-        calls.append(real_optimize(*args))
-        if len(calls) == 5:
-            raise TimeLimitReached("max_minutes reached")
-        return calls[-1]
-
-    monkeypatch.setattr(ppo, "optimize", optimize_then_run_out_of_time)
+    ppo, real_optimize = stop_in_iteration_two(monkeypatch, TimeLimitReached("max_minutes reached"))
     limited = tiny(tmp_path / "b", *base, "max_minutes=60")
     cut = train(limited, progress=False, max_iterations=3)
     assert (cut["stopped"], cut["cut"], cut["state"]["iteration"], cut["iterations_done"]) == ("max_minutes", "iteration 2", 2, 2)
@@ -458,19 +466,9 @@ def test_settings_given_with_resume_win_over_the_saved_ones(tmp_path):
 def test_ctrl_c_inside_an_iteration_stops_like_the_time_limit(tmp_path, monkeypatch, capsys):
     """Ctrl-C in the PPO epochs of iteration 2: exit 130, the summary with the checkpoint and the resume line,
     the checkpoint of the state after iteration 1, and the resumed run takes the step of an uninterrupted one."""
-    import training.ppo as ppo
-
     base = ["imitation_ratio=0", "dagger_states=0"]
     full = train(tiny(tmp_path / "a", *base), progress=False, max_iterations=3)["net"]
-    real_optimize, calls = ppo.optimize, []
-
-    def optimize_then_ctrl_c(*args):  # 2 minibatches an iteration: the 5th is iteration 2's first
-        calls.append(real_optimize(*args))
-        if len(calls) == 5:
-            raise KeyboardInterrupt
-        return calls[-1]
-
-    monkeypatch.setattr(ppo, "optimize", optimize_then_ctrl_c)
+    ppo, real_optimize = stop_in_iteration_two(monkeypatch, KeyboardInterrupt())
     run_dir = tmp_path / "b" / "run"
     args = ["--preset", "compact", "--run-dir", str(run_dir), "--no-progress", *_sets(TINY + base)]
     try:

@@ -500,6 +500,8 @@ def test_vector_env_autoreset():
         individual_success_rate=1.0,
         sum_of_costs=2,
         makespan=1,
+        pogema_sum_of_costs=2,  # (POGEMA's definitions: each agent's first arrival, here the same)
+        pogema_makespan=1,
     )
     # the final observation of world 0: both agents on their goals
     np.testing.assert_array_equal(v_info["final_agents"], [0, 1])
