@@ -497,7 +497,9 @@ def test_ctrl_c_prints_where_the_checkpoint_is_and_no_traceback(tmp_path):
     run_dir = tmp_path / "run"
     command = [str(BIN / "scrimp-train"), "--preset", "compact", "--run-dir", str(run_dir), "--no-progress",
                *_sets(TINY + ["imitation_ratio=0", "dagger_states=0", "epochs=100000"])]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # (a shell's background job starts with SIGINT ignored, and Python leaves it so: the child gets the default back)
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while not (run_dir / "config.json").exists() and time.monotonic() < deadline and process.poll() is None:
