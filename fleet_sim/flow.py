@@ -40,9 +40,8 @@ import numpy as np
 
 from .execution import dispatch
 from .schedule import Schedule
+from .sim import _APPROACH_GAIN, _BRAKING_MARGIN, Frame, Watch  # (the barrier's speed profile and run records: one of each)
 
-_BRAKING_MARGIN = 0.7  # plan braking at 70% of the acceleration limit (the speed loop lags)
-_APPROACH_GAIN = 2.0  # 1/s: the last centimetres are approached exponentially
 _CROSS_GAIN = 3.0  # 1/s: pull back onto the segment
 _SWITCH = 0.01  # m: this short of a waypoint with another after it (plus a tick's travel), the vehicle drives on to the next
 _ALIGNED = 0.03  # rad: a differential-drive vehicle rotates in place until its heading is this close to the segment's
@@ -322,8 +321,6 @@ class FlowExecutor:
 
     # ------------------------------------------------------------------ the run
     def run(self, progress: Callable[[float, int, int], None] | None = None):
-        from .sim import Frame, Watch
-
         sim = self.sim
         config, world = sim.config, sim.world
         stats = {"faults": [], "step_seconds": [], "held_in_rotation": 0, "replans": 0}

@@ -88,7 +88,11 @@ class PhysicsWorld:
             if any(body.velocity != (0, 0) or body.angular_velocity != 0 for body in others):
                 return None
             write = _batch.BodyFields.VELOCITY | _batch.BodyFields.ANGULAR_VELOCITY
-            return read, layout, write, _batch.get_body_layout(write), len(ids)
+            write_layout = _batch.get_body_layout(write)
+            records = np.zeros((len(ids), write_layout.float_stride), dtype=np.float64)  # (the static body's rows: at rest)
+            written = _batch.Buffer()
+            written.set_float_buf(records)  # (pymunk reads this array itself: it is filled in place each tick)
+            return read & ~_batch.BodyFields.BODY_ID, layout, buffer, write, write_layout, records, written  # (ids checked: not read again)
         except Exception:  # noqa: BLE001 - an older or changed pymunk: the plain accessors
             return None
 
@@ -101,10 +105,10 @@ class PhysicsWorld:
             velocities = np.array([tuple(body.velocity) for body in self.bodies], dtype=np.float64).reshape(-1, 2)
             headings = np.array([body.angle for body in self.bodies], dtype=np.float64)
         else:
-            read, layout, _, _, total = self._batch
-            buffer = _batch.Buffer()
-            _batch.get_space_bodies(self.space, read & ~_batch.BodyFields.BODY_ID, buffer)
-            records = np.frombuffer(memoryview(buffer.float_buf()), dtype=np.float64).reshape(total, layout.float_stride)[: len(self.bodies)]
+            read, layout, buffer = self._batch[:3]
+            buffer.clear()  # (one buffer for every tick's read)
+            _batch.get_space_bodies(self.space, read, buffer)
+            records = np.frombuffer(memoryview(buffer.float_buf()), dtype=np.float64).reshape(-1, layout.float_stride)[: len(self.bodies)]
             at = lambda field, width: records[:, layout[field][0] : layout[field][0] + width]  # noqa: E731
             positions = at(_batch.BodyFields.POSITION, 2).copy()
             velocities = at(_batch.BodyFields.VELOCITY, 2).copy()
@@ -190,15 +194,12 @@ class PhysicsWorld:
                 body.velocity = (x, y)
                 body.angular_velocity = w
         else:
-            _, _, write, layout, total = self._batch
-            records = np.zeros((total, layout.float_stride), dtype=np.float64)  # (the static body's rows: at rest)
+            write, layout, records, written = self._batch[3:]
             at = layout[_batch.BodyFields.VELOCITY][0]
             n = len(self.bodies)
             records[:n, at], records[:n, at + 1] = vx, vy
             records[:n, layout[_batch.BodyFields.ANGULAR_VELOCITY][0]] = turn_rates
-            buffer = _batch.Buffer()
-            buffer.set_float_buf(records.tobytes())
-            _batch.set_space_bodies(self.space, write, buffer)
+            _batch.set_space_bodies(self.space, write, written)
         self.space.step(self.config.dt)
         self.time += self.config.dt
 
