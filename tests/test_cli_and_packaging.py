@@ -286,3 +286,31 @@ def test_the_help_examples_name_only_files_there_are(entry, capsys):
             prefix = words[words.index("--out") + 1]
             written |= {f"{prefix}.map", f"{prefix}.scen"}
     assert examples >= 3
+
+
+def test_value_ceiling_oracles_value_each_hypothesis_by_distance_and_run_every_method():
+    """benchmarks/value_ceiling.py: its oracles value a hypothesis by the affected agents' BFS distances after
+    the joint move (a move toward the goal above staying, the discounted form too), and a run has every row."""
+    import importlib.util
+
+    import numpy as np
+
+    from scrimp_runtime import GridMap
+    from scrimp_runtime.world.distance import DistanceCache
+    from scrimp_runtime.world.hypothesis import DecisionState
+    from scrimp_runtime.world.rules import RIGHT, STAY
+
+    spec = importlib.util.spec_from_file_location("value_ceiling", ROOT / "benchmarks" / "value_ceiling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    grid = GridMap(np.zeros((4, 4), dtype=bool))
+    state = DecisionState(grid, DistanceCache(grid), np.array([[0, 0], [3, 3]]), np.array([[0, 3], [3, 0]]))
+    joints = np.array([[RIGHT, STAY], [STAY, STAY]])
+    for name, transform in module.ORACLES.items():
+        (values,), calls, used = module.oracle(transform)(state, [(joints, np.array([0, 1]))], None, False, 2, {})
+        assert values.shape == (2, 2) and values[0, 0] > values[1, 0] and values[0, 1] == values[1, 1], name
+    assert module.ORACLES["oracle, distance"](np.array([2.0]))[0] == -2.0
+    result = module.run(1, None, case_texts=("8/10/0.3",))
+    assert list(result["methods"]) == ["random", "value", "oracle, discounted", "oracle, distance"]
+    assert result["methods"]["random"]["vs_random"] == 0.0
+    assert all(0.0 <= row["sum"] <= 100.0 for row in result["methods"].values())
