@@ -277,6 +277,29 @@ def test_the_memory_bound_holds_through_lifelong_goal_changes():
     np.testing.assert_array_equal(cache.field(tuple(free[3])), ref_field(obstacles, free[3]))
 
 
+def test_whole_fields_searched_into_scattered_pool_tiles_are_exact():
+    """The searches of one request write straight into the pool: when the request's tiles are not one run in
+    order (tiles given back), its fields land in several runs, each exact."""
+    rng = np.random.default_rng(11)
+    obstacles = random_map(rng, 16, 16, 0.2)
+    grid = GridMap(obstacles)
+    probe = DistanceCache(grid, padding=2)
+    probe.slots(free_cells(obstacles)[:1])
+    cache = DistanceCache(grid, padding=2, max_bytes=probe.nbytes + 5 * probe.field_bytes)  # room for six fields
+    free = free_cells(obstacles)
+    for k in range(6):
+        cache.slots(free[k : k + 1])  # one at a time: pool tiles 2..7 in order
+    cache.slots(free[[1, 3, 5]])  # read last: 0, 2 and 4 are the oldest
+    goals = free[6:9]
+    slots = cache.slots(goals)  # three new fields take tiles given back, not one run in order
+    tiles = np.concatenate([cache._owned[int(slot)] for slot in slots])
+    assert len(tiles) == 3 and (np.diff(tiles) != 1).any()
+    for goal, slot in zip(goals, slots):
+        np.testing.assert_array_equal(stored(cache, slot), ref_field(obstacles, goal))
+    for goal in free[[1, 3, 5]]:
+        np.testing.assert_array_equal(cache.field(tuple(goal)), ref_field(obstacles, goal))
+
+
 @pytest.mark.parametrize("goal", [(1, 1), (0, 2), (-1, 0), (0, -1), (3, 0), (0, 3), (100, 100)])
 def test_goal_on_obstacle_or_outside_raises(goal):
     grid = GridMap.from_text("..@\n.@.\n...")
