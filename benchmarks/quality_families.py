@@ -29,6 +29,7 @@ import numpy as np
 
 from scrimp_runtime import GridMap, Planner, load_model, random_instance_on
 from scrimp_runtime.evaluation import load_reference
+from scrimp_runtime.world.metrics import path_metrics
 from scrimp_runtime.world.families import FAMILIES, family_map
 
 MAX_STEPS = 256
@@ -63,15 +64,22 @@ def _init(model_path) -> None:
     _WORKER["model"] = load_model(model_path, threads=1)
 
 
-def _run(task) -> tuple[str, str, bool, int]:
-    family, method, instance = task
+def _run(task) -> tuple[str, str, bool, int, int]:
+    """``(family, method, solved, episode length, sum of costs)`` of one ``(family, method, instance)``."""
+    family, method, instance = task[:3]
     if method in REFERENCES:
         paths, solved = load_reference(method)(instance, MAX_STEPS)[:2]  # a reference may add its outcome and reason
-        return family, method, bool(solved), len(paths) - 1
+        return family, method, bool(solved), len(paths) - 1, int(path_metrics(paths, instance.goals).sum_of_costs)
     tie_break, hold_goals = SCRIMP_METHODS[method]
     planner = Planner(instance.grid, _WORKER["model"], seed=0, tie_break=tie_break, hold_goals=hold_goals)
     result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
-    return family, method, bool(result.metrics.solved), int(result.metrics.episode_length)
+    return family, method, bool(result.metrics.solved), int(result.metrics.episode_length), int(result.metrics.sum_of_costs)
+
+
+def soc_against(runs: list[tuple[bool, int, int]], expert: list[tuple[bool, int, int]]) -> float | None:
+    """The mean over the instances both solve of a method's sum of costs over the expert's (None: no such instance)."""
+    ratios = [soc / reference for (ok, _, soc), (done, _, reference) in zip(runs, expert) if ok and done and reference > 0]
+    return round(float(np.mean(ratios)), 3) if ratios else None
 
 
 def main() -> int:
@@ -97,24 +105,28 @@ def main() -> int:
             parser.error(f"--methods: unknown {', '.join(unknown)}; choose from {', '.join([*SCRIMP_METHODS, *REFERENCES])}")
     tasks = [(family, method, instance) for method in methods for family, instance in families(args.episodes, args.seed, sets)]
     began = time.perf_counter()
-    results: dict[tuple[str, str], list] = {}
+    results: dict[tuple[str, str], list] = {}  # (family, method) -> (solved, steps, sum of costs) per instance, in order
     with ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model,)) as pool:
-        for done, (family, method, solved, steps) in enumerate(pool.map(_run, tasks, chunksize=1), start=1):
-            results.setdefault((family, method), []).append((solved, steps))
+        for done, (family, method, solved, steps, soc) in enumerate(pool.map(_run, tasks, chunksize=1), start=1):
+            results.setdefault((family, method), []).append((solved, steps, soc))
             print(f"\r{done}/{len(tasks)} episodes", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
     rows = []
     for (family, method), runs in results.items():
-        solved = [steps for ok, steps in runs if ok]
-        rows.append({"family": family, "method": method, "episodes": len(runs), "SR": round(100 * len(solved) / len(runs), 1),
-                     "EL_solved": round(float(np.mean(solved)), 2) if solved else None})
+        solved = [steps for ok, steps, _ in runs if ok]
+        row = {"family": family, "method": method, "episodes": len(runs), "SR": round(100 * len(solved) / len(runs), 1),
+               "EL_solved": round(float(np.mean(solved)), 2) if solved else None}
+        if "expert" in methods and method != "expert":
+            row["SoC_vs_expert"] = soc_against(runs, results[(family, "expert")])
+        rows.append(row)
     report = {"benchmark": "quality_families", "seed": args.seed, "sets": list(sets), "model": args.model or "bundled", "max_steps": MAX_STEPS,
               "wall_s": round(time.perf_counter() - began, 1), "rows": rows}
     if args.json:
         print(json.dumps(report, indent=2))
     else:
         for row in rows:
-            print(f"{row['family']:<28} {row['method']:<14} SR {row['SR']:5.1f}%  EL {row['EL_solved']}")
+            versus = f"  SoC/expert {row['SoC_vs_expert']}" if "SoC_vs_expert" in row else ""
+            print(f"{row['family']:<28} {row['method']:<14} SR {row['SR']:5.1f}%  EL {row['EL_solved']}{versus}")
     return 0
 
 
