@@ -7,11 +7,13 @@ one-cell corridors with 15% of its inner walls knocked out, a new maze per insta
 agents, and the built-in warehouse (one-cell aisles) with 48 and 96. ``heldout``: 64 agents on 32x32
 maps of each generated family (and 32 on the maze) (maze, rooms with doors, warehouse aisles, city blocks), from seeds below
 2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
-For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default), with the
-shield and sampled actions on goals too (``hold_goals=False``, the rule before holding), with
+For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default; PIBT's
+priorities, the candidates nearer first and LaCAM*'s swap for every agent), with the shield and
+sampled actions on goals too (``hold_goals=False``, the rule before holding), with
 value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
 model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
-alone, the same shield rules), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+alone, the same shield rules, no swaps), the shield's floor ``pibt-swap`` (the same with the swap for every
+agent), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
 limit, then PIBT, then 5 s of LaCAM). Prints SR (%) and the mean episode length of solved episodes per
 family and method, and with the expert each row's sum of costs against the expert's (the mean ratio over
 the instances both solve); every row of one run uses the same instances.
@@ -57,7 +59,7 @@ _WORKER: dict = {}
 # the model's rows: settling mode and Planner's hold_goals (None: the mode's default)
 SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None), "SCRIMP pibt sampled": ("pibt", False), "SCRIMP value": ("value", None),
                   "SCRIMP lacam": ("lacam", None)}
-REFERENCES = ("pibt", "lacam", "expert")  # reference planners (scrimp-eval's): plain PIBT and the lookahead, by distance; the expert
+REFERENCES = ("pibt", "pibt-swap", "lacam", "expert")  # reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the shield's floor) and the lookahead, by distance; the expert
 
 
 def _init(model_path) -> None:
@@ -89,7 +91,7 @@ def main() -> int:
     parser.add_argument("--sets", default=",".join(SETS), help=f"which instance sets, comma-separated: {', '.join(SETS)} (default both)")
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert (slow on the dense cases)")
-    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode, pibt and lacam; "
+    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode, pibt, pibt-swap and lacam; "
                                           "the expert with --expert)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", action="store_true")
@@ -97,7 +99,7 @@ def main() -> int:
     sets = tuple(args.sets.split(","))
     if not set(sets) <= set(SETS):
         parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
-    methods = [*SCRIMP_METHODS, "pibt", "lacam"] + (["expert"] if args.expert else [])
+    methods = [*SCRIMP_METHODS, "pibt", "pibt-swap", "lacam"] + (["expert"] if args.expert else [])
     if args.methods:
         methods = args.methods.split(",")
         unknown = sorted(set(methods) - set(SCRIMP_METHODS) - set(REFERENCES))

@@ -571,10 +571,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=MAX_STEPS, help=f"with --lifelong: steps per run (default {MAX_STEPS})")
     parser.add_argument("--shield-priority", choices=SHIELD_PRIORITIES,
                         help="the shield's and the lookahead's priority rule (Planner's shield_priority; default: the mode's, distance, and"
-                             " pibt for --tie-break auto in lifelong runs)")
+                             " pibt for --tie-break pibt and for --tie-break auto in lifelong runs)")
     parser.add_argument("--candidate-order", choices=CANDIDATE_ORDERS,
                         help="how the policy ranks each agent's cells under the shield and the lookahead (Planner's candidate_order;"
-                             f" default: the mode's, {DEFAULT_CANDIDATE_ORDER}, and guided for --tie-break auto in lifelong runs)")
+                             f" default: the mode's, {DEFAULT_CANDIDATE_ORDER}, closer for --tie-break pibt, and guided for --tie-break auto in"
+                             " lifelong runs)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the markdown table")

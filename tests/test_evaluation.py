@@ -164,7 +164,9 @@ def test_hold_goals_reaches_the_planner_and_the_report(capsys):
     case = Case(32, 20, 0.3)
     cases = [(case, case.instances(3, 0))]
     keys = ("EL", "MR", "sum_of_costs", "makespan")
-    default, held, sampled = (evaluate_cases(cases, None, tie_break="pibt", hold_goals=h, progress=False, references=())[0] for h in (None, True, False))
+    # (under the candidate order "policy": the shield's own order, "closer", never puts a draw off the goal first)
+    default, held, sampled = (evaluate_cases(cases, None, tie_break="pibt", hold_goals=h, candidate_order="policy", progress=False, references=())[0]
+                              for h in (None, True, False))
     assert {k: default[k] for k in keys} == {k: held[k] for k in keys} != {k: sampled[k] for k in keys}
     for flag, expected in ((["--hold-goals", "off"], False), ([], True)):
         assert main(["--case", "4/8/0.0", "--episodes", "1", "--tie-break", "pibt", "--no-baseline", "--json", "--no-progress", *flag]) == 0

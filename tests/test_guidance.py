@@ -188,8 +188,12 @@ def test_auto_settles_a_team_too_large_for_the_lookahead_with_the_shield(monkeyp
     grid = family_map("rooms", 16, 2)
     instance = random_instance_on(grid, 12, 2)
     monkeypatch.setattr(planner_module, "COMPILED_MAX_FIELD_ENTRIES", 12 * grid.num_free - 1)  # one entry short
-    auto, shield = Planner(grid, seed=1), Planner(grid, seed=1, tie_break="pibt")
-    a, b = auto.solve(instance.starts, instance.goals, 40), shield.solve(instance.starts, instance.goals, 40)
+    auto = Planner(grid, seed=1)
+    a = auto.solve(instance.starts, instance.goals, 40)
+    assert auto.swappers(np.zeros(12)) is None  # the fallback shield: the lookahead's priority and order, no swaps
+    shield = Planner(grid, seed=1, tie_break="pibt", shield_priority="distance", candidate_order="policy")
+    monkeypatch.setattr(shield, "swappers", lambda waits: None)
+    b = shield.solve(instance.starts, instance.goals, 40)
     assert np.array_equal(a.paths, b.paths) and auto.mode == "lacam"  # (the mode asked for; the team's size chose the shield)
     monkeypatch.setattr(planner_module, "COMPILED_MAX_FIELD_ENTRIES", 12 * grid.num_free)
     fits = Planner(grid, seed=1).solve(instance.starts, instance.goals, 40)

@@ -123,12 +123,13 @@ from scrimp_runtime import Planner  # noqa: E402
 from scrimp_runtime.planning.planner import Team  # noqa: E402
 
 
-def test_planner_in_lacam_mode_trades_places_in_the_dead_end_for_every_seed_where_the_shield_mostly_circles():
+def test_planner_trades_places_in_the_dead_end_for_every_seed_with_the_lookahead_and_with_the_shield_where_plain_pibt_circles():
     starts, goals = np.array([(2, 2), (1, 2)]), np.array([(1, 2), (2, 2)])
-    shield = [Planner(DEAD_END, seed=seed, tie_break="pibt").solve(starts, goals, max_steps=60).metrics.solved for seed in range(8)]
     lookahead = [Planner(DEAD_END, seed=seed, tie_break="lacam").solve(starts, goals, max_steps=60).metrics for seed in range(8)]
     assert all(m.solved and m.makespan <= 20 for m in lookahead), lookahead
-    assert sum(shield) <= 4, shield  # the policy's draws get the shield out now and then (one seed of eight when written)
+    shield = [Planner(DEAD_END, seed=seed, tie_break="pibt").solve(starts, goals, max_steps=60).metrics for seed in range(8)]
+    assert all(m.solved and m.makespan <= 20 for m in shield), shield  # (every agent may swap: pibt.SwapRule)
+    assert not any(run_pibt(DistanceCache(DEAD_END), starts, goals, 60, seed=seed, rotations=False)[1] for seed in range(8))
 
 
 def test_planner_keeps_its_search_while_the_robots_follow_and_starts_again_when_one_does_not():

@@ -354,3 +354,32 @@ def test_closer_first_breaks_ties_between_equally_close_moves_by_the_policy():
         preference[0, preferred] = 0.5
         ranked = closer_first(preference, np.array([0]), distances, cells, goals)  # the proposal: stay (does not move away)
         assert list(np.argsort(-ranked[0], kind="stable")[:3]) == [0, preferred, other]
+
+
+def test_the_shield_alone_swaps_out_of_a_dead_end_where_plain_pibt_deadlocks():
+    """A stands in the dead end (0, 0) and wants (0, 1); B wants A's cell. Plain PIBT never gets both there;
+    the shield alone (every agent may start LaCAM*'s swap in one-shot runs) and its floor ``pibt-swap`` do."""
+    from scrimp_runtime.planning.pibt import solve_reference_swap
+    from scrimp_runtime.world.scenario import Instance
+
+    grid = GridMap.from_text("....\n#..#\n")
+    instance = Instance(grid, np.array([[0, 0], [1, 2]]), np.array([[0, 1], [0, 0]]))
+    assert not solve_reference(instance, 40)[1]
+    paths, solved = solve_reference_swap(instance, 40)
+    assert solved and np.array_equal(paths[-1], instance.goals)
+    result = Planner(grid, seed=0, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=40)
+    assert result.metrics.solved
+    lifelong = Planner(grid, seed=0, tie_break="pibt", lifelong=True)  # in lifelong runs only agents stuck 4 steps may swap
+    assert lifelong.swappers(np.array([0.0, 4.0])).tolist() == [False, True]
+
+
+def test_who_may_swap_under_each_settling():
+    grid = GridMap.builtin("empty-10")
+    waits = np.array([0.0, 3.0, 4.0, 9.0])
+    assert Planner(grid, tie_break="pibt").swappers(waits).tolist() == [True] * 4
+    for mode in ("auto", "lacam", "value"):  # the lookahead swaps in its own search; "auto"'s shield fallback for large teams never
+        assert Planner(grid, tie_break=mode).swappers(waits) is None
+    assert Planner(grid, tie_break="auto", lifelong=True).swappers(waits).tolist() == [False, False, True, True]
+    shield_planner = Planner(grid, tie_break="pibt")
+    assert (shield_planner.shield_priority, shield_planner.candidate_order) == ("pibt", "closer")
+    assert (Planner(grid, tie_break="pibt", shield_priority="distance", candidate_order="policy").candidate_order) == "policy"

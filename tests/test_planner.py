@@ -817,13 +817,13 @@ def test_shared_calls_run_at_once_in_order_and_raise_what_a_call_raised():
     workers.shutdown()
 
 
-def _leaves_of_goals(hold_goals, tie_break="pibt"):
+def _leaves_of_goals(hold_goals, tie_break="pibt", candidate_order=None):
     """Steps where an agent on its goal moved: (whether stay was its most likely action, its conflict)."""
     bundled = load_model(None)
     leaves = []
     for seed in range(3):
         instance = random_instance(seed, 32, 20, 0.3)
-        planner = Planner(instance.grid, bundled, seed=seed, tie_break=tie_break, hold_goals=hold_goals)
+        planner = Planner(instance.grid, bundled, seed=seed, tie_break=tie_break, hold_goals=hold_goals, candidate_order=candidate_order)
         cells = instance.starts.copy()
         for _ in range(60):
             decisions = planner.step(observations(instance, cells))
@@ -836,11 +836,14 @@ def _leaves_of_goals(hold_goals, tie_break="pibt"):
 
 def test_agents_hold_their_goals_under_the_shield():
     """With the shield (hold_goals by default) an agent whose policy prefers to stay on its goal leaves
-    it only when pushed aside; sampling (hold_goals=False) lets such agents wander off now and then."""
+    it only when pushed aside; under the candidate order "policy", sampling (hold_goals=False) lets such
+    agents wander off now and then, and under the shield's own order ("closer": a proposal that moves
+    away from the goal is not put first) it does not."""
     held = [conflict for prefers_stay, conflict in _leaves_of_goals(None) if prefers_stay]
     assert held and set(held) == {"pushed aside"}
-    sampled = [conflict for prefers_stay, conflict in _leaves_of_goals(False) if prefers_stay]
+    sampled = [conflict for prefers_stay, conflict in _leaves_of_goals(False, candidate_order="policy") if prefers_stay]
     assert "none" in sampled
+    assert {conflict for prefers_stay, conflict in _leaves_of_goals(False) if prefers_stay} <= {"pushed aside"}
     warehouse = GridMap.builtin("warehouse")
     assert Planner(warehouse, tie_break="pibt").hold_goals and not Planner(warehouse, tie_break="value").hold_goals
     assert Planner(warehouse, tie_break="value", hold_goals=True).hold_goals

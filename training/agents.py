@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from scrimp_runtime.env.environment import VectorScrimpEnv
-from scrimp_runtime.planning.pibt import DEFAULT_SHIELD_PRIORITY, next_counters, next_waits, own_priorities, settle_with_shield
+from scrimp_runtime.planning.pibt import SHIELD_ORDER, SHIELD_PRIORITY, next_counters, next_waits, own_priorities, settle_with_shield
 from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
 
 from .config import TrainConfig
@@ -63,8 +63,9 @@ class Agents:
             actions = proposed  # the environment's stop rule applies (and its collision reward)
         elif cfg.tie_break == "pibt":  # the collision shield, as Planner settles in deployment
             self.counters = next_counters(self.counters, np.all(env.positions == env.goals, axis=1))
-            own = own_priorities(DEFAULT_SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
-            actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids)
+            own = own_priorities(SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
+            actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids,
+                                                  order=SHIELD_ORDER, swappers=np.ones(len(ids), dtype=bool))
             self.waits = next_waits(self.waits, outcome)
         else:
 

@@ -1007,6 +1007,7 @@ class Agent:
             fused=np.zeros((n, info.message_size), np.float32),
             buffer=EpisodicBuffer(n),
             priorities=np.zeros(n),
+            swappers=self.planner.swappers(np.zeros(n)),  # (the shield: every agent; an agent knows no other's waits)
         )
         team.policies[:, STAY] = 1.0
         team.buffer.reset(cells)

@@ -54,6 +54,9 @@ CANDIDATE_ORDERS = ("policy", "closer", "guided")  # how the policy ranks an age
 DEFAULT_CANDIDATE_ORDER = "policy"
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this many steps in a row may start a swap (SwapRule)
+# the shield alone (tie_break="pibt"): PIBT's priorities, the candidates nearer first (the policy among equally near ones),
+# and in one-shot runs LaCAM*'s swap for every agent (Planner.swappers): chosen by measurement (the model card)
+SHIELD_PRIORITY, SHIELD_ORDER = "pibt", "closer"
 
 _ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
 _ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
@@ -382,15 +385,21 @@ def shield(
                      _decision_indices(priorities, ids), ranking.num_cells, int(UNREACHABLE), target, firsts)
     else:
         candidates, occupant = ranking.rank(here, step, preference)
-        swap = None
-        if swapping:
-            slots = distances.slots(np.asarray(goals, dtype=np.int64))
-            swap = SwapRule(graph.adjacency(), graph.index[goals[:, 0], goals[:, 1]].tolist(), lambda agent: _FieldReader(distances, int(slots[agent])),
-                            eligible=np.asarray(swappers, dtype=bool).tolist(), candidates=candidates)
+        swap = _swap_rule(distances, goals, swappers, candidates) if swapping else None
         with deep_recursion(n):
             target = joint_move(here.tolist(), decision_order(priorities, ids), candidates, occupant, [-1] * n, rotations=False, swap=swap)
         firsts = np.array([row[0] for row in candidates], dtype=np.int64)
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
+
+
+def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]]) -> SwapRule:
+    """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (``swappers``: who may start
+    a swap; None: every agent), each agent's distances read a cell at a time from ``distances``."""
+    graph = distances.graph
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    slots = distances.slots(goals)
+    return SwapRule(graph.adjacency(), graph.index[goals[:, 0], goals[:, 1]].tolist(), lambda agent: _FieldReader(distances, int(slots[agent])),
+                    eligible=None if swappers is None else np.asarray(swappers, dtype=bool).tolist(), candidates=candidates)
 
 
 class _FieldReader:
@@ -522,10 +531,12 @@ def outcome_codes(first: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return _OUTCOME_OF[np.asarray(first, dtype=np.int64), np.asarray(actions, dtype=np.int64)]
 
 
-def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True) -> tuple[np.ndarray, bool]:
+def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True,
+             swap: bool = False) -> tuple[np.ndarray, bool]:
     """Plain PIBT (candidates by distance) from ``starts``: ``(T + 1, N)`` compact ids and whether all ended on goal.
 
-    Stops at the first step where every agent is on its goal, or after ``max_steps`` steps.
+    Stops at the first step where every agent is on its goal, or after ``max_steps`` steps. ``swap``: every
+    agent may start LaCAM*'s swap (``SwapRule``), as under the shield alone (``Planner(tie_break="pibt")``).
     """
     graph = distances.graph
     starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
@@ -543,7 +554,8 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
         while not solved and step < max_steps:
             priority = next_priorities(priority, position == goal_ids, fraction)
             candidates, occupant = ranking.rank(position, step)
-            target = joint_move(position.tolist(), decision_order(priority), candidates, occupant, [-1] * n, rotations)
+            rule = _swap_rule(distances, goals, None, candidates) if swap else None
+            target = joint_move(position.tolist(), decision_order(priority), candidates, occupant, [-1] * n, rotations, swap=rule)
             position = np.array(target, dtype=np.int64)
             history.append(position)
             step += 1
@@ -558,4 +570,12 @@ def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
     """
     distances = DistanceCache(instance.grid)
     ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False)
+    return distances.graph.cells[ids], solved
+
+
+def solve_reference_swap(instance, max_steps: int) -> tuple[np.ndarray, bool]:
+    """The floor of the shield alone as a reference planner (``pibt-swap``): the PIBT baseline with LaCAM*'s swap
+    for every agent, candidates by distance alone (the shield's rules without the policy)."""
+    distances = DistanceCache(instance.grid)
+    ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False, swap=True)
     return distances.graph.cells[ids], solved

@@ -50,7 +50,7 @@ from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_PRIORITIES, STUCK_SWAP_AFTER, _actions_into, next_counters,
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, STUCK_SWAP_AFTER, _actions_into, next_counters,
                    next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
@@ -66,6 +66,7 @@ DEFAULT_TIE_BREAK = "auto"  # of Planner and every CLI (chosen by measurement: t
 # priorities and the congestion-aware candidate order once agents get new goals (lifelong) -- (mode, shield priority, order)
 AUTO_ONE_SHOT = ("lacam", "distance", "policy")  # (the shield for teams whose agents x free cells pass lookahead.COMPILED_MAX_FIELD_ENTRIES)
 AUTO_LIFELONG = ("pibt", "pibt", "guided")
+SHIELD = ("pibt", SHIELD_PRIORITY, SHIELD_ORDER)  # tie_break="pibt", the shield alone (pibt.SHIELD_PRIORITY's note)
 
 
 MAX_AGENT_ID = 2**63 - 1  # ids are int64 inside
@@ -151,7 +152,7 @@ class Team:
     buffer: EpisodicBuffer  # the N agents' episodic buffers (stepped by settle)
     priorities: np.ndarray | None = None  # (N,) each agent's own priority this step (the shield's order; see own_priorities)
     costs: np.ndarray | None = None  # (N, 5) each agent's guide cost at each action's cell (candidate order "guided")
-    swappers: np.ndarray | None = None  # (N,) bool: in lifelong runs, the agents stuck long enough to start a swap under the shield
+    swappers: np.ndarray | None = None  # (N,) bool: the agents that may start a swap under the shield (Planner.swappers)
 
 
 class EncodedRows:
@@ -245,7 +246,8 @@ class Planner:
       agents x free cells), ``"lacam"`` (a real-time LaCAM over the shield's PIBT, candidates at the team's
       configuration by the policy, kept across steps; ``lookahead_nodes`` configurations a step, 64, and
       ``lookahead_ms``, none: a time budget makes the moves depend on the CPU), ``"pibt"`` (the collision
-      shield alone), ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its
+      shield alone: PIBT's priorities, the candidate order ``"closer"``, and in one-shot runs every agent may
+      start LaCAM*'s swap, in lifelong runs those stuck ``pibt.STUCK_SWAP_AFTER`` steps), ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its
       ablations); ``mode`` is the one settling now, ``lifelong`` whether the team is in a lifelong run;
     - ``lifelong``: ``None`` (found out, as above), ``True`` or ``False`` (fixed);
     - ``shield_priority``: the shield's and the lookahead's priority rule (``pibt.SHIELD_PRIORITIES``; None:
@@ -362,6 +364,8 @@ class Planner:
         priority, order, _ = self._asked
         if self.tie_break == "auto":
             mode, default_priority, default_order = AUTO_LIFELONG if lifelong else AUTO_ONE_SHOT
+        elif self.tie_break == "pibt":
+            mode, default_priority, default_order = SHIELD
         else:
             mode, default_priority, default_order = self.tie_break, DEFAULT_SHIELD_PRIORITY, DEFAULT_CANDIDATE_ORDER
         self.lifelong, self.mode = lifelong, mode
@@ -447,7 +451,7 @@ class Planner:
         if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
             self.guidance.update(ids, cells, goals)
             costs = self.guidance.costs(ids, cells, goals)
-        swappers = waits >= STUCK_SWAP_AFTER if self.lifelong else None
+        swappers = self.swappers(waits)
         team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
@@ -567,6 +571,15 @@ class Planner:
         reward_in, nearest = team.buffer.step(targets[pick], on_goal[pick], thresholds[pick], draws[pick, 1], agents=rows)
         reward_in = (reward_in if weight > 0 else np.zeros(len(reward_ex))).astype(np.float32)
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
+
+    def swappers(self, waits: np.ndarray) -> np.ndarray | None:
+        """``(N,)`` bool: the agents that may start LaCAM*'s swap under the shield this step (``None``: none): in a
+        lifelong run those denied their first choice ``pibt.STUCK_SWAP_AFTER`` steps in a row (``waits``), and with
+        ``tie_break="pibt"`` in a one-shot run every agent (the fallback of ``"auto"`` for large teams swaps never)."""
+        waits = np.asarray(waits, dtype=np.float64)
+        if self.lifelong:
+            return waits >= STUCK_SWAP_AFTER
+        return np.ones(len(waits), dtype=bool) if self.tie_break == "pibt" else None
 
     def own_priorities(self, cells: np.ndarray, goals: np.ndarray, values: np.ndarray, counters: np.ndarray, waits: np.ndarray) -> np.ndarray:
         """Each agent's priority for the shield by this planner's ``shield_priority`` rule (``pibt.own_priorities``)."""
