@@ -383,3 +383,43 @@ def test_who_may_swap_under_each_settling():
     shield_planner = Planner(grid, tie_break="pibt")
     assert (shield_planner.shield_priority, shield_planner.candidate_order) == ("pibt", "closer")
     assert (Planner(grid, tie_break="pibt", shield_priority="distance", candidate_order="policy").candidate_order) == "policy"
+
+
+@pytest.mark.parametrize("family, side, agents, seed", [("maze", 19, 24, 500), ("maze", 19, 12, 501), ("warehouse", 24, 40, 502)])
+def test_the_shield_with_swaps_takes_the_same_steps_with_and_without_the_extension(family, side, agents, seed, monkeypatch):
+    """The compiled shield reads the swap rule's distances from the whole fields (``_pibt.shield_on_fields``);
+    whole runs of the shield alone equal its Python form (``joint_move`` with ``SwapRule``) step for step."""
+    from scrimp_runtime.planning import pibt
+    from scrimp_runtime.world.families import family_map
+    from scrimp_runtime.world.scenario import random_instance_on
+
+    if pibt._pibt is None:
+        pytest.skip("the compiled shield was not built here")
+    instance = random_instance_on(family_map(family, side, seed), agents, seed)
+    compiled = Planner(instance.grid, seed=0, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=80)
+    monkeypatch.setattr(pibt, "_pibt", None)
+    python = Planner(instance.grid, seed=0, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=80)
+    assert np.array_equal(compiled.paths, python.paths)
+    unswapped = Planner(instance.grid, seed=0, tie_break="pibt")
+    monkeypatch.setattr(unswapped, "swappers", lambda waits: None)
+    assert not np.array_equal(unswapped.solve(instance.starts, instance.goals, max_steps=80).paths, python.paths)  # the swaps fired
+
+
+def test_the_compiled_shield_refuses_swap_buffers_that_disagree():
+    from scrimp_runtime.planning import pibt
+
+    if pibt._pibt is None:
+        pytest.skip("the compiled shield was not built here")
+    distances = DistanceCache(GridMap.from_text(".....\n##.##\n"))
+    graph = distances.graph
+    positions, goals = np.array([[0, 1], [0, 3]]), np.array([[0, 3], [0, 1]])
+    pool, offsets, (_, width), border = distances.whole_fields(distances.slots(goals))
+    index = graph.bordered_index
+    args = (np.ascontiguousarray(positions), pool, offsets, width, border, index, index.shape[1], np.full(10, 0.5), np.ones(10),
+            np.array([0, 1]), graph.num_cells, 2147483647, np.empty(2, np.int64), np.empty(2, np.int64))
+    swap = (graph.neighbours, np.array([3, 1], np.int64), np.ascontiguousarray(graph.cells, dtype=np.int64), np.ones(2, np.uint8))
+    pibt._pibt.shield_on_fields(*args, *swap)  # sizes that agree
+    with pytest.raises(ValueError, match="swap buffer sizes"):
+        pibt._pibt.shield_on_fields(*args, *swap[:3], np.ones(3, np.uint8))
+    with pytest.raises(IndexError, match="goal cell"):
+        pibt._pibt.shield_on_fields(*args, swap[0], np.array([3, 99], np.int64), *swap[2:])

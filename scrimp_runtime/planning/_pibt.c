@@ -58,9 +58,15 @@ typedef struct {
     int64_t *target;     /* N, -1 undecided */
     int64_t *occupant;   /* K+1: the agent on each cell now, -1 */
     int64_t *reserved;   /* K+1: the agent that reserved each cell, -1 */
-    const int32_t *field;      /* N*K, the swap rule's distances (NULL: no swap rule) */
+    int swap;                  /* whether the swap rule runs */
+    const int32_t *field;      /* N*K, the swap rule's distances (NULL: read from the pool below) */
+    const int32_t *pool;       /* or whole fields, as shield_on_fields reads them: agent a's from offsets[a] on, row-major */
+    const int64_t *offsets, *cell_rc;  /* N; K*2, each compact cell's (row, col) */
+    Py_ssize_t width, border;
     const int64_t *neighbours; /* K*4, K where none (read by the swap rule only) */
     const int64_t *goal;       /* N, each agent's goal cell (the swap rule only) */
+    const unsigned char *eligible;  /* N, the agents that may start a swap (NULL: all) */
+    int follows;               /* a partner must have the cell it follows into among its candidates (SwapRule.candidates) */
 } State;
 
 /* Would following ``other`` close a cycle: its chain of decided moves leads into ``agent``'s cell? */
@@ -77,7 +83,18 @@ static int closes_cycle(const State *s, int64_t agent, int64_t other) {
 }
 
 /* LaCAM*'s swap rule, as pibt.SwapRule: distance of ``agent`` to its goal at ``cell`` (SwapRule.d) */
-static int32_t dist_at(const State *s, int64_t agent, int64_t cell) { return s->field[agent * s->k + cell]; }
+static int32_t dist_at(const State *s, int64_t agent, int64_t cell) {
+    if (s->field != NULL) return s->field[agent * s->k + cell];
+    return s->pool[s->offsets[agent] + (s->cell_rc[2 * cell] + s->border) * s->width + (s->cell_rc[2 * cell + 1] + s->border)];
+}
+
+/* SwapRule._follows: ``cell`` is among agent ``other``'s candidates (always, without that check) */
+static int follows(const State *s, int64_t other, int64_t cell) {
+    if (!s->follows) return 1;
+    for (int64_t c = 0; c < s->count[other]; c++)
+        if (s->candidates[other * ACTIONS + c] == cell) return 1;
+    return 0;
+}
 
 /* The j-th neighbour of ``cell``, -1 where none (K, or anything outside the graph) */
 static int64_t neighbour(const State *s, int64_t cell, int j) {
@@ -145,15 +162,17 @@ static int possible(const State *s, int64_t pusher, int64_t puller) {
 
 /* SwapRule.partner: the agent ``agent`` must back off with, or -1. */
 static int64_t partner_of(const State *s, int64_t agent, int64_t best) {
+    if (s->eligible != NULL && !s->eligible[agent]) return -1;
     const int64_t mine = s->here[agent];
     int64_t other = s->occupant[best];
-    if (other >= 0 && other != agent && s->target[other] < 0 && required(s, agent, other, mine, s->here[other]) && possible(s, s->here[other], mine))
+    if (other >= 0 && other != agent && s->target[other] < 0 && follows(s, other, mine) && required(s, agent, other, mine, s->here[other]) &&
+        possible(s, s->here[other], mine))
         return other;
     for (int j = 0; j < 4; j++) { /* a neighbour that must pass the other way: clear the way */
         const int64_t cell = neighbour(s, mine, j);
         if (cell < 0) continue;
         other = s->occupant[cell];
-        if (other < 0 || other == agent || best == cell) continue;
+        if (other < 0 || other == agent || best == cell || !follows(s, other, mine)) continue;
         if (required(s, other, agent, mine, best) && possible(s, best, mine)) return other;
     }
     return -1;
@@ -163,7 +182,7 @@ static int64_t partner_of(const State *s, int64_t agent, int64_t best) {
 static int decide(State *s, int64_t agent) {
     const int64_t mine = s->here[agent], count = s->count[agent];
     const int64_t *ranked = s->candidates + agent * ACTIONS;
-    const int64_t partner = s->field != NULL && count > 0 ? partner_of(s, agent, ranked[0]) : -1;
+    const int64_t partner = s->swap && count > 0 ? partner_of(s, agent, ranked[0]) : -1;
     for (int64_t c = 0; c < count; c++) {
         const int64_t cell = partner >= 0 ? ranked[count - 1 - c] : ranked[c];
         if (s->reserved[cell] >= 0) continue;
@@ -315,11 +334,12 @@ static int64_t action_into(const int64_t *next, Py_ssize_t a, int64_t cell) {
 
 static PyObject *shield_on_fields(PyObject *self, PyObject *args) {
     Py_buffer positions, pool, offsets, index, draws, preference, order, actions, first;
+    Py_buffer neighbours = {0}, goals = {0}, cell_rc = {0}, eligible = {0};
     Py_ssize_t width, border, index_width, k;
     long long unreachable;
     (void)self;
-    if (!PyArg_ParseTuple(args, "y*y*y*nny*ny*y*y*nLw*w*", &positions, &pool, &offsets, &width, &border, &index, &index_width, &draws, &preference,
-                          &order, &k, &unreachable, &actions, &first))
+    if (!PyArg_ParseTuple(args, "y*y*y*nny*ny*y*y*nLw*w*|y*y*y*y*", &positions, &pool, &offsets, &width, &border, &index, &index_width, &draws,
+                          &preference, &order, &k, &unreachable, &actions, &first, &neighbours, &goals, &cell_rc, &eligible))
         return NULL;
     PyObject *result = NULL;
     State s = {0};
@@ -331,6 +351,12 @@ static PyObject *shield_on_fields(PyObject *self, PyObject *args) {
         preference.len != wide || actions.len != order.len || first.len != order.len || k < 0 || width < 3 || border < 1 || index_width < 3 ||
         index_cells % index_width != 0) {
         PyErr_SetString(PyExc_ValueError, "buffer sizes disagree: order, offsets, actions and first N int64; positions N*2 int64; draws and preference N*5 float64; border >= 1");
+        goto done;
+    }
+    const int swap = neighbours.buf != NULL && neighbours.len > 0;
+    if (swap && (neighbours.len != k * 4 * (Py_ssize_t)sizeof(int64_t) || goals.len != order.len || cell_rc.len != k * 2 * (Py_ssize_t)sizeof(int64_t) ||
+                 eligible.len != n)) {
+        PyErr_SetString(PyExc_ValueError, "swap buffer sizes disagree: neighbours K*4 int64, goals N int64, cells K*2 int64, eligible N bytes");
         goto done;
     }
     const int64_t *at = (const int64_t *)positions.buf, *offset = (const int64_t *)offsets.buf, *cell_id = (const int64_t *)index.buf;
@@ -372,6 +398,42 @@ static PyObject *shield_on_fields(PyObject *self, PyObject *args) {
     if (!allocate(&s, n, k)) goto done;
     s.here = here;
     s.target = target;
+    if (swap) {  /* the swap rule reads each agent's field from the pool at compact cells (in the map: inside the pool) */
+        const int64_t *rc = (const int64_t *)cell_rc.buf, *goal = (const int64_t *)goals.buf, *adjacent = (const int64_t *)neighbours.buf;
+        for (Py_ssize_t c = 0; c < k; c++) {
+            const int64_t row = rc[2 * c], col = rc[2 * c + 1];
+            if (row < 0 || col < 0 || row + 2 >= index_height || col + 2 >= index_width) {
+                PyErr_SetString(PyExc_IndexError, "a compact cell is outside the map");
+                goto done;
+            }
+            for (int j = 0; j < 4; j++)
+                if (adjacent[c * 4 + j] < 0 || adjacent[c * 4 + j] > k) {
+                    PyErr_SetString(PyExc_IndexError, "a neighbour is out of range (K marks none)");
+                    goto done;
+                }
+        }
+        for (Py_ssize_t a = 0; a < n; a++) {
+            if (goal[a] < 0 || goal[a] >= k) {
+                PyErr_SetString(PyExc_IndexError, "a goal cell is out of range");
+                goto done;
+            }
+            const int64_t last = offset[a] + (index_height - 3 + border) * width + (index_width - 3 + border);  /* the map's last cell */
+            if (offset[a] < 0 || last >= pool_cells) {
+                PyErr_SetString(PyExc_IndexError, "a field falls outside the pool");
+                goto done;
+            }
+        }
+        s.swap = 1;
+        s.follows = 1;
+        s.pool = field;
+        s.offsets = offset;
+        s.cell_rc = rc;
+        s.width = width;
+        s.border = border;
+        s.neighbours = adjacent;
+        s.goal = goal;
+        s.eligible = (const unsigned char *)eligible.buf;
+    }
     int64_t *firsts = (int64_t *)first.buf, *chosen = (int64_t *)actions.buf;
     run(&s, next, dist, (const double *)draws.buf, (const double *)preference.buf, by, unreachable, firsts);
     for (Py_ssize_t a = 0; a < n; a++) {
@@ -395,6 +457,10 @@ done:
     PyBuffer_Release(&order);
     PyBuffer_Release(&actions);
     PyBuffer_Release(&first);
+    if (neighbours.buf != NULL) PyBuffer_Release(&neighbours);
+    if (goals.buf != NULL) PyBuffer_Release(&goals);
+    if (cell_rc.buf != NULL) PyBuffer_Release(&cell_rc);
+    if (eligible.buf != NULL) PyBuffer_Release(&eligible);
     return result;
 }
 
@@ -444,6 +510,7 @@ static PyObject *lacam_successor(PyObject *self, PyObject *args) {
     s.occupant = (int64_t *)occupant.buf;
     s.reserved = (int64_t *)reserved.buf;
     s.field = fields.len != 0 ? (const int32_t *)fields.buf : NULL;
+    s.swap = s.field != NULL;
     s.neighbours = (const int64_t *)neighbours.buf;
     s.goal = (const int64_t *)goals.buf;
     const int64_t *by = (const int64_t *)order.buf;

@@ -354,8 +354,9 @@ def shield(
     ``preference (N, 5)`` orders each agent's candidates (``None``: distance alone); ``priorities (N,)``
     the order of deciding. ``first`` is each agent's most preferred action (what it got when nothing
     was in its way). ``swappers (N,)`` (bool, optional): agents that may start LaCAM*'s swap (``SwapRule``:
-    back off together with the agent they must trade places with); when any may, the step is PIBT's
-    Python form with the swap rule, else as without.
+    back off together with the agent they must trade places with): the compiled step reads the rule's
+    distances from the whole fields (``_pibt.shield_on_fields``); without whole fields it is PIBT's Python
+    form with the swap rule.
     """
     positions = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
     n = len(positions)
@@ -364,17 +365,23 @@ def shield(
     ids = np.arange(n, dtype=np.int64) if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     graph = distances.graph
     swapping = swappers is not None and bool(np.any(swappers))
-    compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS and not swapping
+    compiled = _pibt is not None and preference is not None and n <= COMPILED_MAX_AGENTS
     if compiled:
         fields = distances.whole_fields(distances.slots(goals))
         if fields is not None:  # the step, the reading of next cells and distances included, in one call
             pool, offsets, (_, width), border = fields
             actions, firsts = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
             index = graph.bordered_index
+            swap = ()
+            if swapping:  # the swap rule reads the same fields at compact cells
+                goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+                swap = (graph.neighbours, np.ascontiguousarray(graph.index[goals[:, 0], goals[:, 1]], dtype=np.int64),
+                        np.ascontiguousarray(graph.cells, dtype=np.int64), np.ascontiguousarray(swappers, dtype=np.uint8))
             _pibt.shield_on_fields(np.ascontiguousarray(positions), pool, offsets, width, border, index, index.shape[1],
                                    keyed_uniforms(NUM_ACTIONS, seed, int(Stream.PIBT), ids, step), np.ascontiguousarray(preference, dtype=np.float64),
-                                   _decision_indices(priorities, ids), graph.num_cells, int(UNREACHABLE), actions, firsts)
+                                   _decision_indices(priorities, ids), graph.num_cells, int(UNREACHABLE), actions, firsts, *swap)
             return actions, firsts
+        compiled = not swapping  # (the step of precomputed next cells has no swap rule)
     here = graph.index[positions[:, 0], positions[:, 1]]
     ranking = CandidateOrder(distances, goals, seed, ids)
     if compiled:  # the same step in one call of the extension
