@@ -68,7 +68,7 @@ def _init(model_path) -> None:
 
 def _run(task) -> tuple[str, str, bool, int, int]:
     """``(family, method, solved, episode length, sum of costs)`` of one ``(family, method, instance)``."""
-    family, method, instance = task[:3]
+    family, method, instance = task
     if method in REFERENCES:
         paths, solved = load_reference(method)(instance, MAX_STEPS)[:2]  # a reference may add its outcome and reason
         return family, method, bool(solved), len(paths) - 1, int(path_metrics(paths, instance.goals).sum_of_costs)

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from scrimp_runtime.env.environment import VectorScrimpEnv
-from scrimp_runtime.planning.pibt import SHIELD_ORDER, SHIELD_PRIORITY, next_counters, next_waits, own_priorities, settle_with_shield
+from scrimp_runtime.planning.pibt import SHIELD_ORDER, SHIELD_PRIORITY, may_swap, next_counters, next_waits, own_priorities, settle_with_shield
 from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
 
 from .config import TrainConfig
@@ -65,7 +65,7 @@ class Agents:
             self.counters = next_counters(self.counters, np.all(env.positions == env.goals, axis=1))
             own = own_priorities(SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
             actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids,
-                                                  order=SHIELD_ORDER, swappers=np.ones(len(ids), dtype=bool))
+                                                  order=SHIELD_ORDER, swappers=may_swap("pibt", False, self.waits))
             self.waits = next_waits(self.waits, outcome)
         else:
 

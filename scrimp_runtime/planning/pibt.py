@@ -399,9 +399,20 @@ def shield(
     return _actions_into(graph.cells[np.asarray(target)], positions), _actions_into(graph.cells[firsts], positions)
 
 
-def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]]) -> SwapRule:
-    """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (``swappers``: who may start
-    a swap; None: every agent), each agent's distances read a cell at a time from ``distances``."""
+def may_swap(tie_break: str, lifelong: bool, waits: np.ndarray) -> np.ndarray | None:
+    """``(N,)`` bool: the agents that may start LaCAM*'s swap under the shield this step (``None``: none): in a
+    lifelong run those denied their first choice ``STUCK_SWAP_AFTER`` steps in a row (``waits``), and with
+    ``tie_break="pibt"`` in a one-shot run every agent (the shield fallback of ``"auto"`` for large teams never)."""
+    waits = np.asarray(waits, dtype=np.float64)
+    if lifelong:
+        return waits >= STUCK_SWAP_AFTER
+    return np.ones(len(waits), dtype=bool) if tie_break == "pibt" else None
+
+
+def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]] | None) -> SwapRule:
+    """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (None: no such check;
+    ``swappers``: who may start a swap, None: every agent), each agent's distances read a cell at a time from
+    ``distances``."""
     graph = distances.graph
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     slots = distances.slots(goals)
@@ -551,6 +562,8 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
     n = len(starts)
     goal_ids = graph.index[goals[:, 0], goals[:, 1]]
     ranking = CandidateOrder(distances, goals, seed)
+    # (no candidate check: by distance alone every free neighbour of an agent is among its candidates)
+    rule = _swap_rule(distances, goals, None, None) if swap else None
     fraction = priority_fractions(seed, np.arange(n))
     priority = fraction.copy()
     position = graph.index[starts[:, 0], starts[:, 1]]
@@ -561,7 +574,6 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
         while not solved and step < max_steps:
             priority = next_priorities(priority, position == goal_ids, fraction)
             candidates, occupant = ranking.rank(position, step)
-            rule = _swap_rule(distances, goals, None, candidates) if swap else None
             target = joint_move(position.tolist(), decision_order(priority), candidates, occupant, [-1] * n, rotations, swap=rule)
             position = np.array(target, dtype=np.int64)
             history.append(position)

@@ -50,7 +50,7 @@ from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, STUCK_SWAP_AFTER, _actions_into, next_counters,
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, _actions_into, may_swap, next_counters,
                    next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
@@ -573,13 +573,8 @@ class Planner:
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
 
     def swappers(self, waits: np.ndarray) -> np.ndarray | None:
-        """``(N,)`` bool: the agents that may start LaCAM*'s swap under the shield this step (``None``: none): in a
-        lifelong run those denied their first choice ``pibt.STUCK_SWAP_AFTER`` steps in a row (``waits``), and with
-        ``tie_break="pibt"`` in a one-shot run every agent (the fallback of ``"auto"`` for large teams swaps never)."""
-        waits = np.asarray(waits, dtype=np.float64)
-        if self.lifelong:
-            return waits >= STUCK_SWAP_AFTER
-        return np.ones(len(waits), dtype=bool) if self.tie_break == "pibt" else None
+        """The agents that may start LaCAM*'s swap under the shield this step (``pibt.may_swap``)."""
+        return may_swap(self.tie_break, self.lifelong, waits)
 
     def own_priorities(self, cells: np.ndarray, goals: np.ndarray, values: np.ndarray, counters: np.ndarray, waits: np.ndarray) -> np.ndarray:
         """Each agent's priority for the shield by this planner's ``shield_priority`` rule (``pibt.own_priorities``)."""
