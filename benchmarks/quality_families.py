@@ -8,12 +8,13 @@ agents, and the built-in warehouse (one-cell aisles) with 48 and 96. ``heldout``
 maps of each generated family (and 32 on the maze) (maze, rooms with doors, warehouse aisles, city blocks), from seeds below
 2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
 For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default; PIBT's
-priorities, the candidates nearer first and LaCAM*'s swap for every agent), with the shield and
+priorities, the candidates nearer first, LaCAM*'s swap for every agent and no return to a configuration
+the team stood on), with the shield and
 sampled actions on goals too (``hold_goals=False``, the rule before holding), with
 value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
 model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
 alone, the same shield rules, no swaps), the shield's floor ``pibt-swap`` (the same with the swap for every
-agent), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+agent and no return to a configuration), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
 limit, then PIBT, then 5 s of LaCAM). Prints SR (%) and the mean episode length of solved episodes per
 family and method, and with the expert each row's sum of costs against the expert's (the mean ratio over
 the instances both solve); every row of one run uses the same instances.

@@ -423,3 +423,122 @@ def test_the_compiled_shield_refuses_swap_buffers_that_disagree():
         pibt._pibt.shield_on_fields(*args, *swap[:3], np.ones(3, np.uint8))
     with pytest.raises(IndexError, match="goal cell"):
         pibt._pibt.shield_on_fields(*args, swap[0], np.array([3, 99], np.int64), *swap[2:])
+
+
+def test_revisits_remembers_each_team_s_configurations_until_its_goals_change():
+    from scrimp_runtime.planning import pibt
+
+    memory = pibt.Revisits()
+    cells = np.array([[0, 1], [2, 3]])
+    assert memory.returns(cells).tolist() == [False]
+    memory.note(cells, team=b"a")
+    assert memory.returns(cells).tolist() == [True]
+    assert memory.returns(cells.astype(np.int32)).tolist() == [True]  # the cells, whatever their integer type
+    assert memory.returns(cells[::-1]).tolist() == [False]  # who stands where: another configuration
+    memory.note(cells[::-1], team=b"a")
+    assert memory.returns(cells).tolist() == [True]
+    memory.note(cells[::-1], team=b"b")  # new goals: a new instance, nothing of the old one counts
+    assert memory.returns(cells).tolist() == [False] and memory.returns(cells[::-1]).tolist() == [True]
+    worlds = pibt.Revisits(groups=2)  # two teams of two side by side, each with its own memory
+    worlds.note(np.array([[0, 0], [0, 1], [5, 5], [5, 6]]))
+    assert worlds.returns(np.array([[0, 0], [0, 1], [5, 6], [5, 5]])).tolist() == [True, False]
+    worlds.clear([1, 1])
+    assert worlds.returns(np.array([[0, 0], [0, 1], [5, 5], [5, 6]])).tolist() == [True, False]
+
+
+def test_avoid_revisits_settles_again_only_the_teams_that_would_return(monkeypatch):
+    """Two teams of two agents: team 0's first joint move returns it to where it stood, team 1's does not. Team 0 takes
+    the rows of the first try that leads it somewhere new, its agent off its goal deciding first; team 1 keeps its rows."""
+    from scrimp_runtime.planning import pibt
+
+    memory = pibt.Revisits(groups=2)
+    here = np.array([[0, 0], [0, 1], [5, 5], [5, 6]])
+    memory.note(here)
+    calls = []
+
+    def settle(priorities, swappers):
+        calls.append((np.array(priorities), swappers))
+        k = len(calls) - 1  # team 0: the first call stands still, each try after it moves k cells down; team 1 always moves right
+        return here + [[k, 0], [k, 0], [0, 1], [0, 1]], np.full(4, k)
+
+    on_goal = np.array([True, False, False, False])
+    priorities = np.array([0.5, 3.0, 1.0, 2.0])
+    swappers = np.ones(4, dtype=bool)
+    cells, tag = pibt.avoid_revisits(settle, memory, on_goal, priorities, swappers, seed=0, step=0, agent_ids=np.arange(4))
+    assert tag.tolist() == [1, 1, 0, 0] and np.array_equal(cells, here + [[1, 0], [1, 0], [0, 1], [0, 1]])
+    assert len(calls) == 2
+    tried, tried_swappers = calls[1]
+    assert tried[0] == 0.5 and tried[1] > priorities.max() and tried[2:].tolist() == [1.0, 2.0]  # team 0's agent off its goal first
+    assert tried_swappers is swappers  # the first try keeps the swaps; the second goes without them
+    stuck = []
+    cells, tag = pibt.avoid_revisits(lambda p, s: (stuck.append(s) or here, np.zeros(4)), memory, on_goal, priorities, swappers,
+                                     seed=0, step=1, agent_ids=np.arange(4))
+    assert np.array_equal(cells, here) and len(stuck) == 1 + pibt.REVISIT_TRIES  # every try returns: the first move stays
+    assert stuck[2] is None and stuck[3] is swappers
+    assert pibt.avoid_revisits(settle, None, on_goal, priorities, swappers, seed=0, step=0, agent_ids=np.arange(4))[1].tolist() == [2] * 4
+
+
+def test_the_shield_alone_does_not_step_back_and_forth_for_ever_in_a_maze(monkeypatch):
+    """On these 9x9 mazes PIBT with swaps, having no memory, steps a few agents back and forth between the same
+    configurations until the step limit; settled again in other orders where a joint move would return the team to
+    a configuration it stood on (``pibt.avoid_revisits``), the shield alone and its floor ``pibt-swap`` solve them."""
+    from scrimp_runtime.planning import pibt
+    from scrimp_runtime.world.families import family_map
+    from scrimp_runtime.world.scenario import random_instance_on
+
+    floor = random_instance_on(family_map("maze", 9, 21), 4, 21)
+    distances = DistanceCache(floor.grid)
+    ids, solved = run_pibt(distances, floor.starts, floor.goals, 100, 0, rotations=False, swap=True)
+    assert not solved
+    repeats = [p.tobytes() for p in ids[-20:]]
+    assert len(set(repeats)) < len(repeats) // 2  # the same few configurations, over and over
+    paths, solved = pibt.solve_reference_swap(floor, 100)
+    assert solved and np.array_equal(paths[-1], floor.goals)
+    assert all(check_joint_move(floor.grid, a, np.array([pibt._ACTION_OF_DELTA[d[0] + 1, d[1] + 1] for d in b - a])).conflict_free
+               for a, b in zip(paths[:-1], paths[1:]))
+    instance = random_instance_on(family_map("maze", 9, 97), 4, 97)
+    result = Planner(instance.grid, seed=0, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=100)
+    assert result.metrics.solved
+    monkeypatch.setattr(pibt, "REVISIT_TRIES", 0)  # no other order: the first joint move, as before the rule
+    assert not Planner(instance.grid, seed=0, tie_break="pibt").solve(instance.starts, instance.goals, max_steps=100).metrics.solved
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from(["maze", "warehouse", "rooms"]), st.integers(2, 14), st.booleans())
+def test_the_shield_alone_with_its_memory_never_returns_a_conflict_in_whole_runs(seed, family, agents, lifelong):
+    """Whole runs of the shield alone on corridor maps, where joint moves are settled again in other orders to
+    avoid a configuration the team stood on (``pibt.avoid_revisits``): every joint move conflict-free, into no
+    obstacle, with no rotation."""
+    from scrimp_runtime.world.families import family_map
+    from scrimp_runtime.world.rules import ACTION_DELTAS
+    from scrimp_runtime.world.scenario import random_instance_on
+
+    try:
+        instance = random_instance_on(family_map(family, 9, seed), agents, seed)
+    except ScrimpError:
+        return  # not that many free cells in one component
+    planner = Planner(instance.grid, seed=seed, tie_break="pibt", lifelong=lifelong)
+    cells = instance.starts.copy()
+    for _ in range(60):
+        decisions = planner.step({k: (tuple(cells[k]), tuple(instance.goals[k])) for k in range(agents)})
+        actions = np.array([decisions[k].action for k in range(agents)])
+        report = check_joint_move(instance.grid, cells, actions)
+        assert report.conflict_free and not report.hit_obstacle.any()
+        assert not rotation_cycles(instance.grid, cells, actions).any()
+        cells = cells + ACTION_DELTAS[actions]
+        if np.array_equal(cells, instance.goals):
+            break
+
+
+def test_a_planner_forgets_the_configurations_when_the_goals_change_or_it_is_reset():
+    grid = GridMap.builtin("empty-10")
+    planner = Planner(grid, seed=0, tie_break="pibt")
+    agents = {0: ((0, 0), (0, 5)), 1: ((9, 9), (9, 5))}
+    decisions = planner.step(agents)
+    agents = {k: (d.next_cell, agents[k][1]) for k, d in decisions.items()}
+    planner.step(agents)
+    assert len(planner.revisits.seen[0]) == 2
+    planner.step({0: (agents[0][0], (5, 5)), 1: agents[1]})  # a new goal: only where the team stands now counts
+    assert len(planner.revisits.seen[0]) == 1
+    planner.reset()
+    assert len(planner.revisits.seen[0]) == 0

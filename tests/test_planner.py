@@ -548,31 +548,41 @@ def test_reduced_precision_packages_are_verified_and_run(tmp_path, precision, to
 
 
 @pytest.mark.parametrize("tie_break", ["value", "pibt"])
-def test_trainer_and_planner_take_the_same_steps(package, tie_break):
-    """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed)."""
+def test_trainer_and_planner_take_the_same_steps(package, tie_break, monkeypatch):
+    """The torch trainer's decision step and the ONNX Planner agree move for move (same ids, same seed), the
+    shield's settling again where a joint move would return the team to a configuration (9x9 mazes) included."""
     from scrimp_runtime.env.environment import VectorScrimpEnv
+    from scrimp_runtime.planning import pibt
+    from scrimp_runtime.world.families import family_map
+    from scrimp_runtime.world.scenario import random_instance_on
     from training.agents import Agents
     from training.config import make_config
 
+    returned = []
+    returns = pibt.Revisits.returns
+    monkeypatch.setattr(pibt.Revisits, "returns", lambda self, cells: returned.append(returns(self, cells)) or returned[-1])
     torch.manual_seed(0)
     net = SCRIMPNet(network_config("compact")).eval()  # the weights of the session's package
-    config = make_config("compact", None, ["num_agents=8", "world_size=10", f"tie_break={tie_break}"])
     model = load_model(package)
-    for seed in range(3):
-        instance = random_instance(seed, 8, 10, 0.15)
+    cases = [(seed, random_instance(seed, 8, 10, 0.15), 10) for seed in range(3)]
+    cases += [(seed, random_instance_on(family_map("maze", 9, seed), 4, seed), 9) for seed in (97, 98)]
+    for seed, instance, side in cases:
+        n = instance.num_agents
+        config = make_config("compact", None, [f"num_agents={n}", f"world_size={side}", f"tie_break={tie_break}"])
         env = VectorScrimpEnv(1, config.env_config(intrinsic=False))
         agents = Agents(net, config, 1)
         observation, _ = env.reset(seed=seed, instances=[instance])
         planner = Planner(instance.grid, model, seed=seed, tie_break=tie_break)
         cells = instance.starts.copy()
-        for t in range(15):
+        for t in range(40):
             actions, *_ = agents.act(env, observation, seed, t, False)
             decisions = planner.step(observations(instance, cells))
-            assert actions.tolist() == [decisions[k].action for k in range(8)], (seed, t)
+            assert actions.tolist() == [decisions[k].action for k in range(n)], (seed, t)
             observation, _, terminated, _, _ = env.step(actions)
-            cells = np.array([decisions[k].next_cell for k in range(8)])
+            cells = np.array([decisions[k].next_cell for k in range(n)])
             if terminated[0]:
                 break
+    assert (sum(bool(r.any()) for r in returned) > 0) == (tie_break == "pibt")  # (the value mode keeps no configurations)
 
 
 def test_world_demo_runs_the_planner_with_a_model(package, capsys):

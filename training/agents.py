@@ -7,7 +7,9 @@ import numpy as np
 import torch
 
 from scrimp_runtime.env.environment import VectorScrimpEnv
-from scrimp_runtime.planning.pibt import SHIELD_ORDER, SHIELD_PRIORITY, may_swap, next_counters, next_waits, own_priorities, settle_with_shield
+from scrimp_runtime.planning.pibt import (SHIELD_ORDER, SHIELD_PRIORITY, Revisits, avoid_revisits, may_swap, next_counters, next_waits, own_priorities,
+                                          settle_with_shield)
+from scrimp_runtime.world.rules import ACTION_DELTAS
 from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
 
 from .config import TrainConfig
@@ -23,6 +25,7 @@ class Agents:
         self.h, self.c, self.messages = net.initial_state(total)
         self.agent_index = torch.arange(config.num_agents).repeat(num_worlds)
         self.counters, self.waits = np.zeros(total), np.zeros(total)  # the shield's priority state (tie_break "pibt")
+        self.revisits = Revisits(num_worlds)  # the configurations each world's team stood on this episode (the shield's)
 
     def reset(self, agents: np.ndarray) -> None:
         """Zero the recurrent state of agents whose episode starts anew."""
@@ -33,6 +36,7 @@ class Agents:
             self.messages[index] = 0
             self.counters[agents] = 0.0
             self.waits[agents] = 0.0
+            self.revisits.clear(np.asarray(agents) // self.config.num_agents)
 
     def comm_mask(self, positions: np.ndarray) -> torch.Tensor | None:
         radius = self.config.comm_radius
@@ -64,8 +68,15 @@ class Agents:
         elif cfg.tie_break == "pibt":  # the collision shield, as Planner settles in deployment
             self.counters = next_counters(self.counters, np.all(env.positions == env.goals, axis=1))
             own = own_priorities(SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
-            actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids,
-                                                  order=SHIELD_ORDER, swappers=may_swap("pibt", False, self.waits))
+
+            def settle(priorities, swappers):
+                moved, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, priorities, seed=seed, step=step,
+                                                    agent_ids=ids, order=SHIELD_ORDER, swappers=swappers)
+                return env.positions + ACTION_DELTAS[moved], moved, outcome
+
+            self.revisits.note(env.positions)
+            _, actions, outcome = avoid_revisits(settle, self.revisits, np.all(env.positions == env.goals, axis=1), own, may_swap("pibt", False, self.waits),
+                                                 seed=seed, step=step, agent_ids=ids)
             self.waits = next_waits(self.waits, outcome)
         else:
 

@@ -33,6 +33,7 @@ through. Cells are the compact free-cell ids of ``DistanceCache.graph``; randomn
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from contextlib import contextmanager
 
@@ -57,6 +58,8 @@ STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this 
 # the shield alone (tie_break="pibt"): PIBT's priorities, the candidates nearer first (the policy among equally near ones),
 # and in one-shot runs LaCAM*'s swap for every agent (Planner.swappers): chosen by measurement (the model card)
 SHIELD_PRIORITY, SHIELD_ORDER = "pibt", "closer"
+REVISIT_TRIES = 8  # other orders of deciding the shield tries when its joint move returns the team to a configuration (Revisits)
+REVISIT_MEMORY = 1 << 20  # configurations a team's memory holds at most; then it starts again from empty
 
 _ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
 _ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
@@ -409,6 +412,83 @@ def may_swap(tie_break: str, lifelong: bool, waits: np.ndarray) -> np.ndarray | 
     return np.ones(len(waits), dtype=bool) if tie_break == "pibt" else None
 
 
+class Revisits:
+    """The configurations each team has stood on since its goals last changed, for ``avoid_revisits``.
+
+    A one-step rule has no memory, and in corridors that is how it fails: a few agents step back and forth
+    between the same configurations for ever (two following each other a cell forth and a cell back; four
+    round a junction), the rest of the team waiting on its goals. LaCAM never enters a configuration
+    twice; the shield keeps as much of that as one step can: a joint move that returns a team to a
+    configuration it stood on is settled again in other orders. ``groups`` teams of equal size side by
+    side in one batch (the trainer's worlds) each have their own memory; a configuration is its cells'
+    bytes' 16-byte BLAKE2b digest, the same in every process."""
+
+    def __init__(self, groups: int = 1) -> None:
+        self.groups = int(groups)
+        self.seen: list[set[bytes]] = [set() for _ in range(self.groups)]
+        self._team: bytes | None = None
+
+    def clear(self, groups=None) -> None:
+        """Forget every configuration of ``groups`` (all when None)."""
+        for group in range(self.groups) if groups is None else np.unique(np.asarray(groups, dtype=np.int64)).tolist():
+            self.seen[group].clear()
+
+    def _keys(self, cells: np.ndarray) -> list[bytes]:
+        blocks = np.ascontiguousarray(cells, dtype=np.int64).reshape(self.groups, -1)
+        return [hashlib.blake2b(block.tobytes(), digest_size=16).digest() for block in blocks]
+
+    def note(self, cells: np.ndarray, team: bytes | None = None) -> None:
+        """Remember the configuration the teams stand on; ``team`` (optional): the bytes of who they are and
+        where they go, and a change of it forgets everything first (a new goal: a new instance)."""
+        if team is not None and team != self._team:
+            self.clear()
+            self._team = team
+        for seen, key in zip(self.seen, self._keys(cells)):
+            if len(seen) >= REVISIT_MEMORY:
+                seen.clear()
+            seen.add(key)
+
+    def returns(self, cells: np.ndarray) -> np.ndarray:
+        """``(groups,)`` bool: would standing on ``cells`` return each team to a configuration it stood on?"""
+        return np.array([key in seen for seen, key in zip(self.seen, self._keys(cells))], dtype=bool)
+
+
+def avoid_revisits(settle, revisits: Revisits | None, on_goal: np.ndarray, priorities: np.ndarray, swappers: np.ndarray | None, *,
+                   seed: int, step: int, agent_ids: np.ndarray) -> tuple:
+    """The shield's joint move, not back to a configuration a team stood on (``Revisits``) where another order finds one.
+
+    ``settle(priorities, swappers)`` settles every team: ``(next cells (N, ...), *other per-agent rows)``. For
+    each team whose next cells ``revisits`` has seen, it settles again up to ``REVISIT_TRIES`` times, the
+    team's agents off their goals (``on_goal``) deciding first in an order keyed by ``(seed,
+    Stream.REVISIT, agent id, step, try)``, every other try without swaps; the first try that leads the team
+    somewhere new gives its rows, and a team that every try returns keeps the first move."""
+    result = settle(priorities, swappers)
+    if revisits is None:
+        return result
+    again = revisits.returns(result[0])
+    if not again.any():
+        return result
+    result = tuple(np.array(rows, copy=True) for rows in result)
+    ids = np.asarray(agent_ids, dtype=np.int64)
+    size = len(ids) // revisits.groups
+    priorities = np.asarray(priorities, dtype=np.float64)
+    off = ~np.asarray(on_goal, dtype=bool)
+    top = float(priorities.max()) + 1.0
+    for attempt in range(REVISIT_TRIES):
+        draws = keyed_uniform(seed, int(Stream.REVISIT), ids, step, attempt)
+        ranks = np.argsort(np.argsort(draws, kind="stable"), kind="stable")  # distinct whole numbers: the fractions added later break no tie
+        tried = settle(np.where(np.repeat(again, size) & off, top + ranks, priorities), swappers if attempt % 2 == 0 else None)
+        fresh = again & ~revisits.returns(tried[0])
+        if fresh.any():
+            rows = np.repeat(fresh, size)
+            for kept, new in zip(result, tried):
+                kept[rows] = np.asarray(new)[rows]
+            again &= ~fresh
+            if not again.any():
+                break
+    return result
+
+
 def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]] | None) -> SwapRule:
     """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (None: no such check;
     ``swappers``: who may start a swap, None: every agent), each agent's distances read a cell at a time from
@@ -550,11 +630,13 @@ def outcome_codes(first: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
 
 def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True,
-             swap: bool = False) -> tuple[np.ndarray, bool]:
+             swap: bool = False, revisits: bool = False) -> tuple[np.ndarray, bool]:
     """Plain PIBT (candidates by distance) from ``starts``: ``(T + 1, N)`` compact ids and whether all ended on goal.
 
     Stops at the first step where every agent is on its goal, or after ``max_steps`` steps. ``swap``: every
-    agent may start LaCAM*'s swap (``SwapRule``), as under the shield alone (``Planner(tie_break="pibt")``).
+    agent may start LaCAM*'s swap (``SwapRule``), and ``revisits``: no joint move back to a configuration the
+    team stood on where another order finds one (``avoid_revisits``), as under the shield alone
+    (``Planner(tie_break="pibt")``).
     """
     graph = distances.graph
     starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
@@ -564,6 +646,8 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
     ranking = CandidateOrder(distances, goals, seed)
     # (no candidate check: by distance alone every free neighbour of an agent is among its candidates)
     rule = _swap_rule(distances, goals, None, None) if swap else None
+    everyone = np.ones(n, dtype=bool) if swap else None
+    memory = Revisits() if revisits else None
     fraction = priority_fractions(seed, np.arange(n))
     priority = fraction.copy()
     position = graph.index[starts[:, 0], starts[:, 1]]
@@ -572,10 +656,18 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
         solved = bool((position == goal_ids).all())
         step = 0
         while not solved and step < max_steps:
-            priority = next_priorities(priority, position == goal_ids, fraction)
+            on_goal = position == goal_ids
+            priority = next_priorities(priority, on_goal, fraction)
             candidates, occupant = ranking.rank(position, step)
-            target = joint_move(position.tolist(), decision_order(priority), candidates, occupant, [-1] * n, rotations, swap=rule)
-            position = np.array(target, dtype=np.int64)
+
+            def settle(priorities, swappers):
+                order = decision_order(priorities)
+                return (np.array(joint_move(position.tolist(), order, candidates, occupant, [-1] * n, rotations, swap=rule if swappers is not None else None),
+                                 dtype=np.int64),)
+
+            if memory is not None:
+                memory.note(position)
+            position, = avoid_revisits(settle, memory, on_goal, priority, everyone, seed=seed, step=step, agent_ids=np.arange(n))
             history.append(position)
             step += 1
             solved = bool((position == goal_ids).all())
@@ -594,7 +686,8 @@ def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
 
 def solve_reference_swap(instance, max_steps: int) -> tuple[np.ndarray, bool]:
     """The floor of the shield alone as a reference planner (``pibt-swap``): the PIBT baseline with LaCAM*'s swap
-    for every agent, candidates by distance alone (the shield's rules without the policy)."""
+    for every agent and no return to a configuration the team stood on (``avoid_revisits``), candidates by
+    distance alone (the shield's rules without the policy)."""
     distances = DistanceCache(instance.grid)
-    ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False, swap=True)
+    ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False, swap=True, revisits=True)
     return distances.graph.cells[ids], solved

@@ -45,13 +45,13 @@ from ..world.metrics import EpisodeMetrics, EpisodeRecorder
 from .model import Model, load_model
 from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
-from ..world.rules import STAY, check_joint_move, move_targets
+from ..world.rules import ACTION_DELTAS, STAY, check_joint_move, move_targets
 from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, _actions_into, may_swap, next_counters,
-                   next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, Revisits, _actions_into,
+                   avoid_revisits, may_swap, next_counters, next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
 
@@ -355,6 +355,7 @@ class Planner:
         self.expected_cells = np.zeros((0, 2), dtype=np.int64)
         self.counters = np.zeros(0, dtype=np.float64)  # per agent: steps since it was last on its goal
         self.waits = np.zeros(0, dtype=np.float64)  # per agent: steps in a row it did not get its first choice
+        self.revisits = Revisits()  # the configurations the team stood on since its goals last changed (the shield's)
         self.encoded = EncodedRows()  # the encoder rows the last step's tie-breaking computed (EncodedRows)
         self.last_encoded_rows = 0  # rows the last step's forward pass took from them
 
@@ -452,6 +453,7 @@ class Planner:
             self.guidance.update(ids, cells, goals)
             costs = self.guidance.costs(ids, cells, goals)
         swappers = self.swappers(waits)
+        self.revisits.note(cells, team=ids.tobytes() + goals.tobytes())  # (the team's configuration, whatever this step decides)
         team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
@@ -581,11 +583,17 @@ class Planner:
         return own_priorities(self.shield_priority, self.distances, cells, goals, values, counters, waits)
 
     def _shield(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
-        """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities."""
+        """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities, settled again in
+        other orders where it would return the team to a configuration it stood on (``pibt.avoid_revisits``)."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
-        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
-                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs,
-                                              swappers=team.swappers)
+
+        def settle(priorities, swappers):
+            actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, priorities, seed=self.seed, step=step,
+                                                  agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs, swappers=swappers)
+            return cells + ACTION_DELTAS[actions], actions, outcome
+
+        _, actions, outcome = avoid_revisits(settle, self.revisits, np.all(cells == goals, axis=1), own, team.swappers, seed=self.seed, step=step,
+                                             agent_ids=ids)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:

@@ -38,6 +38,7 @@ class Stream(IntEnum):
     EPISODIC_BUFFER = 4
     INSTANCE = 5
     TASKS = 6  # lifelong task streams (world.tasks)
+    REVISIT = 7  # the shield's orders of deciding when its joint move would return the team to a configuration (pibt.Revisits)
     PIBT = 101  # PIBT's candidate and priority draws (the number the expert used before it moved here)
 
 
