@@ -11,7 +11,9 @@ Reported: the median and p99 step, and the shares of the step spent in the forwa
 encoder, comm, heads), in the congestion-aware guidance (``planning.guidance``: the guide fields of new goals
 and the costs read each step; the default settling turns to it at the first arrival) and in settling; the
 slowest step after the first (with the default settling: the step the team turns lifelong and every agent
-gets its guide field) and its time; throughput (arrivals per step). The reference measured in the same
+gets its guide field) and its time; how many steps after the first were settled as one-shot ones (the default
+settling takes a team for a one-shot one, and settles it by the lookahead, until a known agent reports a new
+goal) and the p99 of the others; throughput (arrivals per step). The reference measured in the same
 run, on the same map, agents and tasks: plain PIBT by distance (``PIBTStepper``), its median step and the
 ratio. The first step (distance fields, sessions) is reported apart and left out of the median.
 """
@@ -34,10 +36,11 @@ from scrimp_runtime.world.tasks import TaskStream
 
 
 class _Timed:
-    """A stepper whose calls are timed (``seconds``: one entry per step)."""
+    """A stepper whose calls are timed (``seconds``: one entry per step; ``lifelong``: whether a planner's
+    step was settled as a lifelong one)."""
 
     def __init__(self, stepper) -> None:
-        self.stepper, self.seconds = stepper, []
+        self.stepper, self.seconds, self.lifelong = stepper, [], []
 
     def __call__(self, cells, goals, step):
         began = time.perf_counter()
@@ -45,6 +48,7 @@ class _Timed:
             return self.stepper(cells, goals, step)
         finally:
             self.seconds.append(time.perf_counter() - began)
+            self.lifelong.append(bool(getattr(getattr(self.stepper, "planner", None), "lifelong", True)))
 
 
 def run(agents: int, side: int, steps: int, seed: int, tie_break: str, comm_radius: float | None) -> dict:
@@ -81,6 +85,10 @@ def run(agents: int, side: int, steps: int, seed: int, tie_break: str, comm_radi
                            f" {planner.candidate_order} order", "guide_fields": planner.guidance.computed if planner.guidance is not None else 0}
             switch = int(np.argmax(times[1:])) + 1
             rows[name] |= {"slowest_step": switch, "slowest_step_ms": round(float(times[switch]), 2)}
+            # (the default settling knows a run is lifelong only from its first new goal: the steps before settle one-shot)
+            lifelong = np.array(timed_stepper.lifelong[1:])
+            rows[name] |= {"one_shot_steps": int((~lifelong).sum()),
+                           "p99_lifelong_ms": round(float(np.percentile(times[1:][lifelong], 99)), 2) if lifelong.any() else None}
     CongestionGuidance.update, CongestionGuidance.costs = guide_update, guide_costs
     return {"agents": agents, "map": f"warehouse {side}x{side} ({len(grid.free_cells())} free cells)", "steps": steps,
             "tie_break": tie_break, "comm_radius": comm_radius, "planner": rows["planner"], "pibt": rows["pibt"],

@@ -123,6 +123,8 @@ def test_bench_lifelong_scale_runs_at_a_small_size_and_says_where_the_time_goes(
         assert row["median_ms"] > 0 and row["p99_ms"] >= row["median_ms"] and 0 <= row["free_flow_share"] <= 1
     assert 0 < result["planner"]["forward_share"] < 1 and 0 <= result["planner"]["settle_share"] < 1
     assert result["planner_vs_pibt"] > 0
+    one_shot, p99 = result["planner"]["one_shot_steps"], result["planner"]["p99_lifelong_ms"]
+    assert 0 <= one_shot <= 5 and (p99 is None) == (one_shot == 5)  # the steps before the first arrival settle one-shot
 
 
 def test_the_guided_rule_moves_closer_nine_times_in_ten():
