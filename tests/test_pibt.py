@@ -446,6 +446,18 @@ def test_revisits_remembers_each_team_s_configurations_until_its_goals_change():
     assert worlds.returns(np.array([[0, 0], [0, 1], [5, 5], [5, 6]])).tolist() == [True, False]
 
 
+def test_revisits_starts_again_from_empty_when_full(monkeypatch):
+    from scrimp_runtime.planning import pibt
+
+    monkeypatch.setattr(pibt, "REVISIT_MEMORY", 3)
+    memory = pibt.Revisits()
+    for k in range(3):
+        memory.note(np.array([[0, k]]))
+    assert memory.returns(np.array([[0, 0]])).tolist() == [True]
+    memory.note(np.array([[0, 3]]))  # full: forget, then remember this one
+    assert memory.returns(np.array([[0, 0]])).tolist() == [False] and memory.returns(np.array([[0, 3]])).tolist() == [True]
+
+
 def test_avoid_revisits_settles_again_only_the_teams_that_would_return(monkeypatch):
     """Two teams of two agents: team 0's first joint move returns it to where it stood, team 1's does not. Team 0 takes
     the rows of the first try that leads it somewhere new, its agent off its goal deciding first; team 1 keeps its rows."""

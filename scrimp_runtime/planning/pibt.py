@@ -59,7 +59,7 @@ STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this 
 # and in one-shot runs LaCAM*'s swap for every agent (Planner.swappers): chosen by measurement (the model card)
 SHIELD_PRIORITY, SHIELD_ORDER = "pibt", "closer"
 REVISIT_TRIES = 8  # other orders of deciding the shield tries when its joint move returns the team to a configuration (Revisits)
-REVISIT_MEMORY = 1 << 20  # configurations a team's memory holds at most; then it starts again from empty
+REVISIT_MEMORY = 1 << 16  # configurations a team's memory holds at most (about 7 MiB); then it starts again from empty
 
 _ACTION_OF_DELTA = np.zeros((3, 3), dtype=np.int64)  # [d_row + 1, d_col + 1] -> the action of that move
 _ACTION_OF_DELTA[ACTION_DELTAS[:, 0] + 1, ACTION_DELTAS[:, 1] + 1] = np.arange(NUM_ACTIONS)
