@@ -9,12 +9,14 @@ maps of each generated family (and 32 on the maze) (maze, rooms with doors, ware
 2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
 For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default; PIBT's
 priorities, the candidates nearer first, LaCAM*'s swap for every agent and no return to a configuration
-the team stood on), with the shield and
+the team stood on), the same with the candidates by guide cost (``SCRIMP pibt guided``, the candidate
+order ``"guided"``; not in the default rows), with the shield and
 sampled actions on goals too (``hold_goals=False``, the rule before holding), with
 value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
 model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
 alone, the same shield rules, no swaps), the shield's floor ``pibt-swap`` (the same with the swap for every
-agent and no return to a configuration), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+agent and no return to a configuration), the guided shield's floor ``pibt-guided`` (the same by guide
+cost; not in the default rows), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
 limit, then PIBT, then 5 s of LaCAM). Prints SR (%) and the mean episode length of solved episodes per
 family and method, and with the expert each row's sum of costs against the expert's (the mean ratio over
 the instances both solve); every row of one run uses the same instances.
@@ -57,10 +59,12 @@ def families(episodes: int, seed: int, sets=SETS) -> list[tuple[str, object]]:
 
 
 _WORKER: dict = {}
-# the model's rows: settling mode and Planner's hold_goals (None: the mode's default)
-SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None), "SCRIMP pibt sampled": ("pibt", False), "SCRIMP value": ("value", None),
-                  "SCRIMP lacam": ("lacam", None)}
-REFERENCES = ("pibt", "pibt-swap", "lacam", "expert")  # reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the shield's floor) and the lookahead, by distance; the expert
+# the model's rows: settling mode, Planner's hold_goals and candidate order (None: the mode's default)
+SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None, None), "SCRIMP pibt sampled": ("pibt", False, None), "SCRIMP pibt guided": ("pibt", None, "guided"),
+                  "SCRIMP value": ("value", None, None), "SCRIMP lacam": ("lacam", None, None)}
+# reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the shield's floor), PIBT by guide cost with swaps (the
+# guided shield's floor) and the lookahead, by distance; the expert
+REFERENCES = ("pibt", "pibt-swap", "pibt-guided", "lacam", "expert")
 
 
 def _init(model_path) -> None:
@@ -73,8 +77,8 @@ def _run(task) -> tuple[str, str, bool, int, int]:
     if method in REFERENCES:
         paths, solved = load_reference(method)(instance, MAX_STEPS)[:2]  # a reference may add its outcome and reason
         return family, method, bool(solved), len(paths) - 1, int(path_metrics(paths, instance.goals).sum_of_costs)
-    tie_break, hold_goals = SCRIMP_METHODS[method]
-    planner = Planner(instance.grid, _WORKER["model"], seed=0, tie_break=tie_break, hold_goals=hold_goals)
+    tie_break, hold_goals, order = SCRIMP_METHODS[method]
+    planner = Planner(instance.grid, _WORKER["model"], seed=0, tie_break=tie_break, hold_goals=hold_goals, candidate_order=order)
     result = planner.solve(instance.starts, instance.goals, max_steps=MAX_STEPS)
     return family, method, bool(result.metrics.solved), int(result.metrics.episode_length), int(result.metrics.sum_of_costs)
 
@@ -92,7 +96,7 @@ def main() -> int:
     parser.add_argument("--sets", default=",".join(SETS), help=f"which instance sets, comma-separated: {', '.join(SETS)} (default both)")
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert (slow on the dense cases)")
-    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode, pibt, pibt-swap and lacam; "
+    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode but the guided shield, pibt, pibt-swap and lacam; "
                                           "the expert with --expert)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", action="store_true")
@@ -100,7 +104,7 @@ def main() -> int:
     sets = tuple(args.sets.split(","))
     if not set(sets) <= set(SETS):
         parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
-    methods = [*SCRIMP_METHODS, "pibt", "pibt-swap", "lacam"] + (["expert"] if args.expert else [])
+    methods = [m for m in SCRIMP_METHODS if m != "SCRIMP pibt guided"] + ["pibt", "pibt-swap", "lacam"] + (["expert"] if args.expert else [])
     if args.methods:
         methods = args.methods.split(",")
         unknown = sorted(set(methods) - set(SCRIMP_METHODS) - set(REFERENCES))

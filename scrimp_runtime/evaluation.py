@@ -550,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--expert", action="store_true", help="add the centralized expert on the same instances (= --reference expert)")
     parser.add_argument("--reference", action="append", default=[], metavar="NAME",
                         help="add an installed reference planner's row on the same instances (repeatable; 'pibt' is always added;"
-                             " with --lifelong: pibt-guided, lacam)")
+                             " one-shot: pibt-swap, pibt-guided, lacam, expert; with --lifelong: pibt-guided, lacam)")
     parser.add_argument("--no-baseline", action="store_true",
                         help="leave out the baseline row 'pibt': PIBT ordering each agent's moves by distance alone, no learning")
     parser.add_argument("--workers", type=int, metavar="N",

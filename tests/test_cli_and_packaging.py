@@ -167,11 +167,12 @@ def test_quality_families_sets_hold_the_families_they_name():
         f"held-out {f} 32x32 / {n} agents" for f in module.FAMILIES for n in ((32, 64) if f == "maze" else (64,))]
     module._init(None)  # every model row runs (the bundled model) with the settling it names
     small = tasks[0][1]
-    for method, (tie_break, hold) in module.SCRIMP_METHODS.items():
+    for method in module.SCRIMP_METHODS:
         family, name, solved, steps, soc = module._run(("maze", method, small))
         assert name == method and isinstance(solved, bool) and 0 < steps <= module.MAX_STEPS and steps <= soc <= steps * small.num_agents
-    assert module.SCRIMP_METHODS["SCRIMP pibt sampled"] == ("pibt", False)
-    for reference in ("pibt", "expert"):  # the expert answers with its outcome too (it once broke --expert)
+    assert module.SCRIMP_METHODS["SCRIMP pibt sampled"] == ("pibt", False, None)
+    assert module.SCRIMP_METHODS["SCRIMP pibt guided"] == ("pibt", None, "guided")
+    for reference in ("pibt", "pibt-guided", "expert"):  # the expert answers with its outcome too (it once broke --expert)
         assert module._run(("maze", reference, small))[:2] == ("maze", reference)
     # the sum of costs against the expert's: over the instances both solve only (solved, steps, sum of costs)
     runs, expert = [(True, 10, 30), (False, 256, 999), (True, 12, 40)], [(True, 9, 20), (True, 9, 25), (False, 256, 50)]

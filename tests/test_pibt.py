@@ -554,3 +554,29 @@ def test_a_planner_forgets_the_configurations_when_the_goals_change_or_it_is_res
     assert len(planner.revisits.seen[0]) == 1
     planner.reset()
     assert len(planner.revisits.seen[0]) == 0
+
+
+def test_the_guided_floor_is_a_reference_planner_with_the_shield_s_rules_by_guide_cost():
+    """``pibt-guided`` (one-shot): PIBT by guide cost with the swaps and the memory, the floor of
+    ``Planner(tie_break="pibt", candidate_order="guided")``: it loads as a reference, solves the maze the
+    memoryless floor loops in, and takes other steps than the floor by distance."""
+    from scrimp_runtime.evaluation import load_reference
+    from scrimp_runtime.planning import pibt
+    from scrimp_runtime.world.families import family_map
+    from scrimp_runtime.world.rules import ACTION_DELTAS
+    from scrimp_runtime.world.scenario import random_instance_on
+
+    solve = load_reference("pibt-guided")
+    assert solve is pibt.solve_reference_guided
+    for family, side, agents, seed in (("maze", 9, 4, 21), ("warehouse", 16, 24, 3)):
+        instance = random_instance_on(family_map(family, side, seed), agents, seed)
+        paths, solved = solve(instance, 200)
+        assert solved and np.array_equal(paths[-1], instance.goals) and np.array_equal(paths[0], instance.starts)
+        moves = paths[1:] - paths[:-1]
+        actions = np.array([[pibt._ACTION_OF_DELTA[d[0] + 1, d[1] + 1] for d in step] for step in moves])
+        for cells, step_actions in zip(paths[:-1], actions):
+            assert check_joint_move(instance.grid, cells, step_actions).conflict_free
+            assert not rotation_cycles(instance.grid, cells, step_actions).any()
+        assert np.array_equal(cells + ACTION_DELTAS[step_actions], paths[-1])
+    by_distance, _ = pibt.solve_reference_swap(instance, 200)
+    assert not np.array_equal(by_distance, paths)  # the guide costs changed the steps

@@ -42,6 +42,7 @@ import numpy as np
 from ..world.distance import UNREACHABLE, DistanceCache
 from ..world.keyed_random import Stream, keyed_uniform, keyed_uniforms
 from ..world.rules import ACTION_DELTAS, NUM_ACTIONS, STAY
+from .guidance import CongestionGuidance
 from .tie_breaking import LOST_ALTERNATIVE, LOST_STAYED, NO_CONFLICT, PUSHED
 
 try:
@@ -630,13 +631,14 @@ def outcome_codes(first: np.ndarray, actions: np.ndarray) -> np.ndarray:
 
 
 def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, max_steps: int, seed: int, rotations: bool = True,
-             swap: bool = False, revisits: bool = False) -> tuple[np.ndarray, bool]:
+             swap: bool = False, revisits: bool = False, guided: bool = False) -> tuple[np.ndarray, bool]:
     """Plain PIBT (candidates by distance) from ``starts``: ``(T + 1, N)`` compact ids and whether all ended on goal.
 
     Stops at the first step where every agent is on its goal, or after ``max_steps`` steps. ``swap``: every
     agent may start LaCAM*'s swap (``SwapRule``), and ``revisits``: no joint move back to a configuration the
     team stood on where another order finds one (``avoid_revisits``), as under the shield alone
-    (``Planner(tie_break="pibt")``).
+    (``Planner(tie_break="pibt")``). ``guided``: candidates by guide cost (``guidance.CongestionGuidance``,
+    the candidate order ``"guided"`` without a policy), BFS distance among equal ones.
     """
     graph = distances.graph
     starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
@@ -648,6 +650,8 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
     rule = _swap_rule(distances, goals, None, None) if swap else None
     everyone = np.ones(n, dtype=bool) if swap else None
     memory = Revisits() if revisits else None
+    guidance = CongestionGuidance(distances) if guided else None
+    ids = np.arange(n)
     fraction = priority_fractions(seed, np.arange(n))
     priority = fraction.copy()
     position = graph.index[starts[:, 0], starts[:, 1]]
@@ -658,7 +662,13 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
         while not solved and step < max_steps:
             on_goal = position == goal_ids
             priority = next_priorities(priority, on_goal, fraction)
-            candidates, occupant = ranking.rank(position, step)
+            preference = None
+            if guidance is not None:
+                cells = graph.cells[position]
+                guidance.update(ids, cells, goals)
+                costs = guidance.costs(ids, cells, goals)
+                preference = np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)  # lower cost first; zero: never a candidate
+            candidates, occupant = ranking.rank(position, step, preference)
 
             def settle(priorities, swappers):
                 order = decision_order(priorities)
@@ -681,6 +691,16 @@ def solve_reference(instance, max_steps: int) -> tuple[np.ndarray, bool]:
     """
     distances = DistanceCache(instance.grid)
     ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False)
+    return distances.graph.cells[ids], solved
+
+
+def solve_reference_guided(instance, max_steps: int) -> tuple[np.ndarray, bool]:
+    """The floor of the shield alone with the candidate order ``"guided"`` as a reference planner (``pibt-guided``):
+    PIBT by guide cost (``guidance.CongestionGuidance``) with LaCAM*'s swap for every agent and no return to a
+    configuration, the rules of ``Planner(tie_break="pibt", candidate_order="guided")`` without the policy
+    (``scrimp-eval --lifelong``'s ``pibt-guided`` is its lifelong form, ``lifelong.GuidedPIBTStepper``)."""
+    distances = DistanceCache(instance.grid)
+    ids, solved = run_pibt(distances, instance.starts, instance.goals, max_steps, seed=0, rotations=False, swap=True, revisits=True, guided=True)
     return distances.graph.cells[ids], solved
 
 
