@@ -7,9 +7,8 @@ import numpy as np
 import torch
 
 from scrimp_runtime.env.environment import VectorScrimpEnv
-from scrimp_runtime.planning.pibt import (SHIELD_ORDER, SHIELD_PRIORITY, Revisits, avoid_revisits, may_swap, next_counters, next_waits, own_priorities,
+from scrimp_runtime.planning.pibt import (SHIELD_ORDER, SHIELD_PRIORITY, Revisits, may_swap, next_counters, next_waits, own_priorities,
                                           settle_with_shield)
-from scrimp_runtime.world.rules import ACTION_DELTAS
 from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
 
 from .config import TrainConfig
@@ -68,15 +67,9 @@ class Agents:
         elif cfg.tie_break == "pibt":  # the collision shield, as Planner settles in deployment
             self.counters = next_counters(self.counters, np.all(env.positions == env.goals, axis=1))
             own = own_priorities(SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
-
-            def settle(priorities, swappers):
-                moved, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, priorities, seed=seed, step=step,
-                                                    agent_ids=ids, order=SHIELD_ORDER, swappers=swappers)
-                return env.positions + ACTION_DELTAS[moved], moved, outcome
-
             self.revisits.note(env.positions)
-            _, actions, outcome = avoid_revisits(settle, self.revisits, np.all(env.positions == env.goals, axis=1), own, may_swap("pibt", False, self.waits),
-                                                 seed=seed, step=step, agent_ids=ids)
+            actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids,
+                                                  order=SHIELD_ORDER, swappers=may_swap("pibt", False, self.waits), revisits=self.revisits)
             self.waits = next_waits(self.waits, outcome)
         else:
 

@@ -29,13 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScrimpError
-from ..world.distance import UNREACHABLE, DistanceCache
+from ..world.distance import DistanceCache
 from ..world.grid import GridMap
 from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
 from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
-from .pibt import STUCK_SWAP_AFTER, _actions_into, next_priorities, next_waits, outcome_codes, priority_fractions, shield
+from .pibt import STUCK_SWAP_AFTER, _actions_into, by_guide_cost, next_priorities, next_waits, outcome_codes, priority_fractions, shield
 
 LIFELONG_STEPS = 256
 
@@ -164,8 +164,7 @@ class GuidedPIBTStepper(_DistanceReference):
         priority, _ = self._priorities(cells, goals)
         ids = np.arange(len(cells))
         self.guidance.update(ids, cells, goals)
-        costs = self.guidance.costs(ids, cells, goals)
-        preference = np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)  # nearer first; zero: never a candidate
+        preference = by_guide_cost(self.guidance.costs(ids, cells, goals))  # nearer first; zero: never a candidate
         if self.waits is None or len(self.waits) != len(cells):
             self.waits = np.zeros(len(cells))
         swappers = None if self.swap_after is None else self.waits >= self.swap_after

@@ -490,6 +490,12 @@ def avoid_revisits(settle, revisits: Revisits | None, on_goal: np.ndarray, prior
     return result
 
 
+def by_guide_cost(costs: np.ndarray) -> np.ndarray:
+    """``(N, 5)``: a shield preference from guide costs (``guidance.CongestionGuidance.costs``): the lower the
+    cost, the higher; zero (never a candidate) where the cost is ``UNREACHABLE``."""
+    return np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)
+
+
 def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]] | None) -> SwapRule:
     """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (None: no such check;
     ``swappers``: who may start a swap, None: every agent), each agent's distances read a cell at a time from
@@ -552,21 +558,32 @@ def next_waits(waits: np.ndarray, outcome: np.ndarray) -> np.ndarray:
 
 def settle_with_shield(distances: DistanceCache, cells: np.ndarray, goals: np.ndarray, policies: np.ndarray, proposed: np.ndarray,
                        priorities: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True,
-                       order: str = "policy", costs: np.ndarray | None = None, swappers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                       order: str = "policy", costs: np.ndarray | None = None, swappers: np.ndarray | None = None,
+                       revisits: Revisits | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The collision shield of a team: ``(actions, outcome)`` (``tie_breaking``'s outcome codes).
 
     Each agent's candidates: its drawn proposal first, then its other actions in a keyed order sampled
     from its policy without replacement (Gumbel top-k keyed by ``(seed, agent id, step)``), or, with
     ``sampled=False`` (greedy), in order of probability; ``order="closer"`` reorders them by distance
     first (``closer_first``). ``priorities`` are the agents' own (``own_priorities``), to which each
-    agent's keyed fraction is added.
+    agent's keyed fraction is added. ``revisits`` (optional, the teams' memory, ``Revisits``): a joint move
+    that would return a team to a configuration it stood on is settled again in other orders
+    (``avoid_revisits``; the candidates stay as ranked).
     """
     ids = np.asarray(agent_ids, dtype=np.int64)
+    cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
     preference = shield_preference(policies, proposed, seed=seed, step=step, agent_ids=ids, sampled=sampled)
     preference = ordered(preference, order, proposed, distances, cells, goals, costs)
-    ranks = np.asarray(priorities, dtype=np.float64) + priority_fractions(seed, ids)
-    actions, first = shield(distances, cells, goals, preference, ranks, seed=seed, step=step, agent_ids=ids, swappers=swappers)
-    return actions, _OUTCOME_OF[first, actions]
+    fractions = priority_fractions(seed, ids)
+
+    def settle(own: np.ndarray, may_swap: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        actions, first = shield(distances, cells, goals, preference, np.asarray(own, dtype=np.float64) + fractions, seed=seed, step=step,
+                                agent_ids=ids, swappers=may_swap)
+        return cells + ACTION_DELTAS[actions], actions, _OUTCOME_OF[first, actions]
+
+    _, actions, outcome = avoid_revisits(settle, revisits, np.all(cells == np.asarray(goals).reshape(-1, 2), axis=1), priorities, swappers,
+                                         seed=seed, step=step, agent_ids=ids)
+    return actions, outcome
 
 
 def shield_preference(policies: np.ndarray, proposed: np.ndarray, *, seed: int, step: int, agent_ids: np.ndarray, sampled: bool = True) -> np.ndarray:
@@ -652,7 +669,7 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
     memory = Revisits() if revisits else None
     guidance = CongestionGuidance(distances) if guided else None
     ids = np.arange(n)
-    fraction = priority_fractions(seed, np.arange(n))
+    fraction = priority_fractions(seed, ids)
     priority = fraction.copy()
     position = graph.index[starts[:, 0], starts[:, 1]]
     history = [position]
@@ -666,8 +683,7 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
             if guidance is not None:
                 cells = graph.cells[position]
                 guidance.update(ids, cells, goals)
-                costs = guidance.costs(ids, cells, goals)
-                preference = np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)  # lower cost first; zero: never a candidate
+                preference = by_guide_cost(guidance.costs(ids, cells, goals))
             candidates, occupant = ranking.rank(position, step, preference)
 
             def settle(priorities, swappers):
@@ -677,7 +693,7 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
 
             if memory is not None:
                 memory.note(position)
-            position, = avoid_revisits(settle, memory, on_goal, priority, everyone, seed=seed, step=step, agent_ids=np.arange(n))
+            position, = avoid_revisits(settle, memory, on_goal, priority, everyone, seed=seed, step=step, agent_ids=ids)
             history.append(position)
             step += 1
             solved = bool((position == goal_ids).all())

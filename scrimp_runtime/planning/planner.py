@@ -45,13 +45,13 @@ from ..world.metrics import EpisodeMetrics, EpisodeRecorder
 from .model import Model, load_model
 from ..world.observation import build_observations
 from ..world.rewards import RewardConfig, blocking_counts, extrinsic_rewards
-from ..world.rules import ACTION_DELTAS, STAY, check_joint_move, move_targets
+from ..world.rules import STAY, check_joint_move, move_targets
 from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
 from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, Revisits, _actions_into,
-                   avoid_revisits, may_swap, next_counters, next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
+                   may_swap, next_counters, next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
 
@@ -453,7 +453,8 @@ class Planner:
             self.guidance.update(ids, cells, goals)
             costs = self.guidance.costs(ids, cells, goals)
         swappers = self.swappers(waits)
-        self.revisits.note(cells, team=ids.tobytes() + goals.tobytes())  # (the team's configuration, whatever this step decides)
+        if self._settling_mode(n) == "pibt":  # (only the shield reads it: the team's configuration, whatever this step decides)
+            self.revisits.note(cells, team=ids.tobytes() + goals.tobytes())
         team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
@@ -547,9 +548,7 @@ class Planner:
             _, v_ex, v_in, _, _ = model.heads(hyp_feat, hyp_h, team.fused[agents])
             return v_ex.astype(np.float64) + weight * v_in.astype(np.float64)
 
-        mode = self.mode
-        if mode == "lacam" and self.tie_break == "auto" and len(ids) * self.distances.graph.num_cells > COMPILED_MAX_FIELD_ENTRIES:
-            mode = "pibt"  # "auto" past the lookahead's compiled bound: the shield (the search's distance tables would not fit)
+        mode = self._settling_mode(len(ids))
         if mode == "pibt":
             result = self._shield(ids, cells, goals, team, step)
         elif mode == "lacam":
@@ -574,6 +573,13 @@ class Planner:
         reward_in = (reward_in if weight > 0 else np.zeros(len(reward_ex))).astype(np.float32)
         return Settled(result, actions, np.where(hit, STAY, actions), targets, reward_ex, reward_in, nearest.astype(np.float32))
 
+    def _settling_mode(self, n: int) -> str:
+        """What settles a team of ``n`` this step: ``mode``, except that ``"auto"`` past the lookahead's compiled
+        bound settles by the shield (the search's distance tables would not fit)."""
+        if self.mode == "lacam" and self.tie_break == "auto" and n * self.distances.graph.num_cells > COMPILED_MAX_FIELD_ENTRIES:
+            return "pibt"
+        return self.mode
+
     def swappers(self, waits: np.ndarray) -> np.ndarray | None:
         """The agents that may start LaCAM*'s swap under the shield this step (``pibt.may_swap``)."""
         return may_swap(self.tie_break, self.lifelong, waits)
@@ -586,14 +592,9 @@ class Planner:
         """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities, settled again in
         other orders where it would return the team to a configuration it stood on (``pibt.avoid_revisits``)."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
-
-        def settle(priorities, swappers):
-            actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, priorities, seed=self.seed, step=step,
-                                                  agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs, swappers=swappers)
-            return cells + ACTION_DELTAS[actions], actions, outcome
-
-        _, actions, outcome = avoid_revisits(settle, self.revisits, np.all(cells == goals, axis=1), own, team.swappers, seed=self.seed, step=step,
-                                             agent_ids=ids)
+        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
+                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs,
+                                              swappers=team.swappers, revisits=self.revisits)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
