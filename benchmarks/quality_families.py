@@ -8,15 +8,15 @@ agents, and the built-in warehouse (one-cell aisles) with 48 and 96. ``heldout``
 maps of each generated family (and 32 on the maze) (maze, rooms with doors, warehouse aisles, city blocks), from seeds below
 2**32, which training never draws (it uses seeds with bit 62 set): maps and instances no model saw.
 For every instance: SCRIMP with the PIBT shield (agents holding their goals, the default; PIBT's
-priorities, the candidates nearer first, LaCAM*'s swap for every agent and no return to a configuration
-the team stood on), the same with the candidates by guide cost (``SCRIMP pibt guided``, the candidate
-order ``"guided"``; not in the default rows), with the shield and
+priorities, the candidates by guide cost, LaCAM*'s swap for every agent and no return to a configuration
+the team stood on), the same with the candidates by distance (``SCRIMP pibt closer``, the candidate
+order ``"closer"``, the shield's order before; not in the default rows), with the shield and
 sampled actions on goals too (``hold_goals=False``, the rule before holding), with
 value-based tie-breaking, and with the real-time LaCAM lookahead (``tie_break="lacam"``) (the bundled
 model unless ``--model``, sampled actions, planner seed 0), the PIBT baseline (moves ordered by distance
-alone, the same shield rules, no swaps), the shield's floor ``pibt-swap`` (the same with the swap for every
-agent and no return to a configuration), the guided shield's floor ``pibt-guided`` (the same by guide
-cost; not in the default rows), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
+alone, the same shield rules, no swaps), the shield's floor ``pibt-guided`` (the same by guide cost with
+the swap for every agent and no return to a configuration), ``pibt-swap`` (that floor by distance, the
+floor of ``SCRIMP pibt closer``), the lookahead ordered by distance (``lacam``) and, with ``--expert``, the centralized expert (ECBS/CBS with a 5 s
 limit, then PIBT, then 5 s of LaCAM). Prints SR (%) and the mean episode length of solved episodes per
 family and method, and with the expert each row's sum of costs against the expert's (the mean ratio over
 the instances both solve); every row of one run uses the same instances.
@@ -60,10 +60,10 @@ def families(episodes: int, seed: int, sets=SETS) -> list[tuple[str, object]]:
 
 _WORKER: dict = {}
 # the model's rows: settling mode, Planner's hold_goals and candidate order (None: the mode's default)
-SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None, None), "SCRIMP pibt sampled": ("pibt", False, None), "SCRIMP pibt guided": ("pibt", None, "guided"),
+SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None, None), "SCRIMP pibt sampled": ("pibt", False, None), "SCRIMP pibt closer": ("pibt", None, "closer"),
                   "SCRIMP value": ("value", None, None), "SCRIMP lacam": ("lacam", None, None)}
-# reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the shield's floor), PIBT by guide cost with swaps (the
-# guided shield's floor) and the lookahead, by distance; the expert
+# reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the floor of the shield by distance), PIBT by guide cost
+# with swaps (the shield's floor) and the lookahead, by distance; the expert
 REFERENCES = ("pibt", "pibt-swap", "pibt-guided", "lacam", "expert")
 
 
@@ -96,7 +96,7 @@ def main() -> int:
     parser.add_argument("--sets", default=",".join(SETS), help=f"which instance sets, comma-separated: {', '.join(SETS)} (default both)")
     parser.add_argument("--model", help="model package folder (default: the bundled model)")
     parser.add_argument("--expert", action="store_true", help="add the centralized expert (slow on the dense cases)")
-    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode but the guided shield, pibt, pibt-swap and lacam; "
+    parser.add_argument("--methods", help="only these rows, comma-separated (default: every SCRIMP mode but the shield by distance, pibt, pibt-swap, pibt-guided and lacam; "
                                           "the expert with --expert)")
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", action="store_true")
@@ -104,7 +104,7 @@ def main() -> int:
     sets = tuple(args.sets.split(","))
     if not set(sets) <= set(SETS):
         parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
-    methods = [m for m in SCRIMP_METHODS if m != "SCRIMP pibt guided"] + ["pibt", "pibt-swap", "lacam"] + (["expert"] if args.expert else [])
+    methods = [m for m in SCRIMP_METHODS if m != "SCRIMP pibt closer"] + ["pibt", "pibt-swap", "pibt-guided", "lacam"] + (["expert"] if args.expert else [])
     if args.methods:
         methods = args.methods.split(",")
         unknown = sorted(set(methods) - set(SCRIMP_METHODS) - set(REFERENCES))

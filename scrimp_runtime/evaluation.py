@@ -574,7 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
                              " pibt for --tie-break pibt and for --tie-break auto in lifelong runs)")
     parser.add_argument("--candidate-order", choices=CANDIDATE_ORDERS,
                         help="how the policy ranks each agent's cells under the shield and the lookahead (Planner's candidate_order;"
-                             f" default: the mode's, {DEFAULT_CANDIDATE_ORDER}, closer for --tie-break pibt, and guided for --tie-break auto in"
+                             f" default: the mode's, {DEFAULT_CANDIDATE_ORDER}, guided for --tie-break pibt and for --tie-break auto in"
                              " lifelong runs)")
     parser.add_argument("--write-instances", help="write every instance as .map + .scen into this folder")
     parser.add_argument("--out", help="folder for results.json, results.md and success.png")

@@ -171,7 +171,7 @@ def test_quality_families_sets_hold_the_families_they_name():
         family, name, solved, steps, soc = module._run(("maze", method, small))
         assert name == method and isinstance(solved, bool) and 0 < steps <= module.MAX_STEPS and steps <= soc <= steps * small.num_agents
     assert module.SCRIMP_METHODS["SCRIMP pibt sampled"] == ("pibt", False, None)
-    assert module.SCRIMP_METHODS["SCRIMP pibt guided"] == ("pibt", None, "guided")
+    assert module.SCRIMP_METHODS["SCRIMP pibt closer"] == ("pibt", None, "closer")
     for reference in ("pibt", "pibt-guided", "expert"):  # the expert answers with its outcome too (it once broke --expert)
         assert module._run(("maze", reference, small))[:2] == ("maze", reference)
     # the sum of costs against the expert's: over the instances both solve only (solved, steps, sum of costs)

@@ -234,3 +234,16 @@ def test_a_field_is_searched_again_after_refresh_steps_with_the_same_goal_and_th
     assert never.computed == 6
     with pytest.raises(ScrimpError, match="refresh_steps"):
         CongestionGuidance(distances, refresh_steps=0)
+
+
+def test_forgetting_agents_takes_their_planned_moves_out_of_the_flow_and_makes_them_joiners():
+    distances = DistanceCache(LANES)
+    ids, cells, goals = np.array([4, 7]), np.array([[0, 0], [2, 9]]), np.array([[0, 9], [2, 0]])
+    both, alone = CongestionGuidance(distances), CongestionGuidance(distances)
+    both.update(ids, cells, goals)
+    alone.update(ids[1:], cells[1:], goals[1:])
+    assert both.flow.sum() > alone.flow.sum() > 0
+    both.forget(np.array([4, 99]))  # an id never seen is no error
+    assert np.array_equal(both.flow, alone.flow) and len(both) == 1
+    both.update(ids, cells, goals)  # seen again: a joiner, guided on its turn (this step: the budget has room)
+    assert both.guided(ids).tolist() == [True, True]

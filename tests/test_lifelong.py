@@ -141,7 +141,7 @@ STEPPERS = {
     "SCRIMP auto": lambda grid: PlannerStepper(Planner(grid, seed=0)),
     "SCRIMP lacam": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="lacam")),
     "SCRIMP pibt": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="pibt")),
-    "SCRIMP pibt guided": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="pibt", candidate_order="guided")),
+    "SCRIMP pibt closer": lambda grid: PlannerStepper(Planner(grid, seed=0, tie_break="pibt", candidate_order="closer")),
 }
 
 

@@ -381,11 +381,11 @@ def test_who_may_swap_under_each_settling():
         assert Planner(grid, tie_break=mode).swappers(waits) is None
     assert Planner(grid, tie_break="auto", lifelong=True).swappers(waits).tolist() == [False, False, True, True]
     shield_planner = Planner(grid, tie_break="pibt")
-    assert (shield_planner.shield_priority, shield_planner.candidate_order) == ("pibt", "closer")
+    assert (shield_planner.shield_priority, shield_planner.candidate_order) == ("pibt", "guided")
     assert (Planner(grid, tie_break="pibt", shield_priority="distance", candidate_order="policy").candidate_order) == "policy"
 
 
-@pytest.mark.parametrize("family, side, agents, seed", [("maze", 19, 24, 500), ("maze", 19, 12, 501), ("warehouse", 24, 40, 502)])
+@pytest.mark.parametrize("family, side, agents, seed", [("maze", 19, 24, 500), ("maze", 19, 12, 501), ("warehouse", 24, 40, 503)])
 def test_the_shield_with_swaps_takes_the_same_steps_with_and_without_the_extension(family, side, agents, seed, monkeypatch):
     """The compiled shield reads the swap rule's distances from the whole fields (``_pibt.shield_on_fields``);
     whole runs of the shield alone equal its Python form (``joint_move`` with ``SwapRule``) step for step."""

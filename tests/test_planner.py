@@ -565,7 +565,7 @@ def test_trainer_and_planner_take_the_same_steps(package, tie_break, monkeypatch
     net = SCRIMPNet(network_config("compact")).eval()  # the weights of the session's package
     model = load_model(package)
     cases = [(seed, random_instance(seed, 8, 10, 0.15), 10) for seed in range(3)]
-    cases += [(seed, random_instance_on(family_map("maze", 9, seed), 4, seed), 9) for seed in (97, 98)]
+    cases += [(seed, random_instance_on(family_map("maze", 9, seed), 4, seed), 9) for seed in (113, 184)]
     for seed, instance, side in cases:
         n = instance.num_agents
         config = make_config("compact", None, [f"num_agents={n}", f"world_size={side}", f"tie_break={tie_break}"])

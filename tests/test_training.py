@@ -535,3 +535,23 @@ def test_equal_evaluation_curves_stay_visible_one_over_the_other():
         assert first.get_linewidth() > over.get_linewidth() and first.get_markersize() > over.get_markersize()
     finally:
         plt.close(figure)
+
+
+def test_the_rollout_shield_keeps_guide_costs_by_agent_as_the_planner_does(tmp_path):
+    """The shield's guided order in the rollouts: one guide per agent of the canvas, forgotten when the agent's
+    episode starts anew (as a Planner after ``reset()``), and all started afresh on a new canvas graph."""
+    config = tiny(tmp_path, "tie_break=pibt", "num_agents=4", "density=0.3")
+    net = SCRIMPNet(config.network())
+    env = VectorScrimpEnv(config.num_worlds, config.env_config(intrinsic=False))
+    agents = Agents(net, config, config.num_worlds)
+    observation, _ = env.reset(seed=3)
+    agents.act(env, observation, 3, 0, False)
+    first, n = agents.guidance, config.num_agents
+    assert first is not None and len(first) == env.num_agents
+    agents.reset(np.arange(n))  # world 0 starts anew
+    assert len(first) == env.num_agents - n
+    before = env.distances.graph
+    observation, _ = env.reset(seed=4)  # other maps: a new canvas graph
+    assert env.distances.graph is not before
+    agents.act(env, observation, 4, 0, False)
+    assert agents.guidance is not first and len(agents.guidance) == env.num_agents

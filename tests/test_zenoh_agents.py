@@ -138,7 +138,9 @@ def run_threaded_fleet(grid_name: str, agents: int, seed: int, steps: int, tie_b
 ])
 def test_a_fleet_takes_the_joint_moves_planner_takes(grid_name, agents, seed, steps, tie_break):
     instance, states, reports = run_threaded_fleet(grid_name, agents, seed, steps, tie_break)
-    planner = Planner(GridMap.builtin(grid_name), seed=seed, tie_break=tie_break)
+    # (a fleet's shield has no guide costs, no agent knowing the team's planned traffic: it ranks by distance, "closer")
+    order = "closer" if tie_break == "pibt" else None
+    planner = Planner(GridMap.builtin(grid_name), seed=seed, tie_break=tie_break, candidate_order=order)
     cells = {k: tuple(int(v) for v in instance.starts[k]) for k in range(agents)}
     moved = 0
     for t in range(steps):

@@ -7,6 +7,7 @@ import numpy as np
 import torch
 
 from scrimp_runtime.env.environment import VectorScrimpEnv
+from scrimp_runtime.planning.guidance import CongestionGuidance
 from scrimp_runtime.planning.pibt import (SHIELD_ORDER, SHIELD_PRIORITY, Revisits, may_swap, next_counters, next_waits, own_priorities,
                                           settle_with_shield)
 from scrimp_runtime.planning.tie_breaking import draw_actions, holds_goals, resolve_conflicts
@@ -25,6 +26,7 @@ class Agents:
         self.agent_index = torch.arange(config.num_agents).repeat(num_worlds)
         self.counters, self.waits = np.zeros(total), np.zeros(total)  # the shield's priority state (tie_break "pibt")
         self.revisits = Revisits(num_worlds)  # the configurations each world's team stood on this episode (the shield's)
+        self.guidance: CongestionGuidance | None = None  # the shield's guide costs over the canvas (SHIELD_ORDER "guided")
 
     def reset(self, agents: np.ndarray) -> None:
         """Zero the recurrent state of agents whose episode starts anew."""
@@ -36,6 +38,8 @@ class Agents:
             self.counters[agents] = 0.0
             self.waits[agents] = 0.0
             self.revisits.clear(np.asarray(agents) // self.config.num_agents)
+            if self.guidance is not None:
+                self.guidance.forget(np.asarray(agents))  # joiners again, as for a Planner after reset()
 
     def comm_mask(self, positions: np.ndarray) -> torch.Tensor | None:
         radius = self.config.comm_radius
@@ -44,6 +48,17 @@ class Agents:
         n = self.config.num_agents
         cells = torch.as_tensor(positions, dtype=torch.float32).reshape(-1, n, 2)
         return (torch.cdist(cells, cells) <= radius).reshape(-1, n)
+
+    def guide_costs(self, env: VectorScrimpEnv, ids: np.ndarray) -> np.ndarray | None:
+        """The shield's guide costs (``CongestionGuidance`` over the canvas, whose worlds are walled apart, by
+        global agent index), as ``Planner.step`` keeps them; a new canvas graph (a world's map changed)
+        starts every guide afresh. None when the shield's order is not ``"guided"``."""
+        if SHIELD_ORDER != "guided":
+            return None
+        if self.guidance is None or self.guidance.neighbours is not env.distances.graph.neighbours:
+            self.guidance = CongestionGuidance(env.distances)
+        self.guidance.update(ids, env.positions, env.goals)
+        return self.guidance.costs(ids, env.positions, env.goals)
 
     @torch.no_grad()
     def act(self, env: VectorScrimpEnv, observation: dict, seed: int, step: int, intrinsic: bool, tie_break: bool = True):
@@ -69,7 +84,8 @@ class Agents:
             own = own_priorities(SHIELD_PRIORITY, env.distances, env.positions, env.goals, values, self.counters, self.waits)
             self.revisits.note(env.positions)
             actions, outcome = settle_with_shield(env.distances, env.positions, env.goals, policies, proposed, own, seed=seed, step=step, agent_ids=ids,
-                                                  order=SHIELD_ORDER, swappers=may_swap("pibt", False, self.waits), revisits=self.revisits)
+                                                  order=SHIELD_ORDER, costs=self.guide_costs(env, ids), swappers=may_swap("pibt", False, self.waits),
+                                                  revisits=self.revisits)
             self.waits = next_waits(self.waits, outcome)
         else:
 

@@ -159,6 +159,12 @@ class CongestionGuidance:
         self._waiting.clear()
         self._free = list(range(len(self.pool)))
 
+    def forget(self, ids: np.ndarray) -> None:
+        """Forget the guides of ``ids`` (their planned moves leave the flow): seen next, they are joiners again."""
+        for agent in np.asarray(ids, dtype=np.int64).reshape(-1).tolist():
+            if agent in self._guides:
+                self._drop(agent)
+
     def update(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> None:
         """Bring the guides to this step: agents gone are forgotten and the others' walked moves leave the
         flow; then new agents and new goals get a guide, in the order of ``ids``."""

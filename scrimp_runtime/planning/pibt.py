@@ -56,9 +56,11 @@ CANDIDATE_ORDERS = ("policy", "closer", "guided")  # how the policy ranks an age
 DEFAULT_CANDIDATE_ORDER = "policy"
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this many steps in a row may start a swap (SwapRule)
-# the shield alone (tie_break="pibt"): PIBT's priorities, the candidates nearer first (the policy among equally near ones),
-# and in one-shot runs LaCAM*'s swap for every agent (Planner.swappers): chosen by measurement (the model card)
-SHIELD_PRIORITY, SHIELD_ORDER = "pibt", "closer"
+# the shield alone (tie_break="pibt"): PIBT's priorities, the candidates by guide cost (the congestion-aware order of the
+# lifelong settling; the policy among equally costly ones), and in one-shot runs LaCAM*'s swap for every agent
+# (Planner.swappers): chosen by measurement (the model card). A fleet's agents have no guide costs (no agent knows the
+# team's planned traffic): "guided" without costs is "closer", candidates by BFS distance
+SHIELD_PRIORITY, SHIELD_ORDER = "pibt", "guided"
 REVISIT_TRIES = 8  # other orders of deciding the shield tries when its joint move returns the team to a configuration (Revisits)
 REVISIT_MEMORY = 1 << 16  # configurations a team's memory holds at most (about 7 MiB); then it starts again from empty
 

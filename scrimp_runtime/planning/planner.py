@@ -246,8 +246,9 @@ class Planner:
       agents x free cells), ``"lacam"`` (a real-time LaCAM over the shield's PIBT, candidates at the team's
       configuration by the policy, kept across steps; ``lookahead_nodes`` configurations a step, 64, and
       ``lookahead_ms``, none: a time budget makes the moves depend on the CPU), ``"pibt"`` (the collision
-      shield alone: PIBT's priorities, the candidate order ``"closer"``, and in one-shot runs every agent may
-      start LaCAM*'s swap, in lifelong runs those stuck ``pibt.STUCK_SWAP_AFTER`` steps), ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its
+      shield alone: PIBT's priorities, the candidate order ``"guided"``, and in one-shot runs every agent may
+      start LaCAM*'s swap, in lifelong runs those stuck ``pibt.STUCK_SWAP_AFTER`` steps; a Zenoh fleet's agents,
+      which have no guide costs, settle it by ``"closer"``), ``"value"`` (the paper's value-based tie-breaking), ``"random"`` or ``"stop"`` (its
       ablations); ``mode`` is the one settling now, ``lifelong`` whether the team is in a lifelong run;
     - ``lifelong``: ``None`` (found out, as above), ``True`` or ``False`` (fixed);
     - ``shield_priority``: the shield's and the lookahead's priority rule (``pibt.SHIELD_PRIORITIES``; None:
