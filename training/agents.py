@@ -52,7 +52,9 @@ class Agents:
     def guide_costs(self, env: VectorScrimpEnv, ids: np.ndarray) -> np.ndarray | None:
         """The shield's guide costs (``CongestionGuidance`` over the canvas, whose worlds are walled apart, by
         global agent index), as ``Planner.step`` keeps them; a new canvas graph (a world's map changed)
-        starts every guide afresh. None when the shield's order is not ``"guided"``."""
+        starts every guide afresh. None when the shield's order is not ``"guided"``. The fields span the whole
+        canvas: (K + 1) float32 an agent, K the canvas's free cells (the default 16 worlds of 8 agents: 5.6 MiB
+        on a canvas of 11,535 free cells)."""
         if SHIELD_ORDER != "guided":
             return None
         if self.guidance is None or self.guidance.neighbours is not env.distances.graph.neighbours:
