@@ -236,6 +236,38 @@ def test_a_field_is_searched_again_after_refresh_steps_with_the_same_goal_and_th
         CongestionGuidance(distances, refresh_steps=0)
 
 
+def test_fields_due_again_share_a_budget_of_cells_a_step_the_longest_unrefreshed_first():
+    """A team whose fields were searched in the same step does not search them all again in one step: as many
+    a step as ``refresh_cells`` allows, the oldest first (then in the order of ids); a new goal never waits."""
+    grid = family_map("warehouse", 16, 3)
+    distances = DistanceCache(grid)
+    instance = random_instance_on(grid, 6, 4)
+    ids, cells, goals = np.arange(6), instance.starts, instance.goals
+    cells_per_field = distances.graph.num_cells + 1
+    guide = CongestionGuidance(distances, refresh_steps=3, refresh_cells=2 * cells_per_field)
+    assert guide.refreshes_per_step == 2
+    for _ in range(3):
+        guide.update(ids, cells, goals)
+    searched = []
+    for _ in range(3):  # 6 due at once: 2 a step, in the order of ids (equal ages)
+        ages = {a: g.age for a, g in guide._guides.items()}
+        guide.update(ids, cells, goals)
+        searched.append(sorted(a for a, g in guide._guides.items() if g.age == 0 and ages[a] > 0))
+    assert searched == [[0, 1], [2, 3], [4, 5]] and guide.computed == 12
+    moved = goals.copy()
+    moved[5] = cells[5]  # a new goal: searched at once, past the budget
+    before = guide.computed
+    guide.update(ids, cells, moved)
+    assert guide._guides[5].goal == distances.graph.index[cells[5][0], cells[5][1]] and guide.computed >= before + 1
+    assert guide.flow.sum() == sum(len(g.cells) - g.at for g in guide._guides.values())
+    unbounded = CongestionGuidance(distances, refresh_steps=3, refresh_cells=None)
+    for _ in range(4):
+        unbounded.update(ids, cells, goals)
+    assert unbounded.computed == 12  # all six again at once
+    with pytest.raises(ScrimpError, match="refresh_cells"):
+        CongestionGuidance(distances, refresh_cells=0)
+
+
 def test_forgetting_agents_takes_their_planned_moves_out_of_the_flow_and_makes_them_joiners():
     distances = DistanceCache(LANES)
     ids, cells, goals = np.array([4, 7]), np.array([[0, 0], [2, 9]]), np.array([[0, 9], [2, 0]])

@@ -16,7 +16,14 @@ AAAI 2024) let the aisles settle into one-way lanes. ``CongestionGuidance`` does
   a 40x40 warehouse, 91 on 100x100, 9 on 320x320), so that a thousand agents do not stall one step (until
   then it is ranked by BFS distance); a new goal of a known agent is guided at once;
 - after ``refresh_steps`` (16) steps with the same goal an agent's field and path are searched again from
-  where it stands, against the traffic planned then;
+  where it stands, against the traffic planned then; as many agents a step as search ``refresh_cells``
+  (2**18) cells together, the longest unrefreshed first (276 a step on a 40x40 warehouse, 45 on 100x100),
+  so that a team whose fields were all searched within a few steps of each other (its first steps, or a
+  fleet given new goals at once) does not search them all again in the same few steps 16 steps on, and
+  again 16 after that (measured, 1,000 agents on a 100x100 warehouse all given new goals at one step:
+  16 steps later one step of 304.7 ms searching all 1,000 again without the budget, against 45 fields
+  and 72.6-75.1 ms a step with it; over the 256 steps of ``benchmarks/bench_lifelong_scale.py`` 18% fewer
+  fields, 8.79 arrivals a step against 8.86);
 - each step the moves an agent has made along its path leave the flow; an agent pushed off its path
   keeps its field (it still says which neighbour is nearer the goal around the traffic), and its path
   leaves the flow when it gets a new goal or leaves the team.
@@ -56,6 +63,7 @@ CONTRAFLOW_WEIGHT = 1.0  # the price of one guide path planned the other way thr
 DEFAULT_GUIDANCE_BYTES = 1 << 30  # the bound of the guide fields' memory
 JOINER_CELLS = 1 << 19  # the cells searched a step for agents not seen before (new goals of known agents get theirs at once)
 REFRESH_STEPS = 16  # an agent's field is searched again after this many steps with the same goal (the traffic has moved on)
+REFRESH_CELLS = 1 << 18  # the cells searched a step for those fields searched again (the longest unrefreshed first)
 
 
 def guide_field(neighbours: np.ndarray, flow: np.ndarray, goal: int, weight: float, compiled: bool = True) -> np.ndarray:
@@ -126,7 +134,8 @@ class CongestionGuidance:
     """The guide fields of a team, kept by agent id across steps (module docstring)."""
 
     def __init__(self, distances: DistanceCache, weight: float = CONTRAFLOW_WEIGHT, max_bytes: int | None = None, compiled: bool = True,
-                 joiner_cells: int = JOINER_CELLS, refresh_steps: int | None = REFRESH_STEPS) -> None:
+                 joiner_cells: int = JOINER_CELLS, refresh_steps: int | None = REFRESH_STEPS,
+                 refresh_cells: int | None = REFRESH_CELLS) -> None:
         if not (isinstance(weight, (int, float)) and not isinstance(weight, bool) and np.isfinite(weight) and weight >= 0):
             raise ScrimpError(f"the contraflow weight must be a finite number >= 0, got {weight!r}")
         self.distances = distances
@@ -141,6 +150,10 @@ class CongestionGuidance:
         if refresh_steps is not None and (isinstance(refresh_steps, bool) or not isinstance(refresh_steps, (int, np.integer)) or refresh_steps < 1):
             raise ScrimpError(f"refresh_steps must be None or an integer >= 1, got {refresh_steps!r}")
         self.refresh_steps = refresh_steps
+        if refresh_cells is not None and (isinstance(refresh_cells, bool) or not isinstance(refresh_cells, (int, np.integer)) or refresh_cells < 1):
+            raise ScrimpError(f"refresh_cells must be None or an integer >= 1, got {refresh_cells!r}")
+        # fields searched again a step (None: every one that is due)
+        self.refreshes_per_step = None if refresh_cells is None else max(1, int(refresh_cells) // (self.num_cells + 1))
         self.compiled = compiled
         self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
         self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)
@@ -177,6 +190,7 @@ class CongestionGuidance:
         present = set(ids.tolist())
         for agent in [a for a in self._guides if a not in present]:
             self._drop(agent)
+        refreshing = self._refreshing(ids, goal)
         walked_cells: list[int] = []
         walked_directions: list[int] = []
         fresh = []
@@ -187,7 +201,7 @@ class CongestionGuidance:
                 self._waiting[agent] = None
                 continue
             guide.age += 1
-            if guide.goal != target or (self.refresh_steps is not None and guide.row >= 0 and guide.age >= self.refresh_steps):
+            if guide.goal != target or agent in refreshing:
                 self._waiting.pop(agent, None)
                 fresh.append((agent, cell, target))
                 continue
@@ -217,6 +231,21 @@ class CongestionGuidance:
         for agent, cell, target in fresh:
             self._drop(agent)
             self._guide(agent, cell, target)
+
+    def _refreshing(self, ids: np.ndarray, goal: np.ndarray) -> set[int]:
+        """The agents whose fields are searched again this step: those with a field and the same goal for
+        ``refresh_steps`` steps (counting this one), the longest unrefreshed first, then in the order of
+        ``ids``, at most ``refreshes_per_step``."""
+        if self.refresh_steps is None:
+            return set()
+        due = []
+        for k, (agent, target) in enumerate(zip(ids.tolist(), goal.tolist())):
+            guide = self._guides.get(agent)
+            if guide is not None and guide.row >= 0 and guide.goal == target and guide.age + 1 >= self.refresh_steps:
+                due.append((-guide.age, k, agent))
+        if self.refreshes_per_step is not None and len(due) > self.refreshes_per_step:
+            due = sorted(due)[: self.refreshes_per_step]
+        return {agent for *_, agent in due}
 
     def guided(self, ids: np.ndarray) -> np.ndarray:
         """``(N,)`` bool: the agents that have a guide field (the others are ranked by BFS distance)."""
@@ -276,4 +305,4 @@ class CongestionGuidance:
             self._free.append(guide.row)
 
 
-__all__ = ["CONTRAFLOW_WEIGHT", "CongestionGuidance", "guide_field", "guide_path"]
+__all__ = ["CONTRAFLOW_WEIGHT", "REFRESH_CELLS", "CongestionGuidance", "guide_field", "guide_path"]
