@@ -62,6 +62,7 @@ _WORKER: dict = {}
 # the model's rows: settling mode, Planner's hold_goals and candidate order (None: the mode's default)
 SCRIMP_METHODS = {"SCRIMP pibt": ("pibt", None, None), "SCRIMP pibt sampled": ("pibt", False, None), "SCRIMP pibt closer": ("pibt", None, "closer"),
                   "SCRIMP value": ("value", None, None), "SCRIMP lacam": ("lacam", None, None)}
+EXTRA_METHODS = ("SCRIMP pibt closer",)  # model rows only on request (--methods)
 # reference planners (scrimp-eval's): plain PIBT, PIBT with swaps (the floor of the shield by distance), PIBT by guide cost
 # with swaps (the shield's floor) and the lookahead, by distance; the expert
 REFERENCES = ("pibt", "pibt-swap", "pibt-guided", "lacam", "expert")
@@ -104,7 +105,7 @@ def main() -> int:
     sets = tuple(args.sets.split(","))
     if not set(sets) <= set(SETS):
         parser.error(f"--sets: choose from {', '.join(SETS)}, got {args.sets!r}")
-    methods = [m for m in SCRIMP_METHODS if m != "SCRIMP pibt closer"] + ["pibt", "pibt-swap", "pibt-guided", "lacam"] + (["expert"] if args.expert else [])
+    methods = [m for m in SCRIMP_METHODS if m not in EXTRA_METHODS] + ["pibt", "pibt-swap", "pibt-guided", "lacam"] + (["expert"] if args.expert else [])
     if args.methods:
         methods = args.methods.split(",")
         unknown = sorted(set(methods) - set(SCRIMP_METHODS) - set(REFERENCES))

@@ -120,6 +120,15 @@ def guide_path(neighbours: np.ndarray, costs: np.ndarray, start: int, compiled: 
     return np.array(cells, dtype=np.int64), np.array(directions, dtype=np.int64)
 
 
+def _whole(name: str, value, optional: bool = False) -> int | None:
+    """``value`` as a whole number >= 1 (or None where ``optional``), else a ``ScrimpError`` naming ``name``."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ScrimpError(f"{name} must be {'None or ' if optional else ''}an integer >= 1, got {value!r}")
+    return int(value)
+
+
 class _Guide:
     """One agent's guide: its goal, its row of the field pool, its path and how far along it the agent is."""
 
@@ -144,16 +153,10 @@ class CongestionGuidance:
         self.num_cells = graph.num_cells
         self.weight = float(weight)
         self.max_bytes = DEFAULT_GUIDANCE_BYTES if max_bytes is None else int(max_bytes)
-        if isinstance(joiner_cells, bool) or not isinstance(joiner_cells, (int, np.integer)) or joiner_cells < 1:
-            raise ScrimpError(f"joiner_cells must be an integer >= 1, got {joiner_cells!r}")
-        self.joiners_per_step = max(1, int(joiner_cells) // (self.num_cells + 1))  # fields a step for agents not seen before
-        if refresh_steps is not None and (isinstance(refresh_steps, bool) or not isinstance(refresh_steps, (int, np.integer)) or refresh_steps < 1):
-            raise ScrimpError(f"refresh_steps must be None or an integer >= 1, got {refresh_steps!r}")
-        self.refresh_steps = refresh_steps
-        if refresh_cells is not None and (isinstance(refresh_cells, bool) or not isinstance(refresh_cells, (int, np.integer)) or refresh_cells < 1):
-            raise ScrimpError(f"refresh_cells must be None or an integer >= 1, got {refresh_cells!r}")
+        self.joiners_per_step = self._fields_a_step(_whole("joiner_cells", joiner_cells))  # for agents not seen before
+        self.refresh_steps = _whole("refresh_steps", refresh_steps, optional=True)
         # fields searched again a step (None: every one that is due)
-        self.refreshes_per_step = None if refresh_cells is None else max(1, int(refresh_cells) // (self.num_cells + 1))
+        self.refreshes_per_step = self._fields_a_step(_whole("refresh_cells", refresh_cells, optional=True))
         self.compiled = compiled
         self.flow = np.zeros((self.num_cells + 1, 4), dtype=np.int32)  # guide paths leaving each cell in each direction
         self.pool = np.empty((0, self.num_cells + 1), dtype=np.float32)
@@ -164,6 +167,10 @@ class CongestionGuidance:
 
     def __len__(self) -> int:
         return len(self._guides)
+
+    def _fields_a_step(self, cells: int | None) -> int | None:
+        """How many guide fields a budget of ``cells`` searched cells a step allows on this map (at least one)."""
+        return None if cells is None else max(1, cells // (self.num_cells + 1))
 
     def reset(self) -> None:
         """Forget every agent's guide."""

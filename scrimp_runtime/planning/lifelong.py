@@ -35,7 +35,7 @@ from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
 from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
-from .pibt import STUCK_SWAP_AFTER, _actions_into, by_guide_cost, next_priorities, next_waits, outcome_codes, priority_fractions, shield
+from .pibt import STUCK_SWAP_AFTER, _actions_into, guided_preference, next_priorities, next_waits, outcome_codes, priority_fractions, shield
 
 LIFELONG_STEPS = 256
 
@@ -163,8 +163,7 @@ class GuidedPIBTStepper(_DistanceReference):
     def __call__(self, cells: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
         priority, _ = self._priorities(cells, goals)
         ids = np.arange(len(cells))
-        self.guidance.update(ids, cells, goals)
-        preference = by_guide_cost(self.guidance.costs(ids, cells, goals))  # nearer first; zero: never a candidate
+        preference = guided_preference(self.guidance, ids, cells, goals)  # nearer first; zero: never a candidate
         if self.waits is None or len(self.waits) != len(cells):
             self.waits = np.zeros(len(cells))
         swappers = None if self.swap_after is None else self.waits >= self.swap_after

@@ -498,6 +498,13 @@ def by_guide_cost(costs: np.ndarray) -> np.ndarray:
     return np.where(costs < UNREACHABLE, float(UNREACHABLE) - costs, 0.0)
 
 
+def guided_preference(guidance: CongestionGuidance, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """The guided floors' preference this step (no policy: ``pibt-guided``, one-shot and lifelong): the guides
+    brought to the team's cells, then ``by_guide_cost``."""
+    guidance.update(ids, cells, goals)
+    return by_guide_cost(guidance.costs(ids, cells, goals))
+
+
 def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]] | None) -> SwapRule:
     """The swap rule of a team on grid ``goals`` whose ranked cells are ``candidates`` (None: no such check;
     ``swappers``: who may start a swap, None: every agent), each agent's distances read a cell at a time from
@@ -681,11 +688,7 @@ def run_pibt(distances: DistanceCache, starts: np.ndarray, goals: np.ndarray, ma
         while not solved and step < max_steps:
             on_goal = position == goal_ids
             priority = next_priorities(priority, on_goal, fraction)
-            preference = None
-            if guidance is not None:
-                cells = graph.cells[position]
-                guidance.update(ids, cells, goals)
-                preference = by_guide_cost(guidance.costs(ids, cells, goals))
+            preference = None if guidance is None else guided_preference(guidance, ids, graph.cells[position], goals)
             candidates, occupant = ranking.rank(position, step, preference)
 
             def settle(priorities, swappers):
