@@ -59,8 +59,7 @@ class Agents:
             return None
         if self.guidance is None or self.guidance.neighbours is not env.distances.graph.neighbours:
             self.guidance = CongestionGuidance(env.distances)
-        self.guidance.update(ids, env.positions, env.goals)
-        return self.guidance.costs(ids, env.positions, env.goals)
+        return self.guidance.step_costs(ids, env.positions, env.goals)
 
     @torch.no_grad()
     def act(self, env: VectorScrimpEnv, observation: dict, seed: int, step: int, intrinsic: bool, tie_break: bool = True):

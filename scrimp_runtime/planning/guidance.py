@@ -258,6 +258,11 @@ class CongestionGuidance:
         """``(N,)`` bool: the agents that have a guide field (the others are ranked by BFS distance)."""
         return np.array([self._guides.get(a) is not None and self._guides[a].row >= 0 for a in np.asarray(ids).tolist()], dtype=bool)
 
+    def step_costs(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """This step's guide costs (``costs``), once the guides are brought to the team's cells (``update``)."""
+        self.update(ids, cells, goals)
+        return self.costs(ids, cells, goals)
+
     def costs(self, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """``(N, 5)`` float64: each agent's guide cost at the cell of each action (``UNREACHABLE`` off the map,
         into obstacles and where the goal cannot be reached); BFS distance for an agent without a field."""

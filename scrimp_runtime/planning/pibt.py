@@ -501,8 +501,7 @@ def by_guide_cost(costs: np.ndarray) -> np.ndarray:
 def guided_preference(guidance: CongestionGuidance, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """The guided floors' preference this step (no policy: ``pibt-guided``, one-shot and lifelong): the guides
     brought to the team's cells, then ``by_guide_cost``."""
-    guidance.update(ids, cells, goals)
-    return by_guide_cost(guidance.costs(ids, cells, goals))
+    return by_guide_cost(guidance.step_costs(ids, cells, goals))
 
 
 def _swap_rule(distances: DistanceCache, goals: np.ndarray, swappers: np.ndarray | None, candidates: list[list[int]] | None) -> SwapRule:

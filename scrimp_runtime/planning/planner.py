@@ -451,8 +451,7 @@ class Planner:
         priorities = self.own_priorities(cells, goals, out.values, counters, waits)
         costs = None
         if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
-            self.guidance.update(ids, cells, goals)
-            costs = self.guidance.costs(ids, cells, goals)
+            costs = self.guidance.step_costs(ids, cells, goals)
         swappers = self.swappers(waits)
         if self._settling_mode(n) == "pibt":  # (only the shield reads it: the team's configuration, whatever this step decides)
             self.revisits.note(cells, team=ids.tobytes() + goals.tobytes())
