@@ -120,6 +120,31 @@ def test_every_planner_of_a_comparison_gets_the_same_tasks():
     assert seen["pibt"][1].arrivals.sum() > 0 and seen["shield"][1].arrivals.sum() > 0
 
 
+def test_a_planner_reset_after_a_lifelong_run_moves_as_a_fresh_one():
+    """The default settling turns lifelong at the first new goal and starts its guidance then; after reset()
+    the team is one-shot again, and the guidance must stay untouched until the team turns lifelong again,
+    as a fresh planner's is (it was updated in the one-shot steps, and the lifelong moves differed)."""
+    grid = family_map("warehouse", 20, 1)
+    instance = random_instance_on(grid, 24, seed=1)
+
+    def moves(planner):
+        stepper, seen = PlannerStepper(planner), []  # (PlannerStepper resets the planner)
+
+        def recording(cells, goals, t):
+            seen.append(stepper(cells, goals, t))
+            return seen[-1]
+
+        result = run_lifelong(recording, grid, instance.starts, TaskStream(grid, instance.starts, 1), steps=32)
+        return np.array(seen), result
+
+    used = Planner(grid, seed=0)
+    _, first = moves(used)
+    assert first.arrivals.sum() > 0 and len(used.guidance) > 0  # the run turned lifelong and guided
+    again, _ = moves(used)
+    fresh, _ = moves(Planner(grid, seed=0))
+    assert np.array_equal(again, fresh)
+
+
 def test_a_joint_move_the_rules_forbid_stops_the_run_with_the_step_named():
     grid = GridMap.from_text("...\n...\n")
     starts = np.array([[0, 0], [0, 1]])

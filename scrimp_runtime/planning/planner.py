@@ -450,7 +450,7 @@ class Planner:
             proposed[hold], policies[hold] = STAY, np.eye(len(policies[0]))[STAY]
         priorities = self.own_priorities(cells, goals, out.values, counters, waits)
         costs = None
-        if self.guidance is not None:  # (kept by id across steps: updated before the settling, as the step's inputs are valid)
+        if self.candidate_order == "guided":  # (its one reader; kept by id across steps, updated before the settling, as the step's inputs are valid)
             costs = self.guidance.step_costs(ids, cells, goals)
         swappers = self.swappers(waits)
         if self._settling_mode(n) == "pibt":  # (only the shield reads it: the team's configuration, whatever this step decides)
