@@ -145,6 +145,21 @@ def test_a_planner_reset_after_a_lifelong_run_moves_as_a_fresh_one():
     assert np.array_equal(again, fresh)
 
 
+def test_the_default_settling_puts_a_gridlocked_agent_first_and_the_gridlock_clears():
+    """Seed 5's instance 2 of the 64-agent mazes: without pibt.StuckFirst 16 agents never arrive (a packed
+    one-lane dead end); with it, as Planner settles lifelong runs by default, every agent arrives."""
+    instance = parse_lifelong_case("maze/21/64").instances(3, 5)[2]
+    starved = {}
+    for on in (False, True):
+        planner = Planner(instance.grid, seed=0)
+        stepper = PlannerStepper(planner)
+        if not on:
+            planner.stuck_first.after = 10**9  # never put first
+        stream = TaskStream(instance.grid, instance.starts, instance.seed, first=instance.goals)
+        starved[on] = run_lifelong(stepper, instance.grid, instance.starts, stream, 256).starved
+    assert starved[False] >= 10 and starved[True] == 0
+
+
 def test_a_joint_move_the_rules_forbid_stops_the_run_with_the_step_named():
     grid = GridMap.from_text("...\n...\n")
     starts = np.array([[0, 0], [0, 1]])

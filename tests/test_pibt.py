@@ -580,3 +580,60 @@ def test_the_guided_floor_is_a_reference_planner_with_the_shield_s_rules_by_guid
         assert np.array_equal(cells + ACTION_DELTAS[step_actions], paths[-1])
     by_distance, _ = pibt.solve_reference_swap(instance, 200)
     assert not np.array_equal(by_distance, paths)  # the guide costs changed the steps
+
+
+from scrimp_runtime.planning.pibt import StuckFirst, next_waits, outcome_codes  # noqa: E402
+
+DEAD_END = """
+#########
+#.......#
+#####...#
+#####...#
+#########
+"""
+
+
+def _dead_end_jam(stuck_first: StuckFirst | None, steps: int):
+    """A one-lane dead end packed with two agents going out (deepest) and two going in (at its mouth), the two
+    going in deciding first: each step ``(cells, ever on goal)``."""
+    grid = GridMap.from_text(DEAD_END)
+    distances = DistanceCache(grid)
+    cells = np.array([[1, 1], [1, 2], [1, 3], [1, 4]])
+    goals = np.array([[3, 7], [3, 6], [1, 1], [1, 2]])
+    priorities = np.array([1.0, 2.0, 4.0, 3.0])  # fixed: the first one going in ranks highest
+    waits, ever = np.zeros(4), np.zeros(4, dtype=bool)
+    ids = np.arange(4)
+    for t in range(steps):
+        def settle(ranked, t=t, cells=cells):
+            return shield(distances, cells, goals, None, ranked, seed=0, step=t)
+
+        actions, first = settle(priorities) if stuck_first is None else stuck_first.settle(settle, ids, cells, goals, priorities, waits)
+        moved = cells + np.array([[0, 0], [-1, 0], [1, 0], [0, -1], [0, 1]])[actions]
+        assert check_joint_move(grid, cells, actions).conflict_free
+        waits = next_waits(waits, outcome_codes(first, actions))
+        cells = moved
+        ever |= np.all(cells == goals, axis=1)
+    return cells, ever
+
+
+def test_a_packed_dead_end_stays_jammed_under_pibt_and_stuck_first_clears_it():
+    start = np.array([[1, 1], [1, 2], [1, 3], [1, 4]])
+    cells, ever = _dead_end_jam(None, 60)
+    assert np.array_equal(cells, start) and not ever.any()  # nobody ever moves: the top agent's pushes all fail
+    cells, ever = _dead_end_jam(StuckFirst(after=4), 60)
+    assert ever.all()  # put first, the deepest agent pushes the line out; then everyone reaches its goal
+
+
+def test_stuck_first_lets_go_of_an_agent_that_arrived_or_left():
+    rule = StuckFirst(after=2)
+    rule.agent, rule.goal = 7, (1, 1)
+    seen = []
+
+    def settle(ranked):
+        seen.append(np.asarray(ranked).copy())
+        return np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64)
+
+    rule.settle(settle, np.array([3, 7]), np.array([[0, 0], [2, 2]]), np.array([[0, 1], [1, 1]]), np.array([5.0, 1.0]), np.zeros(2))
+    assert seen[0].tolist() == [5.0, 6.0] and rule.agent == 7  # still on its way: ranked above everyone
+    rule.settle(settle, np.array([3, 7]), np.array([[0, 0], [2, 2]]), np.array([[0, 1], [4, 4]]), np.array([5.0, 1.0]), np.zeros(2))
+    assert seen[1].tolist() == [5.0, 1.0] and rule.agent is None  # its goal changed (it arrived): let go

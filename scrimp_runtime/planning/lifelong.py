@@ -35,7 +35,8 @@ from ..world.rules import ACTION_DELTAS, check_joint_move
 from ..world.tasks import TaskStream, free_flow_arrivals
 from .guidance import CongestionGuidance
 from .lookahead import RealTimeLaCAM
-from .pibt import STUCK_SWAP_AFTER, _actions_into, guided_preference, next_priorities, next_waits, outcome_codes, priority_fractions, shield
+from .pibt import (STUCK_SWAP_AFTER, StuckFirst, _actions_into, guided_preference, next_priorities, next_waits, outcome_codes, priority_fractions,
+                   shield)
 
 LIFELONG_STEPS = 256
 
@@ -152,13 +153,15 @@ class PIBTStepper(_DistanceReference):
 class GuidedPIBTStepper(_DistanceReference):
     """PIBT with candidates by guide cost (``guidance.CongestionGuidance``: distance priced by the traffic
     planned against each move), BFS distance among equal ones, and an agent denied its first choice
-    ``swap_after`` steps in a row may start LaCAM*'s swap (``pibt.SwapRule``; None: never): what the
+    ``swap_after`` steps in a row may start LaCAM*'s swap (``pibt.SwapRule``; None: never), and an agent left
+    in place after ``pibt.STUCK_FIRST_AFTER`` such steps may decide first (``pibt.StuckFirst``): what the
     lifelong settling of ``Planner`` does, without learning."""
 
     def __init__(self, grid: GridMap, seed: int = 0, swap_after: int | None = STUCK_SWAP_AFTER) -> None:
         super().__init__(grid, seed)
         self.guidance = CongestionGuidance(self.distances)
         self.swap_after, self.waits = swap_after, None
+        self.stuck_first = StuckFirst()
 
     def __call__(self, cells: np.ndarray, goals: np.ndarray, step: int) -> np.ndarray:
         priority, _ = self._priorities(cells, goals)
@@ -167,7 +170,9 @@ class GuidedPIBTStepper(_DistanceReference):
         if self.waits is None or len(self.waits) != len(cells):
             self.waits = np.zeros(len(cells))
         swappers = None if self.swap_after is None else self.waits >= self.swap_after
-        actions, first = shield(self.distances, cells, goals, preference, priority, seed=self.seed, step=step, swappers=swappers)
+        actions, first = self.stuck_first.settle(
+            lambda ranked: shield(self.distances, cells, goals, preference, ranked, seed=self.seed, step=step, swappers=swappers),
+            ids, cells, goals, priority, self.waits)
         self.waits = next_waits(self.waits, outcome_codes(first, actions))
         return cells + ACTION_DELTAS[actions]
 

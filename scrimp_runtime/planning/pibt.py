@@ -56,6 +56,8 @@ CANDIDATE_ORDERS = ("policy", "closer", "guided")  # how the policy ranks an age
 DEFAULT_CANDIDATE_ORDER = "policy"
 DEFAULT_SHIELD_PRIORITY = "distance"  # chosen by measurement (the model card)
 STUCK_SWAP_AFTER = 4  # in lifelong runs, an agent denied its first choice this many steps in a row may start a swap (SwapRule)
+STUCK_FIRST_AFTER = 32  # in lifelong runs, an agent denied its first choice this many steps in a row may be put first (StuckFirst)
+STUCK_FIRST_TRIES = 4  # how many such agents a step are tried first, the longest denied first
 # the shield alone (tie_break="pibt"): PIBT's priorities, the candidates by guide cost (the congestion-aware order of the
 # lifelong settling; the policy among equally costly ones), and in one-shot runs LaCAM*'s swap for every agent
 # (Planner.swappers): chosen by measurement (the model card). A fleet's agents have no guide costs (no agent knows the
@@ -413,6 +415,62 @@ def may_swap(tie_break: str, lifelong: bool, waits: np.ndarray) -> np.ndarray | 
     if lifelong:
         return waits >= STUCK_SWAP_AFTER
     return np.ones(len(waits), dtype=bool) if tie_break == "pibt" else None
+
+
+class StuckFirst:
+    """A lifelong team's way out of a gridlock, by PIBT's own rule: one agent at a time decides first.
+
+    PIBT's priority, the steps since the agent's last arrival, is the same for agents that never arrived,
+    and the keyed fractions then decide in the same order every step. In a one-lane dead end packed
+    with agents going both ways, the agent deciding first can be one whose every push fails, and nobody
+    moves again. So when the settled joint move leaves an agent in place that has been denied its first
+    choice ``after`` steps in a row, the step is settled again with that agent first (above every other
+    priority; the longest denied first, at most ``tries`` of them); the first that moves then keeps the
+    first place until it arrives (its goal changes), leaves the team, or is denied ``after`` steps in a row
+    again. As the highest priority, it pushes the agents in its way ahead of it out of the corridor.
+
+    Measured (guided PIBT, 21x21 mazes, 16 instances a seed): on seeds 5-7, which no setting was chosen on,
+    1.88, 1.62 and 0.81 agents a run without an arrival with 64 agents became 0.06, 0.12 and 0, and the
+    throughput rose (1.220, 1.148 and 1.113 arrivals a step to 1.266, 1.176 and 1.153); the 32 agents starved
+    none either way (the model card has every seed).
+    """
+
+    def __init__(self, after: int = STUCK_FIRST_AFTER, tries: int = STUCK_FIRST_TRIES) -> None:
+        self.after, self.tries = int(after), int(tries)
+        self.agent: int | None = None  # the agent id put first, and its goal then
+        self.goal: tuple[int, int] | None = None
+
+    def clear(self) -> None:
+        self.agent, self.goal = None, None
+
+    def settle(self, settle, ids: np.ndarray, cells: np.ndarray, goals: np.ndarray, priorities: np.ndarray, waits: np.ndarray) -> tuple:
+        """``settle(priorities) -> (actions (N,), *rows)``, with the agent put first ranked above every other
+        priority; ``waits``: each agent's steps in a row denied its first choice, before this step."""
+        ids = np.asarray(ids, dtype=np.int64)
+        goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+        waits = np.asarray(waits, dtype=np.float64)
+        priorities = np.asarray(priorities, dtype=np.float64)
+        rows = np.flatnonzero(ids == self.agent) if self.agent is not None else np.zeros(0, dtype=np.int64)
+        if len(rows) != 1 or tuple(goals[rows[0]].tolist()) != self.goal or waits[rows[0]] >= self.after:
+            self.clear()  # arrived, gone, or stuck even when first
+            rows = np.zeros(0, dtype=np.int64)
+
+        def first(row: int) -> np.ndarray:
+            ranked = priorities.copy()
+            ranked[row] = priorities.max() + 1.0
+            return ranked
+
+        result = settle(first(int(rows[0])) if len(rows) else priorities)
+        if self.agent is not None:
+            return result
+        off = np.any(np.asarray(cells, dtype=np.int64).reshape(-1, 2) != goals, axis=1)
+        stuck = np.flatnonzero((waits >= self.after) & (np.asarray(result[0]) == STAY) & off)
+        for row in sorted(stuck.tolist(), key=lambda r: (-waits[r], int(ids[r])))[: self.tries]:
+            tried = settle(first(row))
+            if tried[0][row] != STAY:
+                self.agent, self.goal = int(ids[row]), tuple(goals[row].tolist())
+                return tried
+        return result
 
 
 class Revisits:

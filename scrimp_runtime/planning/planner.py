@@ -50,8 +50,8 @@ from ..world.scenario import validate_agents
 from ..world.hypothesis import DecisionState
 from .guidance import CongestionGuidance
 from .lookahead import COMPILED_MAX_FIELD_ENTRIES, DEFAULT_NODE_BUDGET, RealTimeLaCAM
-from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, Revisits, _actions_into,
-                   may_swap, next_counters, next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
+from .pibt import (CANDIDATE_ORDERS, DEFAULT_CANDIDATE_ORDER, DEFAULT_SHIELD_PRIORITY, SHIELD_ORDER, SHIELD_PRIORITIES, SHIELD_PRIORITY, Revisits, StuckFirst,
+                   _actions_into, may_swap, next_counters, next_waits, ordered, outcome_codes, own_priorities, priority_fractions, settle_with_shield, shield_preference)
 from .tie_breaking import (NO_CONFLICT, OUTCOME_NAMES, Conflict, TIE_BREAK_MODES, TieBreakResult, draw_actions, holds_goals, resolve_conflicts,
                            row_keys)
 
@@ -153,6 +153,8 @@ class Team:
     priorities: np.ndarray | None = None  # (N,) each agent's own priority this step (the shield's order; see own_priorities)
     costs: np.ndarray | None = None  # (N, 5) each agent's guide cost at each action's cell (candidate order "guided")
     swappers: np.ndarray | None = None  # (N,) bool: the agents that may start a swap under the shield (Planner.swappers)
+    waits: np.ndarray | None = None  # (N,) steps in a row each agent was denied its first choice: in lifelong runs the shield's
+    # way out of a gridlock reads them (pibt.StuckFirst; None: not used, as in a Zenoh fleet, which lacks the team's history)
 
 
 class EncodedRows:
@@ -357,6 +359,7 @@ class Planner:
         self.counters = np.zeros(0, dtype=np.float64)  # per agent: steps since it was last on its goal
         self.waits = np.zeros(0, dtype=np.float64)  # per agent: steps in a row it did not get its first choice
         self.revisits = Revisits()  # the configurations the team stood on since its goals last changed (the shield's)
+        self.stuck_first = StuckFirst()  # the agent a lifelong team's shield puts first to leave a gridlock (the shield's)
         self.encoded = EncodedRows()  # the encoder rows the last step's tie-breaking computed (EncodedRows)
         self.last_encoded_rows = 0  # rows the last step's forward pass took from them
 
@@ -455,7 +458,8 @@ class Planner:
         swappers = self.swappers(waits)
         if self._settling_mode(n) == "pibt":  # (only the shield reads it: the team's configuration, whatever this step decides)
             self.revisits.note(cells, team=ids.tobytes() + goals.tobytes())
-        team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers)
+        team = Team(proposed, policies, out.values, out.h_next, out.c_next, out.fused, buffer, priorities, costs, swappers,
+                    waits if self.lifelong else None)
         settled = self.settle(ids, cells, goals, team, step, encoded=None if self.naive_tie_break else encoded)
 
         # commit: nothing above changed the planner's state
@@ -590,11 +594,16 @@ class Planner:
 
     def _shield(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
         """The PIBT collision shield (``pibt.settle_with_shield``) with the team's own priorities, settled again in
-        other orders where it would return the team to a configuration it stood on (``pibt.avoid_revisits``)."""
+        other orders where it would return the team to a configuration it stood on (``pibt.avoid_revisits``), and
+        with ``team.waits`` (lifelong runs) an agent gridlocked in place put first (``pibt.StuckFirst``)."""
         own = team.priorities if team.priorities is not None else np.zeros(len(ids))
-        actions, outcome = settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, own, seed=self.seed, step=step,
-                                              agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs,
-                                              swappers=team.swappers, revisits=self.revisits)
+
+        def settle(priorities: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return settle_with_shield(self.distances, cells, goals, team.policies, team.proposed, priorities, seed=self.seed, step=step,
+                                      agent_ids=ids, sampled=not self.greedy, order=self.candidate_order, costs=team.costs,
+                                      swappers=team.swappers, revisits=self.revisits)
+
+        actions, outcome = settle(own) if team.waits is None else self.stuck_first.settle(settle, ids, cells, goals, own, team.waits)
         return TieBreakResult(actions, outcome, rounds=int((outcome != NO_CONFLICT).any()), evaluations=0, callback_calls=0)
 
     def _lookahead(self, ids, cells, goals, team: Team, step: int) -> TieBreakResult:
