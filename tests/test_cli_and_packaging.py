@@ -317,7 +317,30 @@ def test_value_ceiling_oracles_value_each_hypothesis_by_distance_and_run_every_m
         (values,), calls, used = module.oracle(transform)(state, [(joints, np.array([0, 1]))], None, False, 2, {})
         assert values.shape == (2, 2) and values[0, 0] > values[1, 0] and values[0, 1] == values[1, 1], name
     assert module.ORACLES["oracle, distance"](np.array([2.0]))[0] == -2.0
+    assert module.discounted(0.99)(np.array([1.0]))[0] == -0.3  # one step from the goal: one move reward
+    doubled = module.scaled_heads(lambda *args: ([np.array([[1.0, -2.0]])], 1, 2), 2.0)
+    (values,), calls, used = doubled(state, [], None, False, 2, {})
+    assert values.tolist() == [[2.0, -4.0]] and (calls, used) == (1, 2)
     result = module.run(1, None, case_texts=("8/10/0.3",))
     assert list(result["methods"]) == ["random", "value", "oracle, discounted", "oracle, distance"]
+    swept = module.run(2, None, case_texts=("8/10/0.3",), discounts=(0.95, 0.99), head_scales=(3.0,), planner_seeds=(0, 1))
+    assert list(swept["methods"]) == ["random", "value", "value x 3", "oracle, discounted", "oracle, discounted 0.99", "oracle, distance"]
+    for row in swept["methods"].values():  # a row is the mean of its planner seeds' runs
+        assert len(row["sums"]) == 2 and row["sum"] == sum(row["sums"]) / 2 and row["sum"] == sum(row["SR"].values())
     assert result["methods"]["random"]["vs_random"] == 0.0
     assert all(0.0 <= row["sum"] <= 100.0 for row in result["methods"].values())
+
+
+def test_value_ceiling_refuses_bad_discounts_and_scales(capsys):
+    """benchmarks/value_ceiling.py: a discount outside (0, 1), a factor not above zero or a word is a usage error."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("value_ceiling", ROOT / "benchmarks" / "value_ceiling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    for argv, message in ((["--discounts", "1.5"], "(0, 1)"), (["--discounts", "nan"], "finite"), (["--head-scales", "0"], "> 0"),
+                          (["--head-scales", "two"], "comma-separated numbers"), (["--discounts", ","], "(0, 1)"),
+                          (["--planner-seeds", "1.5"], "integers"), (["--planner-seeds", "-1"], "integers")):
+        with pytest.raises(SystemExit) as exited:
+            module.main(argv)
+        assert exited.value.code == 2 and message in capsys.readouterr().err, argv

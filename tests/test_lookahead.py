@@ -84,6 +84,7 @@ def test_a_step_keeps_to_its_millisecond_budget():
     position = graph.index[instance.starts[:, 0], instance.starts[:, 1]]
     priorities = priority_fractions(3, np.arange(96))
     spent = []
+    gc.collect()  # the suite's earlier garbage is not this step's: a collection of it took 0.6 s inside one step here
     for t in range(8):
         began = time.perf_counter()
         position = search.step(position, priorities, step=t)
