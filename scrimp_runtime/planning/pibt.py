@@ -432,7 +432,8 @@ class StuckFirst:
     Measured (guided PIBT, 21x21 mazes, 16 instances a seed): on seeds 5-7, which no setting was chosen on,
     1.88, 1.62 and 0.81 agents a run without an arrival with 64 agents became 0.06, 0.12 and 0, and the
     throughput rose (1.220, 1.148 and 1.113 arrivals a step to 1.266, 1.176 and 1.153); the 32 agents starved
-    none either way (the model card has every seed).
+    none either way. Over seeds 10-49 (640 runs a set) the starved agents were 34 and 315 without it, 12 and
+    207 with it (32 and 64 agents): fewer, not none (the model card has every seed).
     """
 
     def __init__(self, after: int = STUCK_FIRST_AFTER, tries: int = STUCK_FIRST_TRIES) -> None:
